@@ -1,0 +1,105 @@
+"""Redis key layout: the one place every service learns where things live.
+
+Every key of a pool (one task in one region) carries the hash tag `{task:region}`, so the Lua
+scripts that touch several of them stay on one Redis Cluster slot and the layout runs unchanged on
+a cluster. docs/protocol.md describes each key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from protocol.messages import valid_name
+
+PREFIX = "cobalt"
+POOLS = f"{PREFIX}:pools"  # set of "task:region" names that ever had a worker
+REVOKED = f"{PREFIX}:revoked"  # set of revoked token ids (jti)
+TASKS = f"{PREFIX}:tasks"  # hash task name -> JSON task info, written by workers (the catalog)
+
+
+@dataclass(frozen=True)
+class PoolKeys:
+    task: str
+    region: str
+
+    def __post_init__(self) -> None:
+        if not (valid_name(self.task) and valid_name(self.region)):
+            raise ValueError(f"invalid pool name {self.task!r}/{self.region!r}")
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}:{self.region}"
+
+    @property
+    def base(self) -> str:
+        return f"{PREFIX}:{{{self.task}:{self.region}}}"
+
+    # -- worker registry (owned by the slot scripts in protocol/registry.py)
+    @property
+    def capacity(self) -> str:
+        """hash worker id -> number of slots; a worker exists in the pool while it is here."""
+        return f"{self.base}:capacity"
+
+    @property
+    def used(self) -> str:
+        """sorted set worker id -> used slots; packed placement reads it."""
+        return f"{self.base}:used"
+
+    @property
+    def draining(self) -> str:
+        """set of worker ids that take no new sessions."""
+        return f"{self.base}:draining"
+
+    @property
+    def queue(self) -> str:
+        """sorted set session id -> enqueue time (ms): the demand signal."""
+        return f"{self.base}:queue"
+
+    @property
+    def sessions(self) -> str:
+        """hash session id -> "worker:slot" for every assigned session."""
+        return f"{self.base}:sessions"
+
+    def free(self, worker: str) -> str:
+        """set of the worker's free slot numbers."""
+        return f"{self.base}:free:{worker}"
+
+    def alive(self, worker: str) -> str:
+        """heartbeat key with a TTL; the worker is dead once it expires."""
+        return f"{self.base}:alive:{worker}"
+
+    def worker(self, worker: str) -> str:
+        """hash: the worker's record (host, pid, pod, slots, started, tick stats)."""
+        return f"{self.base}:worker:{worker}"
+
+    def control(self, worker: str) -> str:
+        """stream of attach/detach/reset/end/keyframe messages for the worker."""
+        return f"{self.base}:control:{worker}"
+
+    # -- per session
+    def cmd(self, session: str) -> str:
+        """latest command of the session (a plain value: the newest wins, never a backlog)."""
+        return f"{self.base}:cmd:{session}"
+
+    def state(self, session: str) -> str:
+        """stream of state messages for the session, capped at STATE_MAXLEN."""
+        return f"{self.base}:state:{session}"
+
+    def frames(self, session: str) -> str:
+        """stream of encoded video access units for the session, capped at FRAMES_MAXLEN."""
+        return f"{self.base}:frames:{session}"
+
+    def session(self, session: str) -> str:
+        """hash: who holds the session (user, device, gateway, created)."""
+        return f"{self.base}:session:{session}"
+
+
+STATE_MAXLEN = 64
+FRAMES_MAXLEN = 64
+CONTROL_MAXLEN = 1000
+CMD_TTL_MS = 60_000  # a command key outlives its session by at most this
+
+
+def parse_pool(name: str) -> PoolKeys:
+    task, _, region = name.partition(":")
+    return PoolKeys(task, region or "local")

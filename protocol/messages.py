@@ -1,0 +1,194 @@
+"""Client wire messages (JSON over WebSocket) and their validation.
+
+Parsing is pure: bytes in, a typed message or a `ProtocolError` out, so the gateway can answer every
+bad message with a typed error and keep the connection. Bounds on every number keep NaN, inf and
+absurd values out of the simulator (NaN fails every bound check). See docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Annotated, Any, Literal
+
+import msgspec
+from msgspec import Meta, Struct
+
+PROTOCOL_VERSION = 1
+MAX_MESSAGE_BYTES = 4096
+NAME_PATTERN = r"^[a-z0-9][a-z0-9_-]{0,31}$"
+_NAME_RE = re.compile(NAME_PATTERN)
+
+# Bounds: a device pose is in metres around its own origin; velocities in m/s and rad/s.
+Coord = Annotated[float, Meta(ge=-10.0, le=10.0)]
+QuatComponent = Annotated[float, Meta(ge=-1.0001, le=1.0001)]
+Speed = Annotated[float, Meta(ge=-5.0, le=5.0)]
+Name = Annotated[str, Meta(pattern=NAME_PATTERN)]
+Timestamp = Annotated[float, Meta(ge=0.0, le=1e13)]  # ms since the Unix epoch
+Seq = Annotated[int, Meta(ge=0, le=2**53)]
+
+DEVICES = ("keyboard", "gamepad", "spacemouse", "phone", "vr", "script")
+Device = Literal["keyboard", "gamepad", "spacemouse", "phone", "vr", "script"]
+
+
+class ErrorCode:
+    """Typed error codes sent in `error` messages. Only auth errors are fatal."""
+
+    BAD_JSON = "bad_json"
+    UNKNOWN_TYPE = "unknown_type"
+    INVALID = "invalid_message"
+    TOO_LARGE = "too_large"
+    NOT_AUTHENTICATED = "not_authenticated"
+    AUTH_INVALID = "auth_invalid"
+    AUTH_EXPIRED = "auth_expired"
+    FORBIDDEN_TASK = "forbidden_task"
+    UNKNOWN_TASK = "unknown_task"
+    NOT_JOINED = "not_joined"
+    ALREADY_JOINED = "already_joined"
+    NOT_ASSIGNED = "not_assigned"
+    RATE_LIMITED = "rate_limited"
+    UNAVAILABLE = "unavailable"
+
+    FATAL = frozenset({NOT_AUTHENTICATED, AUTH_INVALID, AUTH_EXPIRED})
+
+
+class ProtocolError(Exception):
+    def __init__(self, code: str, reason: str) -> None:
+        super().__init__(f"{code}: {reason}")
+        self.code = code
+        self.reason = reason
+
+    @property
+    def fatal(self) -> bool:
+        return self.code in ErrorCode.FATAL
+
+
+# ---------------------------------------------------------------- client -> gateway
+
+
+class Pose(Struct, frozen=True):
+    p: Annotated[list[Coord], Meta(min_length=3, max_length=3)]
+    q: Annotated[list[QuatComponent], Meta(min_length=4, max_length=4)]  # w, x, y, z
+
+
+class Twist(Struct, frozen=True):
+    v: Annotated[list[Speed], Meta(min_length=3, max_length=3)]  # m/s
+    w: Annotated[list[Speed], Meta(min_length=3, max_length=3)]  # rad/s
+
+
+class Hello(Struct, frozen=True, tag="hello"):
+    token: str | None = None
+    client: Annotated[str, Meta(max_length=64)] = ""
+
+
+class Join(Struct, frozen=True, tag="join"):
+    task: Name
+    region: Name = "local"
+    device: Device = "keyboard"
+
+
+class Cmd(Struct, frozen=True, tag="cmd"):
+    seq: Seq
+    t: Timestamp
+    mode: Literal["pose", "twist"]
+    pose: Pose | None = None
+    engaged: bool = False
+    twist: Twist | None = None
+
+
+class Gripper(Struct, frozen=True, tag="gripper"):
+    closed: bool
+
+
+class Reset(Struct, frozen=True, tag="reset"):
+    pass
+
+
+class End(Struct, frozen=True, tag="end"):
+    success: bool | None = None  # the operator's own verdict, recorded beside the task's check
+
+
+class Leave(Struct, frozen=True, tag="leave"):
+    pass
+
+
+class Ping(Struct, frozen=True, tag="ping"):
+    t: Timestamp
+
+
+ClientMessage = Hello | Join | Cmd | Gripper | Reset | End | Leave | Ping
+_CLIENT_TYPES: dict[str, type[Struct]] = {
+    cls.__struct_config__.tag: cls  # type: ignore[misc]
+    for cls in (Hello, Join, Cmd, Gripper, Reset, End, Leave, Ping)
+}
+
+
+def _check_unit_quaternion(q: list[float]) -> None:
+    norm2 = sum(c * c for c in q)
+    if not 0.98 <= norm2 <= 1.02:
+        raise ProtocolError(
+            ErrorCode.INVALID, f"pose.q must be a unit quaternion (w,x,y,z): |q|^2={norm2:.3g}"
+        )
+
+
+def parse_client_message(raw: str | bytes) -> ClientMessage:
+    """Decode and validate one client message, raising ProtocolError with a readable reason."""
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    try:
+        obj: Any = msgspec.json.decode(raw)
+    except msgspec.DecodeError as exc:
+        raise ProtocolError(ErrorCode.BAD_JSON, f"not valid JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(ErrorCode.INVALID, "a message must be a JSON object with a 'type' field")
+    kind = obj.get("type")
+    cls = _CLIENT_TYPES.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        known = ", ".join(sorted(_CLIENT_TYPES))
+        raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unknown message type {kind!r}; expected one of {known}")
+    try:
+        msg = msgspec.convert(obj, cls)
+    except msgspec.ValidationError as exc:
+        raise ProtocolError(ErrorCode.INVALID, f"invalid {kind!r} message: {exc}") from None
+    if isinstance(msg, Cmd):
+        if msg.mode == "pose":
+            if msg.pose is None:
+                raise ProtocolError(ErrorCode.INVALID, "a 'pose' command needs a 'pose' field {p, q}")
+            _check_unit_quaternion(msg.pose.q)
+        elif msg.twist is None:
+            raise ProtocolError(ErrorCode.INVALID, "a 'twist' command needs a 'twist' field {v, w}")
+    return msg  # type: ignore[return-value]
+
+
+def valid_name(name: str) -> bool:
+    return bool(_NAME_RE.match(name))
+
+
+# ---------------------------------------------------------------- gateway -> worker (via Redis)
+
+
+class SessionCommand(Struct, frozen=True):
+    """The latest command of one session as the worker reads it (latest-value key in Redis).
+
+    The gateway writes it after validation; `t_recv` is the gateway's receive time (ms, Unix
+    epoch) that the twist dead-man timeout and the latency metrics are measured against.
+    """
+
+    seq: int
+    t_sent: float
+    t_recv: float
+    mode: Literal["pose", "twist"]
+    pose: Pose | None = None
+    engaged: bool = False
+    twist: Twist | None = None
+    gripper_closed: bool = False
+
+
+session_command_encoder = msgspec.json.Encoder()
+session_command_decoder = msgspec.json.Decoder(SessionCommand)
+
+
+# ---------------------------------------------------------------- gateway -> client
+
+
+def error_message(code: str, reason: str) -> dict[str, Any]:
+    return {"type": "error", "code": code, "reason": reason, "fatal": code in ErrorCode.FATAL}

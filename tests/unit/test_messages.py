@@ -1,0 +1,75 @@
+"""Client message validation: every bad input gets its typed error and a readable reason."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from protocol.messages import (
+    MAX_MESSAGE_BYTES,
+    Cmd,
+    ErrorCode,
+    Join,
+    ProtocolError,
+    parse_client_message,
+)
+
+
+def cmd(**over: object) -> str:
+    msg = {"type": "cmd", "seq": 1, "t": 1.7e12, "mode": "pose",
+           "pose": {"p": [0.1, 0.2, 0.3], "q": [1, 0, 0, 0]}, "engaged": True}
+    msg.update(over)
+    return json.dumps(msg)
+
+
+def code_of(raw: str | bytes) -> str:
+    with pytest.raises(ProtocolError) as info:
+        parse_client_message(raw)
+    assert info.value.reason
+    return info.value.code
+
+
+def test_valid_messages_parse() -> None:
+    assert isinstance(parse_client_message(cmd()), Cmd)
+    join = parse_client_message('{"type":"join","task":"lift"}')
+    assert isinstance(join, Join) and (join.region, join.device) == ("local", "keyboard")
+    twist = parse_client_message(cmd(mode="twist", pose=None, twist={"v": [0, 0, 0.1], "w": [0, 0, 0]}))
+    assert isinstance(twist, Cmd) and twist.twist is not None
+
+
+@pytest.mark.parametrize(
+    ("raw", "code"),
+    [
+        ("{not json", ErrorCode.BAD_JSON),
+        ("[1, 2]", ErrorCode.INVALID),
+        ('{"type": "dance"}', ErrorCode.UNKNOWN_TYPE),
+        ('{"seq": 1}', ErrorCode.UNKNOWN_TYPE),
+        ('{"type": "join"}', ErrorCode.INVALID),
+        ('{"type": "join", "task": "Lift{x}"}', ErrorCode.INVALID),
+        ('{"type": "join", "task": "lift", "device": "toaster"}', ErrorCode.INVALID),
+        (cmd(seq=-1), ErrorCode.INVALID),
+        (cmd(mode="fly"), ErrorCode.INVALID),
+        (cmd(pose=None), ErrorCode.INVALID),
+        (cmd(mode="twist", pose=None), ErrorCode.INVALID),
+        (cmd(pose={"p": [0, 0], "q": [1, 0, 0, 0]}), ErrorCode.INVALID),
+        (cmd(pose={"p": [1e308, 0, 0], "q": [1, 0, 0, 0]}), ErrorCode.INVALID),
+        (cmd(pose={"p": [0, 0, 0], "q": [0.5, 0, 0, 0]}), ErrorCode.INVALID),
+        (cmd(pose={"p": ["a", 0, 0], "q": [1, 0, 0, 0]}), ErrorCode.INVALID),
+        (cmd(twist={"v": [99, 0, 0], "w": [0, 0, 0]}, mode="twist"), ErrorCode.INVALID),
+        ("x" * (MAX_MESSAGE_BYTES + 1), ErrorCode.TOO_LARGE),
+    ],
+)
+def test_bad_messages_get_typed_errors(raw: str, code: str) -> None:
+    assert code_of(raw) == code
+
+
+@pytest.mark.parametrize("literal", ["NaN", "Infinity", "-Infinity", "1e400"])
+def test_nan_and_inf_poses_are_refused(literal: str) -> None:
+    raw = cmd().replace("0.1, 0.2", f"{literal}, 0.2")
+    assert code_of(raw) in (ErrorCode.INVALID, ErrorCode.BAD_JSON)
+
+
+def test_fatal_flag_only_for_auth_errors() -> None:
+    assert ProtocolError(ErrorCode.AUTH_INVALID, "x").fatal
+    assert not ProtocolError(ErrorCode.INVALID, "x").fatal
