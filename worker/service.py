@@ -1,0 +1,237 @@
+"""The worker's I/O shell: the fixed-rate tick loop between Redis and the vectorized engine.
+
+Each tick makes two Redis round trips: one pipeline reads the control stream and the latest command
+of every attached session (MGET), one pipeline publishes every slot's state. Ticks are scheduled by
+deadline (next = previous deadline + period), so they do not drift; an overrun is counted and the
+schedule restarts from now instead of bursting to catch up.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import signal
+import socket
+import threading
+import time
+from typing import Any
+
+import msgspec
+import numpy as np
+import redis
+
+from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys
+from protocol.messages import SessionCommand, session_command_decoder
+from protocol.registry import Registry
+from protocol.settings import Settings
+from worker import metrics
+from worker.control import SlotController
+from worker.engine import VectorEnv
+from worker.slots import SlotTable
+from worker.tasks import TaskSpec, get_task
+
+log = logging.getLogger("cobalt.worker")
+_encode = msgspec.json.Encoder().encode
+
+
+def make_worker_id(task: str) -> str:
+    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname())
+    return f"{task}-{host}-{os.getpid()}-{secrets.token_hex(2)}"
+
+
+def task_info(task: TaskSpec) -> dict[str, Any]:
+    """What the gateway's catalog tells clients about a task."""
+    return {
+        "name": task.name,
+        "description": task.description,
+        "rate_hz": task.hz,
+        "workspace": {"min": list(task.workspace_min), "max": list(task.workspace_max)},
+        "max_linear_speed": task.max_lin_speed,
+        "max_angular_speed": task.max_ang_speed,
+    }
+
+
+class WorkerService:
+    def __init__(
+        self,
+        settings: Settings,
+        task: str,
+        region: str,
+        slots: int = 16,
+        threads: int = 2,
+        worker_id: str | None = None,
+    ) -> None:
+        self.settings = settings
+        self.task = get_task(task)
+        self.pool = PoolKeys(task, region)
+        self.id = worker_id or make_worker_id(task)
+        self.redis = redis.Redis.from_url(settings.redis_url)
+        self.registry = Registry(self.redis)
+        self.env = VectorEnv(self.task, slots, threads=threads)
+        self.dt = self.task.dt
+        self.table = SlotTable(slots)
+        self.controllers = [SlotController(self.task, self.dt) for _ in range(slots)]
+        self.n = slots
+        self.tick = 0
+        self.stop_event = threading.Event()
+        self._control_id: bytes | str = "0-0"
+        self._last_heartbeat = 0.0
+        self._seqs = [-1] * slots
+        self._cmd_times: list[tuple[float, float]] = [(0.0, 0.0)] * slots
+        self._labels = (self.pool.task, self.pool.region)
+
+    # ------------------------------------------------------------ registration
+    def register(self) -> None:
+        record = {
+            "host": socket.gethostname(),
+            "pid": os.getpid(),
+            "pod": os.environ.get("COBALT_POD_NAME", ""),
+            "slots": self.n,
+            "started": int(time.time() * 1000),
+        }
+        self.redis.hset(TASKS, self.pool.task, _encode(task_info(self.task)))
+        self.redis.sadd(POOLS, self.pool.name)
+        self.registry.register(self.pool, self.id, self.n, self.settings.heartbeat_ttl_ms, record)
+        self._control_id = "0-0"
+        for slot in self.table.detach_all():
+            self._reset_slot(slot)
+        self._last_heartbeat = time.monotonic()
+        log.info("worker %s registered %d slots for %s", self.id, self.n, self.pool.name)
+
+    def _heartbeat(self, now: float) -> None:
+        if now - self._last_heartbeat < self.settings.heartbeat_interval_s:
+            return
+        self._last_heartbeat = now
+        registered, _draining = self.registry.heartbeat(self.pool, self.id, self.settings.heartbeat_ttl_ms)
+        if not registered:  # our lease expired (e.g. a network cut): our sessions live elsewhere now
+            log.warning("worker %s was reaped; re-registering with empty slots", self.id)
+            self.register()
+
+    # ------------------------------------------------------------ one tick
+    def _reset_slot(self, slot: int) -> None:
+        self.env.reset(slot)
+        pos, quat = self.env.ee_pose(slot)
+        self.controllers[slot].reset(pos, quat)
+        self._seqs[slot] = -1
+        self._cmd_times[slot] = (0.0, 0.0)
+
+    def _read_inputs(self) -> dict[int, SessionCommand | None]:
+        active = self.table.active
+        pipe = self.redis.pipeline(transaction=False)
+        pipe.xread({self.pool.control(self.id): self._control_id}, count=CONTROL_MAXLEN)
+        if active:
+            pipe.mget([self.pool.cmd(self.table.slots[i].session) for i in active])
+        replies = pipe.execute()
+        for _, entries in replies[0] or []:
+            for entry_id, fields in entries:
+                self._control_id = entry_id
+                self._on_control({k.decode(): v.decode() for k, v in fields.items()})
+        commands: dict[int, SessionCommand | None] = {}
+        if active:
+            for slot, raw in zip(active, replies[1], strict=True):
+                if self.table.slots[slot].active:  # still attached after this tick's control messages
+                    commands[slot] = session_command_decoder.decode(raw) if raw else None
+        for slot in self.table.active:
+            commands.setdefault(slot, None)
+        return commands
+
+    def _on_control(self, fields: dict[str, str]) -> None:
+        slot = int(fields.get("slot", -1))
+        why = self.table.apply(fields.get("op", ""), slot, fields.get("session", ""), fields)
+        if why is not None:
+            self._reset_slot(slot)
+
+    def step_once(self) -> float:
+        """Run one tick; returns its duration in seconds."""
+        t0 = time.perf_counter()
+        commands = self._read_inputs()
+        now_ms = time.time() * 1000.0
+        pos = np.zeros((self.n, 3))
+        quat = np.zeros((self.n, 4))
+        quat[:, 0] = 1.0
+        grip = np.zeros(self.n)
+        active = np.zeros(self.n, dtype=bool)
+        for slot, cmd in commands.items():
+            out = self.controllers[slot].update(cmd, now_ms)
+            pos[slot], quat[slot], grip[slot] = out.target_pos, out.target_quat, out.gripper
+            active[slot] = True
+            if cmd is not None:
+                self._seqs[slot] = cmd.seq
+                self._cmd_times[slot] = (cmd.t_sent, cmd.t_recv)
+        if commands:
+            self.env.step(pos, quat, grip, active)
+        applied_ms = time.time() * 1000.0
+        self.tick += 1
+        if commands:
+            self._publish(sorted(commands), applied_ms)
+        self._heartbeat(time.monotonic())
+        elapsed = time.perf_counter() - t0
+        metrics.TICK_SECONDS.labels(*self._labels).observe(elapsed)
+        metrics.SLOTS_USED.labels(*self._labels).set(len(commands))
+        return elapsed
+
+    def _publish(self, slots: list[int], applied_ms: float) -> None:
+        pipe = self.redis.pipeline(transaction=False)
+        for slot in slots:
+            state = self.table.slots[slot]
+            state.step += 1
+            p, q = self.env.ee_pose(slot)
+            t_sent, t_recv = self._cmd_times[slot]
+            message = {
+                "type": "state",
+                "session": state.session,
+                "tick": self.tick,
+                "seq": self._seqs[slot],
+                "t_sent": t_sent,
+                "t_recv": t_recv,
+                "t_applied": applied_ms,
+                "ee": {"p": [round(float(x), 5) for x in p], "q": [round(float(x), 5) for x in q]},
+                "gripper": round(float(self.env.gripper_opening(slot)), 4),
+                "success": bool(self.env.success(slot)),
+                "episode": state.episode,
+                "step": state.step,
+            }
+            pipe.xadd(
+                self.pool.state(state.session), {"m": _encode(message)}, maxlen=STATE_MAXLEN, approximate=True
+            )
+        pipe.execute()
+
+    # ------------------------------------------------------------ the loop
+    def run(self) -> None:
+        self.register()
+        period = self.dt
+        deadline = time.monotonic()
+        while not self.stop_event.is_set():
+            try:
+                self.step_once()
+            except redis.RedisError as exc:
+                log.warning("redis error in tick: %s; retrying", exc)
+                self.stop_event.wait(0.5)
+                deadline = time.monotonic()
+                continue
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                self.stop_event.wait(delay)
+            else:
+                metrics.OVERRUNS.labels(*self._labels).inc()
+                deadline = time.monotonic()
+        self.shutdown()
+
+    def shutdown(self) -> None:
+        """Leave the registry so no new session lands here; sessions are re-homed by the gateway."""
+        try:
+            self.redis.delete(self.pool.alive(self.id))
+            self.registry.reap(self.pool)
+        except redis.RedisError:
+            pass
+
+
+def install_signal_handlers(service: WorkerService) -> None:
+    def stop(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping worker %s", signum, service.id)
+        service.stop_event.set()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
