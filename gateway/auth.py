@@ -1,0 +1,80 @@
+"""Signed, expiring tokens that name a user and the tasks they may drive.
+
+Tokens are HS256 JWTs (PyJWT). Verification is pure: the caller passes the current time, so expiry
+is tested without sleeping. In open mode a client without a token becomes an anonymous user.
+"""
+
+from __future__ import annotations
+
+import secrets
+from dataclasses import dataclass
+
+import jwt
+
+from protocol.messages import ErrorCode, ProtocolError
+
+ALGORITHM = "HS256"
+AUDIENCE = "cobalt"
+
+
+@dataclass(frozen=True)
+class Identity:
+    user: str
+    tasks: frozenset[str] | None  # None: every task
+    token_id: str = ""
+    expires: float | None = None
+
+    def may_drive(self, task: str) -> bool:
+        return self.tasks is None or task in self.tasks
+
+
+def create_token(secret: str, user: str, tasks: list[str] | None, ttl_s: float, now: float) -> str:
+    if not secret:
+        raise ValueError("a token secret is required (set COBALT_SECRET)")
+    claims = {
+        "sub": user,
+        "aud": AUDIENCE,
+        "iat": int(now),
+        "exp": int(now + ttl_s),
+        "jti": secrets.token_hex(8),
+        "tasks": tasks if tasks else ["*"],
+    }
+    return jwt.encode(claims, secret, algorithm=ALGORITHM)
+
+
+class TokenVerifier:
+    def __init__(self, secret: str, open_mode: bool = False) -> None:
+        if not secret and not open_mode:
+            raise ValueError("COBALT_SECRET must be set unless the gateway runs in open mode")
+        self.secret = secret
+        self.open_mode = open_mode
+        self._anonymous = 0
+
+    def verify(self, token: str | None, now: float) -> Identity:
+        if not token:
+            if self.open_mode:
+                self._anonymous += 1
+                return Identity(user=f"guest-{self._anonymous}", tasks=None)
+            raise ProtocolError(ErrorCode.NOT_AUTHENTICATED, "this gateway requires a token in 'hello'")
+        if not self.secret:
+            raise ProtocolError(ErrorCode.AUTH_INVALID, "this open-mode gateway has no key to check tokens")
+        try:
+            claims = jwt.decode(
+                token,
+                self.secret,
+                algorithms=[ALGORITHM],
+                audience=AUDIENCE,
+                options={
+                    "verify_exp": False,
+                    "verify_iat": False,
+                    "verify_nbf": False,
+                    "require": ["sub", "exp", "aud"],
+                },
+            )
+        except jwt.InvalidTokenError as exc:
+            raise ProtocolError(ErrorCode.AUTH_INVALID, f"token rejected: {exc}") from None
+        if float(claims["exp"]) <= now:
+            raise ProtocolError(ErrorCode.AUTH_EXPIRED, "token expired; ask for a new one")
+        tasks = claims.get("tasks") or ["*"]
+        allowed = None if "*" in tasks else frozenset(str(t) for t in tasks)
+        return Identity(str(claims["sub"]), allowed, str(claims.get("jti", "")), float(claims["exp"]))

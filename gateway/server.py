@@ -1,0 +1,394 @@
+"""The gateway's I/O shell: WebSocket server, Redis client, timers.
+
+It moves data between the client connections, the pure `Session` cores and Redis. Commands are
+coalesced: every message only updates a per-pool dict of latest commands, and one MSET per pool per
+loop turn writes them (an awaited Redis call per message saturates a core at ~380 clients). State
+comes back through one blocking XREAD per pool over all of its local sessions, and goes out through a
+bounded per-connection outbox that drops the oldest state when a client cannot keep up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import mimetypes
+import os
+import secrets
+import time
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import redis.asyncio as aioredis
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from gateway import metrics
+from gateway.auth import TokenVerifier
+from gateway.session import (
+    ClaimSlot,
+    Close,
+    Control,
+    Effect,
+    Phase,
+    Release,
+    Send,
+    Session,
+    StoreCommand,
+)
+from protocol.keys import CONTROL_MAXLEN, TASKS, PoolKeys
+from protocol.messages import session_command_encoder
+from protocol.registry import Registry
+from protocol.settings import Settings
+
+log = logging.getLogger("cobalt.gateway")
+WEB_ROOT = Path(__file__).parent / "web"
+OUTBOX_SIZE = 64
+MAX_FRAME_BYTES = 256 * 1024  # beyond this websockets closes with 1009; below, oversize gets a typed error
+_encode = msgspec.json.Encoder().encode
+
+
+def now_ms() -> float:
+    return time.time() * 1000.0
+
+
+@dataclass(eq=False)
+class Conn:
+    ws: ServerConnection
+    session: Session
+    outbox: asyncio.Queue[str | bytes] = field(default_factory=lambda: asyncio.Queue(OUTBOX_SIZE))
+    dropped: int = 0
+    joined_at: float = 0.0  # seconds, for the assignment-time histogram
+
+    def push(self, data: str | bytes, droppable: bool = False) -> None:
+        """Queue a message; when full, state is dropped oldest-first rather than buffered forever."""
+        if self.outbox.full():
+            if not droppable:
+                with contextlib.suppress(asyncio.QueueEmpty):
+                    self.outbox.get_nowait()
+            else:
+                self.dropped += 1
+                return
+        self.outbox.put_nowait(data)
+
+    async def writer(self) -> None:
+        while True:
+            data = await self.outbox.get()
+            await self.ws.send(data)
+
+    @property
+    def pool(self) -> PoolKeys:
+        return PoolKeys(self.session.task, self.session.region)
+
+
+class Gateway:
+    def __init__(self, settings: Settings, gateway_id: str | None = None) -> None:
+        self.settings = settings
+        self.id = gateway_id or f"gw-{os.uname().nodename}-{os.getpid()}"
+        self.redis = aioredis.Redis.from_url(settings.redis_url)
+        self.registry = Registry(self.redis)
+        self.verifier = TokenVerifier(settings.secret, settings.open_mode)
+        self.catalog: dict[str, dict[str, Any]] = {}
+        self.conns: dict[str, Conn] = {}
+        self.pending: dict[PoolKeys, dict[str, bytes]] = defaultdict(dict)
+        self._flush_wanted = asyncio.Event()
+        self._relays: dict[PoolKeys, asyncio.Task[None]] = {}
+        self._tasks: list[asyncio.Task[None]] = []
+        self.redis_ok = False
+
+    # ------------------------------------------------------------ lifecycle
+    async def start(self) -> None:
+        await self.refresh_catalog()
+        self._tasks = [
+            asyncio.create_task(self._flusher(), name="flusher"),
+            asyncio.create_task(self._housekeeping(), name="housekeeping"),
+        ]
+
+    async def stop(self) -> None:
+        for conn in list(self.conns.values()):
+            await self._apply_all(conn, conn.session.leave())
+        for task in [*self._tasks, *self._relays.values()]:
+            task.cancel()
+        await asyncio.gather(*self._tasks, *self._relays.values(), return_exceptions=True)
+        await self.redis.aclose()
+
+    async def refresh_catalog(self) -> None:
+        try:
+            raw = await self.redis.hgetall(TASKS)
+            self.redis_ok = True
+        except Exception as exc:  # Redis down: keep serving what we know, report degraded health
+            if self.redis_ok:
+                log.warning("redis unavailable: %s", exc)
+            self.redis_ok = False
+            return
+        self.catalog = {k.decode(): msgspec.json.decode(v) for k, v in raw.items()}
+
+    # ------------------------------------------------------------ HTTP
+    async def process_request(self, connection: ServerConnection, request: Request) -> Response | None:
+        path = request.path.split("?", 1)[0]
+        if path == "/ws":
+            return None
+        if path == "/healthz":
+            body = _encode(
+                {
+                    "status": "ok" if self.redis_ok else "degraded",
+                    "redis": self.redis_ok,
+                    "sessions": len(self.conns),
+                    "tasks": sorted(self.catalog),
+                }
+            )
+            status = HTTPStatus.OK if self.redis_ok else HTTPStatus.SERVICE_UNAVAILABLE
+            return _response(status, body, "application/json")
+        if path == "/metrics":
+            return _response(HTTPStatus.OK, generate_latest(), CONTENT_TYPE_LATEST)
+        return _static(path)
+
+    # ------------------------------------------------------------ connections
+    async def handler(self, ws: ServerConnection) -> None:
+        conn = Conn(ws, Session(secrets.token_urlsafe(12), self.verifier.verify, lambda: self.catalog))
+        self.conns[conn.session.id] = conn
+        writer = asyncio.create_task(conn.writer())
+        metrics.CONNECTIONS.inc()
+        try:
+            async for raw in ws:
+                metrics.MESSAGES.inc()
+                effects = conn.session.receive(raw, now_ms())
+                if effects:
+                    await self._apply_all(conn, effects)
+                if conn.session.phase is Phase.CLOSED:
+                    break
+        except ConnectionClosed:
+            pass
+        finally:
+            metrics.CONNECTIONS.dec()
+            await self._disconnected(conn)
+            writer.cancel()
+
+    async def _disconnected(self, conn: Conn) -> None:
+        if conn.session.phase in (Phase.QUEUED, Phase.ASSIGNED):
+            await asyncio.sleep(self.settings.disconnect_grace_s)
+            await self._apply_all(conn, conn.session.leave())
+        self.conns.pop(conn.session.id, None)
+
+    async def _apply_all(self, conn: Conn, effects: Iterable[Effect]) -> None:
+        for effect in effects:
+            await self._apply(conn, effect)
+
+    async def _apply(self, conn: Conn, effect: Effect) -> None:
+        session = conn.session
+        if isinstance(effect, Send):
+            if effect.message.get("type") == "error":
+                metrics.ERRORS.labels(effect.message["code"]).inc()
+            conn.push(_encode(effect.message).decode())
+        elif isinstance(effect, StoreCommand):
+            self.pending[conn.pool][conn.pool.cmd(session.id)] = session_command_encoder.encode(
+                effect.command
+            )
+            self._flush_wanted.set()
+        elif isinstance(effect, ClaimSlot):
+            await self._claim(conn, effect)
+        elif isinstance(effect, Control):
+            fields = {"op": effect.op, "slot": session.slot, "session": session.id, **dict(effect.fields)}
+            await self.redis.xadd(
+                conn.pool.control(session.worker), fields, maxlen=CONTROL_MAXLEN, approximate=True
+            )
+        elif isinstance(effect, Release):
+            await self._release(conn)
+        elif isinstance(effect, Close):
+            await asyncio.sleep(0.05)  # let the writer flush the error that explains the close
+            await conn.ws.close(effect.code, effect.reason[:120])
+
+    async def _claim(self, conn: Conn, effect: ClaimSlot) -> None:
+        session, pool = conn.session, PoolKeys(effect.task, effect.region)
+        if not effect.front:
+            conn.joined_at = time.time()
+            await self.redis.hset(
+                pool.session(session.id),
+                mapping={
+                    "user": session.identity.user if session.identity else "",
+                    "device": effect.device,
+                    "gateway": self.id,
+                    "created": int(now_ms()),
+                },
+            )
+        claim = await self.registry.claim(
+            pool,
+            session.id,
+            now_ms(),
+            user=session.identity.user if session.identity else "",
+            device=effect.device,
+            placement=self.settings.placement,
+            front=effect.front,
+        )
+        await self._on_claim(conn, claim)
+
+    async def _on_claim(self, conn: Conn, claim: Any) -> None:
+        if conn.session.phase is not Phase.QUEUED:  # left while the claim was in flight: undo it
+            await self.registry.release(PoolKeys(conn.session.task, conn.session.region), conn.session.id)
+            return
+        effects = conn.session.claimed(
+            claim.status, worker=claim.worker, slot=claim.slot, position=claim.position, length=claim.length
+        )
+        if claim.status == "assigned":
+            metrics.SESSIONS.labels(conn.session.task, conn.session.region).inc()
+            metrics.ASSIGN_SECONDS.labels(conn.session.task, conn.session.region).observe(
+                max(0.0, time.time() - conn.joined_at)
+            )
+            self._ensure_relay(conn.pool)
+        await self._apply_all(conn, effects)
+
+    async def _release(self, conn: Conn) -> None:
+        session, pool = conn.session, conn.pool
+        self.pending[pool].pop(pool.cmd(session.id), None)
+        freed = await self.registry.release(pool, session.id)
+        await self.redis.delete(pool.cmd(session.id), pool.state(session.id), pool.session(session.id))
+        if freed is not None:
+            metrics.SESSIONS.labels(pool.task, pool.region).dec()
+
+    # ------------------------------------------------------------ background loops
+    async def _flusher(self) -> None:
+        """One MSET per pool per loop turn carries every command that arrived meanwhile."""
+        while True:
+            await self._flush_wanted.wait()
+            self._flush_wanted.clear()
+            batches, self.pending = self.pending, defaultdict(dict)
+            for batch in batches.values():
+                if batch:
+                    try:
+                        await self.redis.mset(batch)
+                    except Exception as exc:
+                        log.warning("command flush failed: %s", exc)
+
+    def _ensure_relay(self, pool: PoolKeys) -> None:
+        task = self._relays.get(pool)
+        if task is None or task.done():
+            self._relays[pool] = asyncio.create_task(self._relay(pool), name=f"relay {pool.name}")
+
+    async def _relay(self, pool: PoolKeys) -> None:
+        """Forward each session's state stream to its client, without re-encoding."""
+        last: dict[str, bytes | str] = {}
+        client = aioredis.Redis.from_url(self.settings.redis_url)
+        try:
+            while True:
+                local = [
+                    c for c in self.conns.values() if c.session.phase is Phase.ASSIGNED and c.pool == pool
+                ]
+                if not local:
+                    await asyncio.sleep(0.05)
+                    continue
+                streams = {pool.state(c.session.id): last.get(c.session.id, "0-0") for c in local}
+                try:
+                    reply = await client.xread(streams, block=100, count=32)
+                except Exception as exc:
+                    log.warning("state relay for %s: %s", pool.name, exc)
+                    await asyncio.sleep(0.5)
+                    continue
+                for key, entries in reply:
+                    sid = key.decode().rsplit(":", 1)[1]
+                    last[sid] = entries[-1][0]
+                    conn = self.conns.get(sid)
+                    if conn is None or conn.session.phase is not Phase.ASSIGNED:
+                        continue
+                    for _, fields in entries:
+                        conn.push(fields[b"m"].decode(), droppable=True)
+                active = {c.session.id for c in local}
+                for sid in [s for s in last if s not in active]:
+                    del last[sid]
+        finally:
+            await client.aclose()
+
+    async def _housekeeping(self) -> None:
+        tick = 0
+        while True:
+            await asyncio.sleep(0.25)
+            tick += 1
+            try:
+                if tick % 8 == 0:
+                    await self.refresh_catalog()
+                await self._promote_queued(refresh_positions=tick % 4 == 0)
+                if tick % 4 == 0:
+                    await self._check_assignments()
+            except Exception as exc:
+                log.warning("housekeeping: %s", exc)
+                self.redis_ok = False
+
+    def _by_pool(self, phase: Phase) -> dict[PoolKeys, list[Conn]]:
+        groups: dict[PoolKeys, list[Conn]] = defaultdict(list)
+        for conn in self.conns.values():
+            if conn.session.phase is phase:
+                groups[conn.pool].append(conn)
+        return groups
+
+    async def _promote_queued(self, refresh_positions: bool) -> None:
+        for pool, conns in self._by_pool(Phase.QUEUED).items():
+            status = await self.registry.status(pool)
+            metrics.QUEUE.labels(pool.task, pool.region).set(status.queued)
+            if status.free == 0 and not refresh_positions:
+                continue
+            for conn in conns:
+                claim = await self.registry.claim(
+                    pool, conn.session.id, now_ms(), placement=self.settings.placement
+                )
+                await self._on_claim(conn, claim)
+
+    async def _check_assignments(self) -> None:
+        """Re-home sessions whose worker died (its heartbeat expired and the registry reaped it)."""
+        for pool, conns in self._by_pool(Phase.ASSIGNED).items():
+            await self.registry.reap(pool)
+            held = await self.redis.hmget(pool.sessions, [c.session.id for c in conns])
+            for conn, where in zip(conns, held, strict=True):
+                if where is None and conn.session.phase is Phase.ASSIGNED:
+                    log.info("session %s lost its worker %s; re-homing", conn.session.id, conn.session.worker)
+                    metrics.SESSIONS.labels(pool.task, pool.region).dec()
+                    metrics.REHOMED.labels(pool.task, pool.region).inc()
+                    await self._apply_all(conn, conn.session.lost("worker_lost"))
+
+
+def _response(status: HTTPStatus, body: bytes, content_type: str) -> Response:
+    headers = Headers(
+        [("Content-Type", content_type), ("Content-Length", str(len(body))), ("Cache-Control", "no-store")]
+    )
+    return Response(status.value, status.phrase, headers, body)
+
+
+def _static(path: str) -> Response:
+    rel = "index.html" if path in ("", "/") else path.lstrip("/")
+    target = (WEB_ROOT / rel).resolve()
+    if WEB_ROOT.resolve() not in target.parents or not target.is_file():
+        return _response(HTTPStatus.NOT_FOUND, b"not found\n", "text/plain")
+    ctype = mimetypes.guess_type(target.name)[0] or "application/octet-stream"
+    return _response(HTTPStatus.OK, target.read_bytes(), ctype)
+
+
+async def run(
+    settings: Settings,
+    host: str,
+    port: int,
+    ready: asyncio.Event | None = None,
+    stop: asyncio.Event | None = None,
+) -> None:
+    gateway = Gateway(settings)
+    await gateway.start()
+    async with serve(
+        gateway.handler,
+        host,
+        port,
+        process_request=gateway.process_request,
+        compression=None,
+        max_size=MAX_FRAME_BYTES,
+        ping_interval=20,
+        ping_timeout=20,
+    ):
+        log.info("gateway %s listening on ws://%s:%d/ws", gateway.id, host, port)
+        if ready is not None:
+            ready.set()
+        await (stop.wait() if stop is not None else asyncio.Future())
+    await gateway.stop()

@@ -1,0 +1,305 @@
+"""The session state machine of one client connection: pure, no sockets, Redis or clock.
+
+`receive()` takes one raw client message and the current time and returns effects for the shell
+(gateway/server.py) to carry out: messages to send, a slot to claim, a command to store, a control
+message for the worker, a release, a close. Claim results and worker loss come back in through
+`claimed()` and `lost()`. Every bad message becomes a typed error; only auth errors close.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+import msgspec
+
+from gateway.auth import Identity
+from protocol.messages import (
+    DEVICES,
+    MAX_MESSAGE_BYTES,
+    PROTOCOL_VERSION,
+    Cmd,
+    End,
+    ErrorCode,
+    Gripper,
+    Hello,
+    Join,
+    Leave,
+    Ping,
+    ProtocolError,
+    Reset,
+    SessionCommand,
+    error_message,
+    parse_client_message,
+)
+
+COMMAND_RATE_HZ = 20.0
+RATE_LIMIT_FACTOR = 2.0  # commands beyond 2x the control rate are dropped
+
+
+class Phase(StrEnum):
+    NEW = "new"  # connected, no hello yet
+    READY = "ready"  # authenticated, not joined
+    QUEUED = "queued"
+    ASSIGNED = "assigned"
+    CLOSED = "closed"
+
+
+# ---------------------------------------------------------------- effects
+@dataclass(frozen=True)
+class Send:
+    message: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ClaimSlot:
+    task: str
+    region: str
+    device: str
+    front: bool = False  # re-homing after a worker loss goes ahead of newcomers
+
+
+@dataclass(frozen=True)
+class StoreCommand:
+    command: SessionCommand
+
+
+@dataclass(frozen=True)
+class Control:
+    op: str  # reset | end | keyframe
+    fields: tuple[tuple[str, str], ...] = ()
+
+
+@dataclass(frozen=True)
+class Release:
+    pass
+
+
+@dataclass(frozen=True)
+class Close:
+    code: int
+    reason: str
+
+
+Effect = Send | ClaimSlot | StoreCommand | Control | Release | Close
+
+
+class TokenBucket:
+    """Allows `rate` events per second with bursts of `burst`; time is passed in (seconds)."""
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate, self.burst = rate, burst
+        self.tokens, self.last = burst, None
+
+    def allow(self, now: float) -> bool:
+        if self.last is not None:
+            self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+class Session:
+    """One client's session: hello -> join -> (queued ->) assigned -> cmd... -> leave."""
+
+    def __init__(
+        self,
+        session_id: str,
+        authenticate: Callable[[str | None, float], Identity],
+        catalog: Callable[[], Mapping[str, Mapping[str, Any]]],
+        regions: Callable[[], frozenset[str]] | None = None,
+    ) -> None:
+        self.id = session_id
+        self._authenticate = authenticate
+        self._catalog = catalog
+        self._regions = regions
+        self.phase = Phase.NEW
+        self.identity: Identity | None = None
+        self.task = self.region = self.device = ""
+        self.worker, self.slot = "", -1
+        self.gripper_closed = False
+        self.last_command: SessionCommand | None = None
+        self.last_seq = -1
+        self.commands_dropped = 0
+        self.errors: dict[str, int] = {}
+        self._bucket = TokenBucket(COMMAND_RATE_HZ * RATE_LIMIT_FACTOR, COMMAND_RATE_HZ)
+        self._warned_rate = False
+
+    # ------------------------------------------------------------ input from the client
+    def receive(self, raw: str | bytes, now_ms: float) -> list[Effect]:
+        if self.phase is Phase.CLOSED:
+            return []
+        try:
+            msg = parse_client_message(raw)
+            return self._handle(msg, now_ms)
+        except ProtocolError as err:
+            return self._error(err.code, err.reason)
+
+    def _error(self, code: str, reason: str) -> list[Effect]:
+        self.errors[code] = self.errors.get(code, 0) + 1
+        effects: list[Effect] = [Send(error_message(code, reason))]
+        if code in ErrorCode.FATAL:
+            effects += self._close(4001, reason)
+        return effects
+
+    def _handle(self, msg: Any, now_ms: float) -> list[Effect]:
+        if isinstance(msg, Hello):
+            return self._hello(msg, now_ms)
+        if self.phase is Phase.NEW:
+            raise ProtocolError(ErrorCode.NOT_AUTHENTICATED, "send 'hello' with your token first")
+        if self.identity and self.identity.expires is not None and self.identity.expires * 1000 <= now_ms:
+            raise ProtocolError(ErrorCode.AUTH_EXPIRED, "token expired during the session")
+        if isinstance(msg, Ping):
+            return [Send({"type": "pong", "t": msg.t, "server_t": now_ms})]
+        if isinstance(msg, Join):
+            return self._join(msg)
+        if isinstance(msg, Leave):
+            return [*self.leave(), Send({"type": "left", "session": self.id})]
+        if self.phase is Phase.READY:
+            raise ProtocolError(ErrorCode.NOT_JOINED, f"'{type(msg).__name__.lower()}' needs a joined task")
+        if self.phase is Phase.QUEUED:
+            raise ProtocolError(ErrorCode.NOT_ASSIGNED, "you are queued; commands start once assigned")
+        if isinstance(msg, Cmd):
+            return self._command(msg, now_ms)
+        if isinstance(msg, Gripper):
+            self.gripper_closed = msg.closed
+            return [StoreCommand(self._with_gripper(now_ms))]
+        if isinstance(msg, Reset):
+            return [Control("reset")]
+        if isinstance(msg, End):
+            verdict = "" if msg.success is None else str(int(msg.success))
+            return [Control("end", (("operator_success", verdict),))]
+        raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unhandled message {type(msg).__name__}")
+
+    def _hello(self, msg: Hello, now_ms: float) -> list[Effect]:
+        if self.phase is not Phase.NEW:
+            raise ProtocolError(ErrorCode.INVALID, "already said hello")
+        self.identity = self._authenticate(msg.token, now_ms / 1000.0)
+        self.phase = Phase.READY
+        tasks = sorted(t for t in self._catalog() if self.identity.may_drive(t))
+        return [
+            Send(
+                {
+                    "type": "welcome",
+                    "user": self.identity.user,
+                    "session": self.id,
+                    "tasks": tasks,
+                    "protocol": PROTOCOL_VERSION,
+                    "devices": list(DEVICES),
+                    "limits": {"max_message_bytes": MAX_MESSAGE_BYTES, "command_rate_hz": COMMAND_RATE_HZ},
+                }
+            )
+        ]
+
+    def _join(self, msg: Join) -> list[Effect]:
+        if self.phase in (Phase.QUEUED, Phase.ASSIGNED):
+            raise ProtocolError(ErrorCode.ALREADY_JOINED, f"already joined {self.task}; leave first")
+        catalog = self._catalog()
+        if msg.task not in catalog:
+            known = ", ".join(sorted(catalog)) or "none yet"
+            raise ProtocolError(ErrorCode.UNKNOWN_TASK, f"unknown task {msg.task!r}; known: {known}")
+        assert self.identity is not None
+        if not self.identity.may_drive(msg.task):
+            raise ProtocolError(ErrorCode.FORBIDDEN_TASK, f"your token does not allow task {msg.task!r}")
+        if self._regions is not None and msg.region not in self._regions():
+            raise ProtocolError(ErrorCode.INVALID, f"this gateway serves no region {msg.region!r}")
+        self.task, self.region, self.device = msg.task, msg.region, msg.device
+        self.phase = Phase.QUEUED
+        return [ClaimSlot(msg.task, msg.region, msg.device)]
+
+    def _command(self, msg: Cmd, now_ms: float) -> list[Effect]:
+        if not self._bucket.allow(now_ms / 1000.0):
+            self.commands_dropped += 1
+            if self._warned_rate:
+                return []
+            self._warned_rate = True
+            return self._error(
+                ErrorCode.RATE_LIMITED,
+                f"over {COMMAND_RATE_HZ * RATE_LIMIT_FACTOR:.0f} "
+                "commands/s: extra commands are dropped (warned once)",
+            )
+        if msg.seq <= self.last_seq:
+            return []  # stale or duplicate: latest-value semantics keep only newer commands
+        self.last_seq = msg.seq
+        self.last_command = SessionCommand(
+            seq=msg.seq,
+            t_sent=msg.t,
+            t_recv=now_ms,
+            mode=msg.mode,
+            pose=msg.pose,
+            engaged=msg.engaged,
+            twist=msg.twist,
+            gripper_closed=self.gripper_closed,
+        )
+        return [StoreCommand(self.last_command)]
+
+    def _with_gripper(self, now_ms: float) -> SessionCommand:
+        """The last command with the new gripper state (a gripper change alone holds the arm still)."""
+        last = self.last_command or SessionCommand(
+            seq=max(self.last_seq, 0), t_sent=now_ms, t_recv=now_ms, mode="twist"
+        )
+        self.last_command = msgspec.structs.replace(last, gripper_closed=self.gripper_closed)
+        return self.last_command
+
+    # ------------------------------------------------------------ input from the shell
+    def claimed(
+        self, status: str, *, worker: str = "", slot: int = -1, position: int = 0, length: int = 0
+    ) -> list[Effect]:
+        """Report a claim result from the registry."""
+        if self.phase is not Phase.QUEUED:
+            return []
+        if status == "assigned":
+            self.phase, self.worker, self.slot = Phase.ASSIGNED, worker, slot
+            self.last_seq = -1
+            self.last_command = None
+            info = dict(self._catalog().get(self.task, {}))
+            return [
+                Send(
+                    {
+                        "type": "assigned",
+                        "session": self.id,
+                        "task": self.task,
+                        "region": self.region,
+                        "worker": worker,
+                        "slot": slot,
+                        "task_info": info,
+                    }
+                )
+            ]
+        return [
+            Send(
+                {
+                    "type": "queued",
+                    "session": self.id,
+                    "task": self.task,
+                    "region": self.region,
+                    "position": position,
+                    "length": length,
+                }
+            )
+        ]
+
+    def lost(self, reason: str) -> list[Effect]:
+        """The worker holding our slot is gone: tell the client and re-home ahead of the queue."""
+        if self.phase is not Phase.ASSIGNED:
+            return []
+        self.phase, self.worker, self.slot = Phase.QUEUED, "", -1
+        return [
+            Send({"type": "released", "session": self.id, "reason": reason, "rehoming": True}),
+            ClaimSlot(self.task, self.region, self.device, front=True),
+        ]
+
+    def leave(self) -> list[Effect]:
+        if self.phase not in (Phase.QUEUED, Phase.ASSIGNED):
+            return []
+        self.phase, self.worker, self.slot = Phase.READY, "", -1
+        return [Release()]
+
+    def _close(self, code: int, reason: str) -> list[Effect]:
+        effects = self.leave()
+        self.phase = Phase.CLOSED
+        return [*effects, Close(code, reason)]

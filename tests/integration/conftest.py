@@ -1,0 +1,217 @@
+"""Real processes for integration tests: gateway and workers started as `python -m ...` children."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+import redis
+import websockets
+
+from tests.conftest import RedisServer, free_port
+
+SECRET = "test-secret-not-for-production"
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@dataclass
+class Platform:
+    redis_url: str
+    port: int
+    env: dict[str, str]
+    procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}/ws"
+
+    @property
+    def http_url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def start_worker(
+        self,
+        name: str,
+        slots: int,
+        task: str = "lift",
+        region: str = "local",
+        extra_env: dict[str, str] | None = None,
+    ) -> subprocess.Popen[bytes]:
+        env = {**self.env, **(extra_env or {})}
+        argv = [
+            sys.executable,
+            "-m",
+            "worker",
+            "--task",
+            task,
+            "--region",
+            region,
+            "--slots",
+            str(slots),
+            "--threads",
+            "1",
+        ]
+        proc = subprocess.Popen(argv, env=env, cwd=ROOT)
+        self.procs[name] = proc
+        return proc
+
+    def start_gateway(
+        self,
+        name: str = "gateway",
+        port: int | None = None,
+        open_mode: bool = True,
+        extra_env: dict[str, str] | None = None,
+    ) -> int:
+        port = port or self.port
+        argv = [sys.executable, "-m", "gateway", "--port", str(port)] + (["--open"] if open_mode else [])
+        self.procs[name] = subprocess.Popen(argv, env={**self.env, **(extra_env or {})}, cwd=ROOT)
+        wait_for(lambda: _healthy(f"http://127.0.0.1:{port}/healthz"), 30, f"{name} healthy")
+        return port
+
+    def wait_workers(
+        self, count: int, task: str = "lift", region: str = "local", timeout: float = 60
+    ) -> None:
+        from protocol.keys import PoolKeys
+        from protocol.registry import Registry
+
+        reg = Registry(redis.Redis.from_url(self.redis_url))
+        pool = PoolKeys(task, region)
+        wait_for(
+            lambda: sum(w.alive for w in reg.status(pool).workers) >= count,
+            timeout,
+            f"{count} worker(s) registered",
+        )
+
+    def stop(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGCONT)
+                proc.terminate()
+        for proc in self.procs.values():
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def _healthy(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(url, timeout=1) as resp:
+            return resp.status == 200
+    except OSError:
+        return False
+
+
+def wait_for(cond: Callable[[], Any], timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+_databases = iter(range(1, 16))
+
+
+def make_platform(redis_server: RedisServer, **env_extra: str) -> Platform:
+    """A platform on its own Redis database, so workers of other platforms never join its pools."""
+    url = f"redis://127.0.0.1:{redis_server.port}/{next(_databases)}"
+    redis.Redis.from_url(url).flushdb()
+    env = dict(
+        os.environ,
+        COBALT_REDIS_URL=url,
+        COBALT_SECRET=SECRET,
+        PYTHONPATH=ROOT,
+        COBALT_DISCONNECT_GRACE_S="0.5",
+        COBALT_HEARTBEAT_TTL_MS="1500",
+        COBALT_HEARTBEAT_INTERVAL_S="0.3",
+        **env_extra,
+    )
+    return Platform(url, free_port(), env)
+
+
+@pytest.fixture(scope="module")
+def platform16(redis_server: RedisServer) -> Iterator[Platform]:
+    """One open-mode gateway and one 16-slot lift worker, shared by a test module."""
+    plat = make_platform(redis_server)
+    plat.start_worker("w1", 16)
+    plat.wait_workers(1)
+    plat.start_gateway()
+    yield plat
+    plat.stop()
+
+
+class Client:
+    """A test client speaking the protocol; `expect` skips unrelated messages (e.g. state)."""
+
+    def __init__(self, ws: Any) -> None:
+        self.ws = ws
+        self.seq = 0
+        self.states: list[dict[str, Any]] = []
+
+    @classmethod
+    async def connect(cls, url: str) -> Client:
+        return cls(await websockets.connect(url, compression=None, max_size=2**22))
+
+    async def send(self, msg: dict[str, Any] | str | bytes) -> None:
+        await self.ws.send(msg if isinstance(msg, str | bytes) else json.dumps(msg))
+
+    async def expect(self, kind: str, timeout: float = 10.0) -> dict[str, Any]:
+        async def loop() -> dict[str, Any]:
+            while True:
+                msg = json.loads(await self.ws.recv())
+                if msg["type"] == "state":
+                    self.states.append(msg)
+                if msg["type"] == kind:
+                    return msg
+                if msg["type"] == "error" and kind != "error":
+                    raise AssertionError(f"expected {kind}, got error {msg}")
+
+        return await asyncio.wait_for(loop(), timeout)
+
+    async def hello(self, token: str | None = None) -> dict[str, Any]:
+        await self.send({"type": "hello", "token": token} if token else {"type": "hello"})
+        return await self.expect("welcome")
+
+    async def join(self, task: str = "lift", region: str = "local", device: str = "script") -> dict[str, Any]:
+        await self.send({"type": "join", "task": task, "region": region, "device": device})
+        while True:
+            msg = json.loads(await asyncio.wait_for(self.ws.recv(), 10))
+            if msg["type"] in ("assigned", "queued", "error"):
+                return msg
+
+    async def pose(self, p: list[float], q: list[float] | None = None, engaged: bool = True) -> None:
+        self.seq += 1
+        await self.send(
+            {
+                "type": "cmd",
+                "seq": self.seq,
+                "t": time.time() * 1000,
+                "mode": "pose",
+                "pose": {"p": p, "q": q or [1, 0, 0, 0]},
+                "engaged": engaged,
+            }
+        )
+
+    async def state_after(self, seq: int, timeout: float = 10.0) -> dict[str, Any]:
+        async def loop() -> dict[str, Any]:
+            while True:
+                msg = await self.expect("state")
+                if msg["seq"] >= seq:
+                    return msg
+
+        return await asyncio.wait_for(loop(), timeout)
+
+    async def close(self) -> None:
+        await self.ws.close()

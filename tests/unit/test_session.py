@@ -1,0 +1,153 @@
+"""The gateway's session state machine, without sockets or Redis."""
+
+from __future__ import annotations
+
+import json
+
+from gateway.auth import TokenVerifier, create_token
+from gateway.session import (
+    ClaimSlot,
+    Close,
+    Control,
+    Phase,
+    Release,
+    Send,
+    Session,
+    StoreCommand,
+    TokenBucket,
+)
+
+SECRET = "unit-test-secret-0123456789abcdef"
+T0 = 1_800_000_000_000.0  # ms
+CATALOG = {"lift": {"name": "lift", "rate_hz": 20}}
+
+
+def make(open_mode: bool = True) -> Session:
+    return Session("sid", TokenVerifier(SECRET, open_mode).verify, lambda: CATALOG)
+
+
+def sent(effects: list) -> list[dict]:
+    return [e.message for e in effects if isinstance(e, Send)]
+
+
+def errors(effects: list) -> list[str]:
+    return [m["code"] for m in sent(effects) if m["type"] == "error"]
+
+
+def msg(**fields: object) -> str:
+    return json.dumps(fields)
+
+
+def cmd(seq: int, t: float = T0) -> str:
+    return msg(type="cmd", seq=seq, t=t, mode="pose", pose={"p": [0, 0, 0], "q": [1, 0, 0, 0]}, engaged=True)
+
+
+def assigned(s: Session) -> Session:
+    s.receive(msg(type="hello"), T0)
+    assert s.receive(msg(type="join", task="lift"), T0) == [ClaimSlot("lift", "local", "keyboard")]
+    out = s.claimed("assigned", worker="w1", slot=3)
+    assert sent(out)[0]["type"] == "assigned" and sent(out)[0]["task_info"]["rate_hz"] == 20
+    return s
+
+
+def test_happy_path_hello_join_assigned_cmd_leave() -> None:
+    s = make()
+    welcome = sent(s.receive(msg(type="hello"), T0))[0]
+    assert welcome["type"] == "welcome" and welcome["tasks"] == ["lift"]
+    assigned(s)
+    assert s.phase is Phase.ASSIGNED
+    (store,) = s.receive(cmd(1), T0 + 50)
+    assert isinstance(store, StoreCommand) and store.command.t_recv == T0 + 50 and store.command.seq == 1
+    assert s.receive(msg(type="reset"), T0) == [Control("reset")]
+    assert s.receive(msg(type="end", success=True), T0) == [Control("end", (("operator_success", "1"),))]
+    out = s.receive(msg(type="leave"), T0)
+    assert isinstance(out[0], Release) and sent(out)[0]["type"] == "left"
+    assert s.phase is Phase.READY
+
+
+def test_queued_then_assigned_and_commands_refused_while_queued() -> None:
+    s = make()
+    s.receive(msg(type="hello"), T0)
+    s.receive(msg(type="join", task="lift"), T0)
+    assert sent(s.claimed("queued", position=2, length=5))[0]["position"] == 2
+    assert errors(s.receive(cmd(1), T0)) == ["not_assigned"]
+    assert sent(s.claimed("assigned", worker="w", slot=0))[0]["type"] == "assigned"
+
+
+def test_out_of_order_and_unknown_inputs_keep_the_session() -> None:
+    s = make()
+    assert errors(s.receive(cmd(1), T0)) == ["not_authenticated"]  # fatal
+    s = make()
+    s.receive(msg(type="hello"), T0)
+    assert errors(s.receive(cmd(1), T0)) == ["not_joined"]
+    assert errors(s.receive(msg(type="join", task="juggle"), T0)) == ["unknown_task"]
+    assigned(s)
+    assert errors(s.receive(msg(type="join", task="lift"), T0)) == ["already_joined"]
+    assert errors(s.receive("{{{", T0)) == ["bad_json"]
+    assert errors(s.receive(msg(type="hello"), T0)) == ["invalid_message"]
+    assert s.phase is Phase.ASSIGNED
+    assert isinstance(s.receive(cmd(1), T0)[0], StoreCommand)
+
+
+def test_stale_commands_are_ignored() -> None:
+    s = assigned(make())
+    assert s.receive(cmd(5), T0)
+    assert s.receive(cmd(5), T0 + 10) == []
+    assert s.receive(cmd(4), T0 + 20) == []
+    assert s.receive(cmd(6), T0 + 30)
+
+
+def test_auth_errors_close_and_release() -> None:
+    s = make(open_mode=False)
+    out = s.receive(msg(type="hello", token="forged"), T0)
+    assert errors(out) == ["auth_invalid"] and isinstance(out[-1], Close)
+    assert s.phase is Phase.CLOSED and s.receive(msg(type="hello"), T0) == []
+
+
+def test_token_expiry_during_the_session_closes_it() -> None:
+    s = make(open_mode=False)
+    token = create_token(SECRET, "ada", ["lift"], 10, T0 / 1000)
+    s.receive(msg(type="hello", token=token), T0)
+    assigned_effects = s.receive(msg(type="join", task="lift"), T0)
+    assert assigned_effects
+    s.claimed("assigned", worker="w", slot=0)
+    out = s.receive(cmd(1), T0 + 11_000)
+    assert errors(out) == ["auth_expired"]
+    assert any(isinstance(e, Release) for e in out) and isinstance(out[-1], Close)
+
+
+def test_forbidden_task() -> None:
+    s = Session("sid", TokenVerifier(SECRET).verify, lambda: {**CATALOG, "stack": {}})
+    s.receive(msg(type="hello", token=create_token(SECRET, "ada", ["stack"], 60, T0 / 1000)), T0)
+    assert errors(s.receive(msg(type="join", task="lift"), T0)) == ["forbidden_task"]
+
+
+def test_gripper_carries_into_commands() -> None:
+    s = assigned(make())
+    (store,) = s.receive(msg(type="gripper", closed=True), T0)
+    assert isinstance(store, StoreCommand) and store.command.gripper_closed and store.command.twist is None
+    (store,) = s.receive(cmd(1), T0)
+    assert store.command.gripper_closed
+
+
+def test_rate_limit_drops_beyond_twice_the_control_rate_and_warns_once() -> None:
+    s = assigned(make())
+    outs = [s.receive(cmd(i), T0 + i * 5) for i in range(1, 201)]  # 200 Hz for one second
+    stored = sum(1 for o in outs if o and isinstance(o[0], StoreCommand))
+    assert 20 + 40 * 0.9 <= stored <= 20 + 40 + 1
+    assert sum(errors(o).count("rate_limited") for o in outs) == 1
+    assert s.commands_dropped == 200 - stored
+
+
+def test_worker_loss_rehomes_ahead_of_the_queue() -> None:
+    s = assigned(make())
+    out = s.lost("worker_lost")
+    assert sent(out)[0] == {"type": "released", "session": "sid", "reason": "worker_lost", "rehoming": True}
+    assert out[-1] == ClaimSlot("lift", "local", "keyboard", front=True)
+    assert s.phase is Phase.QUEUED
+
+
+def test_token_bucket() -> None:
+    b = TokenBucket(rate=10, burst=2)
+    assert [b.allow(0.0) for _ in range(3)] == [True, True, False]
+    assert b.allow(0.1) and not b.allow(0.1)
