@@ -1,0 +1,64 @@
+"""The `cobalt` command."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+
+def _duration(text: str) -> float:
+    units = {"s": 1, "m": 60, "h": 3600, "d": 86400}
+    if text and text[-1] in units:
+        return float(text[:-1]) * units[text[-1]]
+    return float(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cobalt", description="Cobalt cloud teleoperation platform")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    up = sub.add_parser("up", help="run everything on this machine and print the URL to open")
+    up.add_argument("--host", default="127.0.0.1")
+    up.add_argument("--port", type=int, default=8765)
+    up.add_argument("--workers", type=int, default=1, help="worker processes to start")
+    up.add_argument("--slots", type=int, default=16, help="env slots per worker")
+    up.add_argument("--task", default="lift")
+    up.add_argument("--redis", help="use this Redis instead of starting a private one")
+    up.add_argument("--secure", action="store_true", help="require tokens (default: open mode)")
+    up.add_argument("--data-dir", help="where demonstrations are written")
+
+    token = sub.add_parser("token", help="signed access tokens")
+    token_sub = token.add_subparsers(dest="action", required=True)
+    create = token_sub.add_parser("create", help="print a token for a user")
+    create.add_argument("--user", required=True)
+    create.add_argument("--tasks", default="*", help="comma-separated task names, or * for all")
+    create.add_argument("--ttl", default="24h", help="lifetime, e.g. 30m, 24h, 7d")
+    create.add_argument("--secret", help="signing key (default: $COBALT_SECRET)")
+
+    args = parser.parse_args(argv)
+    if args.command == "up":
+        from cobalt.up import up as run_up
+
+        return run_up(
+            args.host, args.port, args.workers, args.slots, args.redis, args.task, args.secure, args.data_dir
+        )
+    if args.command == "token":
+        from gateway.auth import create_token
+
+        secret = args.secret or os.environ.get("COBALT_SECRET", "")
+        if not secret:
+            print(
+                "cobalt token create: set COBALT_SECRET (the gateway's signing key) or pass --secret",
+                file=sys.stderr,
+            )
+            return 2
+        tasks = None if args.tasks.strip() == "*" else [t.strip() for t in args.tasks.split(",") if t.strip()]
+        print(create_token(secret, args.user, tasks, _duration(args.ttl), time.time()))
+        return 0
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,169 @@
+"""`cobalt up`: the whole platform on one machine — Redis, the gateway and workers as child processes."""
+
+from __future__ import annotations
+
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REDIS_MISSING = (
+    "redis-server was not found on PATH. Install it (Debian/Ubuntu: `sudo apt-get install redis-server`; "
+    "`make up` does this for you) or point Cobalt at a running server with --redis redis://HOST:PORT/0."
+)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def port_in_use(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex((host, port)) == 0
+
+
+@dataclass
+class Platform:
+    """Child processes of one `cobalt up`, stopped together in reverse start order."""
+
+    procs: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
+    tmpdir: str = ""
+
+    def spawn(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
+        proc = subprocess.Popen(argv, env=env, start_new_session=True)
+        self.procs.append((name, proc))
+        return proc
+
+    def stop(self, timeout: float = 10.0) -> None:
+        for _name, proc in reversed(self.procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for _name, proc in reversed(self.procs):
+            try:
+                proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self.procs.clear()
+        if self.tmpdir:
+            shutil.rmtree(self.tmpdir, ignore_errors=True)
+
+    def dead(self) -> list[str]:
+        return [f"{name} (exit {p.returncode})" for name, p in self.procs if p.poll() is not None]
+
+
+def start_redis(platform: Platform) -> str:
+    exe = shutil.which("redis-server")
+    if exe is None:
+        raise SystemExit(REDIS_MISSING)
+    port = free_port()
+    platform.tmpdir = tempfile.mkdtemp(prefix="cobalt-up-")
+    argv = [
+        exe,
+        "--port",
+        str(port),
+        "--bind",
+        "127.0.0.1",
+        "--save",
+        "",
+        "--appendonly",
+        "no",
+        "--dir",
+        platform.tmpdir,
+        "--daemonize",
+        "no",
+        "--loglevel",
+        "warning",
+    ]
+    platform.spawn("redis", argv, dict(os.environ))
+    import redis
+
+    client = redis.Redis(port=port)
+    for _ in range(100):
+        try:
+            client.ping()
+            return f"redis://127.0.0.1:{port}/0"
+        except redis.ConnectionError:
+            time.sleep(0.05)
+    raise SystemExit("redis-server did not start; see its output above")
+
+
+def wait_healthy(url: str, platform: Platform, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if platform.dead():
+            raise SystemExit(f"a service exited during start-up: {', '.join(platform.dead())}")
+        try:
+            with urllib.request.urlopen(url, timeout=1) as resp:
+                if resp.status == 200 and b"lift" in resp.read():
+                    return
+        except OSError:
+            pass
+        time.sleep(0.2)
+    raise SystemExit(f"the platform did not become healthy at {url} within {timeout:.0f} s")
+
+
+def up(
+    host: str,
+    port: int,
+    workers: int,
+    slots: int,
+    redis_url: str | None,
+    task: str,
+    secure: bool,
+    data_dir: str | None,
+) -> int:
+    if port_in_use(host, port):
+        raise SystemExit(f"port {port} on {host} is already in use; pick another with --port")
+    platform = Platform()
+    stopping = False
+
+    def on_signal(signum: int, _frame: object) -> None:
+        nonlocal stopping
+        stopping = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        url = redis_url or start_redis(platform)
+        env = dict(os.environ, COBALT_REDIS_URL=url, PYTHONUNBUFFERED="1")
+        secret = env.get("COBALT_SECRET") or secrets.token_urlsafe(32)
+        env["COBALT_SECRET"] = secret
+        if data_dir:
+            env["COBALT_DATA_DIR"] = str(Path(data_dir).resolve())
+        py = sys.executable
+        for _ in range(workers):
+            platform.spawn("worker", [py, "-m", "worker", "--task", task, "--slots", str(slots)], env)
+        gw = [py, "-m", "gateway", "--host", host, "--port", str(port)]
+        platform.spawn("gateway", gw if secure else [*gw, "--open"], env)
+        wait_healthy(f"http://{host}:{port}/healthz", platform)
+        print(f"\nCobalt is up: open http://{host}:{port}/ in a browser", flush=True)
+        print(f"  {workers} worker(s) x {slots} slots of task '{task}', Redis at {url}")
+        if secure:
+            from gateway.auth import create_token
+
+            token = create_token(secret, "demo", [task], 24 * 3600, time.time())
+            print(f"  tokens required; a 24 h demo token:\n  {token}")
+        else:
+            print("  OPEN MODE: anyone who can reach this port can drive without a token (local demo).")
+        print("  Ctrl-C stops everything.\n", flush=True)
+        while not stopping:
+            if platform.dead():
+                print(f"cobalt up: {', '.join(platform.dead())}; stopping", file=sys.stderr)
+                return 1
+            time.sleep(0.5)
+        return 0
+    finally:
+        platform.stop()
+        print("cobalt up: stopped", flush=True)

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Installs the Debian packages Cobalt's services and tests need, only when something is missing.
+# redis-server: the bus; libegl/libgl/osmesa: MuJoCo's offscreen rendering (Mesa llvmpipe on CPU);
+# chromium: the browser end-to-end tests; iproute2: network-namespace fault tests.
+set -euo pipefail
+need=()
+command -v redis-server >/dev/null || need+=(redis-server redis-tools)
+command -v chromium >/dev/null || need+=(chromium chromium-driver)
+command -v ip >/dev/null || need+=(iproute2)
+[ -e /usr/lib/x86_64-linux-gnu/libEGL_mesa.so.0 ] || [ -e /usr/lib/aarch64-linux-gnu/libEGL_mesa.so.0 ] \
+  || need+=(libegl1 libegl-mesa0 libgl1 libgles2 libosmesa6)
+[ ${#need[@]} -eq 0 ] && exit 0
+SUDO=""
+[ "$(id -u)" -eq 0 ] || SUDO="sudo"
+echo "installing system packages: ${need[*]}"
+$SUDO apt-get update -qq
+DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
