@@ -29,14 +29,22 @@ def secured(redis_server: RedisServer) -> Iterator[tuple[Platform, int]]:
 BAD = [
     ("{oops", "bad_json"),
     ('{"type": "teleport"}', "unknown_type"),
-    ('{"type": "cmd", "seq": 9, "t": 1, "mode": "pose", "pose": {"p": [NaN, 0, 0], "q": [1,0,0,0]}}',
-     "bad_json"),
-    ('{"type": "cmd", "seq": 9, "t": 1, "mode": "pose", "pose": {"p": [1e999, 0, 0], "q": [1,0,0,0]}}',
-     "bad_json"),
-    ('{"type": "cmd", "seq": 9, "t": 1, "mode": "pose", "pose": {"p": [5e6, 0, 0], "q": [1,0,0,0]}}',
-     "invalid_message"),
-    ('{"type": "cmd", "seq": 9, "t": 1, "mode": "twist", "twist": {"v": [0, 0], "w": [0, 0, 0]}}',
-     "invalid_message"),
+    (
+        '{"type": "cmd", "seq": 9, "t": 1, "mode": "pose", "pose": {"p": [NaN, 0, 0], "q": [1,0,0,0]}}',
+        "bad_json",
+    ),
+    (
+        '{"type": "cmd", "seq": 9, "t": 1, "mode": "pose", "pose": {"p": [1e999, 0, 0], "q": [1,0,0,0]}}',
+        "bad_json",
+    ),
+    (
+        '{"type": "cmd", "seq": 9, "t": 1, "mode": "pose", "pose": {"p": [5e6, 0, 0], "q": [1,0,0,0]}}',
+        "invalid_message",
+    ),
+    (
+        '{"type": "cmd", "seq": 9, "t": 1, "mode": "twist", "twist": {"v": [0, 0], "w": [0, 0, 0]}}',
+        "invalid_message",
+    ),
     (json.dumps({"type": "ping", "t": 1, "pad": "x" * 5000}), "too_large"),
     ('{"type": "join", "task": "lift"}', "already_joined"),
 ]
@@ -89,12 +97,16 @@ async def test_oversized_frame_closes_only_that_connection(secured: tuple[Platfo
     [
         (None, "not_authenticated"),
         ("eyJhbGciOiJIUzI1NiJ9.e30.forged", "auth_invalid"),
-        (create_token("another-key-0123456789abcdef0123456789", "eve", None, 3600, time.time()), "auth_invalid"),
+        (
+            create_token("another-key-0123456789abcdef0123456789", "eve", None, 3600, time.time()),
+            "auth_invalid",
+        ),
         (create_token(SECRET, "ada", None, 60, time.time() - 3600), "auth_expired"),
     ],
 )
-async def test_bad_tokens_are_refused_and_closed(secured: tuple[Platform, int], token: str | None,
-                                                 code: str) -> None:
+async def test_bad_tokens_are_refused_and_closed(
+    secured: tuple[Platform, int], token: str | None, code: str
+) -> None:
     _, port = secured
     c = await Client.connect(f"ws://127.0.0.1:{port}/ws")
     await c.send({"type": "hello", "token": token} if token else {"type": "hello"})

@@ -8,6 +8,7 @@ from gateway.auth import TokenVerifier, create_token
 from protocol.messages import ErrorCode, ProtocolError
 
 SECRET = "unit-test-secret-0123456789abcdef"
+OTHER_KEY = "other-key-0123456789abcdef0123456789"
 NOW = 1_800_000_000.0
 
 
@@ -28,7 +29,7 @@ def test_expired_forged_missing_tokens_are_refused() -> None:
     v = TokenVerifier(SECRET)
     token = create_token(SECRET, "ada", ["lift"], 60, NOW)
     assert refused(v, token, NOW + 61) == ErrorCode.AUTH_EXPIRED
-    assert refused(v, create_token("other-key-0123456789abcdef0123456789", "ada", None, 60, NOW)) == ErrorCode.AUTH_INVALID
+    assert refused(v, create_token(OTHER_KEY, "ada", None, 60, NOW)) == ErrorCode.AUTH_INVALID
     assert refused(v, token[:-4] + "AAAA") == ErrorCode.AUTH_INVALID
     assert refused(v, "not.a.jwt") == ErrorCode.AUTH_INVALID
     assert refused(v, None) == ErrorCode.NOT_AUTHENTICATED
@@ -37,7 +38,7 @@ def test_expired_forged_missing_tokens_are_refused() -> None:
 def test_open_mode_admits_guests_but_still_checks_presented_tokens() -> None:
     v = TokenVerifier(SECRET, open_mode=True)
     assert v.verify(None, NOW).user.startswith("guest-")
-    assert refused(v, create_token("forged-key-0123456789abcdef0123456789", "x", None, 60, NOW)) == ErrorCode.AUTH_INVALID
+    assert refused(v, create_token(OTHER_KEY, "x", None, 60, NOW)) == ErrorCode.AUTH_INVALID
 
 
 def test_a_secured_gateway_needs_a_secret() -> None:

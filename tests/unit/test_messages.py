@@ -17,8 +17,14 @@ from protocol.messages import (
 
 
 def cmd(**over: object) -> str:
-    msg = {"type": "cmd", "seq": 1, "t": 1.7e12, "mode": "pose",
-           "pose": {"p": [0.1, 0.2, 0.3], "q": [1, 0, 0, 0]}, "engaged": True}
+    msg = {
+        "type": "cmd",
+        "seq": 1,
+        "t": 1.7e12,
+        "mode": "pose",
+        "pose": {"p": [0.1, 0.2, 0.3], "q": [1, 0, 0, 0]},
+        "engaged": True,
+    }
     msg.update(over)
     return json.dumps(msg)
 
