@@ -1,0 +1,310 @@
+"""Crash-safe incremental recording: one append-only journal file per episode.
+
+The worker opens a `Journal` when an episode starts, calls `append_step` once per applied step and
+`finish` at the end; `finish_episode` then turns the journal into a demo and deletes it. After a crash,
+`finalize_journals` turns every leftover journal into a demo with `interrupted=True`.
+
+File format: a sequence of frames `<u32 little-endian payload length><u32 crc32(payload)><payload>`,
+payload = msgpack (msgspec). Frame 0 is the header (episode metadata), then one frame per step, then
+an optional end frame. Arrays are `[dtype.str, shape, raw bytes]`. A reader stops at the first short
+or corrupt frame, so a torn last write costs only that step.
+
+Durability bound: each `append_step` hands its frame to the kernel with one `os.write` before it
+returns, so a SIGKILL of the worker loses nothing that `append_step` returned (the page cache
+survives the process). Against power loss or a kernel crash, the file is fsynced at most every
+`fsync_interval_s` (default 1 s; 0 = every step; None = only at finish), which bounds the loss to
+that interval. The writer holds an exclusive flock on the journal for its lifetime, so
+`finalize_journals` in another process never steals a live journal.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import re
+import struct
+import time
+import uuid
+import zlib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+from numpy.typing import ArrayLike
+
+from dataset.episode import Episode, MetricsFn, compute_metrics, with_metrics
+from dataset.robomimic import DemoFileWriter
+
+SUFFIX = ".journal"
+_HDR = struct.Struct("<II")
+_MAX_FRAME = 1 << 30
+_SAFE = re.compile(r"[^A-Za-z0-9_.-]")
+_META_FIELDS = ("task", "operator", "device", "region", "session", "episode_id", "model_file",
+                "start_time", "extra_attrs")
+
+_enc = msgspec.msgpack.Encoder()
+_dec = msgspec.msgpack.Decoder()
+
+
+def _pack_array(a: ArrayLike) -> list:
+    a = np.ascontiguousarray(a)
+    return [a.dtype.str, list(a.shape), a.tobytes()]
+
+
+def _unpack_array(v: list) -> np.ndarray:
+    dt, shape, buf = v
+    return np.frombuffer(buf, dtype=np.dtype(dt)).reshape(shape)
+
+
+def journal_path(directory: str | os.PathLike, session: str, episode_id: str) -> Path:
+    """`<dir>/<session>-<episode_id>.journal` (unsafe characters replaced by '_')."""
+    return Path(directory) / f"{_SAFE.sub('_', session)}-{_SAFE.sub('_', episode_id)}{SUFFIX}"
+
+
+class Journal:
+    """Append-only writer of one episode's steps. Not thread-safe; one per slot."""
+
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        episode: Episode | None = None,
+        *,
+        fsync_interval_s: float | None = 1.0,
+        clock: Any = time.monotonic,
+        **meta: Any,
+    ) -> None:
+        """Create the journal and write its header. Metadata comes from `episode` (arrays ignored,
+        e.g. an empty template) and/or keyword fields of `Episode` (task, operator, …, model_file)."""
+        header: dict[str, Any] = {}
+        if episode is not None:
+            header.update({k: getattr(episode, k) for k in _META_FIELDS})
+        unknown = set(meta) - set(_META_FIELDS)
+        if unknown:
+            raise TypeError(f"unknown journal metadata {sorted(unknown)}; allowed: {_META_FIELDS}")
+        header.update(meta)
+        header.setdefault("episode_id", uuid.uuid4().hex)
+        header.setdefault("session", "")
+        self.header = header
+        self.path = journal_path(directory, header["session"], header["episode_id"])
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
+        fcntl.flock(self._fd, fcntl.LOCK_EX)
+        self._fsync_interval = fsync_interval_s
+        self._clock = clock
+        self._last_sync = clock()
+        self.steps = 0
+        self._write({"kind": "header", **header}, force_sync=True)
+
+    def _write(self, rec: Mapping[str, Any], force_sync: bool = False) -> None:
+        payload = _enc.encode(rec)
+        buf = _HDR.pack(len(payload), zlib.crc32(payload)) + payload
+        view = memoryview(buf)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+        now = self._clock()
+        if force_sync or (
+            self._fsync_interval is not None and now - self._last_sync >= self._fsync_interval
+        ):
+            os.fsync(self._fd)
+            self._last_sync = now
+
+    def append_step(
+        self,
+        *,
+        action: ArrayLike,
+        state: ArrayLike,
+        obs: Mapping[str, ArrayLike] | None = None,
+        reward: float = 0.0,
+        success: bool = False,
+        client_sent: float = float("nan"),
+        gateway_received: float = float("nan"),
+        worker_applied: float = float("nan"),
+        raw_action: ArrayLike | None = None,
+    ) -> None:
+        """Record one applied step; on disk (page cache) when this returns."""
+        rec: dict[str, Any] = {
+            "kind": "step",
+            "a": _pack_array(np.asarray(action, dtype=np.float64)),
+            "s": _pack_array(np.asarray(state, dtype=np.float64)),
+            "o": {k: _pack_array(v) for k, v in (obs or {}).items()},
+            "r": float(reward),
+            "ok": bool(success),
+            "t": [float(client_sent), float(gateway_received), float(worker_applied)],
+        }
+        if raw_action is not None:
+            rec["raw"] = _pack_array(raw_action)
+        self._write(rec)
+        self.steps += 1
+
+    def finish(
+        self,
+        *,
+        success: bool,
+        end_time: float,
+        end_reason: str = "",
+        metrics: Mapping[str, float] | None = None,
+        close: bool = True,
+    ) -> Path:
+        """Write the end frame and fsync; close (releasing the lock) unless `close=False`."""
+        self._write(
+            {"kind": "end", "success": bool(success), "end_time": float(end_time),
+             "end_reason": end_reason, "metrics": dict(metrics or {})},
+            force_sync=True,
+        )
+        if close:
+            self.close()
+        return self.path
+
+    def _detach(self) -> int:
+        """Hand the (still locked) descriptor to the caller, who must close it."""
+        fd, self._fd = self._fd, -1
+        return fd
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)  # also releases the flock
+            self._fd = -1
+
+    def __enter__(self) -> Journal:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _iter_frames(buf: bytes) -> list[dict]:
+    out, pos = [], 0
+    while pos + _HDR.size <= len(buf):
+        n, crc = _HDR.unpack_from(buf, pos)
+        start = pos + _HDR.size
+        if n > _MAX_FRAME or start + n > len(buf):
+            break  # truncated tail
+        payload = buf[start:start + n]
+        if zlib.crc32(payload) != crc:
+            break
+        try:
+            out.append(_dec.decode(payload))
+        except msgspec.DecodeError:
+            break
+        pos = start + n
+    return out
+
+
+def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
+    """(episode, ended) from a journal; `ended` is False when no end frame was found (crash).
+    A truncated or corrupt tail is dropped."""
+    frames = _iter_frames(Path(path).read_bytes())
+    if not frames or frames[0].get("kind") != "header":
+        raise ValueError(f"{path}: no journal header")
+    header = {k: v for k, v in frames[0].items() if k in _META_FIELDS}
+    steps = [f for f in frames[1:] if f.get("kind") == "step"]
+    end = next((f for f in frames[1:] if f.get("kind") == "end"), None)
+    n = len(steps)
+    obs_keys = list(steps[0]["o"]) if steps else []
+
+    def stack(get: Any, empty_width: int = 1) -> np.ndarray:
+        return np.stack([get(s) for s in steps]) if steps else np.zeros((0, empty_width))
+
+    ts = np.array([s["t"] for s in steps], dtype=np.float64).reshape(n, 3)
+    ep = Episode(
+        actions=stack(lambda s: _unpack_array(s["a"])),
+        states=stack(lambda s: _unpack_array(s["s"])),
+        obs={k: np.stack([_unpack_array(s["o"][k]) for s in steps]) for k in obs_keys},
+        rewards=np.array([s["r"] for s in steps], dtype=np.float64),
+        successes=np.array([s["ok"] for s in steps], dtype=bool),
+        client_sent=ts[:, 0],
+        gateway_received=ts[:, 1],
+        worker_applied=ts[:, 2],
+        raw_actions=np.stack([_unpack_array(s["raw"]) for s in steps]) if steps and "raw" in steps[0]
+        else None,
+        **header,
+    )
+    if end is not None:
+        ep.success = bool(end["success"])
+        ep.end_time = float(end["end_time"])
+        ep.end_reason = str(end.get("end_reason", ""))
+        ep.metrics = {k: float(v) for k, v in end.get("metrics", {}).items()}
+    else:
+        ep.interrupted = True
+        ep.end_reason = "crash"
+        ep.success = bool(ep.successes.any()) if n else False
+        if n and np.isfinite(ep.worker_applied[-1]):
+            ep.end_time = float(ep.worker_applied[-1])
+    return ep, end is not None
+
+
+def _try_lock(path: Path) -> int | None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None  # a live writer holds it
+    try:
+        same = os.stat(path).st_ino == os.fstat(fd).st_ino
+    except FileNotFoundError:
+        same = False  # committed and unlinked by its holder while we waited
+    if not same:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _commit(path: Path, fd: int, writer: DemoFileWriter, metrics_fn: MetricsFn | None,
+            dedupe: bool) -> str | None:
+    try:
+        ep, _ = read_journal(path)
+        if ep.num_samples == 0:
+            name = None  # nothing was recorded: nothing to keep
+        else:
+            name = writer.append_demo(with_metrics(ep, metrics_fn), dedupe=dedupe)
+        path.unlink()
+        return name
+    finally:
+        os.close(fd)
+
+
+def finish_episode(
+    journal: Journal,
+    writer: DemoFileWriter,
+    *,
+    success: bool,
+    end_time: float,
+    end_reason: str = "",
+    metrics: Mapping[str, float] | None = None,
+    metrics_fn: MetricsFn | None = compute_metrics,
+) -> str | None:
+    """Normal episode end: end frame → demo (metrics computed if not given) → journal deleted.
+    Returns the demo name, or None for an episode without steps."""
+    # Keep the writer's lock from the end frame through the commit: a concurrent finalize_journals
+    # must not take the journal in between.
+    path = journal.finish(success=success, end_time=end_time, end_reason=end_reason, metrics=metrics,
+                          close=False)
+    return _commit(path, journal._detach(), writer, metrics_fn, dedupe=False)
+
+
+def finalize_journals(
+    directory: str | os.PathLike,
+    writer: DemoFileWriter,
+    metrics_fn: MetricsFn | None = compute_metrics,
+) -> list[str]:
+    """Turn every leftover journal in `directory` into a demo and delete it; returns the demo names.
+
+    Journals without an end frame become demos with `interrupted=True`; journals with one (the
+    process died after `finish`) become normal demos. Journals still locked by a live writer are
+    skipped. Deduplication by `episode_id` makes a rerun after a crash mid-finalize safe."""
+    names = []
+    for path in sorted(Path(directory).glob(f"*{SUFFIX}")):
+        fd = _try_lock(path)
+        if fd is None:
+            continue
+        name = _commit(path, fd, writer, metrics_fn, dedupe=True)
+        if name is not None:
+            names.append(name)
+    return names

@@ -1,0 +1,258 @@
+"""robomimic-layout HDF5 demonstration files: writer, reader and mask helpers.
+
+Layout (robomimic docs/datasets/overview.md, plus Cobalt's extras, which robomimic ignores):
+
+    data                      attrs: total (Σ num_samples), env_args (JSON {env_name, env_type, env_kwargs})
+    data/demo_N               N = 0, 1, 2 … in finish order
+        attrs: num_samples, model_file (MJCF XML), operator, device, task, region, session,
+               episode_id, start_time, end_time, success, interrupted, end_reason, metric_<name>
+        actions (T,A) float64 · states (T,D) float64 · rewards (T,) · dones (T,) (last step 1)
+        obs/<key> (T,…) · next_obs/<key> (obs shifted by one, last row repeated)
+        timestamps/{client_sent, gateway_received, worker_applied} (T,) float64 seconds
+        raw_actions (T,K) · successes (T,) bool        (optional)
+    mask/<filter_key>         array of demo names, dtype 'S' (as robomimic writes them)
+
+Several worker processes append to one file: every open of the file goes through an advisory
+`fcntl.flock` on `<file>.lock` (exclusive to write, shared to read), held across open-append-close,
+so demo numbering and `total` stay right and HDF5 never sees two writers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from dataset.episode import Episode
+
+METRIC_PREFIX = "metric_"
+_META_ATTRS = ("operator", "device", "task", "region", "session", "episode_id", "end_reason")
+_TS_KEYS = ("client_sent", "gateway_received", "worker_applied")
+
+
+def make_env_args(env_name: str, env_type: int | str = 2, env_kwargs: Mapping | None = None) -> dict:
+    """The `data.attrs['env_args']` dict. robomimic's EnvType is an int (1 robosuite, 2 gym, 3 ig);
+    the default 2 (gym) is what Isaac Lab writes too. robomimic reads it only to build an env for
+    rollouts, which needs an env of that name registered on the training side."""
+    return {"env_name": env_name, "env_type": env_type, "env_kwargs": dict(env_kwargs or {})}
+
+
+@contextlib.contextmanager
+def file_lock(path: str | os.PathLike, exclusive: bool = True) -> Iterator[None]:
+    """Advisory lock on `<path>.lock`, released by the kernel if the holder dies."""
+    lock_path = f"{os.fspath(path)}.lock"
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def _demo_index(name: str) -> int:
+    return int(name.split("_", 1)[1])
+
+
+def sorted_demo_names(data: h5py.Group) -> list[str]:
+    """demo_0, demo_1, … in numeric (finish) order, not lexicographic."""
+    return sorted((k for k in data if k.startswith("demo_")), key=_demo_index)
+
+
+def _attr_value(v: Any) -> Any:
+    if isinstance(v, bytes):
+        return v.decode("utf-8")
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _write_demo(data: h5py.Group, name: str, ep: Episode, compression: str | None) -> None:
+    g = data.create_group(name)
+    n = ep.num_samples
+    g.attrs["num_samples"] = n
+    g.attrs["model_file"] = ep.model_file
+    for a in _META_ATTRS:
+        g.attrs[a] = getattr(ep, a)
+    g.attrs["start_time"] = float(ep.start_time)
+    g.attrs["end_time"] = float(ep.end_time)
+    g.attrs["success"] = bool(ep.success)
+    g.attrs["interrupted"] = bool(ep.interrupted)
+    for k, v in ep.metrics.items():
+        g.attrs[METRIC_PREFIX + k] = float(v)
+    for k, v in ep.extra_attrs.items():
+        g.attrs[k] = v
+
+    def ds(parent: h5py.Group, key: str, arr: np.ndarray) -> None:
+        big = compression is not None and arr.ndim >= 3
+        parent.create_dataset(key, data=arr, compression=compression if big else None)
+
+    ds(g, "actions", ep.actions)
+    ds(g, "states", ep.states)
+    rewards = np.zeros(n) if ep.rewards is None else np.asarray(ep.rewards, dtype=np.float64)
+    ds(g, "rewards", rewards)
+    dones = np.zeros(n, dtype=np.int64)
+    if n:
+        dones[-1] = 1
+    ds(g, "dones", dones)
+    obs, nxt = g.create_group("obs"), g.create_group("next_obs")
+    for k, v in ep.obs.items():
+        ds(obs, k, v)
+        ds(nxt, k, np.concatenate([v[1:], v[-1:]]) if n else v)
+    ts = g.create_group("timestamps")
+    for k in _TS_KEYS:
+        v = getattr(ep, k)
+        ds(ts, k, np.full(n, np.nan) if v is None else np.asarray(v, dtype=np.float64))
+    if ep.raw_actions is not None:
+        ds(g, "raw_actions", np.asarray(ep.raw_actions))
+    if ep.successes is not None:
+        ds(g, "successes", np.asarray(ep.successes, dtype=bool))
+
+
+class DemoFileWriter:
+    """Appends episodes to one robomimic HDF5 file, safely across processes.
+
+    Each `append_demo` takes the lock, opens the file, writes one demo, updates `total`, closes and
+    releases: nothing stays open between demos, so a crash can only hurt the demo being written.
+    """
+
+    def __init__(self, path: str | os.PathLike, env_args: Mapping[str, Any], compression: str | None = None):
+        self.path = Path(path)
+        self.env_args = dict(env_args)
+        self.compression = compression  # applied to (T,H,W,C)-like datasets only (images)
+
+    def _open(self) -> h5py.File:
+        f = h5py.File(self.path, "a")
+        if "data" not in f:
+            data = f.create_group("data")
+            data.attrs["total"] = 0
+            data.attrs["env_args"] = json.dumps(self.env_args)
+        return f
+
+    def append_demo(self, episode: Episode, *, dedupe: bool = False) -> str:
+        """Write `episode` as the next `demo_N` and return its name. With `dedupe`, an existing demo
+        with the same `episode_id` is kept and its name returned (journal recovery after a crash
+        between writing the demo and deleting the journal)."""
+        with file_lock(self.path, exclusive=True), self._open() as f:
+            data = f["data"]
+            names = sorted_demo_names(data)
+            if dedupe:
+                for nm in names:
+                    if _attr_value(data[nm].attrs.get("episode_id", "")) == episode.episode_id:
+                        return nm
+            name = f"demo_{_demo_index(names[-1]) + 1 if names else 0}"
+            _write_demo(data, name, episode, self.compression)
+            data.attrs["total"] = int(data.attrs.get("total", 0)) + episode.num_samples
+            f.flush()
+            return name
+
+
+@dataclass
+class DemoInfo:
+    """A demo's attributes without its arrays: what filters and statistics work on."""
+
+    name: str
+    num_samples: int
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def metrics(self) -> dict[str, float]:
+        p = len(METRIC_PREFIX)
+        return {k[p:]: float(v) for k, v in self.attrs.items() if k.startswith(METRIC_PREFIX)}
+
+    def get(self, key: str, default: Any = None) -> Any:
+        """An attribute, or a metric by its bare name (`path_length_m` == `metric_path_length_m`)."""
+        if key in self.attrs:
+            return self.attrs[key]
+        return self.attrs.get(METRIC_PREFIX + key, default)
+
+    @property
+    def duration_s(self) -> float:
+        s, e = self.attrs.get("start_time", np.nan), self.attrs.get("end_time", np.nan)
+        if np.isfinite(s) and np.isfinite(e):
+            return float(e - s)
+        return float(self.attrs.get(METRIC_PREFIX + "duration_s", np.nan))
+
+
+@contextlib.contextmanager
+def open_dataset(path: str | os.PathLike, mode: str = "r") -> Iterator[h5py.File]:
+    """Open the file under the shared (read) or exclusive (any other mode) lock."""
+    with file_lock(path, exclusive=mode != "r"), h5py.File(path, mode) as f:
+        yield f
+
+
+def env_args(path: str | os.PathLike) -> dict:
+    with open_dataset(path) as f:
+        return json.loads(f["data"].attrs["env_args"])
+
+
+def read_demo_infos(path: str | os.PathLike, progress: bool | None = False) -> list[DemoInfo]:
+    """Attributes of every demo in finish order (reads no arrays)."""
+    out = []
+    with open_dataset(path) as f:
+        data = f["data"]
+        for nm in tqdm(sorted_demo_names(data), desc="read demos", disable=not progress):
+            attrs = {k: _attr_value(v) for k, v in data[nm].attrs.items() if k != "model_file"}
+            out.append(DemoInfo(nm, int(attrs["num_samples"]), attrs))
+    return out
+
+
+def _read_demo(g: h5py.Group) -> Episode:
+    a = {k: _attr_value(v) for k, v in g.attrs.items()}
+    p = len(METRIC_PREFIX)
+    known = {"num_samples", "model_file", "start_time", "end_time", "success", "interrupted", *_META_ATTRS}
+    ts = g.get("timestamps", {})
+    return Episode(
+        actions=g["actions"][()],
+        states=g["states"][()],
+        obs={k: g["obs"][k][()] for k in g.get("obs", {})},
+        rewards=g["rewards"][()],
+        successes=g["successes"][()] if "successes" in g else None,
+        raw_actions=g["raw_actions"][()] if "raw_actions" in g else None,
+        **{k: ts[k][()] for k in _TS_KEYS if k in ts},
+        **{k: str(a.get(k, "")) for k in _META_ATTRS},
+        model_file=str(a.get("model_file", "")),
+        start_time=float(a.get("start_time", np.nan)),
+        end_time=float(a.get("end_time", np.nan)),
+        success=bool(a.get("success", False)),
+        interrupted=bool(a.get("interrupted", False)),
+        metrics={k[p:]: float(v) for k, v in a.items() if k.startswith(METRIC_PREFIX)},
+        extra_attrs={k: v for k, v in a.items() if k not in known and not k.startswith(METRIC_PREFIX)},
+    )
+
+
+def read_demos(path: str | os.PathLike, names: Sequence[str] | None = None) -> Iterator[tuple[str, Episode]]:
+    """Yield (demo name, Episode) in finish order (or for `names`). The lock is held while iterating,
+    so consume promptly; writers wait meanwhile."""
+    with open_dataset(path) as f:
+        data = f["data"]
+        for nm in names if names is not None else sorted_demo_names(data):
+            yield nm, _read_demo(data[nm])
+
+
+def read_mask(path: str | os.PathLike, key: str) -> list[str]:
+    with open_dataset(path) as f:
+        return [n.decode("utf-8") for n in f["mask"][key][()]]
+
+
+def list_masks(path: str | os.PathLike) -> list[str]:
+    with open_dataset(path) as f:
+        return sorted(f["mask"]) if "mask" in f else []
+
+
+def write_mask(path: str | os.PathLike, key: str, names: Sequence[str]) -> None:
+    """Write (or replace) `mask/<key>` as np.array(names, dtype='S'), touching no demo data."""
+    with open_dataset(path, "a") as f:
+        mask = f.require_group("mask")
+        if key in mask:
+            del mask[key]
+        mask.create_dataset(key, data=np.array(list(names), dtype="S"))

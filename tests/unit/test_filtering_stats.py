@@ -1,0 +1,117 @@
+"""Filter rules, masks written without touching data, summary tables and histogram PNGs."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from dataset.episode import Episode, compute_metrics
+from dataset.filtering import (
+    Equals,
+    Flag,
+    Percentile,
+    SuccessOnly,
+    Threshold,
+    apply_filter,
+    parse_rule,
+    select_demos,
+    train_valid_split,
+)
+from dataset.robomimic import DemoFileWriter, DemoInfo, make_env_args, read_demo_infos, read_mask
+from dataset.stats import format_table, metric_distributions, render_metric_histograms, summary_rows
+
+
+def synthetic_episode(n: int, seed: int, success: bool) -> Episode:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.05
+    ep = Episode(actions=rng.normal(size=(n, 3)), states=rng.normal(size=(n, 5)),
+                 obs={"eef_pos": rng.normal(size=(n, 3))}, worker_applied=t, operator="alice",
+                 success=success, start_time=0.0, end_time=float(t[-1]))
+    ep.metrics = compute_metrics(ep)
+    return ep
+
+
+def info(name: str, path: float, success: bool = True, operator: str = "alice", device: str = "vr",
+         task: str = "lift", dur: float = 60.0, end_reason: str = "", jitter: float = 1.0) -> DemoInfo:
+    return DemoInfo(name, 100, {
+        "success": success, "operator": operator, "device": device, "task": task, "interrupted": False,
+        "start_time": 0.0, "end_time": dur, "end_reason": end_reason, "metric_path_length_m": path,
+        "metric_jitter_trans_mps2": jitter, "metric_completion_time_s": dur / 2,
+    })
+
+
+DEMOS = [
+    info("demo_0", 1.0), info("demo_1", 2.0, operator="bob"), info("demo_2", 3.0, success=False),
+    info("demo_3", 4.0, device="phone", jitter=math.nan), info("demo_4", 5.0, end_reason="reset"),
+]
+
+
+def test_percentile_keeps_within_50th() -> None:
+    assert select_demos(DEMOS, [Percentile("path_length_m", 50)]) == ["demo_0", "demo_1", "demo_2"]
+    assert select_demos(DEMOS, [Percentile("metric_path_length_m", 50, ">=")]) == ["demo_2", "demo_3",
+                                                                                  "demo_4"]
+
+
+def test_threshold_success_equality_and_nan() -> None:
+    assert select_demos(DEMOS, [Threshold("path_length_m", ">=", 4.0)]) == ["demo_3", "demo_4"]
+    assert select_demos(DEMOS, [SuccessOnly()]) == ["demo_0", "demo_1", "demo_3", "demo_4"]
+    assert select_demos(DEMOS, [Equals("operator", "bob")]) == ["demo_1"]
+    assert select_demos(DEMOS, [Equals("device", "vr", negate=True)]) == ["demo_3"]
+    # NaN (unmeasured) never passes a threshold
+    assert "demo_3" not in select_demos(DEMOS, [Threshold("jitter_trans_mps2", "<=", 100.0)])
+    # rules chain: percentile among successful demos only (paths 1, 2, 4, 5 → median 3)
+    assert select_demos(DEMOS, [SuccessOnly(), Percentile("path_length_m", 50)]) == ["demo_0", "demo_1"]
+
+
+def test_parse_rule() -> None:
+    assert parse_rule("success") == Flag("success", True)
+    assert parse_rule("not_interrupted") == Flag("interrupted", False)
+    assert parse_rule("path_length_m<=p50") == Percentile("path_length_m", 50.0, "<=")
+    assert parse_rule("jitter_trans_mps2 >= 2.5") == Threshold("jitter_trans_mps2", ">=", 2.5)
+    assert parse_rule("operator==alice") == Equals("operator", "alice")
+    with pytest.raises(ValueError):
+        parse_rule("path_length_m < 3")
+
+
+def test_apply_filter_writes_mask_only(tmp_path: Path) -> None:
+    path = tmp_path / "demos.hdf5"
+    w = DemoFileWriter(path, make_env_args("t"))
+    for i in range(4):
+        w.append_demo(synthetic_episode(4 + i, seed=i, success=i != 1))
+    with h5py.File(path, "r") as f:
+        before = {n: f[f"data/{n}/actions"][()].copy() for n in f["data"]}
+    names = apply_filter(path, "good", ["success", "path_length_m<=p50"])
+    assert read_mask(path, "good") == names and len(names) == 2
+    assert set(names) <= {"demo_0", "demo_2", "demo_3"}
+    sub = apply_filter(path, "good_bob", ["operator==alice"], base_mask="good")
+    assert sub == names
+    with h5py.File(path, "r") as f:
+        for n, a in before.items():
+            np.testing.assert_array_equal(f[f"data/{n}/actions"][()], a)
+    train, valid = train_valid_split([d.name for d in read_demo_infos(path)], 0.25)
+    assert len(valid) == 1 and sorted(train + valid) == [f"demo_{i}" for i in range(4)]
+
+
+def test_summary_rows_per_group() -> None:
+    rows = summary_rows(DEMOS, by="operator")
+    by = {r["operator"]: r for r in rows}
+    assert [r["operator"] for r in rows] == ["alice", "bob", "ALL"]
+    assert by["alice"]["demos"] == 4 and by["alice"]["successes"] == 3
+    assert by["alice"]["hours"] == pytest.approx(4 * 60 / 3600)
+    assert by["alice"]["reset_rate"] == pytest.approx(0.25)
+    assert by["ALL"]["frames"] == 500 and by["ALL"]["success_rate"] == pytest.approx(0.8)
+    assert by["ALL"]["mean_completion_s"] == pytest.approx(30.0)
+    assert {r["device"] for r in summary_rows(DEMOS, by="device")} == {"phone", "vr", "ALL"}
+    assert "alice" in format_table(rows)
+
+
+def test_histogram_png(tmp_path: Path) -> None:
+    dist = metric_distributions(DEMOS, ["path_length_m", "jitter_trans_mps2"])
+    assert list(dist["jitter_trans_mps2"]) == [1.0, 1.0, 1.0, 1.0]  # NaN left out
+    out = tmp_path / "metrics.png"
+    render_metric_histograms(dist, out, title="test")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
