@@ -37,7 +37,13 @@ def main(argv: list[str] | None = None) -> int:
     create.add_argument("--ttl", default="24h", help="lifetime, e.g. 30m, 24h, 7d")
     create.add_argument("--secret", help="signing key (default: $COBALT_SECRET)")
 
+    from cobalt import data
+
+    data.add_parser(sub)
+
     args = parser.parse_args(argv)
+    if args.command == "data":
+        return data.run(args)
     if args.command == "up":
         from cobalt.up import up as run_up
 

@@ -16,6 +16,11 @@ class Settings:
     heartbeat_ttl_ms: int = 3000
     heartbeat_interval_s: float = 1.0
     disconnect_grace_s: float = 5.0
+    ice_servers: str = "[]"  # JSON list of {urls, username, credential}; empty: host candidates only
+    ice_loopback: bool = False  # tests only: offer 127.0.0.1 as the ICE host candidate
+    data_dir: str = "cobalt-data"  # demonstrations: <data_dir>/<task>-<run>.hdf5
+    record: bool = True
+    run: str = ""  # collection run name; default: today's UTC date
 
     @classmethod
     def from_env(cls, env: dict[str, str] | None = None) -> Settings:
@@ -30,4 +35,9 @@ class Settings:
             heartbeat_ttl_ms=int(env.get("COBALT_HEARTBEAT_TTL_MS", d.heartbeat_ttl_ms)),
             heartbeat_interval_s=float(env.get("COBALT_HEARTBEAT_INTERVAL_S", d.heartbeat_interval_s)),
             disconnect_grace_s=float(env.get("COBALT_DISCONNECT_GRACE_S", d.disconnect_grace_s)),
+            ice_servers=env.get("COBALT_ICE_SERVERS", d.ice_servers),
+            ice_loopback=env.get("COBALT_ICE_LOOPBACK", "") in ("1", "true", "yes"),
+            data_dir=env.get("COBALT_DATA_DIR", d.data_dir),
+            record=env.get("COBALT_RECORD", "1") not in ("0", "false", "no"),
+            run=env.get("COBALT_RUN", d.run),
         )

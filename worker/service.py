@@ -3,7 +3,8 @@
 Each tick makes two Redis round trips: one pipeline reads the control stream and the latest command
 of every attached session (MGET), one pipeline publishes every slot's state. Ticks are scheduled by
 deadline (next = previous deadline + period), so they do not drift; an overrun is counted and the
-schedule restarts from now instead of bursting to catch up.
+schedule restarts from now instead of bursting to catch up. With video on (`worker.video`), each
+active slot then renders, encodes and XADDs one frame to its session's frames stream.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import signal
 import socket
 import threading
 import time
+from math import nan
 from typing import Any
 
 import msgspec
@@ -25,11 +27,13 @@ from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys
 from protocol.messages import SessionCommand, session_command_decoder
 from protocol.registry import Registry
 from protocol.settings import Settings
-from worker import metrics
+from worker import actions, metrics
 from worker.control import SlotController
 from worker.engine import VectorEnv
+from worker.recorder import Recorder, raw_command
 from worker.slots import SlotTable
 from worker.tasks import TaskSpec, get_task
+from worker.video import VideoPipeline, parse_video
 
 log = logging.getLogger("cobalt.worker")
 _encode = msgspec.json.Encoder().encode
@@ -61,6 +65,7 @@ class WorkerService:
         slots: int = 16,
         threads: int = 2,
         worker_id: str | None = None,
+        video: str | None = None,
     ) -> None:
         self.settings = settings
         self.task = get_task(task)
@@ -80,6 +85,20 @@ class WorkerService:
         self._seqs = [-1] * slots
         self._cmd_times: list[tuple[float, float]] = [(0.0, 0.0)] * slots
         self._labels = (self.pool.task, self.pool.region)
+        self._applied_pos = np.zeros((slots, 3))
+        self._applied_quat = np.tile([1.0, 0.0, 0.0, 0.0], (slots, 1))
+        self._max_step = self.task.max_lin_speed * self.dt
+        self._max_turn = self.task.max_ang_speed * self.dt
+        render = parse_video(video, self.task.render)  # None: video off
+        self.video: VideoPipeline | None = None
+        if render is not None:
+            self.video = VideoPipeline(self.env.model, render, slots, self.task.hz, self._labels)
+        self.recorder: Recorder | None = None
+        if settings.record:
+            run = settings.run or time.strftime("%Y%m%d", time.gmtime())
+            self.recorder = Recorder(settings.data_dir, task, region, run, self.env.model_xml(),
+                                     {"slots": slots, "substeps": self.task.substeps}, slots,
+                                     on_episode=self._episode_done)
 
     # ------------------------------------------------------------ registration
     def register(self) -> None:
@@ -95,6 +114,8 @@ class WorkerService:
         self.registry.register(self.pool, self.id, self.n, self.settings.heartbeat_ttl_ms, record)
         self._control_id = "0-0"
         for slot in self.table.detach_all():
+            if self.recorder is not None:
+                self.recorder.finish(slot, "worker_reaped")
             self._reset_slot(slot)
         self._last_heartbeat = time.monotonic()
         log.info("worker %s registered %d slots for %s", self.id, self.n, self.pool.name)
@@ -113,6 +134,7 @@ class WorkerService:
         self.env.reset(slot)
         pos, quat = self.env.ee_pose(slot)
         self.controllers[slot].reset(pos, quat)
+        self._applied_pos[slot], self._applied_quat[slot] = pos, quat
         self._seqs[slot] = -1
         self._cmd_times[slot] = (0.0, 0.0)
 
@@ -138,9 +160,32 @@ class WorkerService:
 
     def _on_control(self, fields: dict[str, str]) -> None:
         slot = int(fields.get("slot", -1))
+        if fields.get("op") == "keyframe":  # media service: a viewer attached or lost its reference
+            held = 0 <= slot < self.n and self.table.slots[slot].session == fields.get("session")
+            if self.video is not None and held:
+                self.video.request_keyframe(slot)
+            return
         why = self.table.apply(fields.get("op", ""), slot, fields.get("session", ""), fields)
-        if why is not None:
-            self._reset_slot(slot)
+        if why is None:
+            return
+        if self.recorder is not None:
+            reason = {"attach": "preempted", "detach": "leave"}.get(why, why)
+            self.recorder.finish(slot, reason, fields.get("operator_success", ""))
+        self._reset_slot(slot)
+        if self.video is not None:  # attach, reset, end: the picture jumps, start a new GOP
+            self.video.request_keyframe(slot)
+        state = self.table.slots[slot]
+        if self.recorder is not None and state.active:
+            self.recorder.start(slot, state.session, state.user, state.device, state.episode)
+
+    def _episode_done(self, session: str, episode: int, summary: dict[str, Any]) -> None:
+        """Tell the operator how the episode scored (runs on the recorder's thread)."""
+        message = {"type": "episode_end", "session": session, "episode": episode, **summary}
+        try:
+            self.redis.xadd(self.pool.state(session), {"m": _encode(message)}, maxlen=STATE_MAXLEN,
+                            approximate=True)
+        except redis.RedisError as exc:
+            log.warning("could not publish the episode summary: %s", exc)
 
     def step_once(self) -> float:
         """Run one tick; returns its duration in seconds."""
@@ -152,19 +197,37 @@ class WorkerService:
         quat[:, 0] = 1.0
         grip = np.zeros(self.n)
         active = np.zeros(self.n, dtype=bool)
+        recorded: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]] = {}
         for slot, cmd in commands.items():
             out = self.controllers[slot].update(cmd, now_ms)
-            pos[slot], quat[slot], grip[slot] = out.target_pos, out.target_quat, out.gripper
+            # Apply exactly what is recorded: decode(encode(target)) from the last applied target.
+            action = actions.encode(self._applied_pos[slot], self._applied_quat[slot], out.target_pos,
+                                    out.target_quat, out.gripper, self._max_step, self._max_turn)
+            pos[slot], quat[slot], grip[slot] = actions.decode(
+                self._applied_pos[slot], self._applied_quat[slot], action, self._max_step, self._max_turn)
+            self._applied_pos[slot], self._applied_quat[slot] = pos[slot], quat[slot]
             active[slot] = True
             if cmd is not None:
                 self._seqs[slot] = cmd.seq
                 self._cmd_times[slot] = (cmd.t_sent, cmd.t_recv)
+            if self.recorder is not None:
+                recorded[slot] = (action, raw_command(cmd), self.env.get_state(slot),
+                                  self.env.observation(slot))
         if commands:
             self.env.step(pos, quat, grip, active)
         applied_ms = time.time() * 1000.0
         self.tick += 1
+        if self.recorder is not None:  # before publishing: a state the client saw is on disk
+            for slot, (action, raw, state, obs) in recorded.items():
+                t_sent, t_recv = self._cmd_times[slot] if self._seqs[slot] >= 0 else (nan, nan)
+                self.recorder.record(slot, action=action, raw=raw, state=state, obs=obs,
+                                     success=bool(self.env.success(slot)),
+                                     times=(t_sent / 1000.0, t_recv / 1000.0, applied_ms / 1000.0))
         if commands:
             self._publish(sorted(commands), applied_ms)
+        if self.video is not None:  # after the state: its latency matters more than a frame's
+            held = [(s, self.table.slots[s].session, self._seqs[s]) for s in sorted(commands)]
+            self.video.publish(self.redis, self.pool, self.tick, self.env.data, held, applied_ms)
         self._heartbeat(time.monotonic())
         elapsed = time.perf_counter() - t0
         metrics.TICK_SECONDS.labels(*self._labels).observe(elapsed)
@@ -200,6 +263,8 @@ class WorkerService:
     # ------------------------------------------------------------ the loop
     def run(self) -> None:
         self.register()
+        if self.video is not None:
+            self.video.open()  # the GL context belongs to this (the tick) thread; fail now if none
         period = self.dt
         deadline = time.monotonic()
         while not self.stop_event.is_set():
@@ -221,6 +286,10 @@ class WorkerService:
 
     def shutdown(self) -> None:
         """Leave the registry so no new session lands here; sessions are re-homed by the gateway."""
+        if self.recorder is not None:
+            self.recorder.close()
+        if self.video is not None:
+            self.video.close()
         try:
             self.redis.delete(self.pool.alive(self.id))
             self.registry.reap(self.pool)

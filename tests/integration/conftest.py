@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from collections.abc import Callable, Iterator
@@ -128,16 +129,17 @@ def make_platform(redis_server: RedisServer, **env_extra: str) -> Platform:
     """A platform on its own Redis database, so workers of other platforms never join its pools."""
     url = f"redis://127.0.0.1:{redis_server.port}/{next(_databases)}"
     redis.Redis.from_url(url).flushdb()
-    env = dict(
-        os.environ,
-        COBALT_REDIS_URL=url,
-        COBALT_SECRET=SECRET,
-        PYTHONPATH=ROOT,
-        COBALT_DISCONNECT_GRACE_S="0.5",
-        COBALT_HEARTBEAT_TTL_MS="1500",
-        COBALT_HEARTBEAT_INTERVAL_S="0.3",
+    env = {
+        **os.environ,
+        "COBALT_REDIS_URL": url,
+        "COBALT_DATA_DIR": tempfile.mkdtemp(prefix="cobalt-test-data-"),
+        "COBALT_SECRET": SECRET,
+        "PYTHONPATH": ROOT,
+        "COBALT_DISCONNECT_GRACE_S": "0.5",
+        "COBALT_HEARTBEAT_TTL_MS": "1500",
+        "COBALT_HEARTBEAT_INTERVAL_S": "0.3",
         **env_extra,
-    )
+    }
     return Platform(url, free_port(), env)
 
 

@@ -1,0 +1,165 @@
+"""Records every slot's episodes: a crash-safe journal per episode, a robomimic demo when it ends.
+
+Each applied step is appended to the slot's journal before the tick publishes its state, so a state
+the client has seen is never lost to a worker crash (the journal write is in the page cache). Ending
+an episode (metrics, HDF5 append under a file lock) runs on a background thread, off the 20 Hz tick.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dataset.episode import compute_metrics
+from dataset.journal import Journal, finalize_journals, finish_episode
+from dataset.robomimic import DemoFileWriter, make_env_args
+
+log = logging.getLogger("cobalt.worker.recorder")
+metrics_fn = functools.partial(compute_metrics, pos_key="robot0_eef_pos", quat_key="robot0_eef_quat")
+
+# Raw command layout, per step: pose p(3) q(4) engaged(1), twist v(3) w(3), gripper_closed(1), mode(1)
+RAW_ACTION_DIM = 16
+
+
+@dataclass
+class Open:
+    journal: Journal
+    session: str
+    episode: int
+    succeeded: bool = False
+
+
+EpisodeDone = Callable[[str, int, dict[str, Any]], None]
+
+
+class Recorder:
+    def __init__(
+        self,
+        data_dir: str | Path,
+        task: str,
+        region: str,
+        run: str,
+        model_xml: str,
+        env_kwargs: dict[str, Any],
+        n_slots: int,
+        on_episode: EpisodeDone | None = None,
+    ) -> None:
+        self.dir = Path(data_dir)
+        self.journal_dir = self.dir / "journal"
+        self.journal_dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.dir / f"{task}-{run}.hdf5"
+        self.writer = DemoFileWriter(self.path, make_env_args(task, env_kwargs=env_kwargs))
+        self.task, self.region, self.model_xml = task, region, model_xml
+        self.open: list[Open | None] = [None] * n_slots
+        self.on_episode = on_episode
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="recorder")
+        recovered = finalize_journals(self.journal_dir, self.writer, metrics_fn)
+        if recovered:
+            log.info("recovered %d interrupted episode(s) into %s", len(recovered), self.path)
+
+    def start(self, slot: int, session: str, user: str, device: str, episode: int) -> None:
+        self.open[slot] = Open(
+            Journal(
+                self.journal_dir,
+                task=self.task,
+                operator=user,
+                device=device,
+                region=self.region,
+                session=session,
+                model_file=self.model_xml,
+                start_time=time.time(),
+                extra_attrs={"episode_index": episode},
+            ),
+            session,
+            episode,
+        )
+
+    def record(
+        self,
+        slot: int,
+        *,
+        action: np.ndarray,
+        raw: np.ndarray,
+        state: np.ndarray,
+        obs: dict[str, np.ndarray],
+        success: bool,
+        times: tuple[float, float, float],
+    ) -> None:
+        rec = self.open[slot]
+        if rec is None:
+            return
+        rec.succeeded |= success
+        rec.journal.append_step(
+            action=action,
+            raw_action=raw,
+            state=state,
+            obs=obs,
+            reward=float(success),
+            success=success,
+            client_sent=times[0],
+            gateway_received=times[1],
+            worker_applied=times[2],
+        )
+
+    def finish(self, slot: int, reason: str, operator_success: str = "") -> Future[str | None] | None:
+        """Close the slot's episode; the demo is written in the background."""
+        rec, self.open[slot] = self.open[slot], None
+        if rec is None:
+            return None
+        extra = {"operator_success": float(operator_success == "1")} if operator_success else {}
+        return self._pool.submit(self._commit, rec, reason, time.time(), extra)
+
+    def _commit(self, rec: Open, reason: str, end_time: float, extra: dict[str, float]) -> str | None:
+        metrics: dict[str, float] = {}
+
+        def measure(ep: Any) -> dict[str, float]:  # keeps what it computed for the summary
+            metrics.update(metrics_fn(ep), **extra)
+            return metrics
+
+        try:
+            name = finish_episode(
+                rec.journal,
+                self.writer,
+                success=rec.succeeded,
+                end_time=end_time,
+                end_reason=reason,
+                metrics=None,
+                metrics_fn=measure,
+            )
+        except Exception:
+            log.exception(
+                "could not write the demo of session %s; its journal stays for recovery", rec.session
+            )
+            return None
+        if name is not None and self.on_episode is not None:
+            summary = {"demo": name, "reason": reason, "success": rec.succeeded, "metrics": metrics}
+            self.on_episode(rec.session, rec.episode, summary)
+        return name
+
+    def close(self, reason: str = "shutdown") -> None:
+        for slot in range(len(self.open)):
+            self.finish(slot, reason)
+        self._pool.shutdown(wait=True)
+
+
+def raw_command(cmd: Any) -> np.ndarray:
+    """The command as received, flattened (NaN where the mode has no such field)."""
+    out = np.full(RAW_ACTION_DIM, np.nan)
+    if cmd is None:
+        return out
+    if cmd.pose is not None:
+        out[0:3], out[3:7] = cmd.pose.p, cmd.pose.q
+    out[7] = float(cmd.engaged)
+    if cmd.twist is not None:
+        out[8:11], out[11:14] = cmd.twist.v, cmd.twist.w
+    out[14] = float(cmd.gripper_closed)
+    out[15] = 0.0 if cmd.mode == "pose" else 1.0
+    return out
