@@ -5,7 +5,8 @@ STAMP := $(VENV)/.installed
 
 .PHONY: up test lint system-deps clean
 
-$(STAMP): pyproject.toml
+# Re-install when the dependencies or the set of packages change (editable installs map packages).
+$(STAMP): pyproject.toml $(wildcard */__init__.py operator/*/__init__.py)
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test]"

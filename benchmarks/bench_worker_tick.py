@@ -1,0 +1,126 @@
+"""Worker tick time for N slots beside raw stepping of the same N MjData, in one run.
+
+"raw" steps N MjData of the task's model with the engine's thread-pool chunking and nothing else.
+"worker" is `WorkerService.step_once()` against a real Redis: read control + N latest commands
+(one pipeline), controllers, recorded-action encoding, IK, stepping, N state XADDs (one pipeline).
+"worker+rec" adds demonstration recording (journal per slot). Scripted engaged pose commands move
+every slot on its own circle; they are written between ticks, outside the timing.
+
+    python -m benchmarks.bench_worker_tick --ticks 200 --plot docs/bench_worker_tick.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import tempfile
+import time
+
+import numpy as np
+import redis
+
+from benchmarks.bench_physics import raw_step_times
+from cobalt.up import Platform, start_redis
+from protocol.keys import PoolKeys
+from protocol.messages import Pose, SessionCommand, session_command_encoder
+from protocol.registry import Registry
+from protocol.settings import Settings
+from worker.service import WorkerService
+from worker.tasks import get_task
+
+SLOT_COUNTS = (1, 8, 16, 32, 64)
+
+
+def worker_tick_times(url: str, n: int, ticks: int, threads: int, record: bool, warmup: int = 10) -> list[float]:
+    client = redis.Redis.from_url(url)
+    client.flushdb()
+    with tempfile.TemporaryDirectory() as data_dir:
+        settings = Settings(redis_url=url, record=record, data_dir=data_dir, run="bench")
+        service = WorkerService(settings, "lift", "local", n, threads=threads, worker_id=f"bench-{n}")
+        service.register()
+        pool = PoolKeys("lift", "local")
+        reg = Registry(client)
+        sessions = [f"s{i}" for i in range(n)]
+        for sid in sessions:
+            assert reg.claim(pool, sid, 0).status == "assigned"
+        times: list[float] = []
+        for k in range(warmup + ticks):
+            now = time.time() * 1000
+            cmds = {}
+            for i, sid in enumerate(sessions):
+                a = 2 * math.pi * (k / 40 + i / n)
+                pose = Pose(p=[0.05 * math.cos(a), 0.05 * math.sin(a), 0.0], q=[1.0, 0.0, 0.0, 0.0])
+                cmd = SessionCommand(seq=k + 1, t_sent=now, t_recv=now, mode="pose", pose=pose, engaged=True)
+                cmds[pool.cmd(sid)] = session_command_encoder.encode(cmd)
+            client.mset(cmds)
+            elapsed = service.step_once()
+            if k >= warmup:
+                times.append(elapsed)
+        if service.recorder is not None:
+            service.recorder.close()
+        service.env.close()
+    return times
+
+
+def ms(times: list[float], q: float) -> float:
+    return float(np.percentile(times, q)) * 1e3
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=200)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--slots", type=int, nargs="*", default=list(SLOT_COUNTS))
+    parser.add_argument("--plot", help="write a PNG of tick time against slots")
+    args = parser.parse_args(argv)
+    task = get_task("lift")
+    platform = Platform()
+    url = start_redis(platform)
+    rows = []
+    try:
+        print(f"task=lift timestep=0.002 substeps={task.substeps} (one 20 Hz tick = 50 ms) "
+              f"threads={args.threads} ticks={args.ticks} cpus={os.cpu_count()} load={os.getloadavg()[0]:.2f}")
+        header = (f"{'N':>3} | {'raw p50':>8} {'raw p99':>8} | {'worker p50':>10} {'p99':>7} {'overhead':>8} | "
+                  f"{'worker+rec p50':>14} {'p99':>7} {'overhead':>8} | {'fits 50 ms':>10}")
+        print(header)
+        print("-" * len(header))
+        for n in args.slots:
+            raw = raw_step_times(task, n, args.ticks, args.threads)
+            plain = worker_tick_times(url, n, args.ticks, args.threads, record=False)
+            rec = worker_tick_times(url, n, args.ticks, args.threads, record=True)
+            row = {"n": n, "raw": raw, "worker": plain, "rec": rec}
+            rows.append(row)
+            over = ms(plain, 50) / ms(raw, 50) - 1
+            over_rec = ms(rec, 50) / ms(raw, 50) - 1
+            fits = "yes" if ms(rec, 99) < 50 else "no"
+            print(f"{n:>3} | {ms(raw, 50):>8.2f} {ms(raw, 99):>8.2f} | {ms(plain, 50):>10.2f} {ms(plain, 99):>7.2f} "
+                  f"{over:>8.0%} | {ms(rec, 50):>14.2f} {ms(rec, 99):>7.2f} {over_rec:>8.0%} | {fits:>10}",
+                  flush=True)
+        print("(times in ms per tick; overhead = worker p50 / raw p50 - 1)")
+    finally:
+        platform.stop()
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        ns = [r["n"] for r in rows]
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for key, label in (("raw", "raw stepping"), ("worker", "worker tick"), ("rec", "worker tick + recording")):
+            ax.errorbar(ns, [ms(r[key], 50) for r in rows],
+                        yerr=[[0] * len(rows), [ms(r[key], 99) - ms(r[key], 50) for r in rows]],
+                        marker="o", capsize=3, label=f"{label} (p50, bar to p99)")
+        ax.axhline(50, color="grey", ls="--", lw=1, label="20 Hz budget")
+        ax.set_xlabel("slots per worker process")
+        ax.set_ylabel("ms per tick")
+        ax.set_title("Cobalt worker tick vs raw MuJoCo stepping (2 cores)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=120)
+        print(f"plot: {args.plot}")
+
+
+if __name__ == "__main__":
+    main()
