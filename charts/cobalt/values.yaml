@@ -1,0 +1,115 @@
+# Default values for the cobalt chart. values.schema.json rejects unknown keys.
+
+# -- Registry and tag shared by the three images; each image can override its repository/tag.
+image:
+  registry: ghcr.io/cobalt-teleop
+  tag: ""          # defaults to the chart's appVersion
+  pullPolicy: IfNotPresent
+imagePullSecrets: []
+
+# -- Region this installation serves (gateway COBALT_REGION); pools may name any region.
+region: local
+
+gateway:
+  replicas: 2
+  image:
+    repository: gateway
+    tag: ""
+  port: 8765
+  # -- Secret holding the token signing key (key `secret`). Empty: the chart creates one and keeps it across upgrades.
+  existingSecret: ""
+  resources:
+    requests: {cpu: 250m, memory: 256Mi}
+    limits: {cpu: "2", memory: 1Gi}
+  service:
+    type: ClusterIP
+    port: 8765
+    annotations: {}
+  ingress:
+    enabled: false
+    className: ""
+    host: cobalt.example.com
+    # -- Extra annotations; the WebSocket-friendly nginx ones below are always set.
+    annotations: {}
+    tls:
+      enabled: false
+      secretName: ""
+  pdb:
+    maxUnavailable: 1
+  nodeSelector: {}
+  tolerations: []
+  affinity: {}
+
+operator:
+  image:
+    repository: operator
+    tag: ""
+  # -- One replica (see docs/operations.md for running more with kopf peering).
+  replicas: 1
+  # -- Timer period in seconds: how often each pool's demand is read.
+  interval: 5
+  logLevel: info
+  resources:
+    requests: {cpu: 50m, memory: 128Mi}
+    limits: {cpu: 500m, memory: 256Mi}
+  nodeSelector: {}
+  tolerations: []
+
+worker:
+  image:
+    repository: worker
+    tag: ""
+  # -- PodDisruptionBudget over all worker pods: voluntary evictions at a time.
+  pdb:
+    maxUnavailable: 1
+
+redis:
+  # -- Deploy a single Redis StatefulSet. Set false and give external.url to use your own.
+  enabled: true
+  image:
+    repository: docker.io/library/redis
+    tag: "7.2-alpine"
+  persistence:
+    enabled: false
+    size: 1Gi
+    storageClass: ""
+  resources:
+    requests: {cpu: 100m, memory: 128Mi}
+    limits: {cpu: "1", memory: 512Mi}
+  external:
+    url: ""
+
+# -- One TeleopPool per entry (task x region). Fields as in the TeleopPool CRD.
+pools:
+  - name: lift-local
+    task: lift
+    region: local
+    slotsPerWorker: 4
+    minWorkers: 1
+    maxWorkers: 4
+    bufferSlots: 2
+    scaleDownDelaySeconds: 120
+    resources:
+      requests: {cpu: "2", memory: 2Gi}
+      limits: {cpu: "4", memory: 4Gi}
+    nodeSelector: {}
+    tolerations: []
+    env: []
+
+metrics:
+  serviceMonitor:
+    # -- Rendered only when the cluster serves monitoring.coreos.com/v1 ServiceMonitor.
+    enabled: true
+    interval: 15s
+    labels: {}
+  dashboard:
+    enabled: true
+    # -- Labels the Grafana sidecar picks dashboards up by.
+    labels:
+      grafana_dashboard: "1"
+
+networkPolicy:
+  enabled: true
+
+helmTest:
+  image: docker.io/curlimages/curl:8.11.1

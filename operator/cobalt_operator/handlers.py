@@ -1,0 +1,219 @@
+"""kopf handlers for TeleopPool: the thin shell around policy.ScalingPolicy.
+
+Run with `kopf run --standalone -n <namespace> -m cobalt_operator.handlers` (one replica; see
+docs/operations.md for peering). Each timer tick moves data only: demand from Redis (the registry),
+the Deployment's replicas and the pool's pods from Kubernetes, into the policy; its decision back
+out as draining marks, pod-deletion-cost annotations, replicas, an event, metrics and status.
+Every step is idempotent, so a tick that fails half-way is repaired by the next one.
+
+Environment: COBALT_REDIS_URL (the operator's Redis), COBALT_WORKER_REDIS_URL (what workers get;
+defaults to the same), COBALT_OPERATOR_INTERVAL (timer seconds, default 5),
+COBALT_OPERATOR_METRICS_PORT (0 = no metrics server; default 8080).
+"""
+
+from __future__ import annotations
+
+import datetime
+import logging
+import os
+import time
+from typing import Any
+
+import kopf
+import redis.asyncio as aioredis
+from prometheus_client import start_http_server
+
+from cobalt_operator import metrics
+from cobalt_operator.kube import Kube, connect
+from cobalt_operator.policy import ScalingPolicy, deletion_cost
+from cobalt_operator.rbac import GROUP, PLURAL, VERSION
+from cobalt_operator.resources import (
+    DELETION_COST,
+    POOL_LABEL,
+    adoption_patch,
+    deployment,
+    deployment_name,
+    needs_adoption,
+    pool_spec,
+    pool_status,
+)
+from protocol.keys import PoolKeys
+from protocol.registry import PoolStatus, Registry
+
+INTERVAL = float(os.environ.get("COBALT_OPERATOR_INTERVAL", "5"))
+FINALIZER = f"{GROUP}/finalizer"
+_metrics_started = False
+
+
+def _redis_url() -> str:
+    return os.environ.get("COBALT_REDIS_URL", "redis://localhost:6379/0")
+
+
+def _worker_redis_url() -> str:
+    return os.environ.get("COBALT_WORKER_REDIS_URL", _redis_url())
+
+
+def _now_iso() -> str:
+    return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+@kopf.on.login()
+def login(**kwargs: Any) -> kopf.ConnectionInfo | None:
+    """kopf's own minimal logins read $KUBECONFIG when called (the client libraries read it at import)."""
+    return kopf.login_with_service_account(**kwargs) or kopf.login_with_kubeconfig(**kwargs)
+
+
+@kopf.on.startup()
+async def startup(settings: kopf.OperatorSettings, memo: kopf.Memo, **_: Any) -> None:
+    global _metrics_started
+    # Exact namespaces only: no cluster-wide namespace/CRD scans, so a namespaced Role suffices.
+    settings.scanning.disabled = True
+    settings.persistence.finalizer = FINALIZER
+    settings.persistence.progress_storage = kopf.AnnotationsProgressStorage(prefix=GROUP)
+    settings.persistence.diffbase_storage = kopf.AnnotationsDiffBaseStorage(prefix=GROUP)
+    settings.posting.level = logging.WARNING  # events: our scale decisions and real problems only
+    memo.redis = aioredis.from_url(_redis_url())
+    memo.registry = Registry(memo.redis)
+    memo.api = await connect()
+    memo.kube = Kube(memo.api)
+    memo.policies = {}  # pool uid -> ScalingPolicy (the scale-down delay's clock)
+    port = int(os.environ.get("COBALT_OPERATOR_METRICS_PORT", "8080"))
+    if port and not _metrics_started:
+        start_http_server(port)
+        _metrics_started = True
+
+
+@kopf.on.cleanup()
+async def cleanup(memo: kopf.Memo, **_: Any) -> None:
+    await memo.redis.aclose()
+    await memo.api.close()
+
+
+async def ensure_deployment(
+    kube: Kube, name: str, namespace: str, uid: str, spec: dict[str, Any], logger: logging.Logger
+) -> dict[str, Any]:
+    """Create the pool's Deployment at minWorkers, or adopt an existing one. Safe to repeat."""
+    dep_name = deployment_name(name)
+    existing = await kube.get_deployment(namespace, dep_name)
+    if existing is None:
+        body = deployment(name, namespace, uid, spec, _worker_redis_url(), pool_spec(spec).min_workers)
+        created = await kube.create_deployment(namespace, body)
+        if created is not None:
+            logger.info("created Deployment %s", dep_name)
+            return created
+        existing = await kube.get_deployment(namespace, dep_name)  # lost a race: adopt it
+        if existing is None:
+            raise kopf.TemporaryError("Deployment vanished while adopting it", delay=1)
+    patch = adoption_patch(name, uid, spec, _worker_redis_url(), existing)
+    if needs_adoption(existing, uid, patch):
+        await kube.patch_deployment(namespace, dep_name, patch)
+        logger.info("adopted/updated Deployment %s", dep_name)
+    return existing
+
+
+@kopf.on.resume(GROUP, VERSION, PLURAL)
+@kopf.on.create(GROUP, VERSION, PLURAL)
+@kopf.on.update(GROUP, VERSION, PLURAL, field="spec")
+async def reconcile_deployment(
+    name: str, namespace: str, uid: str, spec: kopf.Spec, memo: kopf.Memo, logger: logging.Logger, **_: Any
+) -> None:
+    await ensure_deployment(memo.kube, name, namespace, uid, dict(spec), logger)
+
+
+@kopf.on.delete(GROUP, VERSION, PLURAL)
+async def delete_pool(
+    name: str, namespace: str, uid: str, spec: kopf.Spec, memo: kopf.Memo, logger: logging.Logger, **_: Any
+) -> None:
+    """Owner references make a real cluster collect the Deployment; delete it explicitly too, since
+    not every API server runs a garbage collector (the test emulator has none)."""
+    if await memo.kube.delete_deployment(namespace, deployment_name(name)):
+        logger.info("deleted Deployment %s", deployment_name(name))
+    memo.policies.pop(uid, None)
+    metrics.forget(str(spec.get("task")), str(spec.get("region")))
+
+
+async def _pods_of(
+    registry_client: Any, pool: PoolKeys, status: PoolStatus, drained: set[str]
+) -> dict[str, tuple[int, bool]]:
+    """pod name -> (used slots, draining) for every live worker that told us its pod."""
+    alive = [w for w in status.workers if w.alive]
+    if not alive:
+        return {}
+    async with registry_client.pipeline(transaction=False) as pipe:
+        for w in alive:
+            pipe.hget(pool.worker(w.worker), "pod")
+        pods = await pipe.execute()
+    out: dict[str, tuple[int, bool]] = {}
+    for w, pod in zip(alive, pods, strict=True):
+        if pod:
+            key = pod.decode() if isinstance(pod, bytes) else str(pod)
+            out[key] = (w.used, w.draining or w.worker in drained)
+    return out
+
+
+@kopf.timer(GROUP, VERSION, PLURAL, interval=INTERVAL, id="scale")
+async def scale(
+    name: str,
+    namespace: str,
+    uid: str,
+    spec: kopf.Spec,
+    status: kopf.Status,
+    body: kopf.Body,
+    patch: kopf.Patch,
+    memo: kopf.Memo,
+    logger: logging.Logger,
+    **_: Any,
+) -> None:
+    spec_d = dict(spec)
+    ps = pool_spec(spec_d)
+    pool = PoolKeys(str(spec_d["task"]), str(spec_d["region"]))
+    policy: ScalingPolicy = memo.policies.setdefault(uid, ScalingPolicy(ps))
+    policy.spec = ps  # a spec edit takes effect at once; the delay clock is kept
+
+    demand: PoolStatus = await memo.registry.status(pool)
+    dep = await ensure_deployment(memo.kube, name, namespace, uid, spec_d, logger)
+    current = int(dep.get("spec", {}).get("replicas", ps.min_workers))
+    decision = policy.decide(time.monotonic(), current, demand.queued, demand.workers)
+
+    # Order matters: drain first (no new sessions land there), then make those pods the cheapest
+    # to delete, and only then lower replicas, so the ReplicaSet removes exactly the idle ones.
+    if decision.drain:
+        await memo.redis.sadd(pool.draining, *decision.drain)
+    drained = set(decision.drain)
+    workers_by_pod = await _pods_of(memo.redis, pool, demand, drained)
+    for pod in await memo.kube.list_pods(namespace, {POOL_LABEL: name}):
+        meta = pod.get("metadata", {})
+        if meta.get("deletionTimestamp"):
+            continue
+        used, draining = workers_by_pod.get(meta["name"], (0, False))
+        cost = str(deletion_cost(used, draining))
+        if (meta.get("annotations") or {}).get(DELETION_COST) != cost:
+            annotate = {"metadata": {"annotations": {DELETION_COST: cost}}}
+            await memo.kube.patch_pod(namespace, meta["name"], annotate)
+    if decision.replicas != current:
+        scale_to = {"spec": {"replicas": decision.replicas}}
+        await memo.kube.patch_deployment(namespace, deployment_name(name), scale_to)
+
+    if decision.changes(current):
+        message = (f"{decision.reason}: {current} -> {decision.replicas} workers "
+                   f"(used {demand.used}, queued {demand.queued}, buffer {ps.buffer}, "
+                   f"drained {', '.join(decision.drain) or 'none'})")
+        reason = "ScaleUp" if decision.reason == "scale-up" else "ScaleDown"
+        kopf.event(body, type="Normal", reason=reason, message=message)
+        logger.info(message)
+    metrics.DESIRED.labels(pool.task, pool.region).set(decision.desired)
+    metrics.WORKERS.labels(pool.task, pool.region).set(decision.replicas)
+    metrics.DECISIONS.labels(pool.task, pool.region, decision.reason).inc()
+
+    live = [w for w in demand.workers if w.alive and not w.draining and w.worker not in drained]
+    patch.status.update(pool_status(
+        decision,
+        replicas=decision.replicas,
+        ready=len(live),
+        slots_total=sum(w.slots for w in live),
+        slots_used=demand.used,
+        queued=demand.queued,
+        now=_now_iso(),
+        old=dict(status),
+    ))
+

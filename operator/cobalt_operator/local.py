@@ -1,0 +1,139 @@
+"""The scaling policy driving local worker processes (`cobalt up`): the same rules as on Kubernetes.
+
+Start with `min_workers` processes, spawn one more as soon as the free-slot buffer runs out, and
+stop idle ones only after the scale-down delay: mark the worker draining in Redis first (the
+gateway stops assigning to it), then SIGTERM the process whose worker record carries its pid. A
+process is never stopped while its worker holds a session.
+
+Call `tick(now)` (sync Redis client) or `await reconcile(now)` (redis.asyncio client) every second
+or so; `now` is any monotonic clock in seconds. `stop_all()` on shutdown.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from cobalt_operator.policy import Decision, PoolSpec, ScalingPolicy
+from protocol.keys import PoolKeys
+from protocol.registry import PoolStatus, Registry
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What one tick does to the processes: how many to start, which (by pid) to stop."""
+
+    decision: Decision
+    start: int
+    stop: tuple[int, ...]
+
+
+def plan(decision: Decision, running: Sequence[int], pid_of: dict[str, int]) -> Plan:
+    """Turn a decision into process actions. Pure: `running` are live pids, `pid_of` worker -> pid."""
+    current = len(running)
+    if decision.replicas >= current:
+        return Plan(decision, decision.replicas - current, ())
+    stop = [pid_of[w] for w in decision.drain if pid_of.get(w) in running]
+    # The rest of the removal comes from processes with no live worker yet (starting, or broken):
+    # they hold no session. Newest first.
+    registered = set(pid_of.values())
+    spare = [p for p in reversed(running) if p not in registered and p not in stop]
+    stop += spare[: max(0, current - decision.replicas - len(stop))]
+    return Plan(decision, 0, tuple(stop))
+
+
+def _pid(value: Any) -> int | None:
+    if value is None:
+        return None
+    try:
+        return int(value.decode() if isinstance(value, bytes) else value)
+    except ValueError:
+        return None
+
+
+class LocalWorkerPool:
+    def __init__(
+        self,
+        pool: PoolKeys,
+        registry_client: Any,
+        spawn: Callable[[], subprocess.Popen[Any]],
+        slots_per_worker: int,
+        min_workers: int = 1,
+        max_workers: int = 4,
+        buffer: int = 0,
+        scale_down_delay_s: float = 30.0,
+        stop_timeout_s: float = 10.0,
+    ) -> None:
+        self.pool = pool
+        self._client = registry_client
+        self._registry = Registry(registry_client)
+        self._spawn = spawn
+        self.policy = ScalingPolicy(PoolSpec(slots_per_worker, min_workers, max_workers, buffer,
+                                             scale_down_delay_s))
+        self.stop_timeout_s = stop_timeout_s
+        self.processes: list[subprocess.Popen[Any]] = []  # running, oldest first
+        self._stopping: list[subprocess.Popen[Any]] = []
+        self.last: Decision | None = None
+
+    # -- I/O shells: read demand and worker pids, mark drained workers, then act on the pure plan
+    def tick(self, now: float) -> Decision:
+        """One reconcile step with a sync redis client."""
+        self._reap()
+        status: PoolStatus = self._registry.status(self.pool)  # type: ignore[assignment]
+        alive = [w.worker for w in status.workers if w.alive]
+        pids = [self._client.hget(self.pool.worker(w), "pid") for w in alive]
+        todo = self._plan(now, status, alive, pids)
+        if todo.decision.drain:  # before the signal: no session may land on a dying worker
+            self._client.sadd(self.pool.draining, *todo.decision.drain)
+        return self._execute(todo)
+
+    async def reconcile(self, now: float) -> Decision:
+        """One reconcile step with a redis.asyncio client."""
+        self._reap()
+        status: PoolStatus = await self._registry.status(self.pool)  # type: ignore[misc]
+        alive = [w.worker for w in status.workers if w.alive]
+        pids = [await self._client.hget(self.pool.worker(w), "pid") for w in alive]
+        todo = self._plan(now, status, alive, pids)
+        if todo.decision.drain:
+            await self._client.sadd(self.pool.draining, *todo.decision.drain)
+        return self._execute(todo)
+
+    def _plan(self, now: float, status: PoolStatus, alive: list[str], pids: list[Any]) -> Plan:
+        pid_of = {w: p for w, raw in zip(alive, pids, strict=True) if (p := _pid(raw)) is not None}
+        running = [p.pid for p in self.processes]
+        decision = self.policy.decide(now, len(running), status.queued, status.workers)
+        return plan(decision, running, pid_of)
+
+    def _execute(self, todo: Plan) -> Decision:
+        for pid in todo.stop:
+            proc = next(p for p in self.processes if p.pid == pid)
+            self.processes.remove(proc)
+            with contextlib.suppress(ProcessLookupError):
+                proc.terminate()
+            self._stopping.append(proc)
+        for _ in range(todo.start):
+            self.processes.append(self._spawn())
+        self.last = todo.decision
+        return todo.decision
+
+    def _reap(self) -> None:
+        """Forget processes that exited (crashed, or drained and done); the next tick replaces them."""
+        self.processes = [p for p in self.processes if p.poll() is None]
+        self._stopping = [p for p in self._stopping if p.poll() is None]
+
+    def stop_all(self) -> None:
+        """SIGTERM every worker, wait up to stop_timeout_s, then SIGKILL what is left."""
+        procs = self.processes + self._stopping
+        self.processes, self._stopping = [], []
+        for p in procs:
+            with contextlib.suppress(ProcessLookupError):
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(self.stop_timeout_s)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()

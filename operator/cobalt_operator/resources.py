@@ -1,0 +1,209 @@
+"""Pure builders for the Kubernetes objects the operator owns, and for a pool's status.
+
+No API calls here: `handlers` sends what these functions return, and the tests read them directly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from cobalt_operator.policy import Decision, PoolSpec
+from cobalt_operator.rbac import GROUP, KIND, VERSION
+
+POOL_LABEL = f"{GROUP}/pool"
+TEMPLATE_HASH = f"{GROUP}/template-hash"
+DELETION_COST = "controller.kubernetes.io/pod-deletion-cost"
+WORKER_METRICS_PORT = 9100
+DEFAULT_IMAGE = "ghcr.io/cobalt-teleop/worker:latest"
+
+
+def pool_spec(spec: Mapping[str, Any]) -> PoolSpec:
+    """The policy's knobs from a TeleopPool spec (defaults mirror the CRD's, for servers that skip them)."""
+    return PoolSpec(
+        slots_per_worker=int(spec.get("slotsPerWorker", 4)),
+        min_workers=int(spec.get("minWorkers", 1)),
+        max_workers=int(spec.get("maxWorkers", 10)),
+        buffer=int(spec.get("bufferSlots", 0)),
+        scale_down_delay_s=float(spec.get("scaleDownDelaySeconds", 120)),
+    )
+
+
+def deployment_name(pool: str) -> str:
+    return f"{pool}-workers"
+
+
+def worker_labels(pool: str, spec: Mapping[str, Any]) -> dict[str, str]:
+    return {
+        "app.kubernetes.io/name": "cobalt-worker",
+        "app.kubernetes.io/component": "worker",
+        "app.kubernetes.io/managed-by": "cobalt-operator",
+        POOL_LABEL: pool,
+        f"{GROUP}/task": str(spec["task"]),
+        f"{GROUP}/region": str(spec["region"]),
+    }
+
+
+def owner_reference(name: str, uid: str) -> dict[str, Any]:
+    return {
+        "apiVersion": f"{GROUP}/{VERSION}",
+        "kind": KIND,
+        "name": name,
+        "uid": uid,
+        "controller": True,
+        "blockOwnerDeletion": True,
+    }
+
+
+def worker_env(spec: Mapping[str, Any], redis_url: str) -> list[dict[str, Any]]:
+    """The worker's configuration; the pod name comes from the downward API (the registry's `pod` field)."""
+    base: list[dict[str, Any]] = [
+        {"name": "COBALT_TASK", "value": str(spec["task"])},
+        {"name": "COBALT_REGION", "value": str(spec["region"])},
+        {"name": "COBALT_SLOTS", "value": str(pool_spec(spec).slots_per_worker)},
+        {"name": "COBALT_REDIS_URL", "value": redis_url},
+        {"name": "COBALT_POD_NAME", "valueFrom": {"fieldRef": {"fieldPath": "metadata.name"}}},
+        {"name": "COBALT_METRICS_PORT", "value": str(WORKER_METRICS_PORT)},
+    ]
+    ours = {e["name"] for e in base}
+    extra = [dict(e) for e in spec.get("template", {}).get("env", []) if e.get("name") not in ours]
+    return base + extra
+
+
+def pod_template(pool: str, spec: Mapping[str, Any], redis_url: str) -> dict[str, Any]:
+    tpl = spec.get("template", {})
+    ps = pool_spec(spec)
+    container: dict[str, Any] = {
+        "name": "worker",
+        "image": tpl.get("image", DEFAULT_IMAGE),
+        "imagePullPolicy": tpl.get("imagePullPolicy", "IfNotPresent"),
+        "command": ["python", "-m", "worker", "--task", str(spec["task"]), "--region", str(spec["region"]),
+                    "--slots", str(ps.slots_per_worker)],
+        "env": worker_env(spec, redis_url),
+        "ports": [{"name": "metrics", "containerPort": WORKER_METRICS_PORT}],
+        "securityContext": {
+            "allowPrivilegeEscalation": False,
+            "readOnlyRootFilesystem": False,
+            "capabilities": {"drop": ["ALL"]},
+        },
+    }
+    if "resources" in tpl:
+        container["resources"] = tpl["resources"]
+    pod_spec: dict[str, Any] = {
+        "containers": [container],
+        # a draining worker exits once its last session leaves; give sessions time to finish.
+        "terminationGracePeriodSeconds": int(tpl.get("terminationGracePeriodSeconds", 300)),
+        "securityContext": {"runAsNonRoot": True, "runAsUser": 10001, "runAsGroup": 10001,
+                            "fsGroup": 10001, "seccompProfile": {"type": "RuntimeDefault"}},
+    }
+    for key in ("nodeSelector", "tolerations", "serviceAccountName", "priorityClassName"):
+        if key in tpl:
+            pod_spec[key] = tpl[key]
+    labels = worker_labels(pool, spec)
+    annotations = {"prometheus.io/scrape": "true", "prometheus.io/port": str(WORKER_METRICS_PORT)}
+    return {"metadata": {"labels": labels, "annotations": annotations}, "spec": pod_spec}
+
+
+def deployment(
+    pool: str, namespace: str, uid: str, spec: Mapping[str, Any], redis_url: str, replicas: int
+) -> dict[str, Any]:
+    """The worker Deployment of one pool, owned by its TeleopPool."""
+    labels = worker_labels(pool, spec)
+    template = pod_template(pool, spec, redis_url)
+    return {
+        "apiVersion": "apps/v1",
+        "kind": "Deployment",
+        "metadata": {
+            "name": deployment_name(pool),
+            "namespace": namespace,
+            "labels": labels,
+            "annotations": {TEMPLATE_HASH: template_hash(template)},
+            "ownerReferences": [owner_reference(pool, uid)],
+        },
+        "spec": {
+            "replicas": replicas,
+            "selector": {"matchLabels": {POOL_LABEL: pool}},
+            # new pods come up before old ones go: a rollout never drops capacity.
+            "strategy": {"type": "RollingUpdate", "rollingUpdate": {"maxSurge": 1, "maxUnavailable": 0}},
+            "template": template,
+        },
+    }
+
+
+def adoption_patch(
+    pool: str, uid: str, spec: Mapping[str, Any], redis_url: str, existing: Mapping[str, Any]
+) -> dict[str, Any]:
+    """Take over an existing Deployment: owner, labels, template; keep its replicas (the timer owns
+    them) and its selector (immutable): the template keeps carrying the selector's labels."""
+    meta = existing.get("metadata", {})
+    refs = [r for r in meta.get("ownerReferences") or [] if r.get("uid") != uid and not r.get("controller")]
+    template = pod_template(pool, spec, redis_url)
+    selector = (existing.get("spec", {}).get("selector") or {}).get("matchLabels") or {}
+    template["metadata"]["labels"] = {**selector, **template["metadata"]["labels"]}
+    owners = [*refs, owner_reference(pool, uid)]
+    return {
+        "metadata": {"labels": worker_labels(pool, spec), "ownerReferences": owners,
+                     "annotations": {TEMPLATE_HASH: template_hash(template)}},
+        "spec": {"template": template},
+    }
+
+
+def template_hash(template: Mapping[str, Any]) -> str:
+    """A digest of what we render: compared instead of the live template, which servers default."""
+    return hashlib.sha256(json.dumps(template, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def needs_adoption(existing: Mapping[str, Any], uid: str, patch: Mapping[str, Any]) -> bool:
+    meta = existing.get("metadata", {})
+    owned = any(r.get("uid") == uid for r in meta.get("ownerReferences") or [])
+    current = (meta.get("annotations") or {}).get(TEMPLATE_HASH)
+    return not owned or current != patch["metadata"]["annotations"][TEMPLATE_HASH]
+
+
+def condition(type_: str, ok: bool, reason: str, message: str, now: str,
+              old: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """A status condition whose lastTransitionTime moves only when its status flips."""
+    status = "True" if ok else "False"
+    prev = next((c for c in old if c.get("type") == type_), None)
+    since = prev.get("lastTransitionTime", now) if prev and prev.get("status") == status else now
+    return {"type": type_, "status": status, "reason": reason, "message": message,
+            "lastTransitionTime": since}
+
+
+def pool_status(
+    decision: Decision,
+    *,
+    replicas: int,
+    ready: int,
+    slots_total: int,
+    slots_used: int,
+    queued: int,
+    now: str,
+    old: Mapping[str, Any],
+) -> dict[str, Any]:
+    """The TeleopPool status after one evaluation."""
+    old_conditions = old.get("conditions") or []
+    status: dict[str, Any] = {
+        "workers": replicas,
+        "readyWorkers": ready,
+        "slotsTotal": slots_total,
+        "slotsUsed": slots_used,
+        "queued": queued,
+        "desiredWorkers": decision.desired,
+        "lastScaleTime": old.get("lastScaleTime"),
+        "lastScaleReason": old.get("lastScaleReason"),
+        "conditions": [
+            condition("Ready", ready >= replicas,
+                      "WorkersRegistered" if ready >= replicas else "WorkersStarting",
+                      f"{ready}/{replicas} workers registered", now, old_conditions),
+            condition("AtMaxWorkers", decision.reason == "at-max", decision.reason,
+                      "demand exceeds maxWorkers" if decision.reason == "at-max" else "demand within limits",
+                      now, old_conditions),
+        ],
+    }
+    if decision.reason in ("scale-up", "scale-down"):
+        status["lastScaleTime"] = now
+        status["lastScaleReason"] = decision.reason
+    return {k: v for k, v in status.items() if v is not None}

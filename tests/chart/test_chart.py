@@ -1,0 +1,204 @@
+"""The Helm chart: lint, render, validate offline, RBAC against the code, and run on the emulator."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import kubernetes_validate
+import pytest
+import redis
+import yaml
+from cobalt_operator import rbac
+from harness import Operator, eventually
+from k8semu import Cluster
+
+ROOT = Path(__file__).resolve().parents[2]
+CHART = ROOT / "charts" / "cobalt"
+MULTI = Path(__file__).parent / "multi-pool.yaml"
+K8S_VERSION = "1.32.0"
+CUSTOM_KINDS = {"TeleopPool", "ServiceMonitor", "PodMonitor"}
+MONITORING = ("--api-versions", "monitoring.coreos.com/v1/ServiceMonitor",
+              "--api-versions", "monitoring.coreos.com/v1/PodMonitor")
+
+
+def render(helm: str, *args: str, values: Sequence[Path] = ()) -> list[dict[str, Any]]:
+    cmd = [helm, "template", "r", str(CHART), "--namespace", "default", "--include-crds", *args]
+    for v in values:
+        cmd += ["--values", str(v)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=True).stdout
+    return [d for d in yaml.safe_load_all(out) if d]
+
+
+def by_kind(docs: list[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
+    return [d for d in docs if d["kind"] == kind]
+
+
+def crd_schema(docs: list[dict[str, Any]]) -> dict[str, Any]:
+    (crd,) = by_kind(docs, "CustomResourceDefinition")
+    return crd["spec"]["versions"][0]["schema"]["openAPIV3Schema"]
+
+
+def test_lint_strict(helm: str) -> None:
+    for values in ([], ["--values", str(MULTI)]):
+        res = subprocess.run([helm, "lint", "--strict", str(CHART), *values], capture_output=True, text=True)
+        assert res.returncode == 0, res.stdout + res.stderr
+
+
+@pytest.mark.parametrize("values", [(), (MULTI,)], ids=["defaults", "multi-pool"])
+def test_every_manifest_validates(helm: str, values: tuple[Path, ...]) -> None:
+    docs = render(helm, *MONITORING, values=values)
+    kinds = {d["kind"] for d in docs}
+    assert {"CustomResourceDefinition", "Deployment", "StatefulSet", "Service", "Role", "RoleBinding",
+            "ServiceAccount", "NetworkPolicy", "PodDisruptionBudget", "ConfigMap", "Secret", "TeleopPool",
+            "ServiceMonitor", "PodMonitor", "Pod"} <= kinds
+    for doc in docs:
+        if doc["kind"] in CUSTOM_KINDS:
+            continue
+        kubernetes_validate.validate(doc, K8S_VERSION, strict=True)
+    schema = crd_schema(docs)
+    pools = by_kind(docs, "TeleopPool")
+    assert len(pools) == (1 if not values else 3)
+    for pool in pools:
+        jsonschema.validate(pool, schema)
+    for doc in by_kind(docs, "Deployment") + by_kind(docs, "StatefulSet") + by_kind(docs, "Pod"):
+        pod = doc["spec"] if doc["kind"] == "Pod" else doc["spec"]["template"]["spec"]
+        assert pod["securityContext"]["runAsNonRoot"] is True, doc["metadata"]["name"]
+        for c in pod["containers"]:
+            assert c["securityContext"]["allowPrivilegeEscalation"] is False
+            assert c["securityContext"]["capabilities"]["drop"] == ["ALL"]
+
+
+def test_kubernetes_validate_cli_strict(helm: str, tmp_path: Path) -> None:
+    """The CLI the docs tell operators to run, on the whole multi-pool render."""
+    out = tmp_path / "all.yaml"
+    out.write_text(yaml.safe_dump_all(render(helm, *MONITORING, values=[MULTI])))
+    cli = Path(sys.executable).parent / "kubernetes-validate"
+    res = subprocess.run([str(cli), "--strict", "-k", K8S_VERSION, "--quiet", str(out)],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_multi_pool_values_reach_the_pools(helm: str) -> None:
+    pools = {p["metadata"]["name"]: p["spec"] for p in by_kind(render(helm, values=[MULTI]), "TeleopPool")}
+    assert set(pools) == {"lift-eu", "lift-us", "stack-eu"}
+    eu = pools["lift-eu"]
+    assert (eu["task"], eu["region"], eu["slotsPerWorker"], eu["minWorkers"], eu["maxWorkers"]) == (
+        "lift", "eu", 8, 2, 20)
+    assert eu["template"]["resources"]["limits"]["nvidia.com/gpu"] == 1
+    assert eu["template"]["tolerations"][0]["key"] == "nvidia.com/gpu"
+    assert pools["stack-eu"]["minWorkers"] == 0 and pools["stack-eu"]["scaleDownDelaySeconds"] == 0
+
+
+def test_crd_schema_rejects_bad_pools(helm: str) -> None:
+    schema = crd_schema(render(helm))
+    good = {"apiVersion": "cobalt.dev/v1alpha1", "kind": "TeleopPool", "metadata": {"name": "x"},
+            "spec": {"task": "lift", "region": "eu"}}
+    jsonschema.validate(good, schema)
+    for bad in ({"slotsPerWorker": 0}, {"minWorkers": -1}, {"task": "Bad Name"}, {"maxWorkers": "3"},
+                {"scaleDownDelaySeconds": 10**6}):
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate({**good, "spec": {**good["spec"], **bad}}, schema)
+
+
+def test_operator_role_grants_exactly_the_verbs_the_operator_uses(helm: str) -> None:
+    (role,) = by_kind(render(helm), "Role")
+    granted: dict[tuple[str, str], set[str]] = {}
+    for rule in role["rules"]:
+        for group in rule["apiGroups"]:
+            for res in rule["resources"]:
+                granted.setdefault((group, res), set()).update(rule["verbs"])
+    assert granted == {k: set(v) for k, v in rbac.RULES.items()}
+    assert not by_kind(render(helm), "ClusterRole")  # namespaced only
+    (binding,) = by_kind(render(helm), "RoleBinding")
+    (sa,) = by_kind(render(helm), "ServiceAccount")
+    assert binding["subjects"][0]["name"] == sa["metadata"]["name"]
+
+
+def test_service_monitor_only_when_the_api_exists(helm: str) -> None:
+    assert not by_kind(render(helm), "ServiceMonitor")
+    (sm,) = by_kind(render(helm, *MONITORING), "ServiceMonitor")
+    assert {e["port"] for e in sm["spec"]["endpoints"]} == {"http", "metrics"}
+
+
+def test_dashboard_covers_the_metrics(helm: str) -> None:
+    (cm,) = [d for d in by_kind(render(helm), "ConfigMap") if d["metadata"]["name"].endswith("-dashboard")]
+    dash = json.loads(cm["data"]["cobalt.json"])
+    exprs = " ".join(t["expr"] for p in dash["panels"] for t in p["targets"])
+    for metric in ("cobalt_gateway_sessions", "cobalt_gateway_queue_length",
+                   "cobalt_gateway_latency_seconds_bucket", "cobalt_worker_tick_seconds_bucket",
+                   "cobalt_worker_slots_used", "cobalt_operator_desired_workers", "cobalt_operator_workers",
+                   "cobalt_operator_scale_decisions_total"):
+        assert metric in exprs, metric
+
+
+def test_values_schema_rejects_unknown_keys(helm: str) -> None:
+    res = subprocess.run([helm, "template", "r", str(CHART), "--set", "gateway.replicaz=2"],
+                         capture_output=True, text=True)
+    assert res.returncode != 0 and "replicaz" in res.stderr
+
+
+def test_external_redis_and_ingress(helm: str) -> None:
+    docs = render(helm, "--set", "redis.enabled=false", "--set", "redis.external.url=redis://cache:6379/1",
+                  "--set", "gateway.ingress.enabled=true")
+    assert not by_kind(docs, "StatefulSet")
+    gw = next(d for d in by_kind(docs, "Deployment") if d["metadata"]["name"] == "r-cobalt-gateway")
+    env = {e["name"]: e for e in gw["spec"]["template"]["spec"]["containers"][0]["env"]}
+    assert env["COBALT_REDIS_URL"]["value"] == "redis://cache:6379/1"
+    assert env["COBALT_SECRET"]["valueFrom"]["secretKeyRef"]["key"] == "secret"
+    (ing,) = by_kind(docs, "Ingress")
+    assert ing["metadata"]["annotations"]["nginx.ingress.kubernetes.io/proxy-read-timeout"] == "3600"
+    res = subprocess.run([helm, "template", "r", str(CHART), "--set", "redis.enabled=false"],
+                         capture_output=True, text=True)
+    assert res.returncode != 0 and "redis.external.url is required" in res.stderr
+
+
+def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
+    """The collection URL of a manifest, from the emulator's discovery data (kind -> plural)."""
+    assert cluster.emu is not None
+    group, _, version = doc["apiVersion"].rpartition("/")
+    for res in cluster.emu.resources:
+        info = cluster.emu.resources[res]
+        same = res.group == group and res.version == version and info.kind == doc["kind"]
+        if same and "/" not in res.plural:
+            base = f"/apis/{group}/{version}" if group else f"/api/{version}"
+            return f"{base}/namespaces/default/{res.plural}" if info.namespaced else f"{base}/{res.plural}"
+    raise AssertionError(f"no resource for {doc['apiVersion']} {doc['kind']}")
+
+
+def test_rendered_chart_on_the_emulator_with_the_operator(
+    helm: str, redis_url: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    docs = render(helm, "--skip-tests", values=[MULTI])
+    crds = by_kind(docs, "CustomResourceDefinition")
+    with Cluster(crds) as cluster:
+        for doc in docs:
+            cluster.api("POST", _path(cluster, doc), doc)
+        monkeypatch.setenv("KUBECONFIG", str(cluster.kubeconfig(tmp_path / "kubeconfig")))
+        monkeypatch.setenv("COBALT_REDIS_URL", redis_url)
+        monkeypatch.delenv("KUBERNETES_SERVICE_HOST", raising=False)
+        redis.Redis.from_url(redis_url).ping()
+        with Operator(["default"]):
+            want = {"lift-eu-workers": 2, "lift-us-workers": 1, "stack-eu-workers": 0}
+
+            def deployments() -> dict[str, int]:
+                deps = cluster.items("apps/v1/deployments")
+                return {d["metadata"]["name"]: d["spec"]["replicas"]
+                        for d in deps if d["metadata"]["name"].endswith("-workers")}
+
+            eventually(lambda: deployments() == want, timeout=10)
+            eu = cluster.get("apps/v1/deployments", "default", "lift-eu-workers")
+            assert eu is not None
+            pod = eu["spec"]["template"]["spec"]
+            assert pod["containers"][0]["resources"]["limits"]["nvidia.com/gpu"] == 1
+            assert pod["nodeSelector"] == {"nvidia.com/gpu.present": "true"}
+            env = {e["name"]: e.get("value") for e in pod["containers"][0]["env"]}
+            assert env["MUJOCO_GL"] == "egl" and env["COBALT_SLOTS"] == "8"
+            # The chart's own Deployments are all there too (nothing runs them: the emulator has no kubelet).
+            names = {d["metadata"]["name"] for d in cluster.items("apps/v1/deployments")}
+            assert {"r-cobalt-gateway", "r-cobalt-operator"} <= names
