@@ -32,7 +32,9 @@ from worker.tasks import get_task
 SLOT_COUNTS = (1, 8, 16, 32, 64)
 
 
-def worker_tick_times(url: str, n: int, ticks: int, threads: int, record: bool, warmup: int = 10) -> list[float]:
+def worker_tick_times(
+    url: str, n: int, ticks: int, threads: int, record: bool, warmup: int = 10
+) -> list[float]:
     client = redis.Redis.from_url(url)
     client.flushdb()
     with tempfile.TemporaryDirectory() as data_dir:
@@ -79,10 +81,14 @@ def main(argv: list[str] | None = None) -> None:
     url = start_redis(platform)
     rows = []
     try:
-        print(f"task=lift timestep=0.002 substeps={task.substeps} (one 20 Hz tick = 50 ms) "
-              f"threads={args.threads} ticks={args.ticks} cpus={os.cpu_count()} load={os.getloadavg()[0]:.2f}")
-        header = (f"{'N':>3} | {'raw p50':>8} {'raw p99':>8} | {'worker p50':>10} {'p99':>7} {'overhead':>8} | "
-                  f"{'worker+rec p50':>14} {'p99':>7} {'overhead':>8} | {'fits 50 ms':>10}")
+        print(
+            f"task=lift timestep=0.002 substeps={task.substeps} (one 20 Hz tick = 50 ms) "
+            f"threads={args.threads} ticks={args.ticks} cpus={os.cpu_count()} load={os.getloadavg()[0]:.2f}"
+        )
+        header = (
+            f"{'N':>3} | {'raw p50':>8} {'raw p99':>8} | {'worker p50':>10} {'p99':>7} {'overhead':>8} | "
+            f"{'worker+rec p50':>14} {'p99':>7} {'overhead':>8} | {'fits 50 ms':>10}"
+        )
         print(header)
         print("-" * len(header))
         for n in args.slots:
@@ -94,9 +100,11 @@ def main(argv: list[str] | None = None) -> None:
             over = ms(plain, 50) / ms(raw, 50) - 1
             over_rec = ms(rec, 50) / ms(raw, 50) - 1
             fits = "yes" if ms(rec, 99) < 50 else "no"
-            print(f"{n:>3} | {ms(raw, 50):>8.2f} {ms(raw, 99):>8.2f} | {ms(plain, 50):>10.2f} {ms(plain, 99):>7.2f} "
-                  f"{over:>8.0%} | {ms(rec, 50):>14.2f} {ms(rec, 99):>7.2f} {over_rec:>8.0%} | {fits:>10}",
-                  flush=True)
+            print(
+                f"{n:>3} | {ms(raw, 50):>8.2f} {ms(raw, 99):>8.2f} | {ms(plain, 50):>10.2f} {ms(plain, 99):>7.2f} "
+                f"{over:>8.0%} | {ms(rec, 50):>14.2f} {ms(rec, 99):>7.2f} {over_rec:>8.0%} | {fits:>10}",
+                flush=True,
+            )
         print("(times in ms per tick; overhead = worker p50 / raw p50 - 1)")
     finally:
         platform.stop()
@@ -108,10 +116,19 @@ def main(argv: list[str] | None = None) -> None:
 
         ns = [r["n"] for r in rows]
         fig, ax = plt.subplots(figsize=(6, 4))
-        for key, label in (("raw", "raw stepping"), ("worker", "worker tick"), ("rec", "worker tick + recording")):
-            ax.errorbar(ns, [ms(r[key], 50) for r in rows],
-                        yerr=[[0] * len(rows), [ms(r[key], 99) - ms(r[key], 50) for r in rows]],
-                        marker="o", capsize=3, label=f"{label} (p50, bar to p99)")
+        for key, label in (
+            ("raw", "raw stepping"),
+            ("worker", "worker tick"),
+            ("rec", "worker tick + recording"),
+        ):
+            ax.errorbar(
+                ns,
+                [ms(r[key], 50) for r in rows],
+                yerr=[[0] * len(rows), [ms(r[key], 99) - ms(r[key], 50) for r in rows]],
+                marker="o",
+                capsize=3,
+                label=f"{label} (p50, bar to p99)",
+            )
         ax.axhline(50, color="grey", ls="--", lw=1, label="20 Hz budget")
         ax.set_xlabel("slots per worker process")
         ax.set_ylabel("ms per tick")
