@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> None:
             over_rec = ms(rec, 50) / ms(raw, 50) - 1
             fits = "yes" if ms(rec, 99) < 50 else "no"
             print(
-                f"{n:>3} | {ms(raw, 50):>8.2f} {ms(raw, 99):>8.2f} | {ms(plain, 50):>10.2f} {ms(plain, 99):>7.2f} "
+                f"{n:>3} | {ms(raw, 50):>8.2f} {ms(raw, 99):>8.2f} | "
+                f"{ms(plain, 50):>10.2f} {ms(plain, 99):>7.2f} "
                 f"{over:>8.0%} | {ms(rec, 50):>14.2f} {ms(rec, 99):>7.2f} {over_rec:>8.0%} | {fits:>10}",
                 flush=True,
             )

@@ -14,9 +14,10 @@ import kubernetes_validate
 import pytest
 import redis
 import yaml
-from cobalt_operator import rbac
 from harness import Operator, eventually
 from k8semu import Cluster
+
+from cobalt_operator import rbac
 
 ROOT = Path(__file__).resolve().parents[2]
 CHART = ROOT / "charts" / "cobalt"

@@ -24,8 +24,9 @@ class Operator:
     """kopf.operator() in its own thread and loop: kopf cancels every task of the loop it stops in."""
 
     def __init__(self, namespaces: list[str]) -> None:
-        import cobalt_operator.handlers  # noqa: F401  (registers the handlers)
         import kopf
+
+        import cobalt_operator.handlers  # noqa: F401  (registers the handlers)
 
         self._stop = threading.Event()
         self._ready = threading.Event()

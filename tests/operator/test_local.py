@@ -9,9 +9,9 @@ import time
 from pathlib import Path
 
 import redis
-from cobalt_operator.local import LocalWorkerPool
 from harness import eventually
 
+from cobalt_operator.local import LocalWorkerPool
 from protocol.keys import PoolKeys
 from protocol.registry import Registry
 

@@ -11,11 +11,11 @@ from typing import Any
 
 import pytest
 import redis
-from cobalt_operator import rbac
-from cobalt_operator.resources import DELETION_COST, POOL_LABEL
 from harness import Operator, eventually
 from k8semu import Cluster
 
+from cobalt_operator import rbac
+from cobalt_operator.resources import DELETION_COST, POOL_LABEL
 from protocol.keys import PoolKeys
 from protocol.registry import Registry
 

@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from cobalt_operator.local import plan
 from cobalt_operator.policy import (
     COST_PER_SESSION,
@@ -17,9 +20,6 @@ from cobalt_operator.policy import (
     deletion_cost,
     desired_workers,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
 from protocol.registry import WorkerStatus
 
 
