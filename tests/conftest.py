@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import socket
 import subprocess
@@ -11,6 +12,9 @@ from collections.abc import Iterator
 
 import pytest
 import redis
+
+# Before any test module imports mujoco: it picks its GL backend at import (workers render headless).
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def free_port() -> int:

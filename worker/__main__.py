@@ -19,6 +19,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--region", default=env.get("COBALT_REGION", "local"))
     parser.add_argument("--slots", type=int, default=int(env.get("COBALT_SLOTS", "16")))
     parser.add_argument("--threads", type=int, default=int(env.get("COBALT_THREADS", "2")))
+    parser.add_argument(
+        "--video",
+        default=env.get("COBALT_VIDEO", "off"),
+        help="render and encode each slot: off (default), on (the task's quality), 128, 256 or WxH",
+    )
     parser.add_argument("--redis", help="Redis URL (default: $COBALT_REDIS_URL)")
     parser.add_argument(
         "--metrics-port",
@@ -33,7 +38,7 @@ def main(argv: list[str] | None = None) -> None:
         settings = Settings(**{**settings.__dict__, "redis_url": args.redis})
     if args.metrics_port:
         start_http_server(args.metrics_port)
-    service = WorkerService(settings, args.task, args.region, args.slots, args.threads)
+    service = WorkerService(settings, args.task, args.region, args.slots, args.threads, video=args.video)
     install_signal_handlers(service)
     service.run()
 

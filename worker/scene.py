@@ -9,7 +9,10 @@ Choices that matter for the platform:
 - gravity compensation on the robot bodies, so the joint position servos track IK targets without
   sagging;
 - warm-starting of the constraint solver is disabled, so the next step depends only on the
-  physics state (`mjSTATE_FULLPHYSICS`) and the controls: a recorded state replays exactly.
+  physics state (`mjSTATE_FULLPHYSICS`) and the controls: a recorded state replays exactly;
+- the visual meshes are the shipped decimated set (`worker.meshes`, ~24k instead of ~134k faces)
+  when present: 3-4x cheaper CPU rendering; visual geoms have contype 0 and mass 0, so physics is
+  the same either way.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import mujoco
 import numpy as np
 
 from worker.assets import PandaAssets, find_panda
+from worker.meshes import lowpoly_path
 
 TIMESTEP = 0.002
 TABLE_TOP_Z = 0.8
@@ -51,6 +55,7 @@ HOME_TCP_QUAT = (0.0, 1.0, 0.0, 0.0)
 class SceneOptions:
     timestep: float = TIMESTEP
     disable_warmstart: bool = True
+    lowpoly_visuals: bool = True
 
 
 def _panda_xml(assets: PandaAssets) -> str:
@@ -91,6 +96,9 @@ def panda_table_spec(assets: PandaAssets | None = None, options: SceneOptions | 
     for mesh in spec.meshes:
         rel = Path(mesh.file).relative_to(assets.root) if Path(mesh.file).is_absolute() else Path(mesh.file)
         mesh.file = str(assets.meshdir / rel)
+        lowpoly = lowpoly_path(Path(mesh.file).name) if options.lowpoly_visuals else None
+        if lowpoly is not None and Path(mesh.file).parent.name == "visual":
+            mesh.file = str(lowpoly)
     spec.meshdir = str(assets.meshdir)
     spec.option.timestep = options.timestep
     if options.disable_warmstart:

@@ -25,6 +25,33 @@ def _no_reset(model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generat
 
 
 @dataclass(frozen=True)
+class RenderSpec:
+    """Video quality of a task: what each active slot renders and encodes every `fps_divisor` ticks.
+
+    On a CPU renderer (Mesa llvmpipe) the cost is set by triangles, MSAA and extra passes, not by
+    resolution: measured with the decimated meshes, ~2-6 ms per 128x128 frame with everything off,
+    2x that with 4x MSAA or reflections, and ~110 ms with shadows (two 4096² shadow maps). Defaults
+    are the cheap look; a GPU node can afford more.
+    """
+
+    width: int = 128
+    height: int = 128
+    camera: str = "front"
+    msaa: int = 0  # offscreen multisamples (vis.quality.offsamples)
+    reflections: bool = False
+    shadows: bool = False
+    fps_divisor: int = 1  # render every n-th tick: 1 = the task rate (20 fps at 20 Hz)
+    bitrate_kbps: int = 0  # 0: by size, ~150 kbps at 128², ~400 at 256²
+
+    @property
+    def bitrate(self) -> int:
+        """Target bit/s: 150 kbps at 128², growing with pixels^0.7 (~400 kbps at 256²)."""
+        if self.bitrate_kbps:
+            return self.bitrate_kbps * 1000
+        return max(100_000, round(150_000 * (self.width * self.height / 128**2) ** 0.7))
+
+
+@dataclass(frozen=True)
 class TaskSpec:
     """One task. Positions are world coordinates in metres; the workspace bounds the TCP target."""
 
@@ -41,6 +68,7 @@ class TaskSpec:
     max_lin_speed: float = 0.5  # m/s of the TCP target
     max_ang_speed: float = 2.0  # rad/s of the TCP target
     objects: tuple[str, ...] = ()  # bodies whose pose (pos + wxyz quat) forms the `object` observation
+    render: RenderSpec = RenderSpec()
 
     @property
     def dt(self) -> float:
