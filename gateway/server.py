@@ -40,12 +40,15 @@ from gateway.session import (
     Effect,
     Phase,
     Release,
+    ReportLatency,
     Send,
     Session,
+    StartVideo,
+    StopVideo,
     StoreCommand,
 )
 from protocol.keys import CONTROL_MAXLEN, TASKS, PoolKeys
-from protocol.messages import session_command_encoder
+from protocol.messages import ErrorCode, error_message, session_command_encoder
 from protocol.registry import Registry
 from protocol.settings import Settings
 
@@ -103,10 +106,17 @@ class Gateway:
         self._relays: dict[PoolKeys, asyncio.Task[None]] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self.redis_ok = False
+        self.media: Any = None  # gateway.media.MediaService, when aiortc is installed
 
     # ------------------------------------------------------------ lifecycle
     async def start(self) -> None:
         await self.refresh_catalog()
+        try:  # imported here: aiortc is heavy, and a gateway without it still serves commands
+            from gateway.media import MediaService
+        except ImportError as exc:
+            log.warning("no video (WebRTC): %s", exc)
+        else:
+            self.media = MediaService(self.redis, self.settings.ice_servers, self.settings.ice_loopback)
         self._tasks = [
             asyncio.create_task(self._flusher(), name="flusher"),
             asyncio.create_task(self._housekeeping(), name="housekeeping"),
@@ -115,6 +125,8 @@ class Gateway:
     async def stop(self) -> None:
         for conn in list(self.conns.values()):
             await self._apply_all(conn, conn.session.leave())
+        if self.media is not None:
+            await self.media.close()
         for task in [*self._tasks, *self._relays.values()]:
             task.cancel()
         await asyncio.gather(*self._tasks, *self._relays.values(), return_exceptions=True)
@@ -149,6 +161,8 @@ class Gateway:
             return _response(status, body, "application/json")
         if path == "/metrics":
             return _response(HTTPStatus.OK, generate_latest(), CONTENT_TYPE_LATEST)
+        if path == "/ice.json":  # the browser's STUN/TURN servers: the same COBALT_ICE_SERVERS
+            return _response(HTTPStatus.OK, self.settings.ice_servers.encode(), "application/json")
         return _static(path)
 
     # ------------------------------------------------------------ connections
@@ -202,9 +216,40 @@ class Gateway:
             )
         elif isinstance(effect, Release):
             await self._release(conn)
+        elif isinstance(effect, StartVideo):
+            await self._start_video(conn, effect)
+        elif isinstance(effect, StopVideo):
+            if self.media is not None:
+                await self.media.stop(effect.session)
+        elif isinstance(effect, ReportLatency):
+            for kind, value in (("command_rtt", effect.rtt_ms), ("frame", effect.frame_ms)):
+                if value is not None:
+                    metrics.LATENCY.labels(effect.task, effect.region, kind).observe(value / 1000.0)
         elif isinstance(effect, Close):
             await asyncio.sleep(0.05)  # let the writer flush the error that explains the close
             await conn.ws.close(effect.code, effect.reason[:120])
+
+    async def _start_video(self, conn: Conn, effect: StartVideo) -> None:
+        """Answer the offer (signaling on the same WebSocket); the answer names only its own session."""
+        if self.media is None:
+            conn.push(_encode(error_message(ErrorCode.UNAVAILABLE, "this gateway has no video")).decode())
+            return
+
+        def on_clock(rtp: int, tick: int, rtp_per_tick: int) -> None:
+            message = {"type": "frame_clock", "rtp": rtp, "tick": tick, "rtp_per_tick": rtp_per_tick}
+            conn.push(_encode(message).decode())
+
+        pool = PoolKeys(effect.task, effect.region)
+        try:
+            sdp = await self.media.start(
+                effect.session, pool, effect.worker, effect.slot, effect.sdp, on_clock
+            )
+        except Exception as exc:
+            log.warning("offer of %s failed: %s", effect.session, exc)
+            metrics.ERRORS.labels(ErrorCode.UNAVAILABLE).inc()
+            conn.push(_encode(error_message(ErrorCode.UNAVAILABLE, f"video: {exc}"[:200])).decode())
+            return
+        conn.push(_encode({"type": "rtc_answer", "sdp": sdp}).decode())
 
     async def _claim(self, conn: Conn, effect: ClaimSlot) -> None:
         session, pool = conn.session, PoolKeys(effect.task, effect.region)

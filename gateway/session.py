@@ -26,10 +26,13 @@ from protocol.messages import (
     Gripper,
     Hello,
     Join,
+    Latency,
     Leave,
     Ping,
     ProtocolError,
     Reset,
+    RtcClose,
+    RtcOffer,
     SessionCommand,
     error_message,
     parse_client_message,
@@ -78,12 +81,37 @@ class Release:
 
 
 @dataclass(frozen=True)
+class StartVideo:
+    """Answer this SDP offer with the video of exactly this session (never another one's frames)."""
+
+    sdp: str
+    session: str
+    task: str
+    region: str
+    worker: str
+    slot: int
+
+
+@dataclass(frozen=True)
+class StopVideo:
+    session: str
+
+
+@dataclass(frozen=True)
+class ReportLatency:
+    task: str
+    region: str
+    rtt_ms: float | None
+    frame_ms: float | None
+
+
+@dataclass(frozen=True)
 class Close:
     code: int
     reason: str
 
 
-Effect = Send | ClaimSlot | StoreCommand | Control | Release | Close
+Effect = Send | ClaimSlot | StoreCommand | Control | Release | StartVideo | StopVideo | ReportLatency | Close
 
 
 class TokenBucket:
@@ -128,6 +156,7 @@ class Session:
         self.errors: dict[str, int] = {}
         self._bucket = TokenBucket(COMMAND_RATE_HZ * RATE_LIMIT_FACTOR, COMMAND_RATE_HZ)
         self._warned_rate = False
+        self.video = False  # a peer connection was asked for; it is closed when the slot goes
 
     # ------------------------------------------------------------ input from the client
     def receive(self, raw: str | bytes, now_ms: float) -> list[Effect]:
@@ -170,6 +199,12 @@ class Session:
             return [StoreCommand(self._with_gripper(now_ms))]
         if isinstance(msg, Reset):
             return [Control("reset")]
+        if isinstance(msg, RtcOffer):
+            return self._rtc_offer(msg)
+        if isinstance(msg, RtcClose):
+            return self._stop_video()
+        if isinstance(msg, Latency):
+            return [ReportLatency(self.task, self.region, msg.rtt_ms, msg.frame_ms)]
         if isinstance(msg, End):
             verdict = "" if msg.success is None else str(int(msg.success))
             return [Control("end", (("operator_success", verdict),))]
@@ -237,6 +272,21 @@ class Session:
         )
         return [StoreCommand(self.last_command)]
 
+    def _rtc_offer(self, msg: RtcOffer) -> list[Effect]:
+        """A new offer replaces any earlier peer connection; the video is always this session's own."""
+        effects = self._stop_video()
+        self.video = True
+        # The media shell asks the worker for an IDR once the track starts reading (not before:
+        # a keyframe published while DTLS is still connecting would be missed).
+        effects.append(StartVideo(msg.sdp, self.id, self.task, self.region, self.worker, self.slot))
+        return effects
+
+    def _stop_video(self) -> list[Effect]:
+        if not self.video:
+            return []
+        self.video = False
+        return [StopVideo(self.id)]
+
     def _with_gripper(self, now_ms: float) -> SessionCommand:
         """The last command with the new gripper state (a gripper change alone holds the arm still)."""
         last = self.last_command or SessionCommand(
@@ -289,6 +339,7 @@ class Session:
             return []
         self.phase, self.worker, self.slot = Phase.QUEUED, "", -1
         return [
+            *self._stop_video(),  # the client offers again once re-assigned
             Send({"type": "released", "session": self.id, "reason": reason, "rehoming": True}),
             ClaimSlot(self.task, self.region, self.device, front=True),
         ]
@@ -297,7 +348,7 @@ class Session:
         if self.phase not in (Phase.QUEUED, Phase.ASSIGNED):
             return []
         self.phase, self.worker, self.slot = Phase.READY, "", -1
-        return [Release()]
+        return [Release(), *self._stop_video()]
 
     def _close(self, code: int, reason: str) -> list[Effect]:
         effects = self.leave()

@@ -15,6 +15,8 @@ from msgspec import Meta, Struct
 
 PROTOCOL_VERSION = 1
 MAX_MESSAGE_BYTES = 4096
+MAX_SDP_BYTES = 16384  # a browser's offer (every codec, ICE candidates) does not fit MAX_MESSAGE_BYTES
+MAX_OFFER_MESSAGE_BYTES = MAX_SDP_BYTES + 1024  # only `rtc_offer` may be this large
 NAME_PATTERN = r"^[a-z0-9][a-z0-9_-]{0,31}$"
 _NAME_RE = re.compile(NAME_PATTERN)
 
@@ -115,11 +117,32 @@ class Ping(Struct, frozen=True, tag="ping"):
     t: Timestamp
 
 
-ClientMessage = Hello | Join | Cmd | Gripper | Reset | End | Leave | Ping
-_CLIENT_TYPES: dict[str, type[Struct]] = {
+class RtcOffer(Struct, frozen=True, tag="rtc_offer"):
+    """WebRTC signaling: the browser's SDP offer for its own session's video (receive-only)."""
+
+    sdp: Annotated[str, Meta(min_length=1, max_length=MAX_SDP_BYTES)]
+
+
+class RtcClose(Struct, frozen=True, tag="rtc_close"):
+    pass
+
+
+LatencyMs = Annotated[float, Meta(ge=0.0, le=60_000.0)]
+
+
+class Latency(Struct, frozen=True, tag="latency"):
+    """A client's own latency measurements (medians over its report period), for the metrics."""
+
+    rtt_ms: LatencyMs | None = None  # command sent -> state with its seq received
+    frame_ms: LatencyMs | None = None  # command sent -> first frame showing its seq displayed
+
+
+ClientMessage = Hello | Join | Cmd | Gripper | Reset | End | Leave | Ping | RtcOffer | RtcClose | Latency
+CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
-    for cls in (Hello, Join, Cmd, Gripper, Reset, End, Leave, Ping)
+    for cls in (Hello, Join, Cmd, Gripper, Reset, End, Leave, Ping, RtcOffer, RtcClose, Latency)
 }
+_OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
 
 
 def _check_unit_quaternion(q: list[float]) -> None:
@@ -133,17 +156,25 @@ def _check_unit_quaternion(q: list[float]) -> None:
 def parse_client_message(raw: str | bytes) -> ClientMessage:
     """Decode and validate one client message, raising ProtocolError with a readable reason."""
     if len(raw) > MAX_MESSAGE_BYTES:
-        raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES}")
+        # Only an offer may be larger, and it must say so first: no big message is parsed to find out.
+        data = raw.encode() if isinstance(raw, str) else raw
+        limit = MAX_OFFER_MESSAGE_BYTES if _OFFER_PREFIX.match(data) else MAX_MESSAGE_BYTES
+        if len(data) > limit:
+            raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {len(data)} bytes exceeds {limit}")
     try:
         obj: Any = msgspec.json.decode(raw)
     except msgspec.DecodeError as exc:
         raise ProtocolError(ErrorCode.BAD_JSON, f"not valid JSON: {exc}") from None
+    except RecursionError:  # found by the fuzz test: deep nesting must not take the connection down
+        raise ProtocolError(ErrorCode.BAD_JSON, "JSON nested too deeply") from None
     if not isinstance(obj, dict):
         raise ProtocolError(ErrorCode.INVALID, "a message must be a JSON object with a 'type' field")
     kind = obj.get("type")
-    cls = _CLIENT_TYPES.get(kind) if isinstance(kind, str) else None
+    if len(raw) > MAX_MESSAGE_BYTES and kind != "rtc_offer":  # e.g. a second "type" key
+        raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    cls = CLIENT_TYPES.get(kind) if isinstance(kind, str) else None
     if cls is None:
-        known = ", ".join(sorted(_CLIENT_TYPES))
+        known = ", ".join(sorted(CLIENT_TYPES))
         raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unknown message type {kind!r}; expected one of {known}")
     try:
         msg = msgspec.convert(obj, cls)

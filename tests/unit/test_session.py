@@ -151,3 +151,66 @@ def test_token_bucket() -> None:
     b = TokenBucket(rate=10, burst=2)
     assert [b.allow(0.0) for _ in range(3)] == [True, True, False]
     assert b.allow(0.1) and not b.allow(0.1)
+
+
+# ---------------------------------------------------------------- video signaling and latency reports
+OFFER = "v=0\r\n" + "a=x\r\n" * 1500  # ~9 KB: over the 4 KiB message limit, under the offer limit
+
+
+def offer() -> str:
+    return json.dumps({"type": "rtc_offer", "sdp": OFFER})
+
+
+def test_rtc_offer_needs_an_assigned_session_and_names_only_its_own() -> None:
+    from gateway.session import StartVideo, StopVideo
+
+    s = make()
+    s.receive(msg(type="hello"), T0)
+    assert errors(s.receive(offer(), T0)) == ["not_joined"]
+    s.receive(msg(type="join", task="lift"), T0)
+    s.claimed("queued", position=1, length=1)
+    assert errors(s.receive(offer(), T0)) == ["not_assigned"]
+    s.claimed("assigned", worker="w1", slot=3)
+    (start,) = s.receive(offer(), T0)
+    assert start == StartVideo(OFFER, "sid", "lift", "local", "w1", 3)
+    again = s.receive(offer(), T0)  # a new offer replaces the old peer connection
+    assert again[0] == StopVideo("sid") and isinstance(again[1], StartVideo)
+    assert s.receive(msg(type="rtc_close"), T0) == [StopVideo("sid")]
+    assert s.receive(msg(type="rtc_close"), T0) == []  # nothing left to close
+
+
+def test_video_stops_on_leave_and_on_worker_loss() -> None:
+    from gateway.session import StopVideo
+
+    s = assigned(make())
+    s.receive(offer(), T0)
+    out = s.receive(msg(type="leave"), T0)
+    assert isinstance(out[0], Release) and StopVideo("sid") in out
+    s = assigned(make())
+    s.receive(offer(), T0)
+    out = s.lost("worker_lost")
+    assert out[0] == StopVideo("sid") and out[-1] == ClaimSlot("lift", "local", "keyboard", front=True)
+
+
+def test_only_rtc_offer_may_exceed_the_message_limit() -> None:
+    s = assigned(make())
+    big = json.dumps({"type": "ping", "t": T0, "pad": "x" * 5000})
+    assert errors(s.receive(big, T0)) == ["too_large"]
+    assert errors(s.receive(json.dumps({"type": "rtc_offer", "sdp": "x" * 18_000}), T0)) == ["too_large"]
+    over_sdp = json.dumps({"type": "rtc_offer", "sdp": "x" * 16_500})  # the sdp field's own bound
+    assert errors(s.receive(over_sdp, T0)) == ["invalid_message"]
+    sneaky = json.dumps({"type": "rtc_offer", "pad": "x" * 9000, "t": T0, "type2": "ping"})
+    sneaky = sneaky.replace('"type2"', '"type"')  # a second "type" must not smuggle a big message in
+    assert errors(s.receive(sneaky, T0)) == ["too_large"]
+
+
+def test_latency_reports_become_metrics_effects_with_bounds() -> None:
+    from gateway.session import ReportLatency
+
+    s = assigned(make())
+    assert s.receive(msg(type="latency", rtt_ms=31.5, frame_ms=57), T0) == [
+        ReportLatency("lift", "local", 31.5, 57.0)
+    ]
+    assert s.receive(msg(type="latency", rtt_ms=20), T0) == [ReportLatency("lift", "local", 20.0, None)]
+    assert errors(s.receive(msg(type="latency", rtt_ms=-1), T0)) == ["invalid_message"]
+    assert errors(s.receive(msg(type="latency", frame_ms=1e9), T0)) == ["invalid_message"]

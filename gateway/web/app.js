@@ -1,0 +1,310 @@
+// Cobalt web client: join a task, watch the video, drive with any device (no build step).
+// The pure parts (device mappings, latency) are ES modules under js/ with node unit tests; this
+// file only wires them to the DOM, the WebSocket and the browser's device APIs.
+import { createDevice } from "./js/devices/index.js";
+import { limitsFrom } from "./js/devices/common.js";
+import { snapshot } from "./js/devices/gamepad.js";
+import { HID_FILTERS } from "./js/devices/spacemouse.js";
+import { LatencyMeter, RateMeter } from "./js/latency.js";
+import { Video } from "./js/rtc.js";
+
+const $ = (id) => document.getElementById(id);
+const params = new URLSearchParams(location.search);
+const HELP = {
+  keyboard: "W/S forward/back · A/D left/right · Q/E up/down · arrows pitch/yaw · Z/X roll · Space gripper · hold Shift: clutch (freeze)",
+  gamepad: "left stick move · right stick yaw/pitch · RT/LT up/down · RB/LB roll · A gripper · Y reset · hold B: clutch",
+  spacemouse: "push/tilt the cap · left button gripper · hold right button: clutch",
+  phone: "Start XR (Android) or allow motion (iOS) · hold “hold to move” and move the phone · drag the pads to translate",
+  vr: "Start XR · hold squeeze to move · trigger closes the gripper · A resets",
+};
+
+const app = {
+  ws: null, session: null, assigned: null, device: null, seq: 0, gripperClosed: false,
+  lastState: null, episodeStart: null, queue: null, errors: [],
+  meter: new LatencyMeter(), rate: new RateMeter(), video: null, timers: [],
+};
+window.cobalt = app; // for tests and the curious
+
+function send(msg) {
+  if (app.ws && app.ws.readyState === WebSocket.OPEN) app.ws.send(JSON.stringify(msg));
+}
+
+function setStatus(text) {
+  $("status").textContent = text;
+}
+
+function supportedDevices(all) {
+  const ok = { keyboard: true, gamepad: "getGamepads" in navigator, spacemouse: true,
+    phone: "xr" in navigator || "DeviceOrientationEvent" in window, vr: "xr" in navigator };
+  return all.filter((d) => d in ok);
+}
+
+// ------------------------------------------------------------------ connection
+function connect() {
+  const proto = location.protocol === "https:" ? "wss" : "ws";
+  const ws = new WebSocket(`${proto}://${location.host}/ws`);
+  app.ws = ws;
+  ws.onopen = () => {
+    const token = params.get("token") || localStorage.getItem("cobalt-token") || undefined;
+    send(token ? { type: "hello", token, client: "web" } : { type: "hello", client: "web" });
+  };
+  ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
+  ws.onclose = () => {
+    setStatus("disconnected — reconnecting…");
+    stopDriving();
+    setTimeout(connect, 1500);
+  };
+}
+
+function onMessage(m) {
+  switch (m.type) {
+    case "welcome": {
+      app.session = m.session;
+      setStatus(`connected as ${m.user}`);
+      $("task").replaceChildren(...m.tasks.map((t) => new Option(t, t)));
+      $("device").replaceChildren(...supportedDevices(m.devices).map((d) => new Option(d, d)));
+      if (params.get("device")) $("device").value = params.get("device");
+      $("join").hidden = false;
+      $("join-msg").textContent = m.tasks.length ? "" : "no tasks yet: is a worker running?";
+      if (params.get("task")) join(params.get("task"));
+      break;
+    }
+    case "queued":
+      $("join").hidden = true;
+      $("drive").hidden = false;
+      $("queue").hidden = false;
+      $("queue-pos").textContent = `${m.position} of ${m.length}`;
+      app.queue = m.position;
+      setStatus(`queued for ${m.task}`);
+      break;
+    case "assigned":
+      app.assigned = m;
+      app.queue = null;
+      $("queue").hidden = true;
+      startDriving(m);
+      break;
+    case "state":
+      onState(m);
+      break;
+    case "episode_end":
+      $("hud-success").textContent = m.success ? "yes ✓" : "no";
+      break;
+    case "rtc_answer":
+      app.video?.onAnswer(m.sdp);
+      break;
+    case "frame_clock":
+      app.meter.setClock(m);
+      break;
+    case "released":
+      setStatus(m.rehoming ? "worker lost — moving you to another one…" : `released: ${m.reason}`);
+      stopDriving(true);
+      break;
+    case "left":
+      stopDriving();
+      $("drive").hidden = true;
+      $("join").hidden = false;
+      break;
+    case "error":
+      app.errors.push(m);
+      $(app.assigned ? "help" : "join-msg").textContent = `${m.code}: ${m.reason}`;
+      break;
+    default:
+      break;
+  }
+}
+
+function join(task) {
+  const device = $("device").value || "keyboard";
+  send({ type: "join", task: task || $("task").value, region: $("region").value || "local", device });
+}
+
+// ------------------------------------------------------------------ driving
+function startDriving(assigned) {
+  stopDriving(true);
+  const kind = $("device").value || "keyboard";
+  app.device = createDevice(kind, limitsFrom(assigned.task_info));
+  app.deviceKind = kind;
+  app.meter.reset();
+  app.rate = new RateMeter();
+  $("join").hidden = true;
+  $("drive").hidden = false;
+  $("help").textContent = HELP[kind] || "";
+  $("xr-btn").hidden = !(kind === "phone" || kind === "vr") || !("xr" in navigator);
+  $("hid-btn").hidden = !(kind === "spacemouse" && "hid" in navigator);
+  $("touch").hidden = kind !== "phone";
+  setStatus(`driving ${assigned.task} (worker ${assigned.worker}, slot ${assigned.slot})`);
+  app.video = new Video($("video"), send, app.meter, app.iceServers || []);
+  app.video.start().catch((e) => ($("help").textContent = `video: ${e}`));
+  const period = 1000 / (assigned.task_info?.rate_hz || 20);
+  app.timers.push(setInterval(tick, period));
+  app.timers.push(setInterval(hud, 250));
+  app.timers.push(setInterval(report, 2000));
+  document.activeElement?.blur?.();
+}
+
+function stopDriving(keepView = false) {
+  app.timers.forEach(clearInterval);
+  app.timers = [];
+  app.video?.stop();
+  app.video = null;
+  if (!keepView) app.assigned = null;
+}
+
+function act(actions) {
+  for (const a of actions) {
+    if (a.type === "gripper") {
+      app.gripperClosed = a.closed;
+      $("hud-gripper").textContent = a.closed ? "closed" : "open";
+    }
+    send(a);
+  }
+}
+
+// 20 Hz: poll polled devices, then send the device's command with the next seq.
+function tick() {
+  const d = app.device;
+  if (!d) return;
+  if (app.deviceKind === "gamepad" || (app.deviceKind === "spacemouse" && !app.hidDevice)) {
+    const pads = navigator.getGamepads ? [...navigator.getGamepads()].filter(Boolean) : [];
+    const pad = app.deviceKind === "spacemouse" ? pads.find((p) => /3dconnexion|space/i.test(p.id)) : pads[0];
+    if (pad) act(app.deviceKind === "gamepad" ? d.handle(snapshot(pad)) : d.handleGamepad(snapshot(pad)));
+  }
+  const cmd = d.command();
+  if (!cmd) return;
+  app.seq += 1;
+  send({ type: "cmd", seq: app.seq, t: Date.now(), ...cmd });
+}
+
+function onState(st) {
+  const now = Date.now();
+  app.lastState = st;
+  app.meter.onState(st, now);
+  app.rate.add(st.tick, now);
+  if (app.episode !== st.episode) {
+    app.episode = st.episode;
+    app.episodeStart = now;
+    $("hud-success").textContent = "–";
+  }
+  if (st.success) $("hud-success").textContent = "yes ✓";
+}
+
+const ms = (x) => (x == null ? "–" : `${Math.round(x)} ms`);
+
+async function hud() {
+  const lat = app.meter.summary();
+  $("hud-rtt").textContent = ms(lat.rtt_ms);
+  $("hud-frame").textContent = ms(lat.frame_ms);
+  const r = app.rate.rate();
+  $("hud-tick").textContent = r == null ? "–" : `${r.toFixed(1)} Hz`;
+  const st = app.lastState;
+  if (st) {
+    $("hud-episode").textContent = `${st.episode} · step ${st.step}`;
+    const hz = app.assigned?.task_info?.rate_hz || 20;
+    $("hud-timer").textContent = `${(st.step / hz).toFixed(1)} s`;
+  }
+  if (app.video) {
+    const s = await app.video.poll();
+    const fps = s.fps == null ? "" : ` · ${Math.round(s.fps)} fps`;
+    $("hud-video").textContent = s.framesDecoded ? `${(s.codec || "").replace("video/", "")}${fps}` : "waiting";
+  }
+}
+
+function report() {
+  const r = app.meter.takeReport();
+  if (r.rtt_ms != null || r.frame_ms != null) send({ type: "latency", ...r });
+}
+
+// ------------------------------------------------------------------ device inputs
+function isTyping(ev) {
+  return ["INPUT", "SELECT", "TEXTAREA"].includes(ev.target?.tagName);
+}
+
+for (const type of ["keydown", "keyup"]) {
+  window.addEventListener(type, (ev) => {
+    if (!app.device || app.deviceKind !== "keyboard" || isTyping(ev)) return;
+    if (app.device.handles(ev.code)) ev.preventDefault();
+    act(app.device.handle({ type, code: ev.code, repeat: ev.repeat }));
+  });
+}
+window.addEventListener("blur", () => app.device?.handle?.({ type: "blur" }));
+
+async function connectHid() {
+  const [dev] = await navigator.hid.requestDevice({ filters: HID_FILTERS });
+  if (!dev) return;
+  await dev.open();
+  app.hidDevice = dev;
+  dev.addEventListener("inputreport", (ev) => act(app.device.handle({ reportId: ev.reportId, data: ev.data })));
+}
+
+async function startXR() {
+  const mode = app.deviceKind === "vr" ? "immersive-vr" : "immersive-ar";
+  const xrSession = await navigator.xr.requestSession(mode, { optionalFeatures: ["local-floor"] });
+  const space = await xrSession.requestReferenceSpace("local").catch(() => xrSession.requestReferenceSpace("viewer"));
+  const onFrame = (_t, frame) => {
+    xrSession.requestAnimationFrame(onFrame);
+    if (app.deviceKind === "phone") {
+      const pose = frame.getViewerPose(space);
+      if (pose) app.device.handle({ type: "xrpose", ...pick(pose.transform) });
+      return;
+    }
+    for (const src of xrSession.inputSources) {
+      if (!src.gripSpace || src.handedness === "left") continue;
+      const pose = frame.getPose(src.gripSpace, space);
+      if (!pose) continue;
+      const buttons = src.gamepad ? Array.from(src.gamepad.buttons, (b) => ({ pressed: b.pressed, value: b.value })) : [];
+      act(app.device.handle({ type: "xrinput", ...pick(pose.transform), buttons }));
+    }
+  };
+  xrSession.requestAnimationFrame(onFrame);
+}
+
+function pick(t) {
+  const { x, y, z } = t.position;
+  const o = t.orientation;
+  return { position: { x, y, z }, orientation: { x: o.x, y: o.y, z: o.z, w: o.w } };
+}
+
+async function enableOrientation() {
+  if (typeof DeviceOrientationEvent?.requestPermission === "function") {
+    await DeviceOrientationEvent.requestPermission(); // iOS: must come from a tap
+  }
+  window.addEventListener("deviceorientation", (ev) =>
+    app.device?.handle({ type: "orientation", alpha: ev.alpha, beta: ev.beta, gamma: ev.gamma }));
+}
+
+function dragPad(el, plane) {
+  let last = null;
+  el.addEventListener("pointerdown", (ev) => { last = [ev.clientX, ev.clientY]; el.setPointerCapture(ev.pointerId); });
+  el.addEventListener("pointermove", (ev) => {
+    if (!last || !app.device) return;
+    app.device.handle({ type: "drag", dx: ev.clientX - last[0], dy: ev.clientY - last[1], plane });
+    last = [ev.clientX, ev.clientY];
+  });
+  el.addEventListener("pointerup", () => (last = null));
+}
+
+// ------------------------------------------------------------------ buttons
+$("join-btn").onclick = () => join();
+$("reset-btn").onclick = () => send({ type: "reset" });
+$("discard-btn").onclick = () => send({ type: "reset" }); // discard = reset: the episode is abandoned
+$("success-btn").onclick = () => send({ type: "end", success: true });
+$("fail-btn").onclick = () => send({ type: "end", success: false });
+$("leave-btn").onclick = () => send({ type: "leave" });
+$("hid-btn").onclick = () => connectHid().catch((e) => ($("help").textContent = `3D mouse: ${e}`));
+$("xr-btn").onclick = () => startXR().catch((e) => ($("help").textContent = `XR: ${e}`));
+$("grip-btn").onclick = () => act(app.device?.handle({ type: "gripper" }) || []);
+const clutch = (down) => () => {
+  app.device?.handle({ type: "clutch", down });
+  if (down && app.deviceKind === "phone" && !app.orientationOn && !("xr" in navigator)) {
+    app.orientationOn = true;
+    enableOrientation().catch((e) => ($("help").textContent = `motion: ${e}`));
+  }
+};
+$("clutch-btn").addEventListener("pointerdown", clutch(true));
+$("clutch-btn").addEventListener("pointerup", clutch(false));
+$("clutch-btn").addEventListener("pointerleave", clutch(false));
+dragPad($("pad-xy"), "xy");
+dragPad($("pad-z"), "z");
+
+fetch("ice.json").then((r) => (r.ok ? r.json() : [])).then((s) => (app.iceServers = s)).catch(() => {})
+  .finally(connect);
