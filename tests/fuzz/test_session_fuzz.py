@@ -13,8 +13,9 @@ from gateway.session import Close, Phase, Send, Session, StoreCommand
 from tests.fuzz.strategies import Tagged, any_message
 
 T0 = 1_800_000_000_000.0
-PROBE = json.dumps({"type": "cmd", "seq": 10**7, "t": 1, "mode": "twist",
-                    "twist": {"v": [0, 0, 0.01], "w": [0, 0, 0]}})
+PROBE = json.dumps(
+    {"type": "cmd", "seq": 10**7, "t": 1, "mode": "twist", "twist": {"v": [0, 0, 0.01], "w": [0, 0, 0]}}
+)
 
 
 def assigned_session() -> Session:
