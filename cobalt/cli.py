@@ -22,8 +22,12 @@ def main(argv: list[str] | None = None) -> int:
     up = sub.add_parser("up", help="run everything on this machine and print the URL to open")
     up.add_argument("--host", default="127.0.0.1")
     up.add_argument("--port", type=int, default=8765)
-    up.add_argument("--workers", type=int, default=1, help="worker processes to start")
+    up.add_argument("--min-workers", type=int, default=1, help="worker processes kept running")
+    up.add_argument("--max-workers", type=int, default=2, help="most worker processes autoscaling starts")
+    up.add_argument("--buffer", type=int, default=0, help="free slots to keep ready (autoscaling)")
+    up.add_argument("--scale-down-delay", type=float, default=30.0, help="idle seconds before a worker stops")
     up.add_argument("--slots", type=int, default=16, help="env slots per worker")
+    up.add_argument("--video", default="128", help="video size per session: 128, 256 or off")
     up.add_argument("--task", default="lift")
     up.add_argument("--redis", help="use this Redis instead of starting a private one")
     up.add_argument("--secure", action="store_true", help="require tokens (default: open mode)")
@@ -45,10 +49,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "data":
         return data.run(args)
     if args.command == "up":
+        from cobalt.up import Scaling
         from cobalt.up import up as run_up
 
+        scaling = Scaling(
+            args.min_workers, max(args.min_workers, args.max_workers), args.buffer, args.scale_down_delay
+        )
         return run_up(
-            args.host, args.port, args.workers, args.slots, args.redis, args.task, args.secure, args.data_dir
+            args.host,
+            args.port,
+            scaling,
+            args.slots,
+            args.redis,
+            args.task,
+            args.secure,
+            args.data_dir,
+            args.video,
         )
     if args.command == "token":
         from gateway.auth import create_token

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import shutil
@@ -14,6 +15,11 @@ import time
 import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import redis
+
+from cobalt_operator.local import LocalWorkerPool
+from protocol.keys import PoolKeys
 
 REDIS_MISSING = (
     "redis-server was not found on PATH. Install it (Debian/Ubuntu: `sudo apt-get install redis-server`; "
@@ -37,6 +43,7 @@ class Platform:
     """Child processes of one `cobalt up`, stopped together in reverse start order."""
 
     procs: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
+    pools: list[LocalWorkerPool] = field(default_factory=list)
     tmpdir: str = ""
 
     def spawn(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
@@ -45,6 +52,16 @@ class Platform:
         return proc
 
     def stop(self, timeout: float = 10.0) -> None:
+        gateways = [p for name, p in self.procs if name == "gateway"]
+        for proc in gateways:  # the gateway first: it releases its sessions while Redis is still up
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in gateways:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout)
+        for pool in self.pools:
+            pool.stop_all()
+        self.pools.clear()
         for _name, proc in reversed(self.procs):
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
@@ -87,8 +104,6 @@ def start_redis(platform: Platform) -> str:
         "warning",
     ]
     platform.spawn("redis", argv, dict(os.environ))
-    import redis
-
     client = redis.Redis(port=port)
     for _ in range(100):
         try:
@@ -114,15 +129,26 @@ def wait_healthy(url: str, platform: Platform, timeout: float = 60.0) -> None:
     raise SystemExit(f"the platform did not become healthy at {url} within {timeout:.0f} s")
 
 
+@dataclass(frozen=True)
+class Scaling:
+    """Local autoscaling: the operator's policy applied to worker processes on this machine."""
+
+    min_workers: int = 1
+    max_workers: int = 2
+    buffer: int = 0
+    scale_down_delay_s: float = 30.0
+
+
 def up(
     host: str,
     port: int,
-    workers: int,
+    scaling: Scaling,
     slots: int,
     redis_url: str | None,
     task: str,
     secure: bool,
     data_dir: str | None,
+    video: str = "off",
 ) -> int:
     if port_in_use(host, port):
         raise SystemExit(f"port {port} on {host} is already in use; pick another with --port")
@@ -143,13 +169,27 @@ def up(
         if data_dir:
             env["COBALT_DATA_DIR"] = str(Path(data_dir).resolve())
         py = sys.executable
-        for _ in range(workers):
-            platform.spawn("worker", [py, "-m", "worker", "--task", task, "--slots", str(slots)], env)
+        worker_argv = [py, "-m", "worker", "--task", task, "--slots", str(slots), "--video", video]
+        pool = LocalWorkerPool(
+            PoolKeys(task, "local"),
+            redis.Redis.from_url(url),
+            lambda: subprocess.Popen(worker_argv, env=env, start_new_session=True),
+            slots_per_worker=slots,
+            min_workers=scaling.min_workers,
+            max_workers=scaling.max_workers,
+            buffer=scaling.buffer,
+            scale_down_delay_s=scaling.scale_down_delay_s,
+        )
+        platform.pools.append(pool)
+        pool.tick(time.monotonic())
         gw = [py, "-m", "gateway", "--host", host, "--port", str(port)]
         platform.spawn("gateway", gw if secure else [*gw, "--open"], env)
         wait_healthy(f"http://{host}:{port}/healthz", platform)
         print(f"\nCobalt is up: open http://{host}:{port}/ in a browser", flush=True)
-        print(f"  {workers} worker(s) x {slots} slots of task '{task}', Redis at {url}")
+        print(
+            f"  task '{task}': {scaling.min_workers}..{scaling.max_workers} worker(s) x {slots} slots "
+            f"(local autoscaling, scale-down after {scaling.scale_down_delay_s:.0f} s idle); Redis at {url}"
+        )
         if secure:
             from gateway.auth import create_token
 
@@ -158,11 +198,19 @@ def up(
         else:
             print("  OPEN MODE: anyone who can reach this port can drive without a token (local demo).")
         print("  Ctrl-C stops everything.\n", flush=True)
+        last = pool.last
         while not stopping:
             if platform.dead():
                 print(f"cobalt up: {', '.join(platform.dead())}; stopping", file=sys.stderr)
                 return 1
-            time.sleep(0.5)
+            decision = pool.tick(time.monotonic())
+            if last is None or decision.replicas != last.replicas:
+                print(
+                    f"cobalt up: {decision.reason}: {decision.replicas} worker(s) ({decision.busy} busy)",
+                    flush=True,
+                )
+            last = decision
+            time.sleep(1.0)
         return 0
     finally:
         platform.stop()
