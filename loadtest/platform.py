@@ -1,0 +1,298 @@
+"""A local platform for one run: redis-server, workers and a gateway as child processes.
+
+loadtest talks to the platform over the wire only (import-linter keeps it off worker/gateway/cobalt),
+so this is a small launcher of the documented commands (`python -m worker`, `python -m gateway`),
+plus what a run reads from outside: /metrics, Redis INFO, and /proc (CPU time, peak RSS = VmHWM).
+Everything binds to 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import redis
+
+from loadtest import prom
+from protocol.keys import PoolKeys
+from protocol.registry import Registry
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def proc_cpu_s(pid: int) -> float:
+    """utime + stime of a live process, seconds (its threads included)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def proc_peak_rss(pid: int) -> int:
+    """Peak resident set (VmHWM) of a live process, bytes."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) * 1024
+    return 0
+
+
+def scrape(url: str, timeout: float = 2.0) -> prom.Scrape | None:
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as resp:
+            return prom.parse(resp.read().decode())
+    except OSError:
+        return None
+
+
+def gpu_peak_vram() -> dict[int, int] | None:
+    """Used GPU memory per pid via nvidia-smi (bytes); None where there is no NVIDIA GPU."""
+    exe = shutil.which("nvidia-smi")
+    if exe is None:
+        return None
+    try:
+        out = subprocess.run(
+            [exe, "--query-compute-apps=pid,used_memory", "--format=csv,noheader,nounits"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    usage: dict[int, int] = {}
+    for line in out.strip().splitlines():
+        pid, mem = (x.strip() for x in line.split(","))
+        usage[int(pid)] = int(mem) * 1024 * 1024
+    return usage
+
+
+@dataclass
+class Service:
+    name: str  # redis | gateway | worker-<i>
+    proc: subprocess.Popen[bytes]
+    metrics_url: str = ""
+    log: Path | None = None
+
+
+@dataclass
+class LocalPlatform:
+    """Redis, W workers of K slots and one gateway; stopped together, logs kept in a temp dir."""
+
+    workers: int = 1
+    slots: int = 16
+    threads: int = 2
+    task: str = "lift"
+    region: str = "local"
+    video: str = "off"
+    record: bool = False
+    extra_worker_args: list[str] = field(default_factory=list)
+    services: list[Service] = field(default_factory=list)
+    tmpdir: str = ""
+    redis_url: str = ""
+    gateway_port: int = 0
+    vram_peak: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://127.0.0.1:{self.gateway_port}/ws"
+
+    @property
+    def pool(self) -> PoolKeys:
+        return PoolKeys(self.task, self.region)
+
+    def _spawn(self, name: str, argv: list[str], env: dict[str, str], metrics_url: str = "") -> Service:
+        log = Path(self.tmpdir) / f"{name}.log"
+        with log.open("wb") as fh:
+            proc = subprocess.Popen(
+                argv, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
+            )
+        svc = Service(name, proc, metrics_url, log)
+        self.services.append(svc)
+        return svc
+
+    def start(self, timeout: float = 90.0) -> LocalPlatform:
+        exe = shutil.which("redis-server")
+        if exe is None:
+            raise SystemExit("redis-server is not on PATH (apt-get install redis-server), or pass --url")
+        self.tmpdir = tempfile.mkdtemp(prefix="cobalt-loadtest-")
+        port = free_port()
+        self._spawn(
+            "redis",
+            [
+                exe,
+                "--port",
+                str(port),
+                "--bind",
+                "127.0.0.1",
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+                "--dir",
+                self.tmpdir,
+                "--loglevel",
+                "warning",
+            ],
+            dict(os.environ),
+        )
+        self.redis_url = f"redis://127.0.0.1:{port}/0"
+        r = redis.Redis.from_url(self.redis_url)
+        self._wait(lambda: _pings(r), 10, "redis-server did not start")
+        env = dict(
+            os.environ,
+            COBALT_REDIS_URL=self.redis_url,
+            PYTHONUNBUFFERED="1",
+            COBALT_RECORD="1" if self.record else "0",
+            COBALT_DATA_DIR=str(Path(self.tmpdir) / "data"),
+            COBALT_RUN="loadtest",
+        )
+        env.setdefault("MUJOCO_GL", "egl")
+        py = sys.executable
+        for i in range(self.workers):
+            mport = free_port()
+            argv = [
+                py,
+                "-m",
+                "worker",
+                "--task",
+                self.task,
+                "--region",
+                self.region,
+                "--slots",
+                str(self.slots),
+                "--threads",
+                str(self.threads),
+                "--metrics-port",
+                str(mport),
+                *self.extra_worker_args,
+            ]
+            if self.video != "off":
+                argv += ["--video", self.video]
+            self._spawn(f"worker-{i}", argv, env, f"http://127.0.0.1:{mport}/metrics")
+        self.gateway_port = free_port()
+        self._spawn(
+            "gateway",
+            [py, "-m", "gateway", "--host", "127.0.0.1", "--port", str(self.gateway_port), "--open"],
+            env,
+            f"http://127.0.0.1:{self.gateway_port}/metrics",
+        )
+        registry = Registry(r)
+
+        def ready() -> bool:
+            alive = sum(w.alive for w in registry.status(self.pool).workers)
+            return alive >= self.workers and _healthy(
+                f"http://127.0.0.1:{self.gateway_port}/healthz", self.task
+            )
+
+        self._wait(ready, timeout, "the platform did not become ready")
+        return self
+
+    def _wait(self, check: object, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            dead = self.dead()
+            if dead:
+                self.stop()
+                raise SystemExit(f"{what}: {', '.join(dead)} exited (logs in {self.tmpdir})")
+            try:
+                if check():  # type: ignore[operator]
+                    return
+            except (redis.RedisError, OSError):
+                pass
+            time.sleep(0.1)
+        raise SystemExit(f"{what} within {timeout:.0f} s (logs in {self.tmpdir})")
+
+    def by_prefix(self, prefix: str) -> list[Service]:
+        return [s for s in self.services if s.name.startswith(prefix)]
+
+    def dead(self) -> list[str]:
+        return [f"{s.name} (exit {s.proc.returncode})" for s in self.services if s.proc.poll() is not None]
+
+    def cpu_s(self) -> dict[str, float]:
+        out = {}
+        for s in self.services:
+            try:
+                out[s.name] = proc_cpu_s(s.proc.pid)
+            except OSError:
+                out[s.name] = float("nan")
+        return out
+
+    def peak_rss(self) -> dict[str, int]:
+        out = {}
+        for s in self.services:
+            try:
+                out[s.name] = proc_peak_rss(s.proc.pid)
+            except OSError:
+                out[s.name] = 0
+        return out
+
+    def sample_vram(self) -> None:
+        """Track each service's peak GPU memory (call now and then during a run)."""
+        usage = gpu_peak_vram()
+        if usage is None:
+            return
+        for s in self.services:
+            self.vram_peak[s.name] = max(self.vram_peak.get(s.name, 0), usage.get(s.proc.pid, 0))
+
+    def scrape_workers(self) -> dict[str, prom.Scrape | None]:
+        return {s.name: scrape(s.metrics_url) for s in self.by_prefix("worker-")}
+
+    def scrape_gateway(self) -> prom.Scrape | None:
+        return scrape(self.by_prefix("gateway")[0].metrics_url)
+
+    def redis_info(self) -> dict[str, float]:
+        info = redis.Redis.from_url(self.redis_url).info("stats")
+        keys = ("total_commands_processed", "total_net_input_bytes", "total_net_output_bytes")
+        return {k: float(info.get(k, 0)) for k in keys}
+
+    def signal_worker(self, index: int, sig: signal.Signals) -> int:
+        """SIGSTOP/SIGCONT (slow a worker from outside) or SIGKILL (chaos) one worker; returns its pid."""
+        svc = self.by_prefix("worker-")[index]
+        os.kill(svc.proc.pid, sig)
+        return svc.proc.pid
+
+    def stop(self, timeout: float = 10.0) -> None:
+        for s in reversed(self.services):
+            if s.proc.poll() is None:
+                with contextlib.suppress(OSError):
+                    os.kill(s.proc.pid, signal.SIGCONT)  # a stopped worker cannot handle SIGTERM
+                s.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for s in reversed(self.services):
+            try:
+                s.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                s.proc.kill()
+                s.proc.wait()
+        self.services.clear()
+        if self.tmpdir and not os.environ.get("LOADTEST_KEEP_LOGS"):
+            shutil.rmtree(self.tmpdir, ignore_errors=True)
+
+    def __enter__(self) -> LocalPlatform:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _pings(r: redis.Redis) -> bool:
+    return bool(r.ping())
+
+
+def _healthy(url: str, task: str) -> bool:
+    with urllib.request.urlopen(url, timeout=1) as resp:
+        return resp.status == 200 and task.encode() in resp.read()
