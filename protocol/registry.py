@@ -149,7 +149,17 @@ end
 return {redis.call('ZCARD', KEYS[4]), out}
 """
 
+# KEYS: streams of one pool | ARGV: maxlen, one payload per key. One command instead of N XADDs: the
+# worker publishes every slot's state each tick, and building N commands costs more than Redis does.
+_PUBLISH = """
+for i = 1, #KEYS do
+  redis.call('XADD', KEYS[i], 'MAXLEN', '~', ARGV[1], '*', 'm', ARGV[i + 1])
+end
+return #KEYS
+"""
+
 SCRIPTS = {
+    "publish": _PUBLISH,
     "claim": _CLAIM,
     "release": _RELEASE,
     "register": _REGISTER,
@@ -269,6 +279,10 @@ class Registry:
         """Remove workers whose heartbeat expired; returns the sessions they held."""
         keys = [pool.capacity, pool.used, pool.draining, pool.queue, pool.sessions]
         return self._call("reap", keys, [pool.base], lambda r: [_s(x) for x in r])
+
+    def publish(self, streams: list[str], payloads: list[bytes], maxlen: int) -> int | Awaitable[int]:
+        """Append payload i as field `m` to stream i (streams of one pool), capped at ~maxlen."""
+        return self._call("publish", streams, [maxlen, *payloads], int)
 
     def status(self, pool: PoolKeys) -> PoolStatus | Awaitable[PoolStatus]:
         """Workers, their capacity and use, and the queue length: the demand signal."""

@@ -4,6 +4,10 @@
 max_step and max_turn are the task's per-tick speed limits. The worker applies `decode(encode(...))`
 rather than the controller's raw target, so live control and replay go through the same arithmetic
 and a replay from the recorded initial state reproduces every recorded state exactly.
+
+`encode_batch`/`decode_batch` do the same on (n, ·) rows for all slots of a tick. `decode` is
+`decode_batch` of one row, so the worker (batch) and the replay (one row at a time) run the very
+same numpy kernels: bit-identical targets whatever SIMD path numpy picks for scalars.
 """
 
 from __future__ import annotations
@@ -33,6 +37,35 @@ def decode(
     prev_pos: np.ndarray, prev_quat: np.ndarray, action: np.ndarray, max_step: float, max_turn: float
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Target pose and gripper (0 open .. 1 closed) that `action` asks for from the previous target."""
-    pos = prev_pos + action[:3] * max_step
-    q = quat.normalize(quat.mul(quat.from_rotvec(action[3:6] * max_turn), prev_quat))
-    return pos, q, float((action[6] + 1.0) / 2.0)
+    pos, q, g = decode_batch(
+        np.asarray(prev_pos, dtype=float)[None], np.asarray(prev_quat, dtype=float)[None],
+        np.asarray(action, dtype=float)[None], max_step, max_turn,
+    )
+    return pos[0], q[0], float(g[0])
+
+
+def encode_batch(
+    prev_pos: np.ndarray,
+    prev_quat: np.ndarray,
+    pos: np.ndarray,
+    q: np.ndarray,
+    gripper: np.ndarray,
+    max_step: float,
+    max_turn: float,
+) -> np.ndarray:
+    """`encode` of every row: (n, 3), (n, 4), (n, 3), (n, 4), (n,) -> actions (n, 7)."""
+    out = np.empty((len(prev_pos), ACTION_DIM))
+    out[:, :3] = (np.asarray(pos, dtype=float) - prev_pos) / max_step
+    out[:, 3:6] = quat.to_rotvec_batch(quat.mul_batch(q, quat.conj_batch(prev_quat))) / max_turn
+    out[:, 6] = 2.0 * np.asarray(gripper, dtype=float) - 1.0
+    return np.clip(out, -1.0, 1.0)
+
+
+def decode_batch(
+    prev_pos: np.ndarray, prev_quat: np.ndarray, action: np.ndarray, max_step: float, max_turn: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`decode` of every row: targets pos (n, 3), quat (n, 4) and gripper (n,) from actions (n, 7)."""
+    action = np.asarray(action, dtype=float)
+    pos = prev_pos + action[:, :3] * max_step
+    q = quat.normalize_batch(quat.mul_batch(quat.from_rotvec_batch(action[:, 3:6] * max_turn), prev_quat))
+    return pos, q, (action[:, 6] + 1.0) / 2.0

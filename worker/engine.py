@@ -1,24 +1,42 @@
 """The vectorized engine: one MjModel, N MjData (slots), stepped together once per control tick.
 
-Each tick, every active slot turns its TCP target into joint position targets with damped
-least-squares IK (a few iterations from the current joint angles, with a null-space pull towards
-the home posture), sets the arm and finger position servos, and runs `substeps` physics steps.
-Slots are split into `threads` chunks on a thread pool: `mj_step` releases the GIL, so two threads
-give ~1.5x on two cores. The IK reads only the physics state, so the next step is a function of
-(`get_state`, target): recorded demonstrations replay exactly.
+Each tick, every active slot turns its TCP target into joint position targets with one damped
+least-squares IK iteration from the current joint angles (with a null-space pull towards the home
+posture), sets the arm and finger position servos, and runs `substeps` physics steps. The IK is
+batched: per slot only C calls gather the site Jacobian and pose into preallocated (N, ...) buffers
+(the kinematics are current: every step ends with mj_kinematics/mj_comPos), then numpy solves all
+slots at once, so the Python cost per slot is a few microseconds instead of two Python DLS loops.
+Slots are then split into `threads` chunks on a thread pool: `mj_step` releases the GIL, so two
+threads give ~1.5x on two cores. The IK reads only the physics state and works row by row, so the
+next step is a function of (`get_state`, target) alone, whichever other slots share the batch:
+recorded demonstrations replay exactly. `ik="per_slot"` keeps the reference per-slot solver
+(`solve_ik`, `ik_iters` iterations) for tests and benchmarks.
 """
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from typing import Literal
 
 import mujoco
 import numpy as np
 
+from worker import quat as quatlib
 from worker import scene
 from worker.tasks import TaskSpec
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel, act, ... (robomimic `states`)
+IkMode = Literal["batch", "per_slot"]
+
+
+def _as_index(idx: np.ndarray) -> slice | np.ndarray:
+    """A slice where the indices are consecutive: slicing an MjData array is cheaper than fancy indexing."""
+    idx = np.asarray(idx)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
 
 
 class VectorEnv:
@@ -32,6 +50,7 @@ class VectorEnv:
         ik_iters: int = 2,
         ik_damping: float = 0.05,
         nullspace_gain: float = 0.05,
+        ik: IkMode = "batch",
     ) -> None:
         self.task = task
         self.spec = task.build_spec()
@@ -41,7 +60,8 @@ class VectorEnv:
         self.data = [mujoco.MjData(self.model) for _ in range(n_slots)]
         self.threads = max(1, threads)
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
-        self.ik_iters = ik_iters
+        self.ik_iters = ik_iters  # per-slot reference solver only; the batch solver does one
+        self.ik = ik
         self._damp_eye = ik_damping**2 * np.eye(6)
         self.nullspace_gain = nullspace_gain
 
@@ -60,6 +80,18 @@ class VectorEnv:
         self.home_arm = m.key_qpos[self.home_key][self.arm_qadr].copy()
         self.object_bodies = [m.body(b).id for b in task.objects]
         self.state_size = mujoco.mj_stateSize(m, STATE_SPEC)
+        # Batch IK: index forms for MjData rows, preallocated gather buffers (N rows each).
+        self._arm_q = _as_index(self.arm_qadr)
+        self._arm_d = _as_index(self.arm_dadr)
+        self._fing_q = _as_index(self.finger_qadr)
+        self._ctrl_idx = _as_index(np.concatenate([self.arm_act, self.finger_act]))
+        self._jac = np.zeros((n_slots, 6, m.nv))
+        self._cur = np.zeros((n_slots, 4))
+        self._jacp_rows = [self._jac[j, :3] for j in range(n_slots)]
+        self._jacr_rows = [self._jac[j, 3:] for j in range(n_slots)]
+        self._cur_rows = [self._cur[j] for j in range(n_slots)]
+        # Views into each MjData (its buffers never move): TCP position, qpos, ctrl.
+        self._views = [(d.site_xpos[self.ee_site], d.qpos, d.ctrl) for d in self.data]
         for slot in range(n_slots):
             self.reset(slot, seed=0)
 
@@ -103,6 +135,41 @@ class VectorEnv:
         slots = np.flatnonzero(np.asarray(active, dtype=bool))
         if slots.size == 0:
             return
+        if self.ik == "per_slot":
+            self._step_per_slot(slots, targets_pos, targets_quat, gripper)
+            return
+        arm = self.solve_ik_batch(slots, targets_pos[slots], targets_quat[slots])
+        fingers = scene.FINGER_OPEN * (1.0 - np.clip(gripper[slots], 0.0, 1.0))
+        ctrl = np.concatenate([arm, np.repeat(fingers[:, None], len(self.finger_act), axis=1)], axis=1)
+        m, datas, views, idx, nstep = self.model, self.data, self._views, self._ctrl_idx, self.task.substeps
+
+        def run(rows: range) -> None:
+            for j in rows:
+                slot = slots[j]
+                d = datas[slot]
+                views[slot][2][idx] = ctrl[j]
+                mujoco.mj_step(m, d, nstep=nstep)
+                # Refresh poses for observations, rendering and the next IK (mj_step leaves them
+                # one substep behind).
+                mujoco.mj_kinematics(m, d)
+                mujoco.mj_comPos(m, d)
+
+        self._map(run, slots.size)
+
+    def _map(self, run: Callable[[range], None], k: int) -> None:
+        """Call run(range) on `threads` contiguous chunks of 0..k-1 and wait for all of them."""
+        if self._pool is None or k == 1:
+            run(range(k))
+            return
+        bounds = np.linspace(0, k, min(self.threads, k) + 1).round().astype(int)
+        futures = [self._pool.submit(run, range(a, b)) for a, b in itertools.pairwise(bounds)]
+        for future in futures:
+            future.result()
+
+    def _step_per_slot(
+        self, slots: np.ndarray, targets_pos: np.ndarray, targets_quat: np.ndarray, gripper: np.ndarray
+    ) -> None:
+        """The reference path: `solve_ik` per slot inside the worker threads (holds the GIL)."""
 
         def run(chunk: np.ndarray) -> None:
             for i in chunk:
@@ -114,6 +181,36 @@ class VectorEnv:
             chunks = [c for c in np.array_split(slots, self.threads) if c.size]
             for future in [self._pool.submit(run, c) for c in chunks]:
                 future.result()
+
+    def solve_ik_batch(self, slots: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """Joint targets (k, 7) for slots (k,) towards TCP targets pos (k, 3), quat (k, 4) wxyz.
+
+        One DLS iteration per slot, all slots in one set of numpy calls. It equals `solve_ik` with
+        `ik_iters=1` (the unit tests check it). Reads the kinematics as they are: every step
+        ends with mj_kinematics/mj_comPos, and reset/set_state end with mj_forward.
+        """
+        m, site, datas = self.model, self.ee_site, self.data
+        k = len(slots)
+        jacp, jacr, cur = self._jacp_rows, self._jacr_rows, self._cur_rows
+        for j, slot in enumerate(slots):
+            d = datas[slot]
+            mujoco.mj_jacSite(m, d, jacp[j], jacr[j], site)
+            mujoco.mju_mat2Quat(cur[j], d.site_xmat[site])
+        views = self._views
+        xpos = np.array([views[s][0] for s in slots])
+        q = np.array([views[s][1] for s in slots])[:, self._arm_q]
+        target = quatlib.normalize_batch(quat)
+        werr = quatlib.to_rotvec_batch(quatlib.mul_batch(target, quatlib.conj_batch(self._cur[:k])))
+        err = np.empty((k, 6))
+        err[:, :3] = np.asarray(pos, dtype=float) - xpos
+        err[:, 3:] = werr  # world-frame rotation error (rad)
+        J = self._jac[:k, :, self._arm_d]  # (k, 6, 7)
+        Jt = np.swapaxes(J, 1, 2)
+        # dq = J⁺ err + (I − J⁺J) k (q_home − q), J⁺ = Jᵀ (J Jᵀ + λ² I)⁻¹, row by row
+        null = self.nullspace_gain * (self.home_arm - q)
+        rhs = err - (J @ null[:, :, None])[:, :, 0]
+        y = np.linalg.solve(J @ Jt + self._damp_eye, rhs[:, :, None])
+        return np.clip(q + null + (Jt @ y)[:, :, 0], self.arm_range[:, 0], self.arm_range[:, 1])
 
     def _control_and_step(self, slot: int, pos: np.ndarray, quat: np.ndarray, gripper: float) -> None:
         m, d = self.model, self.data[slot]
@@ -169,6 +266,38 @@ class VectorEnv:
         mujoco.mju_mat2Quat(q, d.site_xmat[self.ee_site])
         return d.site_xpos[self.ee_site].copy(), q
 
+    def ee_poses(self, slots: np.ndarray | list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """TCP positions (k, 3) and quaternions (k, 4) wxyz of slots; row j equals `ee_pose(slots[j])`.
+
+        Bit-identical to `ee_pose` (same `mju_mat2Quat`), so it may seed anything that replays.
+        """
+        k = len(slots)
+        pos, quat = np.empty((k, 3)), np.empty((k, 4))
+        site = self.ee_site
+        for j, slot in enumerate(slots):
+            d = self.data[slot]
+            pos[j] = d.site_xpos[site]
+            mujoco.mju_mat2Quat(quat[j], d.site_xmat[site])
+        return pos, quat
+
+    def gripper_openings(self, slots: np.ndarray | list[int]) -> np.ndarray:
+        """`gripper_opening` of each slot, (k,)."""
+        views = self._views
+        qpos = np.array([views[s][1] for s in slots]).reshape(len(slots), -1)
+        return qpos[:, self._fing_q].sum(axis=1) / (2 * scene.FINGER_OPEN)
+
+    def successes(self, slots: np.ndarray | list[int]) -> np.ndarray:
+        """`success` of each slot, (k,) bool."""
+        m, success = self.model, self.task.success
+        return np.array([bool(success(m, self.data[s])) for s in slots], dtype=bool)
+
+    def states(self, slots: np.ndarray | list[int]) -> np.ndarray:
+        """`get_state` of each slot as rows of one (k, state_size) array."""
+        out = np.empty((len(slots), self.state_size))
+        for j, slot in enumerate(slots):
+            mujoco.mj_getState(self.model, self.data[slot], out[j], STATE_SPEC)
+        return out
+
     def gripper_opening(self, slot: int) -> float:
         """Finger opening as a fraction: 0 = fully closed, 1 = fully open (8 cm between fingers)."""
         width = float(self.data[slot].qpos[self.finger_qadr].sum())
@@ -191,6 +320,34 @@ class VectorEnv:
             "robot0_joint_vel": d.qvel[self.arm_dadr].copy(),
             "object": np.concatenate(objects) if objects else np.zeros(0),
         }
+
+    def observations(self, slots: np.ndarray | list[int]) -> list[dict[str, np.ndarray]]:
+        """`observation` of each slot (equal values), gathered as (k, ·) arrays: rows are views."""
+        datas = [self.data[s] for s in slots]
+        pos, quat = self.ee_poses(slots)
+        qpos = np.array([d.qpos for d in datas])
+        qvel = np.array([d.qvel for d in datas])
+        bodies = self.object_bodies
+        if bodies:
+            xpos = np.array([d.xpos for d in datas])[:, bodies]
+            xquat = np.array([d.xquat for d in datas])[:, bodies]
+            objects = np.concatenate([xpos, xquat], axis=2).reshape(len(datas), -1)
+        else:
+            objects = np.zeros((len(datas), 0))
+        fq, fd, aq, ad = self.finger_qadr, self.finger_dadr, self._arm_q, self._arm_d
+        grip_q, grip_v, arm_q, arm_v = qpos[:, fq], qvel[:, fd], qpos[:, aq], qvel[:, ad]
+        return [
+            {
+                "robot0_eef_pos": pos[j],
+                "robot0_eef_quat": quat[j],
+                "robot0_gripper_qpos": grip_q[j],
+                "robot0_gripper_qvel": grip_v[j],
+                "robot0_joint_pos": arm_q[j],
+                "robot0_joint_vel": arm_v[j],
+                "object": objects[j],
+            }
+            for j in range(len(datas))
+        ]
 
     def get_state(self, slot: int) -> np.ndarray:
         """Flat physics state [time, qpos, qvel, act, ...] (mjSTATE_FULLPHYSICS)."""

@@ -28,7 +28,7 @@ from protocol.messages import SessionCommand, session_command_decoder
 from protocol.registry import Registry
 from protocol.settings import Settings
 from worker import actions, metrics
-from worker.control import SlotController
+from worker.control import BatchController
 from worker.engine import VectorEnv
 from worker.recorder import Recorder, raw_command
 from worker.slots import SlotTable
@@ -76,7 +76,7 @@ class WorkerService:
         self.env = VectorEnv(self.task, slots, threads=threads)
         self.dt = self.task.dt
         self.table = SlotTable(slots)
-        self.controllers = [SlotController(self.task, self.dt) for _ in range(slots)]
+        self.control = BatchController(self.task, slots, self.dt)
         self.n = slots
         self.tick = 0
         self.stop_event = threading.Event()
@@ -89,10 +89,11 @@ class WorkerService:
         self._applied_quat = np.tile([1.0, 0.0, 0.0, 0.0], (slots, 1))
         self._max_step = self.task.max_lin_speed * self.dt
         self._max_turn = self.task.max_ang_speed * self.dt
+        self._applied_ms = 0.0
         render = parse_video(video, self.task.render)  # None: video off
         self.video: VideoPipeline | None = None
         if render is not None:
-            self.video = VideoPipeline(self.env.model, render, slots, self.task.hz, self._labels)
+            self.video = VideoPipeline(self.env.model, render, slots, self.task.hz, self._labels, threads)
         self.recorder: Recorder | None = None
         if settings.record:
             run = settings.run or time.strftime("%Y%m%d", time.gmtime())
@@ -133,7 +134,7 @@ class WorkerService:
     def _reset_slot(self, slot: int) -> None:
         self.env.reset(slot)
         pos, quat = self.env.ee_pose(slot)
-        self.controllers[slot].reset(pos, quat)
+        self.control.reset(slot, pos, quat)
         self._applied_pos[slot], self._applied_quat[slot] = pos, quat
         self._seqs[slot] = -1
         self._cmd_times[slot] = (0.0, 0.0)
@@ -192,73 +193,70 @@ class WorkerService:
         t0 = time.perf_counter()
         commands = self._read_inputs()
         now_ms = time.time() * 1000.0
-        pos = np.zeros((self.n, 3))
-        quat = np.zeros((self.n, 4))
-        quat[:, 0] = 1.0
-        grip = np.zeros(self.n)
-        active = np.zeros(self.n, dtype=bool)
-        recorded: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]] = {}
-        for slot, cmd in commands.items():
-            out = self.controllers[slot].update(cmd, now_ms)
-            # Apply exactly what is recorded: decode(encode(target)) from the last applied target.
-            action = actions.encode(self._applied_pos[slot], self._applied_quat[slot], out.target_pos,
-                                    out.target_quat, out.gripper, self._max_step, self._max_turn)
-            pos[slot], quat[slot], grip[slot] = actions.decode(
-                self._applied_pos[slot], self._applied_quat[slot], action, self._max_step, self._max_turn)
-            self._applied_pos[slot], self._applied_quat[slot] = pos[slot], quat[slot]
-            active[slot] = True
-            if cmd is not None:
-                self._seqs[slot] = cmd.seq
-                self._cmd_times[slot] = (cmd.t_sent, cmd.t_recv)
-            if self.recorder is not None:
-                recorded[slot] = (action, raw_command(cmd), self.env.get_state(slot),
-                                  self.env.observation(slot))
-        if commands:
-            self.env.step(pos, quat, grip, active)
-        applied_ms = time.time() * 1000.0
-        self.tick += 1
-        if self.recorder is not None:  # before publishing: a state the client saw is on disk
-            for slot, (action, raw, state, obs) in recorded.items():
-                t_sent, t_recv = self._cmd_times[slot] if self._seqs[slot] >= 0 else (nan, nan)
-                self.recorder.record(slot, action=action, raw=raw, state=state, obs=obs,
-                                     success=bool(self.env.success(slot)),
-                                     times=(t_sent / 1000.0, t_recv / 1000.0, applied_ms / 1000.0))
-        if commands:
-            self._publish(sorted(commands), applied_ms)
+        slots = sorted(commands)
+        if slots:
+            self._advance(slots, commands, now_ms)
         if self.video is not None:  # after the state: its latency matters more than a frame's
-            held = [(s, self.table.slots[s].session, self._seqs[s]) for s in sorted(commands)]
-            self.video.publish(self.redis, self.pool, self.tick, self.env.data, held, applied_ms)
+            held = [(s, self.table.slots[s].session, self._seqs[s]) for s in slots]
+            self.video.publish(self.redis, self.pool, self.tick, self.env.data, held, self._applied_ms)
+        self.tick += 1
         self._heartbeat(time.monotonic())
         elapsed = time.perf_counter() - t0
         metrics.TICK_SECONDS.labels(*self._labels).observe(elapsed)
-        metrics.SLOTS_USED.labels(*self._labels).set(len(commands))
+        metrics.SLOTS_USED.labels(*self._labels).set(len(slots))
         return elapsed
 
-    def _publish(self, slots: list[int], applied_ms: float) -> None:
-        pipe = self.redis.pipeline(transaction=False)
-        for slot in slots:
+    def _advance(self, slots: list[int], commands: dict[int, SessionCommand | None], now_ms: float) -> None:
+        """Control, record, step and publish every attached slot at once (batched numpy paths)."""
+        idx = np.array(slots, dtype=int)
+        active = np.zeros(self.n, dtype=bool)
+        active[idx] = True
+        cmds: list[SessionCommand | None] = [None] * self.n
+        for slot, cmd in commands.items():
+            cmds[slot] = cmd
+            if cmd is not None:
+                self._seqs[slot] = cmd.seq
+                self._cmd_times[slot] = (cmd.t_sent, cmd.t_recv)
+        tpos, tquat, tgrip = self.control.update(cmds, active, now_ms)
+        # Apply exactly what is recorded: decode(encode(target)) from the last applied target.
+        prev_p, prev_q = self._applied_pos[idx], self._applied_quat[idx]
+        acts = actions.encode_batch(prev_p, prev_q, tpos[idx], tquat[idx], tgrip[idx], self._max_step,
+                                    self._max_turn)
+        p, q, g = actions.decode_batch(prev_p, prev_q, acts, self._max_step, self._max_turn)
+        self._applied_pos[idx], self._applied_quat[idx] = p, q
+        grip = np.zeros(self.n)
+        grip[idx] = g
+        if self.recorder is not None:
+            states, obs = self.env.states(idx), self.env.observations(idx)  # before the step
+        self.env.step(self._applied_pos, self._applied_quat, grip, active)
+        self._applied_ms = time.time() * 1000.0
+        success = self.env.successes(idx)
+        if self.recorder is not None:  # before publishing: a state the client saw is on disk
+            for j, slot in enumerate(slots):
+                t_sent, t_recv = self._cmd_times[slot] if self._seqs[slot] >= 0 else (nan, nan)
+                self.recorder.record(slot, action=acts[j], raw=raw_command(commands[slot]), state=states[j],
+                                     obs=obs[j], success=bool(success[j]),
+                                     times=(t_sent / 1000.0, t_recv / 1000.0, self._applied_ms / 1000.0))
+        self._publish(slots, idx, success)
+
+    def _publish(self, slots: list[int], idx: np.ndarray, success: np.ndarray) -> None:
+        pos, quat = self.env.ee_poses(idx)
+        ps, qs = np.round(pos, 5).tolist(), np.round(quat, 5).tolist()
+        grips = np.round(self.env.gripper_openings(idx), 4).tolist()
+        cutoff, clamped = self.control.cutoff[idx].tolist(), self.control.clamped[idx].tolist()
+        keys, payloads = [], []
+        for j, slot in enumerate(slots):
             state = self.table.slots[slot]
             state.step += 1
-            p, q = self.env.ee_pose(slot)
             t_sent, t_recv = self._cmd_times[slot]
-            message = {
-                "type": "state",
-                "session": state.session,
-                "tick": self.tick,
-                "seq": self._seqs[slot],
-                "t_sent": t_sent,
-                "t_recv": t_recv,
-                "t_applied": applied_ms,
-                "ee": {"p": [round(float(x), 5) for x in p], "q": [round(float(x), 5) for x in q]},
-                "gripper": round(float(self.env.gripper_opening(slot)), 4),
-                "success": bool(self.env.success(slot)),
-                "episode": state.episode,
-                "step": state.step,
-            }
-            pipe.xadd(
-                self.pool.state(state.session), {"m": _encode(message)}, maxlen=STATE_MAXLEN, approximate=True
-            )
-        pipe.execute()
+            keys.append(self.pool.state(state.session))
+            payloads.append(_encode({
+                "type": "state", "session": state.session, "worker": self.id, "tick": self.tick,
+                "seq": self._seqs[slot], "t_sent": t_sent, "t_recv": t_recv, "t_applied": self._applied_ms,
+                "ee": {"p": ps[j], "q": qs[j]}, "gripper": grips[j], "success": bool(success[j]),
+                "cutoff": cutoff[j], "clamped": clamped[j], "episode": state.episode, "step": state.step,
+            }))
+        self.registry.publish(keys, payloads, STATE_MAXLEN)
 
     # ------------------------------------------------------------ the loop
     def run(self) -> None:

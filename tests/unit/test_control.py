@@ -7,10 +7,12 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
 
 from protocol.messages import Pose, SessionCommand, Twist
 from worker import quat
-from worker.control import DEADMAN_MS, ControlLimits, SlotController
+from worker.control import DEADMAN_MS, BatchController, ControlLimits, SlotController
 
 DT = 0.05
 LIMITS = ControlLimits(
@@ -46,6 +48,14 @@ def twist_cmd(v=(0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), t_recv=0.0, seq=0) -> Sessio
 @pytest.fixture
 def ctl() -> SlotController:
     c = SlotController(LIMITS, DT)
+    c.reset(E0, QE0)
+    return c
+
+
+@pytest.fixture
+def uncut() -> SlotController:
+    """Velocity cut-off off: for tests of the clamps that jump the device on purpose."""
+    c = SlotController(LIMITS, DT, cutoff_factor=None)
     c.reset(E0, QE0)
     return c
 
@@ -231,13 +241,13 @@ def test_twist_then_pose_reanchors(ctl: SlotController) -> None:
 # ---------------------------------------------------------------- clamps
 
 
-def test_workspace_clamp_in_pose_mode(ctl: SlotController) -> None:
-    ctl.update(pose_cmd([0, 0, 0]), 0.0)
+def test_workspace_clamp_in_pose_mode(uncut: SlotController) -> None:
+    uncut.update(pose_cmd([0, 0, 0]), 0.0)
     for k in range(200):
-        out = ctl.update(pose_cmd([0, 0, -5.0]), 50.0 * k)
+        out = uncut.update(pose_cmd([0, 0, -5.0]), 50.0 * k)
     assert np.allclose(out.target_pos, [E0[0], E0[1], 0.0])
     # Absolute mapping: coming back starts moving away from the wall at once (no wound-up offset).
-    out = ctl.update(pose_cmd([0, 0, -E0[2] + SMALL_STEP]), 1e4)
+    out = uncut.update(pose_cmd([0, 0, -E0[2] + SMALL_STEP]), 1e4)
     assert np.allclose(out.target_pos, [E0[0], E0[1], SMALL_STEP])
 
 
@@ -248,35 +258,35 @@ def test_workspace_clamp_in_twist_mode(ctl: SlotController) -> None:
     assert np.all(out.target_pos <= LIMITS.workspace_max) and np.all(out.target_pos >= LIMITS.workspace_min)
 
 
-def test_linear_speed_clamp(ctl: SlotController) -> None:
-    ctl.update(pose_cmd([0, 0, 0]), 0.0)
+def test_linear_speed_clamp(uncut: SlotController) -> None:
+    uncut.update(pose_cmd([0, 0, 0]), 0.0)
     prev = E0
     jump = np.array([0.3, 0.4, 0.0])  # 0.5 m at once; 1 m/s x 50 ms = 5 cm per tick
     for k in range(1, 10):
-        out = ctl.update(pose_cmd(jump), 50.0 * k)
+        out = uncut.update(pose_cmd(jump), 50.0 * k)
         assert np.linalg.norm(out.target_pos - prev) <= LIMITS.max_lin_speed * DT + 1e-12
         prev = out.target_pos
     assert np.allclose(prev, E0 + jump * 9 * 0.05 / 0.5)  # straight line towards the goal
-    out = ctl.update(pose_cmd(jump), 500.0)
+    out = uncut.update(pose_cmd(jump), 500.0)
     assert np.allclose(out.target_pos, E0 + jump)  # arrives after 10 ticks, then holds
-    assert np.allclose(ctl.update(pose_cmd(jump), 550.0).target_pos, E0 + jump)
+    assert np.allclose(uncut.update(pose_cmd(jump), 550.0).target_pos, E0 + jump)
 
 
-def test_twist_speed_clamp(ctl: SlotController) -> None:
-    out = ctl.update(twist_cmd(v=(5.0, 0, 0), t_recv=0.0), 0.0)
+def test_twist_speed_clamp(uncut: SlotController) -> None:
+    out = uncut.update(twist_cmd(v=(5.0, 0, 0), t_recv=0.0), 0.0)
     assert np.allclose(out.target_pos, E0 + np.array([LIMITS.max_lin_speed * DT, 0, 0]))
 
 
-def test_angular_speed_clamp(ctl: SlotController) -> None:
-    ctl.update(pose_cmd([0, 0, 0]), 0.0)
+def test_angular_speed_clamp(uncut: SlotController) -> None:
+    uncut.update(pose_cmd([0, 0, 0]), 0.0)
     goal = quat.mul(rotz(1.0), QE0)  # 1 rad at once; 2 rad/s x 50 ms = 0.1 rad per tick
     prev = QE0
     for k in range(1, 10):
-        out = ctl.update(pose_cmd([0, 0, 0], q=rotz(1.0)), 50.0 * k)
+        out = uncut.update(pose_cmd([0, 0, 0], q=rotz(1.0)), 50.0 * k)
         assert quat.angle_between(prev, out.target_quat) <= LIMITS.max_ang_speed * DT + 1e-9
         prev = out.target_quat
     assert math.isclose(quat.angle_between(prev, goal), 0.1, abs_tol=1e-9)
-    out = ctl.update(pose_cmd([0, 0, 0], q=rotz(1.0)), 500.0)
+    out = uncut.update(pose_cmd([0, 0, 0], q=rotz(1.0)), 500.0)
     assert quat.angle_between(out.target_quat, goal) < 1e-9
 
 
@@ -284,3 +294,124 @@ def test_output_is_a_copy(ctl: SlotController) -> None:
     out = ctl.update(None, 0.0)
     out.target_pos[:] = 99.0
     assert np.allclose(ctl.update(None, 50.0).target_pos, E0)
+
+
+# ---------------------------------------------------------------- velocity cut-off
+
+
+def test_pose_jump_cuts_off_until_the_clutch_is_released(ctl: SlotController) -> None:
+    ctl.update(pose_cmd([0, 0, 0]), 0.0)
+    held = ctl.update(pose_cmd([SMALL_STEP, 0, 0]), 50.0).target_pos
+    out = ctl.update(pose_cmd([0.5, 0, 0], gripper=True), 100.0)  # dropped phone: 0.48 m in one tick
+    assert out.cutoff and ctl.cutoff and not ctl.engaged
+    assert np.allclose(out.target_pos, held) and out.gripper == 0.0
+    for k in range(3):  # still engaged, device back near its old pose: stays off
+        out = ctl.update(pose_cmd([SMALL_STEP, 0, 0]), 150.0 + 50 * k)
+        assert out.cutoff and np.allclose(out.target_pos, held)
+    assert not ctl.update(pose_cmd([0.5, 0, 0], engaged=False), 300.0).cutoff  # clutch released
+    assert np.allclose(ctl.update(pose_cmd([0.5, 0, 0]), 350.0).target_pos, held)  # re-anchored: no jump
+    out = ctl.update(pose_cmd([0.5 + SMALL_STEP, 0, 0]), 400.0)
+    assert np.allclose(out.target_pos, held + np.array([SMALL_STEP, 0, 0])) and not out.cutoff
+
+
+def test_pose_rotation_jump_cuts_off(ctl: SlotController) -> None:
+    ctl.update(pose_cmd([0, 0, 0], q=rotz(0.0)), 0.0)
+    assert not ctl.update(pose_cmd([0, 0, 0], q=rotz(0.25)), 50.0).cutoff  # below 3 x 0.1 rad
+    assert ctl.update(pose_cmd([0, 0, 0], q=rotz(0.25 + 0.35)), 100.0).cutoff
+
+
+def test_twist_jump_cuts_off_until_zero_velocity(ctl: SlotController) -> None:
+    here = ctl.update(twist_cmd(v=(0.2, 0, 0), t_recv=0.0), 0.0).target_pos
+    out = ctl.update(twist_cmd(v=(4.0, 0, 0), t_recv=50.0), 50.0)  # 0.2 m/tick > 3 x 0.05
+    assert out.cutoff and np.allclose(out.target_pos, here)
+    assert ctl.update(twist_cmd(v=(0.2, 0, 0), t_recv=100.0), 100.0).cutoff  # still off
+    assert ctl.update(twist_cmd(t_recv=0.0), 1000.0).cutoff  # a stale zero does not re-arm
+    assert not ctl.update(twist_cmd(t_recv=150.0), 150.0).cutoff  # a fresh zero does
+    out = ctl.update(twist_cmd(v=(0.2, 0, 0), t_recv=200.0), 200.0)
+    assert np.allclose(out.target_pos, here + np.array([0.2 * DT, 0, 0]))
+
+
+def test_cutoff_can_be_disabled(uncut: SlotController) -> None:
+    uncut.update(pose_cmd([0, 0, 0]), 0.0)
+    assert not uncut.update(pose_cmd([0.5, 0, 0]), 50.0).cutoff
+
+
+def test_clamped_flag(ctl: SlotController) -> None:
+    ctl.update(pose_cmd([0, 0, 0]), 0.0)
+    assert not ctl.clamped
+    z = -E0[2] - 0.01  # desired 1 cm below the floor of the workspace, reached in small steps
+    for k in range(1, 60):
+        out = ctl.update(pose_cmd([0, 0, max(z, -SMALL_STEP * k)]), 50.0 * k)
+    assert out.clamped and out.target_pos[2] == 0.0 and not out.cutoff
+    assert not ctl.update(pose_cmd([0, 0, -E0[2] + 0.1]), 5000.0).clamped
+
+
+# ---------------------------------------------------------------- batch == N slot controllers
+
+N_SLOTS = 3
+finite = st.floats(-1.5, 1.5, allow_nan=False, allow_infinity=False)
+vec3 = st.lists(finite, min_size=3, max_size=3)
+small3 = st.lists(st.floats(-0.03, 0.03), min_size=3, max_size=3)
+quat4 = st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4)
+
+
+@st.composite
+def commands(draw: st.DrawFn, k: int) -> SessionCommand | None:
+    kind = draw(st.sampled_from(["none", "pose", "pose", "pose_small", "twist", "twist_zero"]))
+    t = draw(st.floats(0.0, 400.0))
+    g = draw(st.booleans())
+    if kind == "none":
+        return None
+    if kind.startswith("pose"):
+        p = draw(small3) if kind == "pose_small" else draw(vec3)
+        q = draw(quat4)
+        return SessionCommand(seq=k, t_sent=t, t_recv=k * 50.0 - t, mode="pose", pose=Pose(p=p, q=q),
+                              engaged=draw(st.booleans()) or kind == "pose_small", gripper_closed=g)
+    v, w = ([0.0] * 3, [0.0] * 3) if kind == "twist_zero" else (draw(vec3), draw(vec3))
+    twist = None if draw(st.integers(0, 9)) == 0 else Twist(v=v, w=w)
+    return SessionCommand(seq=k, t_sent=t, t_recv=k * 50.0 - t, mode="twist", twist=twist, gripper_closed=g)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.lists(st.integers(0, 6), min_size=N_SLOTS, max_size=N_SLOTS),
+            st.lists(st.booleans(), min_size=N_SLOTS, max_size=N_SLOTS),
+        ),
+        min_size=1,
+        max_size=25,
+    ),
+    st.data(),
+)
+def test_batch_controller_equals_slot_controllers(ticks, data) -> None:
+    limits = ControlLimits(workspace_min=(-0.5, -0.5, 0.0), workspace_max=(0.5, 0.5, 1.0),
+                           max_lin_speed=1.0, max_ang_speed=2.0)
+    singles = [SlotController(limits, DT) for _ in range(N_SLOTS)]
+    batch = BatchController(limits, N_SLOTS, DT)
+    for s in range(N_SLOTS):
+        start_q = quat.normalize(np.array([0.1 * s, 1.0, 0.2, -0.1]))
+        singles[s].reset(E0 + 0.1 * s, start_q)
+        batch.reset(s, E0 + 0.1 * s, start_q)
+    for k, (_kinds, active) in enumerate(ticks):
+        cmds = [data.draw(commands(k)) for _ in range(N_SLOTS)]
+        pos, q, g = batch.update(cmds, np.array(active), now_ms=k * 50.0)
+        for s in range(N_SLOTS):
+            if not active[s]:
+                continue
+            out = singles[s].update(cmds[s], now_ms=k * 50.0)
+            assert np.allclose(pos[s], out.target_pos, rtol=0, atol=1e-9)
+            assert min(np.abs(q[s] - out.target_quat).max(), np.abs(q[s] + out.target_quat).max()) < 1e-9
+            assert g[s] == out.gripper
+            assert (batch.cutoff[s], batch.clamped[s], batch.engaged[s]) == (out.cutoff, out.clamped,
+                                                                           singles[s].engaged)
+            event(f"cutoff={out.cutoff} clamped={out.clamped}")
+
+
+def test_batch_controller_inactive_slots_hold() -> None:
+    batch = BatchController(LIMITS, 2, DT)
+    batch.reset(0, E0, QE0)
+    batch.reset(1, E0, QE0)
+    batch.update([pose_cmd([0, 0, 0]), pose_cmd([0, 0, 0])], np.array([True, True]), 0.0)
+    pos, _, _ = batch.update([pose_cmd([SMALL_STEP, 0, 0])] * 2, np.array([True, False]), 50.0)
+    assert np.allclose(pos[0], E0 + np.array([SMALL_STEP, 0, 0])) and np.allclose(pos[1], E0)

@@ -191,3 +191,70 @@ def test_get_set_state_replays_exactly(env: VectorEnv) -> None:
     env.step(pos, q, g, active)
     for s in range(N):
         assert np.array_equal(env.get_state(s), expected)
+
+
+# ---------------------------------------------------------------- batched paths
+
+
+def wander(env: VectorEnv, ticks: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Different targets per slot, a few ticks in: slots in distinct, moving states."""
+    pos, q, g = hold_targets(env)
+    pos += np.array([[0.04, -0.02, -0.06], [-0.03, 0.05, 0.02], [0.0, 0.0, -0.08]])[:N]
+    q[1] = quat.mul(quat.from_rotvec([0.0, 0.2, 0.1]), q[1])
+    g[2] = 1.0
+    for _ in range(ticks):
+        env.step(pos, q, g, np.ones(N, dtype=bool))
+    return pos, q, g
+
+
+def test_batch_ik_equals_one_reference_iteration(env: VectorEnv) -> None:
+    pos, q, _ = wander(env)
+    pos += 0.02
+    slots = np.arange(N)
+    batch = env.solve_ik_batch(slots, pos, q)
+    iters, env.ik_iters = env.ik_iters, 1
+    try:
+        ref = np.array([env.solve_ik(s, pos[s], q[s]) for s in slots])
+    finally:
+        env.ik_iters = iters
+    assert np.allclose(batch, ref, rtol=0, atol=1e-9)
+
+
+def test_a_slot_steps_the_same_alone_or_in_any_batch(env: VectorEnv) -> None:
+    """Row-wise IK: the next state depends on the slot's own state and target only (exact replay)."""
+    pos, q, g = wander(env)
+    state = env.get_state(1)
+    env.step(pos, q, g, only(1))
+    alone = env.get_state(1)
+    for s in range(N):
+        env.set_state(s, state)
+    pos[:], q[:], g[:] = pos[1], q[1], g[1]
+    env.step(pos, q, g, np.ones(N, dtype=bool))  # slot 1 is now the middle row of three
+    for s in range(N):
+        assert np.array_equal(env.get_state(s), alone)
+
+
+def test_batch_reads_equal_per_slot_reads(env: VectorEnv) -> None:
+    wander(env)
+    slots = [2, 0, 1]
+    pos, q = env.ee_poses(slots)
+    for j, s in enumerate(slots):
+        p1, q1 = env.ee_pose(s)
+        assert np.array_equal(pos[j], p1) and np.array_equal(q[j], q1)  # bit-identical
+    openings = [env.gripper_opening(s) for s in slots]
+    assert np.allclose(env.gripper_openings(slots), openings, rtol=0, atol=1e-15)
+    assert list(env.successes(slots)) == [env.success(s) for s in slots]
+    assert np.array_equal(env.states(slots), np.array([env.get_state(s) for s in slots]))
+    for s, obs in zip(slots, env.observations(slots), strict=True):
+        ref = env.observation(s)
+        assert obs.keys() == ref.keys()
+        assert all(np.array_equal(obs[k], ref[k]) for k in ref)
+
+
+def test_per_slot_reference_ik_still_tracks() -> None:
+    with VectorEnv(get_task("lift"), 1, threads=1, ik="per_slot") as ref:
+        pos, q = ref.ee_pose(0)
+        goal = pos + np.array([0.05, 0.0, -0.05])
+        for _ in range(15):
+            ref.step(goal[None], q[None], np.zeros(1), np.ones(1, dtype=bool))
+        assert np.linalg.norm(ref.ee_pose(0)[0] - goal) < 0.01
