@@ -45,7 +45,16 @@ def main(argv: list[str] | None = None) -> int:
 
     data.add_parser(sub)
 
+    revoke = token_sub.add_parser("revoke", help="revoke a token, or every token a user holds now")
+    which = revoke.add_mutually_exclusive_group(required=True)
+    which.add_argument("--token", help="the token to revoke")
+    which.add_argument("--jti", help="the token id (jti claim) to revoke")
+    which.add_argument("--user", help="revoke every token of this user issued until now")
+    revoke.add_argument("--redis", help="Redis URL (default: $COBALT_REDIS_URL)")
+
     args = parser.parse_args(argv)
+    if args.command == "token" and args.action == "revoke":
+        return _revoke(args)
     if args.command == "data":
         return data.run(args)
     if args.command == "up":
@@ -80,6 +89,28 @@ def main(argv: list[str] | None = None) -> int:
         print(create_token(secret, args.user, tasks, _duration(args.ttl), time.time()))
         return 0
     return 2
+
+
+def _revoke(args: argparse.Namespace) -> int:
+    """Gateways pick revocations up within seconds and close the sessions they affect."""
+    import jwt
+    import redis
+
+    from protocol.keys import REVOKED, REVOKED_USERS
+    from protocol.settings import Settings
+
+    client = redis.Redis.from_url(args.redis or Settings.from_env().redis_url)
+    if args.user:
+        client.hset(REVOKED_USERS, args.user, time.time())
+        print(f"revoked every token of {args.user} issued until now")
+        return 0
+    jti = args.jti or jwt.decode(args.token, options={"verify_signature": False}).get("jti", "")
+    if not jti:
+        print("cobalt token revoke: that token has no id (jti)", file=sys.stderr)
+        return 2
+    client.sadd(REVOKED, jti)
+    print(f"revoked token {jti}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ is tested without sleeping. In open mode a client without a token becomes an ano
 from __future__ import annotations
 
 import secrets
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import jwt
 
@@ -23,6 +23,7 @@ class Identity:
     tasks: frozenset[str] | None  # None: every task
     token_id: str = ""
     expires: float | None = None
+    issued_at: float = 0.0
 
     def may_drive(self, task: str) -> bool:
         return self.tasks is None or task in self.tasks
@@ -42,19 +43,32 @@ def create_token(secret: str, user: str, tasks: list[str] | None, ttl_s: float, 
     return jwt.encode(claims, secret, algorithm=ALGORITHM)
 
 
+@dataclass
+class Revocations:
+    """Revoked token ids and users (revoked at a time: older tokens of theirs are refused).
+
+    The gateway refreshes it from Redis every few seconds; verification stays pure."""
+
+    token_ids: frozenset[str] = frozenset()
+    users: dict[str, float] = field(default_factory=dict)
+
+    def revoked(self, identity: Identity, issued_at: float) -> bool:
+        cutoff = self.users.get(identity.user)
+        return identity.token_id in self.token_ids or (cutoff is not None and issued_at <= cutoff)
+
+
 class TokenVerifier:
     def __init__(self, secret: str, open_mode: bool = False) -> None:
         if not secret and not open_mode:
             raise ValueError("COBALT_SECRET must be set unless the gateway runs in open mode")
         self.secret = secret
         self.open_mode = open_mode
-        self._anonymous = 0
+        self.revocations = Revocations()
 
     def verify(self, token: str | None, now: float) -> Identity:
         if not token:
-            if self.open_mode:
-                self._anonymous += 1
-                return Identity(user=f"guest-{self._anonymous}", tasks=None)
+            if self.open_mode:  # unique across gateways: the per-user session limit counts by name
+                return Identity(user=f"guest-{secrets.token_hex(4)}", tasks=None)
             raise ProtocolError(ErrorCode.NOT_AUTHENTICATED, "this gateway requires a token in 'hello'")
         if not self.secret:
             raise ProtocolError(ErrorCode.AUTH_INVALID, "this open-mode gateway has no key to check tokens")
@@ -77,4 +91,13 @@ class TokenVerifier:
             raise ProtocolError(ErrorCode.AUTH_EXPIRED, "token expired; ask for a new one")
         tasks = claims.get("tasks") or ["*"]
         allowed = None if "*" in tasks else frozenset(str(t) for t in tasks)
-        return Identity(str(claims["sub"]), allowed, str(claims.get("jti", "")), float(claims["exp"]))
+        ident = Identity(
+            str(claims["sub"]),
+            allowed,
+            str(claims.get("jti", "")),
+            float(claims["exp"]),
+            float(claims.get("iat", 0)),
+        )
+        if self.revocations.revoked(ident, ident.issued_at):
+            raise ProtocolError(ErrorCode.AUTH_REVOKED, "this token was revoked")
+        return ident

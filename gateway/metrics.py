@@ -4,6 +4,7 @@ from prometheus_client import Counter, Gauge, Histogram
 
 CONNECTIONS = Gauge("cobalt_gateway_connections", "Open client WebSocket connections")
 MESSAGES = Counter("cobalt_gateway_messages_received_total", "Client messages received")
+DROPPED = Counter("cobalt_gateway_dropped_messages_total", "State messages dropped for slow clients")
 ERRORS = Counter("cobalt_gateway_errors_total", "Typed errors sent to clients", ["code"])
 SESSIONS = Gauge("cobalt_gateway_sessions", "Sessions holding a slot", ["task", "region"])
 QUEUE = Gauge("cobalt_gateway_queue_length", "Sessions waiting for a slot (whole pool)", ["task", "region"])

@@ -15,6 +15,8 @@ import logging
 import mimetypes
 import os
 import secrets
+import signal
+import socket
 import time
 from collections import defaultdict
 from collections.abc import Iterable
@@ -24,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import redis
 import redis.asyncio as aioredis
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from websockets.asyncio.server import ServerConnection, serve
@@ -32,7 +35,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from gateway import metrics
-from gateway.auth import TokenVerifier
+from gateway.auth import Revocations, TokenVerifier
 from gateway.session import (
     ClaimSlot,
     Close,
@@ -47,7 +50,8 @@ from gateway.session import (
     StopVideo,
     StoreCommand,
 )
-from protocol.keys import CONTROL_MAXLEN, TASKS, PoolKeys
+from protocol.backoff import Backoff
+from protocol.keys import CONTROL_MAXLEN, REVOKED, REVOKED_USERS, TASKS, PoolKeys, user_sessions
 from protocol.messages import ErrorCode, error_message, session_command_encoder
 from protocol.registry import Registry
 from protocol.settings import Settings
@@ -55,6 +59,8 @@ from protocol.settings import Settings
 log = logging.getLogger("cobalt.gateway")
 WEB_ROOT = Path(__file__).parent / "web"
 OUTBOX_SIZE = 64
+SEND_BUFFER_BYTES = 16 * 1024  # per connection, kernel and websockets each: ~2 s of state at 20 Hz
+USER_LEASE_MS = 30_000  # a user's session entry outlives a crashed gateway by at most this
 MAX_FRAME_BYTES = 256 * 1024  # beyond this websockets closes with 1009; below, oversize gets a typed error
 _encode = msgspec.json.Encoder().encode
 
@@ -79,6 +85,7 @@ class Conn:
                     self.outbox.get_nowait()
             else:
                 self.dropped += 1
+                metrics.DROPPED.inc()
                 return
         self.outbox.put_nowait(data)
 
@@ -106,6 +113,8 @@ class Gateway:
         self._relays: dict[PoolKeys, asyncio.Task[None]] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self.redis_ok = False
+        self.stopping = False
+        self._unreleased: set[tuple[PoolKeys, str, str]] = set()  # releases to retry once Redis is back
         self.media: Any = None  # gateway.media.MediaService, when aiortc is installed
 
     # ------------------------------------------------------------ lifecycle
@@ -147,6 +156,12 @@ class Gateway:
     async def process_request(self, connection: ServerConnection, request: Request) -> Response | None:
         path = request.path.split("?", 1)[0]
         if path == "/ws":
+            origin = request.headers.get("Origin")
+            if origin is not None and not self._origin_allowed(origin, request.headers.get("Host", "")):
+                metrics.ERRORS.labels("origin_refused").inc()
+                return _response(HTTPStatus.FORBIDDEN, b"origin not allowed\n", "text/plain")
+            if self.stopping:
+                return _response(HTTPStatus.SERVICE_UNAVAILABLE, b"shutting down\n", "text/plain")
             return None
         if path == "/healthz":
             body = _encode(
@@ -165,10 +180,20 @@ class Gateway:
             return _response(HTTPStatus.OK, self.settings.ice_servers.encode(), "application/json")
         return _static(path)
 
+    def _origin_allowed(self, origin: str, host: str) -> bool:
+        """Browsers send Origin: refuse pages of other sites (cross-site WebSocket hijacking)."""
+        allowed = [o.strip() for o in self.settings.allowed_origins.split(",") if o.strip()]
+        if "*" in allowed or origin in allowed:
+            return True
+        return origin.split("://", 1)[-1] == host  # same origin as the gateway itself
+
     # ------------------------------------------------------------ connections
     async def handler(self, ws: ServerConnection) -> None:
         conn = Conn(ws, Session(secrets.token_urlsafe(12), self.verifier.verify, lambda: self.catalog))
         self.conns[conn.session.id] = conn
+        sock = ws.transport.get_extra_info("socket")
+        if sock is not None:  # bound what the kernel holds for a slow client: fresh state beats stale
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
         writer = asyncio.create_task(conn.writer())
         metrics.CONNECTIONS.inc()
         try:
@@ -176,7 +201,20 @@ class Gateway:
                 metrics.MESSAGES.inc()
                 effects = conn.session.receive(raw, now_ms())
                 if effects:
-                    await self._apply_all(conn, effects)
+                    try:
+                        await self._apply_all(conn, effects)
+                    except redis.RedisError as exc:  # the session waits; housekeeping retries
+                        self.redis_ok = False
+                        log.warning("redis unavailable while serving %s: %s", conn.session.id, exc)
+                        conn.push(
+                            _encode(
+                                error_message(
+                                    ErrorCode.UNAVAILABLE,
+                                    "the platform is briefly "
+                                    "unavailable; your session resumes when it is back",
+                                )
+                            ).decode()
+                        )
                 if conn.session.phase is Phase.CLOSED:
                     break
         except ConnectionClosed:
@@ -253,6 +291,16 @@ class Gateway:
 
     async def _claim(self, conn: Conn, effect: ClaimSlot) -> None:
         session, pool = conn.session, PoolKeys(effect.task, effect.region)
+        if not effect.front and session.identity is not None and not await self._within_user_limit(conn):
+            limit = self.settings.max_sessions_per_user
+            await self._apply_all(
+                conn,
+                session.join_refused(
+                    ErrorCode.TOO_MANY_SESSIONS,
+                    f"{session.identity.user} already has {limit} session(s); leave one first",
+                ),
+            )
+            return
         if not effect.front:
             conn.joined_at = time.time()
             await self.redis.hset(
@@ -275,6 +323,21 @@ class Gateway:
         )
         await self._on_claim(conn, claim)
 
+    async def _within_user_limit(self, conn: Conn) -> bool:
+        """Count the user's live sessions on every gateway (leases expire if a gateway dies)."""
+        assert conn.session.identity is not None
+        key, now = user_sessions(conn.session.identity.user), now_ms()
+        pipe = self.redis.pipeline(transaction=True)
+        pipe.zremrangebyscore(key, "-inf", now)
+        pipe.zadd(key, {conn.session.id: now + USER_LEASE_MS})
+        pipe.zcard(key)
+        pipe.pexpire(key, USER_LEASE_MS)
+        count = (await pipe.execute())[2]
+        if count <= self.settings.max_sessions_per_user:
+            return True
+        await self.redis.zrem(key, conn.session.id)
+        return False
+
     async def _on_claim(self, conn: Conn, claim: Any) -> None:
         if conn.session.phase is not Phase.QUEUED:  # left while the claim was in flight: undo it
             await self.registry.release(PoolKeys(conn.session.task, conn.session.region), conn.session.id)
@@ -293,8 +356,18 @@ class Gateway:
     async def _release(self, conn: Conn) -> None:
         session, pool = conn.session, conn.pool
         self.pending[pool].pop(pool.cmd(session.id), None)
-        freed = await self.registry.release(pool, session.id)
-        await self.redis.delete(pool.cmd(session.id), pool.state(session.id), pool.session(session.id))
+        user = session.identity.user if session.identity else ""
+        try:
+            await self._release_in_redis(pool, session.id, user)
+        except redis.RedisError:  # never leak the slot: retried by housekeeping
+            self._unreleased.add((pool, session.id, user))
+            raise
+
+    async def _release_in_redis(self, pool: PoolKeys, sid: str, user: str) -> None:
+        freed = await self.registry.release(pool, sid)
+        await self.redis.delete(pool.cmd(sid), pool.state(sid), pool.session(sid))
+        if user:
+            await self.redis.zrem(user_sessions(user), sid)
         if freed is not None:
             metrics.SESSIONS.labels(pool.task, pool.region).dec()
 
@@ -321,6 +394,7 @@ class Gateway:
         """Forward each session's state stream to its client, without re-encoding."""
         last: dict[str, bytes | str] = {}
         client = aioredis.Redis.from_url(self.settings.redis_url)
+        backoff = Backoff()
         try:
             while True:
                 local = [
@@ -332,9 +406,10 @@ class Gateway:
                 streams = {pool.state(c.session.id): last.get(c.session.id, "0-0") for c in local}
                 try:
                     reply = await client.xread(streams, block=100, count=32)
+                    backoff.reset()
                 except Exception as exc:
                     log.warning("state relay for %s: %s", pool.name, exc)
-                    await asyncio.sleep(0.5)
+                    await asyncio.sleep(backoff.next())
                     continue
                 for key, entries in reply:
                     sid = key.decode().rsplit(":", 1)[1]
@@ -352,18 +427,83 @@ class Gateway:
 
     async def _housekeeping(self) -> None:
         tick = 0
+        backoff = Backoff(base=0.25, cap=2.0)
         while True:
             await asyncio.sleep(0.25)
             tick += 1
             try:
-                if tick % 8 == 0:
+                if tick % 8 == 0 or not self.redis_ok:
                     await self.refresh_catalog()
+                if self._unreleased:
+                    await self._retry_releases()
                 await self._promote_queued(refresh_positions=tick % 4 == 0)
                 if tick % 4 == 0:
                     await self._check_assignments()
+                    await self._renew_user_leases()
+                if tick % 8 == 4:
+                    await self._refresh_revocations()
+                backoff.reset()
             except Exception as exc:
                 log.warning("housekeeping: %s", exc)
                 self.redis_ok = False
+                await asyncio.sleep(backoff.next())
+
+    async def _retry_releases(self) -> None:
+        for pool, sid, user in list(self._unreleased):
+            await self._release_in_redis(pool, sid, user)
+            self._unreleased.discard((pool, sid, user))
+
+    async def _renew_user_leases(self) -> None:
+        live = [
+            c
+            for c in self.conns.values()
+            if c.session.phase in (Phase.QUEUED, Phase.ASSIGNED) and c.session.identity is not None
+        ]
+        if not live:
+            return
+        pipe = self.redis.pipeline(transaction=False)
+        until = now_ms() + USER_LEASE_MS
+        for conn in live:
+            assert conn.session.identity is not None
+            key = user_sessions(conn.session.identity.user)
+            pipe.zadd(key, {conn.session.id: until})
+            pipe.pexpire(key, USER_LEASE_MS)
+        await pipe.execute()
+
+    async def _refresh_revocations(self) -> None:
+        """Pick up `cobalt token revoke` from Redis and end the sessions it names."""
+        ids, users = await self.redis.smembers(REVOKED), await self.redis.hgetall(REVOKED_USERS)
+        self.verifier.revocations = Revocations(
+            frozenset(i.decode() for i in ids), {k.decode(): float(v) for k, v in users.items()}
+        )
+        for conn in list(self.conns.values()):
+            ident = conn.session.identity
+            if ident is not None and self.verifier.revocations.revoked(ident, ident.issued_at):
+                await self._apply_all(
+                    conn, conn.session.terminate(ErrorCode.AUTH_REVOKED, "your token was revoked")
+                )
+
+    async def drain(self, grace_s: float) -> None:
+        """SIGTERM: refuse new clients, tell every client, give them `grace_s` to leave, then close."""
+        self.stopping = True
+        for conn in list(self.conns.values()):
+            conn.push(
+                _encode(
+                    {
+                        "type": "shutdown",
+                        "session": conn.session.id,
+                        "reason": "gateway shutting down",
+                        "reconnect": True,
+                        "grace_s": grace_s,
+                    }
+                ).decode()
+            )
+        deadline = time.monotonic() + grace_s
+        while self.conns and time.monotonic() < deadline:
+            await asyncio.sleep(0.1)
+        for conn in list(self.conns.values()):
+            with contextlib.suppress(Exception):
+                await self._apply_all(conn, conn.session.terminate("shutdown", "gateway shutting down"))
 
     def _by_pool(self, phase: Phase) -> dict[PoolKeys, list[Conn]]:
         groups: dict[PoolKeys, list[Conn]] = defaultdict(list)
@@ -429,11 +569,19 @@ async def run(
         process_request=gateway.process_request,
         compression=None,
         max_size=MAX_FRAME_BYTES,
+        write_limit=SEND_BUFFER_BYTES,
         ping_interval=20,
         ping_timeout=20,
     ):
         log.info("gateway %s listening on ws://%s:%d/ws", gateway.id, host, port)
+        stop = stop or asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, stop.set)
         if ready is not None:
             ready.set()
-        await (stop.wait() if stop is not None else asyncio.Future())
+        await stop.wait()
+        log.info("gateway %s draining %d connection(s)", gateway.id, len(gateway.conns))
+        await gateway.drain(settings.shutdown_grace_s)
     await gateway.stop()

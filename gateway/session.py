@@ -344,6 +344,26 @@ class Session:
             ClaimSlot(self.task, self.region, self.device, front=True),
         ]
 
+    def join_refused(self, code: str, reason: str) -> list[Effect]:
+        """The shell refused the join (e.g. the user's session limit): back to READY, with the reason."""
+        if self.phase is not Phase.QUEUED:
+            return []
+        self.phase = Phase.READY
+        return self._error(code, reason)
+
+    def terminate(self, code: str, reason: str) -> list[Effect]:
+        """End the session from the server side (token revoked, gateway shutting down)."""
+        if self.phase is Phase.CLOSED:
+            return []
+        return (
+            self._error(code, reason)
+            if code in ErrorCode.FATAL
+            else [
+                Send({"type": "shutdown", "session": self.id, "reason": reason, "reconnect": True}),
+                *self._close(1001, reason),
+            ]
+        )
+
     def leave(self) -> list[Effect]:
         if self.phase not in (Phase.QUEUED, Phase.ASSIGNED):
             return []

@@ -14,6 +14,13 @@ from protocol.messages import valid_name
 PREFIX = "cobalt"
 POOLS = f"{PREFIX}:pools"  # set of "task:region" names that ever had a worker
 REVOKED = f"{PREFIX}:revoked"  # set of revoked token ids (jti)
+REVOKED_USERS = f"{PREFIX}:revoked_users"  # hash user -> time (s): tokens issued before it are revoked
+
+
+def user_sessions(user: str) -> str:
+    """sorted set session id -> lease expiry (ms) of the user's live sessions, on every gateway."""
+    return f"{PREFIX}:user:{user}:sessions"
+
 TASKS = f"{PREFIX}:tasks"  # hash task name -> JSON task info, written by workers (the catalog)
 
 

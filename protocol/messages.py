@@ -49,8 +49,10 @@ class ErrorCode:
     NOT_ASSIGNED = "not_assigned"
     RATE_LIMITED = "rate_limited"
     UNAVAILABLE = "unavailable"
+    AUTH_REVOKED = "auth_revoked"
+    TOO_MANY_SESSIONS = "too_many_sessions"
 
-    FATAL = frozenset({NOT_AUTHENTICATED, AUTH_INVALID, AUTH_EXPIRED})
+    FATAL = frozenset({NOT_AUTHENTICATED, AUTH_INVALID, AUTH_EXPIRED, AUTH_REVOKED})
 
 
 class ProtocolError(Exception):

@@ -16,6 +16,9 @@ class Settings:
     heartbeat_ttl_ms: int = 3000
     heartbeat_interval_s: float = 1.0
     disconnect_grace_s: float = 5.0
+    shutdown_grace_s: float = 10.0  # SIGTERM: how long clients get to leave before sessions are released
+    max_sessions_per_user: int = 2
+    allowed_origins: str = ""  # comma-separated; empty: same origin as the gateway only; "*": any
     ice_servers: str = "[]"  # JSON list of {urls, username, credential}; empty: host candidates only
     ice_loopback: bool = False  # tests only: offer 127.0.0.1 as the ICE host candidate
     data_dir: str = "cobalt-data"  # demonstrations: <data_dir>/<task>-<run>.hdf5
@@ -37,6 +40,9 @@ class Settings:
             disconnect_grace_s=float(env.get("COBALT_DISCONNECT_GRACE_S", d.disconnect_grace_s)),
             ice_servers=env.get("COBALT_ICE_SERVERS", d.ice_servers),
             ice_loopback=env.get("COBALT_ICE_LOOPBACK", "") in ("1", "true", "yes"),
+            shutdown_grace_s=float(env.get("COBALT_SHUTDOWN_GRACE_S", d.shutdown_grace_s)),
+            max_sessions_per_user=int(env.get("COBALT_MAX_SESSIONS_PER_USER", d.max_sessions_per_user)),
+            allowed_origins=env.get("COBALT_ALLOWED_ORIGINS", d.allowed_origins),
             data_dir=env.get("COBALT_DATA_DIR", d.data_dir),
             record=env.get("COBALT_RECORD", "1") not in ("0", "false", "no"),
             run=env.get("COBALT_RUN", d.run),
