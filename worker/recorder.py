@@ -61,9 +61,20 @@ class Recorder:
         self.open: list[Open | None] = [None] * n_slots
         self.on_episode = on_episode
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="recorder")
-        recovered = finalize_journals(self.journal_dir, self.writer, metrics_fn)
-        if recovered:
-            log.info("recovered %d interrupted episode(s) into %s", len(recovered), self.path)
+        self._sweep()
+
+    def sweep(self) -> None:
+        """Finalize journals left by a dead worker sharing this data dir (live ones are locked)."""
+        self._pool.submit(self._sweep)
+
+    def _sweep(self) -> None:
+        try:
+            names = finalize_journals(self.journal_dir, self.writer, metrics_fn)
+        except Exception:
+            log.exception("sweeping leftover journals failed; the next sweep retries")
+            return
+        if names:
+            log.info("recovered %d interrupted episode(s) into %s", len(names), self.path)
 
     def start(self, slot: int, session: str, user: str, device: str, episode: int) -> None:
         self.open[slot] = Open(

@@ -37,6 +37,7 @@ from worker.video import VideoPipeline, parse_video
 
 log = logging.getLogger("cobalt.worker")
 _encode = msgspec.json.Encoder().encode
+SWEEP_TICKS = 100  # every ~5 s, finalize journals that a crashed worker left behind
 
 
 def make_worker_id(task: str) -> str:
@@ -200,6 +201,8 @@ class WorkerService:
             held = [(s, self.table.slots[s].session, self._seqs[s]) for s in slots]
             self.video.publish(self.redis, self.pool, self.tick, self.env.data, held, self._applied_ms)
         self.tick += 1
+        if self.recorder is not None and self.tick % SWEEP_TICKS == 0:
+            self.recorder.sweep()
         self._heartbeat(time.monotonic())
         elapsed = time.perf_counter() - t0
         metrics.TICK_SECONDS.labels(*self._labels).observe(elapsed)
