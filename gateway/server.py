@@ -90,9 +90,9 @@ class Conn:
         self.outbox.put_nowait(data)
 
     async def writer(self) -> None:
-        while True:
-            data = await self.outbox.get()
-            await self.ws.send(data)
+        with contextlib.suppress(ConnectionClosed):
+            while True:
+                await self.ws.send(await self.outbox.get())
 
     @property
     def pool(self) -> PoolKeys:
@@ -225,10 +225,14 @@ class Gateway:
             writer.cancel()
 
     async def _disconnected(self, conn: Conn) -> None:
-        if conn.session.phase in (Phase.QUEUED, Phase.ASSIGNED):
-            await asyncio.sleep(self.settings.disconnect_grace_s)
-            await self._apply_all(conn, conn.session.leave())
-        self.conns.pop(conn.session.id, None)
+        try:
+            if conn.session.phase in (Phase.QUEUED, Phase.ASSIGNED):
+                await asyncio.sleep(self.settings.disconnect_grace_s)
+                await self._apply_all(conn, conn.session.leave())
+        except redis.RedisError as exc:  # the release is queued for retry (see _release)
+            log.warning("releasing %s after its disconnect: %s", conn.session.id, exc)
+        finally:
+            self.conns.pop(conn.session.id, None)
 
     async def _apply_all(self, conn: Conn, effects: Iterable[Effect]) -> None:
         for effect in effects:

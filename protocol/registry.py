@@ -149,13 +149,21 @@ end
 return {redis.call('ZCARD', KEYS[4]), out}
 """
 
-# KEYS: streams of one pool | ARGV: maxlen, one payload per key. One command instead of N XADDs: the
-# worker publishes every slot's state each tick, and building N commands costs more than Redis does.
+# KEYS: sessions, then one state stream per entry | ARGV: maxlen worker, then (session slot payload)...
+# One command instead of N XADDs (building N commands costs the worker more than Redis does), and a
+# fence: a state is appended only while the registry still gives that slot to this worker, so a worker
+# that was cut off and reaped never serves a session that moved elsewhere. Returns the fenced sessions.
 _PUBLISH = """
-for i = 1, #KEYS do
-  redis.call('XADD', KEYS[i], 'MAXLEN', '~', ARGV[1], '*', 'm', ARGV[i + 1])
+local owner, fenced = ARGV[2], {}
+for i = 2, #KEYS do
+  local a = 3 * (i - 2) + 3
+  if redis.call('HGET', KEYS[1], ARGV[a]) == owner .. ':' .. ARGV[a + 1] then
+    redis.call('XADD', KEYS[i], 'MAXLEN', '~', ARGV[1], '*', 'm', ARGV[a + 2])
+  else
+    table.insert(fenced, ARGV[a])
+  end
 end
-return #KEYS
+return fenced
 """
 
 SCRIPTS = {
@@ -280,9 +288,16 @@ class Registry:
         keys = [pool.capacity, pool.used, pool.draining, pool.queue, pool.sessions]
         return self._call("reap", keys, [pool.base], lambda r: [_s(x) for x in r])
 
-    def publish(self, streams: list[str], payloads: list[bytes], maxlen: int) -> int | Awaitable[int]:
-        """Append payload i as field `m` to stream i (streams of one pool), capped at ~maxlen."""
-        return self._call("publish", streams, [maxlen, *payloads], int)
+    def publish(
+        self, pool: PoolKeys, worker: str, entries: Sequence[tuple[str, int, bytes]], maxlen: int
+    ) -> list[str] | Awaitable[list[str]]:
+        """Append each (session, slot, payload) to the session's state stream if the worker still
+        holds that slot; returns the sessions it does not hold any more (nothing was written for them)."""
+        keys = [pool.sessions, *(pool.state(sid) for sid, _, _ in entries)]
+        args: list[Any] = [maxlen, worker]
+        for sid, slot, payload in entries:
+            args += [sid, slot, payload]
+        return self._call("publish", keys, args, lambda r: [_s(x) for x in r])
 
     def status(self, pool: PoolKeys) -> PoolStatus | Awaitable[PoolStatus]:
         """Workers, their capacity and use, and the queue length: the demand signal."""

@@ -23,6 +23,7 @@ import msgspec
 import numpy as np
 import redis
 
+from protocol.backoff import Backoff
 from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys
 from protocol.messages import SessionCommand, session_command_decoder
 from protocol.registry import Registry
@@ -72,7 +73,8 @@ class WorkerService:
         self.task = get_task(task)
         self.pool = PoolKeys(task, region)
         self.id = worker_id or make_worker_id(task)
-        self.redis = redis.Redis.from_url(settings.redis_url)
+        # Timeouts: a worker cut off from Redis must notice (and back off) rather than hang in a read.
+        self.redis = redis.Redis.from_url(settings.redis_url, socket_timeout=2.0, socket_connect_timeout=2.0)
         self.registry = Registry(self.redis)
         self.env = VectorEnv(self.task, slots, threads=threads)
         self.dt = self.task.dt
@@ -98,9 +100,16 @@ class WorkerService:
         self.recorder: Recorder | None = None
         if settings.record:
             run = settings.run or time.strftime("%Y%m%d", time.gmtime())
-            self.recorder = Recorder(settings.data_dir, task, region, run, self.env.model_xml(),
-                                     {"slots": slots, "substeps": self.task.substeps}, slots,
-                                     on_episode=self._episode_done)
+            self.recorder = Recorder(
+                settings.data_dir,
+                task,
+                region,
+                run,
+                self.env.model_xml(),
+                {"slots": slots, "substeps": self.task.substeps},
+                slots,
+                on_episode=self._episode_done,
+            )
 
     # ------------------------------------------------------------ registration
     def register(self) -> None:
@@ -184,8 +193,9 @@ class WorkerService:
         """Tell the operator how the episode scored (runs on the recorder's thread)."""
         message = {"type": "episode_end", "session": session, "episode": episode, **summary}
         try:
-            self.redis.xadd(self.pool.state(session), {"m": _encode(message)}, maxlen=STATE_MAXLEN,
-                            approximate=True)
+            self.redis.xadd(
+                self.pool.state(session), {"m": _encode(message)}, maxlen=STATE_MAXLEN, approximate=True
+            )
         except redis.RedisError as exc:
             log.warning("could not publish the episode summary: %s", exc)
 
@@ -195,10 +205,13 @@ class WorkerService:
         commands = self._read_inputs()
         now_ms = time.time() * 1000.0
         slots = sorted(commands)
-        if slots:
-            self._advance(slots, commands, now_ms)
+        fenced = self._advance(slots, commands, now_ms) if slots else set()
         if self.video is not None:  # after the state: its latency matters more than a frame's
-            held = [(s, self.table.slots[s].session, self._seqs[s]) for s in slots]
+            held = [
+                (s, self.table.slots[s].session, self._seqs[s])
+                for s in slots
+                if self.table.slots[s].session not in fenced
+            ]
             self.video.publish(self.redis, self.pool, self.tick, self.env.data, held, self._applied_ms)
         self.tick += 1
         if self.recorder is not None and self.tick % SWEEP_TICKS == 0:
@@ -209,7 +222,9 @@ class WorkerService:
         metrics.SLOTS_USED.labels(*self._labels).set(len(slots))
         return elapsed
 
-    def _advance(self, slots: list[int], commands: dict[int, SessionCommand | None], now_ms: float) -> None:
+    def _advance(
+        self, slots: list[int], commands: dict[int, SessionCommand | None], now_ms: float
+    ) -> set[str]:
         """Control, record, step and publish every attached slot at once (batched numpy paths)."""
         idx = np.array(slots, dtype=int)
         active = np.zeros(self.n, dtype=bool)
@@ -223,8 +238,9 @@ class WorkerService:
         tpos, tquat, tgrip = self.control.update(cmds, active, now_ms)
         # Apply exactly what is recorded: decode(encode(target)) from the last applied target.
         prev_p, prev_q = self._applied_pos[idx], self._applied_quat[idx]
-        acts = actions.encode_batch(prev_p, prev_q, tpos[idx], tquat[idx], tgrip[idx], self._max_step,
-                                    self._max_turn)
+        acts = actions.encode_batch(
+            prev_p, prev_q, tpos[idx], tquat[idx], tgrip[idx], self._max_step, self._max_turn
+        )
         p, q, g = actions.decode_batch(prev_p, prev_q, acts, self._max_step, self._max_turn)
         self._applied_pos[idx], self._applied_quat[idx] = p, q
         grip = np.zeros(self.n)
@@ -237,29 +253,59 @@ class WorkerService:
         if self.recorder is not None:  # before publishing: a state the client saw is on disk
             for j, slot in enumerate(slots):
                 t_sent, t_recv = self._cmd_times[slot] if self._seqs[slot] >= 0 else (nan, nan)
-                self.recorder.record(slot, action=acts[j], raw=raw_command(commands[slot]), state=states[j],
-                                     obs=obs[j], success=bool(success[j]),
-                                     times=(t_sent / 1000.0, t_recv / 1000.0, self._applied_ms / 1000.0))
-        self._publish(slots, idx, success)
+                self.recorder.record(
+                    slot,
+                    action=acts[j],
+                    raw=raw_command(commands[slot]),
+                    state=states[j],
+                    obs=obs[j],
+                    success=bool(success[j]),
+                    times=(t_sent / 1000.0, t_recv / 1000.0, self._applied_ms / 1000.0),
+                )
+        return self._publish(slots, idx, success)
 
-    def _publish(self, slots: list[int], idx: np.ndarray, success: np.ndarray) -> None:
+    def _publish(self, slots: list[int], idx: np.ndarray, success: np.ndarray) -> set[str]:
         pos, quat = self.env.ee_poses(idx)
         ps, qs = np.round(pos, 5).tolist(), np.round(quat, 5).tolist()
         grips = np.round(self.env.gripper_openings(idx), 4).tolist()
         cutoff, clamped = self.control.cutoff[idx].tolist(), self.control.clamped[idx].tolist()
-        keys, payloads = [], []
+        entries = []
         for j, slot in enumerate(slots):
             state = self.table.slots[slot]
             state.step += 1
             t_sent, t_recv = self._cmd_times[slot]
-            keys.append(self.pool.state(state.session))
-            payloads.append(_encode({
-                "type": "state", "session": state.session, "worker": self.id, "tick": self.tick,
-                "seq": self._seqs[slot], "t_sent": t_sent, "t_recv": t_recv, "t_applied": self._applied_ms,
-                "ee": {"p": ps[j], "q": qs[j]}, "gripper": grips[j], "success": bool(success[j]),
-                "cutoff": cutoff[j], "clamped": clamped[j], "episode": state.episode, "step": state.step,
-            }))
-        self.registry.publish(keys, payloads, STATE_MAXLEN)
+            entries.append(
+                (
+                    state.session,
+                    slot,
+                    _encode(
+                        {
+                            "type": "state",
+                            "session": state.session,
+                            "worker": self.id,
+                            "tick": self.tick,
+                            "seq": self._seqs[slot],
+                            "t_sent": t_sent,
+                            "t_recv": t_recv,
+                            "t_applied": self._applied_ms,
+                            "ee": {"p": ps[j], "q": qs[j]},
+                            "gripper": grips[j],
+                            "success": bool(success[j]),
+                            "cutoff": cutoff[j],
+                            "clamped": clamped[j],
+                            "episode": state.episode,
+                            "step": state.step,
+                        }
+                    ),
+                )
+            )
+        fenced = self.registry.publish(self.pool, self.id, entries, STATE_MAXLEN)
+        if fenced:  # the registry gave these slots away (we were cut off): check our lease now
+            log.warning(
+                "worker %s no longer holds %d session(s); checking its registration", self.id, len(fenced)
+            )
+            self._last_heartbeat = 0.0
+        return set(fenced)
 
     # ------------------------------------------------------------ the loop
     def run(self) -> None:
@@ -268,12 +314,15 @@ class WorkerService:
             self.video.open()  # the GL context belongs to this (the tick) thread; fail now if none
         period = self.dt
         deadline = time.monotonic()
+        backoff = Backoff(base=0.1, cap=2.0)
         while not self.stop_event.is_set():
             try:
                 self.step_once()
+                backoff.reset()
             except redis.RedisError as exc:
-                log.warning("redis error in tick: %s; retrying", exc)
-                self.stop_event.wait(0.5)
+                delay = backoff.next()
+                log.warning("redis error in tick: %s; retrying in %.2f s", exc, delay)
+                self.stop_event.wait(delay)
                 deadline = time.monotonic()
                 continue
             deadline += period
