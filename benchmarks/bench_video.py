@@ -30,6 +30,7 @@ import numpy as np
 import redis
 
 from protocol.keys import FRAMES_MAXLEN, PoolKeys
+from protocol.registry import Registry
 from protocol.settings import Settings
 from worker.encode import SessionEncoder
 from worker.engine import VectorEnv
@@ -136,15 +137,10 @@ def cost_split(url: str, size: int, sessions: int, ticks: int, warmup: int = 5) 
 
 
 def attach(service: WorkerService, client: redis.Redis, slots: range) -> None:
-    for slot in slots:
-        fields = {
-            "op": "attach",
-            "slot": slot,
-            "session": f"bench{slot}",
-            "user": "bench",
-            "device": "script",
-        }
-        client.xadd(service.pool.control(service.id), fields)
+    """Claim through the registry, as the gateway does: the worker publishes only for slots it holds."""
+    registry = Registry(client)
+    for i in slots:
+        assert registry.claim(service.pool, f"bench{i}", 0, user="bench", device="script").status == "assigned"
 
 
 def write_commands(client: redis.Redis, pool: PoolKeys, n: int, k: int) -> None:
@@ -164,7 +160,7 @@ def write_commands(client: redis.Redis, pool: PoolKeys, n: int, k: int) -> None:
     pipe.execute()
 
 
-def run_ticks(service: WorkerService, client: redis.Redis, n: int, ticks: int, warmup: int = 5) -> dict:
+def run_ticks(service: WorkerService, client: redis.Redis, n: int, ticks: int, warmup: int = 20) -> dict:
     """The deadline schedule of `WorkerService.run`, measured: tick wall times, overruns, CPU."""
     times: list[float] = []
     overruns = 0
@@ -195,7 +191,7 @@ def run_ticks(service: WorkerService, client: redis.Redis, n: int, ticks: int, w
 
 
 def capacity(url: str, size: int, start: int, step: int, max_n: int, ticks: int) -> list[dict]:
-    settings = dataclasses.replace(Settings.from_env(), redis_url=url)
+    settings = dataclasses.replace(Settings.from_env(), redis_url=url, record=False)  # video only
     client = redis.Redis.from_url(url)
     service = WorkerService(settings, "lift", f"bench{size}", slots=max_n, threads=2, video=str(size))
     service.register()

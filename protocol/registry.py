@@ -16,6 +16,8 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
+import msgspec
+
 from protocol.keys import CONTROL_MAXLEN, PoolKeys
 
 T = TypeVar("T")
@@ -149,18 +151,19 @@ end
 return {redis.call('ZCARD', KEYS[4]), out}
 """
 
-# KEYS: sessions, then one state stream per entry | ARGV: maxlen worker, then (session slot payload)...
-# One command instead of N XADDs (building N commands costs the worker more than Redis does), and a
-# fence: a state is appended only while the registry still gives that slot to this worker, so a worker
-# that was cut off and reaped never serves a session that moved elsewhere. Returns the fenced sessions.
+# KEYS: sessions, then one state stream per entry | ARGV: maxlen worker msgpack([[session, slot, payload]...])
+# One command with one packed argument instead of N XADDs (building N commands, or N×3 arguments, costs
+# the worker more than Redis spends), and a fence: a state is appended only while the registry still
+# gives that slot to this worker, so a worker that was cut off and reaped never serves a session that
+# moved elsewhere. Returns the fenced sessions.
 _PUBLISH = """
 local owner, fenced = ARGV[2], {}
-for i = 2, #KEYS do
-  local a = 3 * (i - 2) + 3
-  if redis.call('HGET', KEYS[1], ARGV[a]) == owner .. ':' .. ARGV[a + 1] then
-    redis.call('XADD', KEYS[i], 'MAXLEN', '~', ARGV[1], '*', 'm', ARGV[a + 2])
+local entries = cmsgpack.unpack(ARGV[3])
+for i, e in ipairs(entries) do
+  if redis.call('HGET', KEYS[1], e[1]) == owner .. ':' .. e[2] then
+    redis.call('XADD', KEYS[i + 1], 'MAXLEN', '~', ARGV[1], '*', 'm', e[3])
   else
-    table.insert(fenced, ARGV[a])
+    table.insert(fenced, e[1])
   end
 end
 return fenced
@@ -175,6 +178,9 @@ SCRIPTS = {
     "reap": _REAP_ONLY,
     "status": _STATUS,
 }
+
+
+_msgpack = msgspec.msgpack.Encoder()
 
 
 def _s(value: Any) -> str:
@@ -294,9 +300,8 @@ class Registry:
         """Append each (session, slot, payload) to the session's state stream if the worker still
         holds that slot; returns the sessions it does not hold any more (nothing was written for them)."""
         keys = [pool.sessions, *(pool.state(sid) for sid, _, _ in entries)]
-        args: list[Any] = [maxlen, worker]
-        for sid, slot, payload in entries:
-            args += [sid, slot, payload]
+        packed = _msgpack.encode([(sid, str(slot), p.decode()) for sid, slot, p in entries])  # str: Redis'
+        args = [maxlen, worker, packed]  # cmsgpack has no bin type
         return self._call("publish", keys, args, lambda r: [_s(x) for x in r])
 
     def status(self, pool: PoolKeys) -> PoolStatus | Awaitable[PoolStatus]:
