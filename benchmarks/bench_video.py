@@ -140,7 +140,8 @@ def attach(service: WorkerService, client: redis.Redis, slots: range) -> None:
     """Claim through the registry, as the gateway does: the worker publishes only for slots it holds."""
     registry = Registry(client)
     for i in slots:
-        assert registry.claim(service.pool, f"bench{i}", 0, user="bench", device="script").status == "assigned"
+        claim = registry.claim(service.pool, f"bench{i}", 0, user="bench", device="script")
+        assert claim.status == "assigned"
 
 
 def write_commands(client: redis.Redis, pool: PoolKeys, n: int, k: int) -> None:
