@@ -18,7 +18,6 @@ import argparse
 import dataclasses
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 import time
@@ -30,6 +29,7 @@ import numpy as np
 import redis
 
 from protocol.keys import FRAMES_MAXLEN, PoolKeys
+from protocol.local import free_port, redis_server_argv
 from protocol.registry import Registry
 from protocol.settings import Settings
 from worker.encode import SessionEncoder
@@ -51,15 +51,9 @@ def load() -> str:
 @contextmanager
 def redis_server() -> Iterator[str]:
     """A private redis-server on a free loopback port (no persistence)."""
-    exe = shutil.which("redis-server")
-    if exe is None:
-        raise SystemExit("redis-server is not installed (apt-get install redis-server)")
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     workdir = tempfile.mkdtemp(prefix="bench-redis-")
-    argv = [exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
-    proc = subprocess.Popen([*argv, "--dir", workdir], stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen(redis_server_argv(port, workdir), stdout=subprocess.DEVNULL)
     try:
         client = redis.Redis(port=port)
         for _ in range(200):

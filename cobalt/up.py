@@ -20,17 +20,7 @@ import redis
 
 from cobalt_operator.local import LocalWorkerPool
 from protocol.keys import PoolKeys
-
-REDIS_MISSING = (
-    "redis-server was not found on PATH. Install it (Debian/Ubuntu: `sudo apt-get install redis-server`; "
-    "`make up` does this for you) or point Cobalt at a running server with --redis redis://HOST:PORT/0."
-)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from protocol.local import free_port, redis_server_argv
 
 
 def port_in_use(host: str, port: int) -> bool:
@@ -81,28 +71,12 @@ class Platform:
 
 
 def start_redis(platform: Platform) -> str:
-    exe = shutil.which("redis-server")
-    if exe is None:
-        raise SystemExit(REDIS_MISSING)
     port = free_port()
     platform.tmpdir = tempfile.mkdtemp(prefix="cobalt-up-")
-    argv = [
-        exe,
-        "--port",
-        str(port),
-        "--bind",
-        "127.0.0.1",
-        "--save",
-        "",
-        "--appendonly",
-        "no",
-        "--dir",
-        platform.tmpdir,
-        "--daemonize",
-        "no",
-        "--loglevel",
-        "warning",
-    ]
+    try:
+        argv = redis_server_argv(port, platform.tmpdir)
+    except FileNotFoundError as exc:
+        raise SystemExit(str(exc)) from None
     platform.spawn("redis", argv, dict(os.environ))
     client = redis.Redis(port=port)
     for _ in range(100):

@@ -12,7 +12,6 @@ import contextlib
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -25,15 +24,10 @@ import redis
 
 from loadtest import prom
 from protocol.keys import PoolKeys
+from protocol.local import free_port, redis_server_argv
 from protocol.registry import Registry
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def proc_cpu_s(pid: int) -> float:
@@ -125,28 +119,15 @@ class LocalPlatform:
         return svc
 
     def start(self, timeout: float = 90.0) -> LocalPlatform:
-        exe = shutil.which("redis-server")
-        if exe is None:
-            raise SystemExit("redis-server is not on PATH (apt-get install redis-server), or pass --url")
         self.tmpdir = tempfile.mkdtemp(prefix="cobalt-loadtest-")
         port = free_port()
+        try:
+            argv = redis_server_argv(port, self.tmpdir)
+        except FileNotFoundError as exc:
+            raise SystemExit(f"{exc} (or pass --url)") from None
         self._spawn(
             "redis",
-            [
-                exe,
-                "--port",
-                str(port),
-                "--bind",
-                "127.0.0.1",
-                "--save",
-                "",
-                "--appendonly",
-                "no",
-                "--dir",
-                self.tmpdir,
-                "--loglevel",
-                "warning",
-            ],
+            argv,
             dict(os.environ),
         )
         self.redis_url = f"redis://127.0.0.1:{port}/0"

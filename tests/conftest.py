@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 import time
@@ -13,24 +12,18 @@ from collections.abc import Iterator
 import pytest
 import redis
 
+from protocol.local import free_port, redis_server_argv
+
 # Before any test module imports mujoco: it picks its GL backend at import (workers render headless).
 os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class RedisServer:
     """A private redis-server on a free loopback port; restartable for fault tests."""
 
     def __init__(self) -> None:
-        exe = shutil.which("redis-server")
-        if exe is None:
+        if shutil.which("redis-server") is None:
             pytest.fail("redis-server is not installed: apt-get install redis-server (make test does this)")
-        self.exe = exe
         self.port = free_port()
         self.dir = tempfile.mkdtemp(prefix="cobalt-redis-")
         self.proc: subprocess.Popen[bytes] | None = None
@@ -41,21 +34,7 @@ class RedisServer:
         return f"redis://127.0.0.1:{self.port}/0"
 
     def start(self) -> None:
-        args = [
-            self.exe,
-            "--port",
-            str(self.port),
-            "--bind",
-            "127.0.0.1",
-            "--save",
-            "",
-            "--appendonly",
-            "no",
-            "--dir",
-            self.dir,
-            "--daemonize",
-            "no",
-        ]
+        args = redis_server_argv(self.port, self.dir)
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:

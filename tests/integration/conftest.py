@@ -19,7 +19,8 @@ import pytest
 import redis
 import websockets
 
-from tests.conftest import RedisServer, free_port
+from protocol.local import free_port
+from tests.conftest import RedisServer
 
 SECRET = "test-secret-not-for-production"
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

@@ -10,7 +10,8 @@ import pytest
 import websockets
 
 from gateway.auth import create_token
-from tests.conftest import RedisServer, free_port
+from protocol.local import free_port
+from tests.conftest import RedisServer
 from tests.integration.conftest import SECRET, Client, Platform, make_platform
 
 

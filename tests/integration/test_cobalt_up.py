@@ -16,8 +16,8 @@ import pytest
 import redis
 
 from protocol.keys import PoolKeys
+from protocol.local import free_port
 from protocol.registry import Registry
-from tests.conftest import free_port
 from tests.integration.conftest import ROOT, Client, wait_for
 
 POOL = PoolKeys("lift", "local")
