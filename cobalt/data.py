@@ -88,12 +88,13 @@ def _filter(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from worker.replay import Replayer
 
+    timestep = robomimic.env_args(args.file).get("env_kwargs", {}).get("timestep")  # recorded physics
     replayers: dict[str, Replayer] = {}
     worst = 0.0
     rows = []
     demos = list(robomimic.read_demos(args.file))
     for name, ep in tqdm(demos, desc="replay", unit="demo", disable=None, file=sys.stderr):
-        replayer = replayers.get(ep.task) or replayers.setdefault(ep.task, Replayer(ep.task))
+        replayer = replayers.get(ep.task) or replayers.setdefault(ep.task, Replayer(ep.task, timestep))
         div = replayer.divergence(ep.states, ep.actions)
         worst = max(worst, div)
         rows.append(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--procs", type=int, default=0, help="client processes (0: auto by clients and cores)")
     p.add_argument("--out", help="results folder (default loadtest-results/<timestamp>)")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
+    p.add_argument("--physics-timestep", type=float, default=0.0,
+                   help="worker physics step in s (substeps follow; 0: the task's own, 2 ms for lift)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -81,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.physics_timestep:  # workers read it (and the report states it)
+        os.environ["COBALT_PHYSICS_TIMESTEP"] = str(args.physics_timestep)
     out = _out(args.out)
     if args.cmd == "run":
         return cmd_run(args, out)

@@ -86,7 +86,9 @@ Disturb = Callable[
 def physics_settings(task: str) -> dict[str, Any]:
     """Timestep and substeps of the task as the worker builds it (a subprocess: no worker import)."""
     code = (
-        "import json,sys; from worker.tasks import get_task; t=get_task(sys.argv[1]); m=t.build_model();"
+        "import json,os,sys; from worker.tasks import get_task, with_timestep; t=get_task(sys.argv[1]);"
+        "dt=float(os.environ.get('COBALT_PHYSICS_TIMESTEP') or 0); t=with_timestep(t, dt) if dt else t;"
+        "m=t.build_model();"
         "print(json.dumps({'timestep_s': m.opt.timestep, 'substeps': t.substeps, 'rate_hz': t.hz}))"
     )
     try:

@@ -24,6 +24,7 @@ class Settings:
     data_dir: str = "cobalt-data"  # demonstrations: <data_dir>/<task>-<run>.hdf5
     record: bool = True
     run: str = ""  # collection run name; default: today's UTC date
+    physics_timestep: float = 0.0  # 0: the task's own (2 ms x 25 substeps for lift)
 
     @classmethod
     def from_env(cls, env: dict[str, str] | None = None) -> Settings:
@@ -46,4 +47,5 @@ class Settings:
             data_dir=env.get("COBALT_DATA_DIR", d.data_dir),
             record=env.get("COBALT_RECORD", "1") not in ("0", "false", "no"),
             run=env.get("COBALT_RUN", d.run),
+            physics_timestep=float(env.get("COBALT_PHYSICS_TIMESTEP", d.physics_timestep)),
         )

@@ -11,14 +11,14 @@ import numpy as np
 from dataset.replay import replay_divergence
 from worker import actions as act
 from worker.engine import VectorEnv
-from worker.tasks import get_task
+from worker.tasks import get_task, with_timestep
 
 
 class Replayer:
     """One single-slot engine per task, reused across demos."""
 
-    def __init__(self, task: str) -> None:
-        self.task = get_task(task)
+    def __init__(self, task: str, timestep: float | None = None) -> None:
+        self.task = get_task(task) if not timestep else with_timestep(get_task(task), timestep)
         self.env = VectorEnv(self.task, 1, threads=1)
         self.max_step = self.task.max_lin_speed * self.task.dt
         self.max_turn = self.task.max_ang_speed * self.task.dt

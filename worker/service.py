@@ -33,7 +33,7 @@ from worker.control import BatchController
 from worker.engine import VectorEnv
 from worker.recorder import Recorder, raw_command
 from worker.slots import SlotTable
-from worker.tasks import TaskSpec, get_task
+from worker.tasks import TaskSpec, get_task, timestep_of, with_timestep
 from worker.video import VideoPipeline, parse_video
 
 log = logging.getLogger("cobalt.worker")
@@ -71,6 +71,8 @@ class WorkerService:
     ) -> None:
         self.settings = settings
         self.task = get_task(task)
+        if settings.physics_timestep:
+            self.task = with_timestep(self.task, settings.physics_timestep)
         self.pool = PoolKeys(task, region)
         self.id = worker_id or make_worker_id(task)
         # Timeouts: a worker cut off from Redis must notice (and back off) rather than hang in a read.
@@ -106,7 +108,7 @@ class WorkerService:
                 region,
                 run,
                 self.env.model_xml(),
-                {"slots": slots, "substeps": self.task.substeps},
+                {"substeps": self.task.substeps, "timestep": timestep_of(self.task)},
                 slots,
                 on_episode=self._episode_done,
             )

@@ -7,6 +7,7 @@ task is a builder in `worker.scene` plus one `register(TaskSpec(...))` call here
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -79,6 +80,28 @@ class TaskSpec:
 
 
 TASKS: dict[str, TaskSpec] = {}
+
+
+def with_timestep(task: TaskSpec, timestep: float) -> TaskSpec:
+    """The task with another physics timestep, substeps adjusted so a tick still spans 1/hz.
+
+    A coarser step is cheaper (5 ms x 10 costs ~2.3x less than 2 ms x 25 here) at some contact
+    fidelity; the timestep is recorded with every demo so replay uses the same physics."""
+    substeps = round(1.0 / (task.hz * timestep))
+    if substeps < 1 or abs(substeps * timestep * task.hz - 1.0) > 1e-6:
+        raise ValueError(f"timestep {timestep} s does not divide one {1000 / task.hz:.0f} ms tick")
+    base = task.build_spec
+
+    def build() -> mujoco.MjSpec:
+        spec = base()
+        spec.option.timestep = timestep
+        return spec
+
+    return dataclasses.replace(task, build_spec=build, substeps=substeps)
+
+
+def timestep_of(task: TaskSpec) -> float:
+    return 1.0 / (task.hz * task.substeps)
 
 
 def register(task: TaskSpec) -> TaskSpec:
