@@ -103,7 +103,10 @@ class Gateway:
     def __init__(self, settings: Settings, gateway_id: str | None = None) -> None:
         self.settings = settings
         self.id = gateway_id or f"gw-{os.uname().nodename}-{os.getpid()}"
-        self.redis = aioredis.Redis.from_url(settings.redis_url)
+        # A bounded pool that waits for a free connection: hundreds of clients joining at once must
+        # queue for Redis, not fail with "Too many connections".
+        pool = aioredis.BlockingConnectionPool.from_url(settings.redis_url, max_connections=64, timeout=10)
+        self.redis = aioredis.Redis(connection_pool=pool)
         self.registry = Registry(self.redis)
         self.verifier = TokenVerifier(settings.secret, settings.open_mode)
         self.catalog: dict[str, dict[str, Any]] = {}
@@ -140,6 +143,7 @@ class Gateway:
             task.cancel()
         await asyncio.gather(*self._tasks, *self._relays.values(), return_exceptions=True)
         await self.redis.aclose()
+        await self.redis.connection_pool.disconnect()
 
     async def refresh_catalog(self) -> None:
         try:
