@@ -347,8 +347,12 @@ class Gateway:
         return False
 
     async def _on_claim(self, conn: Conn, claim: Any) -> None:
-        if conn.session.phase is not Phase.QUEUED:  # left while the claim was in flight: undo it
-            await self.registry.release(PoolKeys(conn.session.task, conn.session.region), conn.session.id)
+        if conn.session.phase is not Phase.QUEUED:
+            # The join path and the queue promoter may claim the same session at once; the registry
+            # answers both with the same slot, so a second answer is no news. Only a session that left
+            # while its claim was in flight gets the claim undone.
+            if conn.session.phase in (Phase.READY, Phase.CLOSED):
+                await self.registry.release(PoolKeys(conn.session.task, conn.session.region), conn.session.id)
             return
         effects = conn.session.claimed(
             claim.status, worker=claim.worker, slot=claim.slot, position=claim.position, length=claim.length
