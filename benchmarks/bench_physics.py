@@ -25,31 +25,45 @@ from worker.tasks import TaskSpec, get_task
 SLOT_COUNTS = (1, 8, 16, 32, 64)
 
 
+class RawStepper:
+    """The baseline: N MjData of the task's model stepped `substeps` per tick with the engine's
+    thread-pool chunking, and nothing else (no controller, no I/O)."""
+
+    def __init__(self, task: TaskSpec, n: int, threads: int = 2) -> None:
+        self.model, self.substeps, self.n = task.build_model(), task.substeps, n
+        home = self.model.key("home").id
+        self.datas = [mujoco.MjData(self.model) for _ in range(n)]
+        for d in self.datas:
+            mujoco.mj_resetDataKeyframe(self.model, d, home)
+            mujoco.mj_forward(self.model, d)
+        self.threads = max(1, threads)
+        split = np.array_split(np.arange(n), self.threads)
+        self.chunks = [[self.datas[i] for i in c] for c in split if c.size]
+        self.pool = ThreadPoolExecutor(self.threads)
+
+    def _run(self, chunk: list[mujoco.MjData]) -> None:
+        for d in chunk:
+            mujoco.mj_step(self.model, d, nstep=self.substeps)
+
+    def tick(self) -> float:
+        """Step every slot once; seconds it took."""
+        t0 = time.perf_counter()
+        if self.threads > 1 and self.n > 1:
+            for f in [self.pool.submit(self._run, c) for c in self.chunks]:
+                f.result()
+        else:
+            self._run(self.datas)
+        return time.perf_counter() - t0
+
+    def close(self) -> None:
+        self.pool.shutdown()
+
+
 def raw_step_times(task: TaskSpec, n: int, ticks: int, threads: int = 2, warmup: int = 5) -> list[float]:
     """Seconds per tick for N slots stepped without any controller (the baseline)."""
-    model = task.build_model()
-    home = model.key("home").id
-    datas = [mujoco.MjData(model) for _ in range(n)]
-    for d in datas:
-        mujoco.mj_resetDataKeyframe(model, d, home)
-        mujoco.mj_forward(model, d)
-    chunks = [[datas[i] for i in c] for c in np.array_split(np.arange(n), max(1, threads)) if c.size]
-
-    def run(chunk: list[mujoco.MjData]) -> None:
-        for d in chunk:
-            mujoco.mj_step(model, d, nstep=task.substeps)
-
-    times: list[float] = []
-    with ThreadPoolExecutor(max(1, threads)) as pool:
-        for k in range(warmup + ticks):
-            t0 = time.perf_counter()
-            if threads > 1 and n > 1:
-                for f in [pool.submit(run, c) for c in chunks]:
-                    f.result()
-            else:
-                run(datas)
-            if k >= warmup:
-                times.append(time.perf_counter() - t0)
+    raw = RawStepper(task, n, threads)
+    times = [raw.tick() for _ in range(warmup + ticks)][warmup:]
+    raw.close()
     return times
 
 
@@ -76,38 +90,22 @@ def interleaved_times(
     task: TaskSpec, n: int, ticks: int, threads: int = 2, per_slot: bool = False, warmup: int = 5
 ) -> dict[str, list[float]]:
     """Raw stepping and the engine(s), one tick of each in turn: all see the same machine load."""
-    model = task.build_model()
-    datas = [mujoco.MjData(model) for _ in range(n)]
-    for d in datas:
-        mujoco.mj_resetDataKeyframe(model, d, model.key("home").id)
-        mujoco.mj_forward(model, d)
-    chunks = [[datas[i] for i in c] for c in np.array_split(np.arange(n), max(1, threads)) if c.size]
-
-    def run(chunk: list[mujoco.MjData]) -> None:
-        for d in chunk:
-            mujoco.mj_step(model, d, nstep=task.substeps)
-
+    raw = RawStepper(task, n, threads)
     modes: list[IkMode] = ["batch", "per_slot"] if per_slot else ["batch"]
     envs = {mode: VectorEnv(task, n, threads=threads, ik=mode) for mode in modes}
     targets = {mode: env.ee_poses(range(n)) for mode, env in envs.items()}
     grip, active = np.zeros(n), np.ones(n, dtype=bool)
     times: dict[str, list[float]] = {"raw": [], **{mode: [] for mode in modes}}
-    with ThreadPoolExecutor(max(1, threads)) as pool:
-        for k in range(warmup + ticks):
+    for k in range(warmup + ticks):
+        raw_s = raw.tick()
+        if k >= warmup:
+            times["raw"].append(raw_s)
+        for mode, env in envs.items():
             t0 = time.perf_counter()
-            if threads > 1 and n > 1:
-                for f in [pool.submit(run, c) for c in chunks]:
-                    f.result()
-            else:
-                run(datas)
-            t1 = time.perf_counter()
+            env.step(*targets[mode], grip, active)
             if k >= warmup:
-                times["raw"].append(t1 - t0)
-            for mode, env in envs.items():
-                t0 = time.perf_counter()
-                env.step(*targets[mode], grip, active)
-                if k >= warmup:
-                    times[mode].append(time.perf_counter() - t0)
+                times[mode].append(time.perf_counter() - t0)
+    raw.close()
     for env in envs.values():
         env.close()
     return times

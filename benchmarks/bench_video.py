@@ -160,10 +160,10 @@ def run_ticks(service: WorkerService, client: redis.Redis, n: int, ticks: int, w
     times: list[float] = []
     overruns = 0
     deadline = time.monotonic()
-    cpu0 = 0.0
+    cpu0 = wall0 = 0.0
     for k in range(warmup + ticks):
         if k == warmup:
-            cpu0 = time.process_time()
+            cpu0, wall0 = time.process_time(), time.monotonic()
         write_commands(client, service.pool, n, service.tick)  # the gateway's job, outside the tick
         elapsed = service.step_once()
         if k >= warmup:
@@ -181,6 +181,7 @@ def run_ticks(service: WorkerService, client: redis.Redis, n: int, ticks: int, w
         "p50": float(np.percentile(ms, 50)),
         "p99": float(np.percentile(ms, 99)),
         "overruns": overruns / ticks,
+        "rate_hz": ticks / (time.monotonic() - wall0),  # achieved: late ticks restart the schedule
         "cpu_per_session": 1000 * (time.process_time() - cpu0) / (ticks * n),
     }
 
@@ -199,15 +200,17 @@ def capacity(url: str, size: int, start: int, step: int, max_n: int, ticks: int)
             attach(service, client, range(attached, n))
             attached = n
             row = run_ticks(service, client, n, ticks)
-            row["ok"] = row["p50"] <= 1000 * PERIOD_S and row["overruns"] <= 0.05
+            # Sustained: the tick rate actually achieved stays within 5% of 20 Hz, median tick in budget.
+            row["ok"] = row["p50"] <= 1000 * PERIOD_S and row["rate_hz"] >= 0.95 / PERIOD_S
             results.append(row)
             print(
                 f"  {size}² N={n:3d}: tick p50 {row['p50']:5.1f} ms  p99 {row['p99']:5.1f} ms  "
-                f"overruns {100 * row['overruns']:4.1f}%  CPU/session {row['cpu_per_session']:.2f} ms",
+                f"overruns {100 * row['overruns']:4.1f}%  rate {row['rate_hz']:4.1f} Hz  "
+                f"CPU/session {row['cpu_per_session']:.2f} ms",
                 flush=True,
             )
-            if not row["ok"]:
-                break
+            if not row["ok"] and len(results) > 1 and not results[-2]["ok"]:
+                break  # two failures in a row: one can be a hiccup of this shared machine
     finally:
         service.video.close()
         service.env.close()

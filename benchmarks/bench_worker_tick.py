@@ -4,7 +4,8 @@
 "worker" is `WorkerService.step_once()` against a real Redis: read control + N latest commands
 (one pipeline), controllers, recorded-action encoding, IK, stepping, N state XADDs (one pipeline).
 "worker+rec" adds demonstration recording (journal per slot). Scripted engaged pose commands move
-every slot on its own circle; they are written between ticks, outside the timing.
+every slot on its own circle; they are written between ticks, outside the timing. The three run one
+tick each in turn, so all of them see the same load of this shared machine.
 
     python -m benchmarks.bench_worker_tick --ticks 200 --plot docs/bench_worker_tick.png
 """
@@ -20,7 +21,7 @@ import time
 import numpy as np
 import redis
 
-from benchmarks.bench_physics import raw_step_times
+from benchmarks.bench_physics import RawStepper
 from cobalt.up import Platform, start_redis
 from protocol.keys import PoolKeys
 from protocol.messages import Pose, SessionCommand, session_command_encoder
@@ -32,36 +33,55 @@ from worker.tasks import get_task
 SLOT_COUNTS = (1, 8, 16, 32, 64)
 
 
-def worker_tick_times(
-    url: str, n: int, ticks: int, threads: int, record: bool, warmup: int = 10
-) -> list[float]:
-    client = redis.Redis.from_url(url)
-    client.flushdb()
-    with tempfile.TemporaryDirectory() as data_dir:
+class BenchWorker:
+    """A real WorkerService with N sessions claimed through the registry and scripted commands."""
+
+    def __init__(self, url: str, n: int, threads: int, record: bool, data_dir: str, name: str) -> None:
+        self.client = redis.Redis.from_url(url)
         settings = Settings(redis_url=url, record=record, data_dir=data_dir, run="bench")
-        service = WorkerService(settings, "lift", "local", n, threads=threads, worker_id=f"bench-{n}")
-        service.register()
-        pool = PoolKeys("lift", "local")
-        reg = Registry(client)
-        sessions = [f"s{i}" for i in range(n)]
-        for sid in sessions:
-            assert reg.claim(pool, sid, 0).status == "assigned"
-        times: list[float] = []
+        self.service = WorkerService(
+            settings, "lift", name, n, threads=threads, worker_id=f"bench-{name}-{n}"
+        )
+        self.service.register()
+        self.pool = PoolKeys("lift", name)
+        registry = Registry(self.client)
+        self.sessions = [f"s{i}" for i in range(n)]
+        for sid in self.sessions:
+            assert registry.claim(self.pool, sid, 0).status == "assigned"
+
+    def tick(self, k: int) -> float:
+        """Write this tick's commands (the gateway's job, untimed), then time one `step_once`."""
+        now, n = time.time() * 1000, len(self.sessions)
+        cmds = {}
+        for i, sid in enumerate(self.sessions):
+            a = 2 * math.pi * (k / 40 + i / n)
+            pose = Pose(p=[0.05 * math.cos(a), 0.05 * math.sin(a), 0.0], q=[1.0, 0.0, 0.0, 0.0])
+            cmd = SessionCommand(seq=k + 1, t_sent=now, t_recv=now, mode="pose", pose=pose, engaged=True)
+            cmds[self.pool.cmd(sid)] = session_command_encoder.encode(cmd)
+        self.client.mset(cmds)
+        return self.service.step_once()
+
+    def close(self) -> None:
+        if self.service.recorder is not None:
+            self.service.recorder.close()
+        self.service.env.close()
+
+
+def interleaved(url: str, n: int, ticks: int, threads: int, warmup: int = 10) -> dict[str, list[float]]:
+    """Raw stepping, the worker, the worker with recording: one tick of each in turn (same load)."""
+    with tempfile.TemporaryDirectory() as data_dir:
+        raw = RawStepper(get_task("lift"), n, threads)
+        plain = BenchWorker(url, n, threads, False, data_dir, "plain")
+        rec = BenchWorker(url, n, threads, True, data_dir, "rec")
+        times: dict[str, list[float]] = {"raw": [], "worker": [], "rec": []}
         for k in range(warmup + ticks):
-            now = time.time() * 1000
-            cmds = {}
-            for i, sid in enumerate(sessions):
-                a = 2 * math.pi * (k / 40 + i / n)
-                pose = Pose(p=[0.05 * math.cos(a), 0.05 * math.sin(a), 0.0], q=[1.0, 0.0, 0.0, 0.0])
-                cmd = SessionCommand(seq=k + 1, t_sent=now, t_recv=now, mode="pose", pose=pose, engaged=True)
-                cmds[pool.cmd(sid)] = session_command_encoder.encode(cmd)
-            client.mset(cmds)
-            elapsed = service.step_once()
+            sample = {"raw": raw.tick(), "worker": plain.tick(k), "rec": rec.tick(k)}
             if k >= warmup:
-                times.append(elapsed)
-        if service.recorder is not None:
-            service.recorder.close()
-        service.env.close()
+                for key, value in sample.items():
+                    times[key].append(value)
+        raw.close()
+        plain.close()
+        rec.close()
     return times
 
 
@@ -92,9 +112,8 @@ def main(argv: list[str] | None = None) -> None:
         print(header)
         print("-" * len(header))
         for n in args.slots:
-            raw = raw_step_times(task, n, args.ticks, args.threads)
-            plain = worker_tick_times(url, n, args.ticks, args.threads, record=False)
-            rec = worker_tick_times(url, n, args.ticks, args.threads, record=True)
+            t = interleaved(url, n, args.ticks, args.threads)
+            raw, plain, rec = t["raw"], t["worker"], t["rec"]
             row = {"n": n, "raw": raw, "worker": plain, "rec": rec}
             rows.append(row)
             over = ms(plain, 50) / ms(raw, 50) - 1
