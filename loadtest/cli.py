@@ -41,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=int, default=0, help="0: ceil(clients / slots)")
     r.add_argument("--slots", type=int, default=0, help="slots per worker (0: min(clients, 64))")
     r.add_argument("--churn", type=float, default=0.0, help="chance to leave and rejoin after each episode")
-    r.add_argument("--chaos", action="store_true", help="SIGKILL worker 0 mid-run; report loss and recovery")
+    r.add_argument("--chaos", nargs="?", const="worker", default="", choices=("worker", "redis"),
+                   help="mid-run: SIGKILL worker 0 (default) or restart Redis; report loss and recovery")
     r.add_argument("--record", action="store_true", help="workers record demonstrations (default off)")
     r.add_argument("--plot", action="store_true", help="also write latency histograms as PNG")
     _common(r)

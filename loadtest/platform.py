@@ -99,6 +99,7 @@ class LocalPlatform:
     redis_url: str = ""
     gateway_port: int = 0
     vram_peak: dict[str, int] = field(default_factory=dict)
+    _redis_argv: list[str] = field(default_factory=list)
 
     @property
     def ws_url(self) -> str:
@@ -125,11 +126,8 @@ class LocalPlatform:
             argv = redis_server_argv(port, self.tmpdir)
         except FileNotFoundError as exc:
             raise SystemExit(f"{exc} (or pass --url)") from None
-        self._spawn(
-            "redis",
-            argv,
-            dict(os.environ),
-        )
+        self._redis_argv = argv
+        self._spawn("redis", argv, dict(os.environ))
         self.redis_url = f"redis://127.0.0.1:{port}/0"
         r = redis.Redis.from_url(self.redis_url)
         self._wait(lambda: _pings(r), 10, "redis-server did not start")
@@ -245,6 +243,16 @@ class LocalPlatform:
         svc = self.by_prefix("worker-")[index]
         os.kill(svc.proc.pid, sig)
         return svc.proc.pid
+
+    def restart_redis(self) -> None:
+        """Chaos: stop Redis (its data is gone: no persistence) and start it again on the same port."""
+        old = self.by_prefix("redis")[0]
+        old.proc.terminate()
+        old.proc.wait(10)
+        self.services.remove(old)
+        self._spawn("redis", self._redis_argv, dict(os.environ))
+        client = redis.Redis.from_url(self.redis_url)
+        self._wait(lambda: _pings(client), 10, "redis-server did not restart")
 
     def stop(self, timeout: float = 10.0) -> None:
         for s in reversed(self.services):

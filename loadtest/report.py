@@ -133,8 +133,8 @@ def run_markdown(doc: dict[str, Any]) -> str:
         ch = doc["chaos"]
         lines += [
             f"chaos: killed {ch.get('worker')} (pid {ch.get('pid')}) holding {ch.get('worker_sessions')} "
-            f"session(s); `released` seen by clients: {ch.get('released_messages')}; recovery "
-            f"{_num(ch.get('recovery_s'), '.1f')} s",
+            f"session(s); `released` seen by clients: {ch.get('released_messages')}; sessions lost: "
+            f"{ch.get('sessions_lost', 0)}; recovery {_num(ch.get('recovery_s'), '.1f')} s",
             "",
         ]
     lines += [f"WARNING: {x}" for x in doc.get("warnings", [])]

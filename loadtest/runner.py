@@ -58,7 +58,7 @@ class RunOptions:
     mode: str = "mixed"
     procs: int = 0  # 0: auto
     ramp: float = -1.0  # <0: auto
-    chaos: bool = False
+    chaos: str = ""  # "worker": SIGKILL worker 0 mid-run; "redis": restart Redis mid-run
     record: bool = False
     seed: int = 1
     progress: bool = True
@@ -147,7 +147,7 @@ def run_load(opts: RunOptions, disturb: Disturb | None = None) -> dict[str, Any]
     o = opts.resolved()
     platform: LocalPlatform | None = None
     if not o.url:
-        workers = o.workers + (1 if o.chaos else 0)  # chaos: spare capacity to re-home onto
+        workers = o.workers + (1 if o.chaos == "worker" else 0)  # spare capacity to re-home onto
         platform = LocalPlatform(
             workers=workers,
             slots=o.slots,
@@ -218,7 +218,7 @@ def _drive(o: RunOptions, platform: LocalPlatform | None, disturb: Disturb | Non
     bar = Progress(o.clients, o.progress)
     start: dict[str, Any] = {}
     end: dict[str, Any] = {}
-    chaos: dict[str, Any] | None = {"state": "armed"} if o.chaos else None
+    chaos: dict[str, Any] | None = {"state": "armed", "kind": o.chaos} if o.chaos else None
     last_show = 0.0
     want = min(o.clients, capacity)
     while time.time() < deadline - 0.6:
@@ -273,23 +273,29 @@ def _drive(o: RunOptions, platform: LocalPlatform | None, disturb: Disturb | Non
 def _chaos_step(
     st: dict[str, Any], platform: LocalPlatform, registry: Registry, pool: PoolKeys, t: float, at: float
 ) -> None:
-    """Kill worker 0 halfway through the window; time until every session it held is served again."""
-    status = registry.status(pool)
+    """Kill worker 0 (or restart Redis) halfway through the window; time until every session it
+    disturbed is served again."""
+    try:
+        status = registry.status(pool)
+    except redis.RedisError:
+        return  # Redis is restarting: recovery is measured once it answers
     if st["state"] == "armed" and t >= at:
         st["used_before"] = status.used
+        st["t_kill"] = time.time()
+        st["state"] = "killed"
+        if st["kind"] == "redis":
+            st["worker"], st["worker_sessions"], st["pid"] = "redis", status.used, 0
+            platform.restart_redis()
+            return
         victim = platform.by_prefix("worker-")[0]
         st["worker_sessions"] = next((w.used for w in status.workers if w.alive), 0)
         st["pid"] = platform.signal_worker(0, signal.SIGKILL)
         st["worker"] = victim.name
-        st["t_kill"] = time.time()
-        st["state"] = "killed"
     elif st["state"] == "killed":
+        st["sessions_lost"] = max(0, st["used_before"] - status.used)  # 0 once every session is back
         alive = [w for w in status.workers if w.alive]
-        if (
-            status.used >= st["used_before"]
-            and status.queued == 0
-            and len(alive) < len(platform.services) - 2
-        ):
+        gone = st["kind"] == "redis" or len(alive) < len(platform.services) - 2
+        if status.used >= st["used_before"] and status.queued == 0 and gone:
             st["recovery_s"] = time.time() - st["t_kill"]
             st["state"] = "recovered"
 

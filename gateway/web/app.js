@@ -66,9 +66,14 @@ function onMessage(m) {
       if (params.get("device")) $("device").value = params.get("device");
       $("join").hidden = false;
       $("join-msg").textContent = m.tasks.length ? "" : "no tasks yet: is a worker running?";
-      if (params.get("task")) join(params.get("task"));
+      if (params.get("task") || app.rejoin) join(params.get("task") || app.rejoin);
+      app.rejoin = null;
       break;
     }
+    case "shutdown": // the gateway is restarting: reconnect (onclose) and join the same task again
+      app.rejoin = app.assigned?.task || null;
+      setStatus("gateway restarting — reconnecting…");
+      break;
     case "queued":
       $("join").hidden = true;
       $("drive").hidden = false;
@@ -86,9 +91,14 @@ function onMessage(m) {
     case "state":
       onState(m);
       break;
-    case "episode_end":
+    case "episode_end": {
       $("hud-success").textContent = m.success ? "yes ✓" : "no";
+      const q = m.metrics || {};
+      const f = (x, d = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(d) : "–");
+      setStatus(`episode ${m.episode} saved as ${m.demo} (${m.reason}): path ${f(q.path_length_m)} m, ` +
+        `time ${f(q.duration_s, 1)} s, jitter ${f(q.jitter_trans_mps2, 1)} m/s², latency ${f(1000 * q.latency_mean_s, 0)} ms`);
       break;
+    }
     case "rtc_answer":
       app.video?.onAnswer(m.sdp);
       break;
@@ -186,6 +196,9 @@ function onState(st) {
     $("hud-success").textContent = "–";
   }
   if (st.success) $("hud-success").textContent = "yes ✓";
+  // Safety: a jump beyond the speed limit (a dropped phone) disables control until re-engaged.
+  $("hud-control").textContent = st.cutoff ? "CUT OFF: release and re-engage" : st.clamped ? "at workspace limit" : "ok";
+  $("hud-control").className = st.cutoff ? "alert" : "";
 }
 
 const ms = (x) => (x == null ? "–" : `${Math.round(x)} ms`);
