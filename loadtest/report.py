@@ -132,7 +132,9 @@ def run_markdown(doc: dict[str, Any]) -> str:
     if doc.get("chaos"):
         ch = doc["chaos"]
         lines += [
-            f"chaos: killed {ch.get('worker')} (pid {ch.get('pid')}) holding {ch.get('worker_sessions')} "
+            ("chaos: restarted Redis with " if ch.get("kind") == "redis" else
+             f"chaos: killed {ch.get('worker')} (pid {ch.get('pid')}) holding ")
+            + f"{ch.get('worker_sessions')} "
             f"session(s); `released` seen by clients: {ch.get('released_messages')}; sessions lost: "
             f"{ch.get('sessions_lost', 0)}; recovery {_num(ch.get('recovery_s'), '.1f')} s",
             "",
