@@ -116,7 +116,8 @@ class Gateway:
         self._relays: dict[PoolKeys, asyncio.Task[None]] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self.redis_ok = False
-        self.stopping = False
+        self.stopping = False  # draining: no new connections
+        self.closed = False  # stopped: background loops end
         self._unreleased: set[tuple[PoolKeys, str, str]] = set()  # releases to retry once Redis is back
         self.media: Any = None  # gateway.media.MediaService, when aiortc is installed
 
@@ -135,6 +136,7 @@ class Gateway:
         ]
 
     async def stop(self) -> None:
+        self.closed = True  # loops check it too: redis-py can swallow a cancellation mid-command
         for conn in list(self.conns.values()):
             await self._apply_all(conn, conn.session.leave())
         if self.media is not None:
@@ -386,7 +388,7 @@ class Gateway:
     # ------------------------------------------------------------ background loops
     async def _flusher(self) -> None:
         """One MSET per pool per loop turn carries every command that arrived meanwhile."""
-        while True:
+        while not self.closed:
             await self._flush_wanted.wait()
             self._flush_wanted.clear()
             batches, self.pending = self.pending, defaultdict(dict)
@@ -395,6 +397,7 @@ class Gateway:
                     try:
                         await self.redis.mset(batch)
                     except Exception as exc:
+                        _reraise_if_cancelled(exc)
                         log.warning("command flush failed: %s", exc)
 
     def _ensure_relay(self, pool: PoolKeys) -> None:
@@ -408,7 +411,7 @@ class Gateway:
         client = aioredis.Redis.from_url(self.settings.redis_url)
         backoff = Backoff()
         try:
-            while True:
+            while not self.closed:
                 local = [
                     c for c in self.conns.values() if c.session.phase is Phase.ASSIGNED and c.pool == pool
                 ]
@@ -420,6 +423,7 @@ class Gateway:
                     reply = await client.xread(streams, block=100, count=32)
                     backoff.reset()
                 except Exception as exc:
+                    _reraise_if_cancelled(exc)
                     log.warning("state relay for %s: %s", pool.name, exc)
                     await asyncio.sleep(backoff.next())
                     continue
@@ -440,7 +444,7 @@ class Gateway:
     async def _housekeeping(self) -> None:
         tick = 0
         backoff = Backoff(base=0.25, cap=2.0)
-        while True:
+        while not self.closed:
             await asyncio.sleep(0.25)
             tick += 1
             try:
@@ -456,6 +460,7 @@ class Gateway:
                     await self._refresh_revocations()
                 backoff.reset()
             except Exception as exc:
+                _reraise_if_cancelled(exc)
                 log.warning("housekeeping: %s", exc)
                 self.redis_ok = False
                 await asyncio.sleep(backoff.next())
@@ -547,6 +552,14 @@ class Gateway:
                     metrics.SESSIONS.labels(pool.task, pool.region).dec()
                     metrics.REHOMED.labels(pool.task, pool.region).inc()
                     await self._apply_all(conn, conn.session.lost("worker_lost"))
+
+
+def _reraise_if_cancelled(exc: BaseException) -> None:
+    """redis-py can turn a cancellation in the middle of a command into a connection error; a loop
+    that retries on errors must still stop when its task is cancelled."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError() from exc
 
 
 def _response(status: HTTPStatus, body: bytes, content_type: str) -> Response:
