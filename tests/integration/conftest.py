@@ -80,6 +80,13 @@ class Platform:
         wait_for(lambda: _healthy(f"http://127.0.0.1:{port}/healthz"), 30, f"{name} healthy")
         return port
 
+    def start_basic(self, slots: int) -> subprocess.Popen[bytes]:
+        """One worker "w" of `slots` slots, registered, and the open gateway: most tests' platform."""
+        worker = self.start_worker("w", slots)
+        self.wait_workers(1)
+        self.start_gateway()
+        return worker
+
     def wait_workers(
         self, count: int, task: str = "lift", region: str = "local", timeout: float = 60
     ) -> None:
@@ -182,6 +189,14 @@ class Client:
                     raise AssertionError(f"expected {kind}, got error {msg}")
 
         return await asyncio.wait_for(loop(), timeout)
+
+    @classmethod
+    async def joined(cls, url: str, device: str = "script") -> Client:
+        """Connected, said hello and joined lift (assigned or queued)."""
+        client = await cls.connect(url)
+        await client.hello()
+        await client.join(device=device)
+        return client
 
     async def hello(self, token: str | None = None) -> dict[str, Any]:
         await self.send({"type": "hello", "token": token} if token else {"type": "hello"})

@@ -93,9 +93,7 @@ async def test_64_concurrent_joins_for_16_slots_never_assign_a_slot_twice(platfo
 async def test_full_task_queues_then_assigns_when_a_slot_frees(redis_server: RedisServer) -> None:
     plat = make_platform(redis_server)
     try:
-        plat.start_worker("w", 2)
-        plat.wait_workers(1)
-        plat.start_gateway()
+        plat.start_basic(2)
         a, b, c = [await Client.connect(plat.ws_url) for _ in range(3)]
         for x in (a, b, c):
             await x.hello()

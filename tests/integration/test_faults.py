@@ -87,12 +87,8 @@ async def test_sigkill_a_worker_with_live_sessions_rehomes_them_within_5_s(
 async def test_redis_restart_everything_recovers_within_10_s(own_redis: RedisServer) -> None:
     plat = make_platform(own_redis)
     try:
-        plat.start_worker("w", 2)
-        plat.wait_workers(1)
-        plat.start_gateway()
-        c = await Client.connect(plat.ws_url)
-        await c.hello()
-        await c.join()
+        plat.start_basic(2)
+        c = await Client.joined(plat.ws_url)
         await drive(c, 3)
         own_redis.stop()
         await asyncio.sleep(1.0)
@@ -115,12 +111,8 @@ async def test_redis_restart_everything_recovers_within_10_s(own_redis: RedisSer
 async def test_sigterm_gateway_tells_clients_who_reconnect_to_the_next_one(redis_server: RedisServer) -> None:
     plat = make_platform(redis_server, COBALT_SHUTDOWN_GRACE_S="1")
     try:
-        plat.start_worker("w", 2)
-        plat.wait_workers(1)
-        plat.start_gateway()
-        c = await Client.connect(plat.ws_url)
-        await c.hello()
-        await c.join()
+        plat.start_basic(2)
+        c = await Client.joined(plat.ws_url)
         plat.procs["gateway"].send_signal(signal.SIGTERM)
         notice = await c.expect("shutdown", timeout=5)
         assert notice["reconnect"] is True
@@ -136,5 +128,6 @@ async def test_sigterm_gateway_tells_clients_who_reconnect_to_the_next_one(redis
         assert (await again.join())["type"] == "assigned"
         assert (await drive(again, 2))["seq"] == again.seq
         assert status(plat).used == 1
+        await again.close()
     finally:
         plat.stop()

@@ -39,12 +39,8 @@ async def test_three_episodes_become_robomimic_demos_that_replay_exactly(
 ) -> None:
     plat = make_platform(redis_server, COBALT_DATA_DIR=str(tmp_path), COBALT_RUN="test")
     try:
-        plat.start_worker("w", 2)
-        plat.wait_workers(1)
-        plat.start_gateway()
-        c = await Client.connect(plat.ws_url)
-        await c.hello()
-        await c.join(device="phone")
+        plat.start_basic(2)
+        c = await Client.joined(plat.ws_url, device="phone")
         ends = [
             await scripted_episode(c, [0.06, 0.0, -0.05], 30, {"type": "end", "success": True}),
             await scripted_episode(c, [0.0, 0.08, 0.0], 20, {"type": "reset"}),
@@ -109,12 +105,8 @@ async def test_sigkill_mid_episode_keeps_every_acknowledged_step(
 ) -> None:
     plat = make_platform(redis_server, COBALT_DATA_DIR=str(tmp_path), COBALT_RUN="crash")
     try:
-        worker = plat.start_worker("w", 2)
-        plat.wait_workers(1)
-        plat.start_gateway()
-        c = await Client.connect(plat.ws_url)
-        await c.hello()
-        await c.join()
+        worker = plat.start_basic(2)
+        c = await Client.joined(plat.ws_url)
         for k in range(30):
             await c.pose([0.002 * k, 0.0, 0.0])
             await asyncio.sleep(0.05)
