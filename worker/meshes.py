@@ -1,9 +1,10 @@
 """Simplified Panda visual meshes: generated once and shipped, never built at worker start.
 
 On a CPU (Mesa llvmpipe) the render cost is set by the triangle count: the gymnasium-robotics visual
-STLs have ~134k faces and cost ~21 ms per 128x128 frame; decimated to ~24k faces they cost ~6 ms and
-look the same at video resolutions. `python -m worker.meshes build` writes the decimated set to
-`worker/assets/panda_visual_lowpoly/` (committed, ~1.2 MB); `scene.py` swaps them in for the visual
+STLs have ~134k faces and cost ~21 ms per 128x128 frame; decimated to ~12k faces they cost ~2 ms and
+look the same at video resolutions (24k cost ~4 ms: one worker then sustained 8 sessions at 128²
+instead of 12). `python -m worker.meshes build` writes the decimated set to
+`worker/assets/panda_visual_lowpoly/` (committed, ~0.6 MB); `scene.py` swaps them in for the visual
 geoms when present. Collision meshes are untouched, and the visual geoms have contype 0 and mass 0,
 so physics is unchanged.
 
@@ -20,7 +21,7 @@ from pathlib import Path
 from worker.assets import PandaAssets, find_panda
 
 LOWPOLY_DIR = Path(__file__).resolve().parent / "assets" / "panda_visual_lowpoly"
-TARGET_FACES = 24_000  # total over all visual meshes; ~6 ms per 128x128 frame on llvmpipe
+TARGET_FACES = 12_000  # total over all visual meshes: ~2 ms per 128x128 frame on llvmpipe, looks the same
 MIN_FACES = 300  # no mesh goes below this, however small its share
 
 

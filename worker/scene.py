@@ -10,7 +10,7 @@ Choices that matter for the platform:
   sagging;
 - warm-starting of the constraint solver is disabled, so the next step depends only on the
   physics state (`mjSTATE_FULLPHYSICS`) and the controls: a recorded state replays exactly;
-- the visual meshes are the shipped decimated set (`worker.meshes`, ~24k instead of ~134k faces)
+- the visual meshes are the shipped decimated set (`worker.meshes`, ~12k instead of ~134k faces)
   when present: 3-4x cheaper CPU rendering; visual geoms have contype 0 and mass 0, so physics is
   the same either way.
 """
