@@ -134,7 +134,7 @@ def attach(service: WorkerService, client: redis.Redis, slots: range) -> None:
     """Claim through the registry, as the gateway does: the worker publishes only for slots it holds."""
     registry = Registry(client)
     for i in slots:
-        claim = registry.claim(service.pool, f"bench{i}", 0, user="bench", device="script")
+        claim = registry.claim(service.pool, f"bench{i}", user="bench", device="script")
         assert claim.status == "assigned"
 
 

@@ -47,7 +47,7 @@ class BenchWorker:
         registry = Registry(self.client)
         self.sessions = [f"s{i}" for i in range(n)]
         for sid in self.sessions:
-            assert registry.claim(self.pool, sid, 0).status == "assigned"
+            assert registry.claim(self.pool, sid).status == "assigned"
 
     def tick(self, k: int) -> float:
         """Write this tick's commands (the gateway's job, untimed), then time one `step_once`."""

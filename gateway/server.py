@@ -325,7 +325,6 @@ class Gateway:
         claim = await self.registry.claim(
             pool,
             session.id,
-            now_ms(),
             user=session.identity.user if session.identity else "",
             device=effect.device,
             placement=self.settings.placement,
@@ -536,9 +535,7 @@ class Gateway:
             if status.free == 0 and not refresh_positions:
                 continue
             for conn in conns:
-                claim = await self.registry.claim(
-                    pool, conn.session.id, now_ms(), placement=self.settings.placement
-                )
+                claim = await self.registry.claim(pool, conn.session.id, placement=self.settings.placement)
                 await self._on_claim(conn, claim)
 
     async def _check_assignments(self) -> None:

@@ -46,12 +46,12 @@ local function reap(base, capacity, used, draining, sessions)
 end
 """
 
-# KEYS: capacity used draining queue sessions | ARGV: base session now_ms placement user device front
+# KEYS: capacity used draining queue sessions | ARGV: base session placement user device front maxlen
 # (queue:ticket is a counter beside the queue, same hash tag)
 _CLAIM = (
     _REAP
     + """
-local base, sid, now, placement = ARGV[1], ARGV[2], tonumber(ARGV[3]), ARGV[4]
+local base, sid, placement = ARGV[1], ARGV[2], ARGV[3]
 local lost = reap(base, KEYS[1], KEYS[2], KEYS[3], KEYS[5])
 local held = redis.call('HGET', KEYS[5], sid)
 if held then local w, s = split(held); return {'assigned', w, tonumber(s), lost} end
@@ -77,7 +77,7 @@ local waiting = redis.call('ZCARD', KEYS[4])
 if (rank == false and waiting >= free_total) or (rank ~= false and rank >= free_total) then
   if rank == false then  -- a strictly increasing ticket keeps arrival order (ms clocks tie)
     local ticket = redis.call('INCR', KEYS[4] .. ':ticket')
-    if ARGV[7] == '1' then ticket = -ticket end
+    if ARGV[6] == '1' then ticket = -ticket end
     redis.call('ZADD', KEYS[4], ticket, sid)
   end
   return {'queued', redis.call('ZRANK', KEYS[4], sid) + 1, redis.call('ZCARD', KEYS[4]), lost}
@@ -87,8 +87,8 @@ if not slot then return redis.error_reply('registry inconsistent: no free slot o
 redis.call('ZINCRBY', KEYS[2], 1, best)
 redis.call('HSET', KEYS[5], sid, best .. ':' .. slot)
 redis.call('ZREM', KEYS[4], sid)
-redis.call('XADD', base .. ':control:' .. best, 'MAXLEN', '~', ARGV[8], '*',
-  'op', 'attach', 'slot', slot, 'session', sid, 'user', ARGV[5], 'device', ARGV[6])
+redis.call('XADD', base .. ':control:' .. best, 'MAXLEN', '~', ARGV[7], '*',
+  'op', 'attach', 'slot', slot, 'session', sid, 'user', ARGV[4], 'device', ARGV[5])
 return {'assigned', best, tonumber(slot), lost}
 """
 )
@@ -259,7 +259,6 @@ class Registry:
         self,
         pool: PoolKeys,
         session: str,
-        now_ms: float,
         *,
         user: str = "",
         device: str = "",
@@ -268,7 +267,7 @@ class Registry:
     ) -> Claim | Awaitable[Claim]:
         """Assign a free slot, or queue the session (FIFO; `front` re-homes ahead of newcomers)."""
         keys = [pool.capacity, pool.used, pool.draining, pool.queue, pool.sessions]
-        args = [pool.base, session, int(now_ms), placement, user, device, int(front), CONTROL_MAXLEN]
+        args = [pool.base, session, placement, user, device, int(front), CONTROL_MAXLEN]
         return self._call("claim", keys, args, Claim.from_reply)
 
     def release(self, pool: PoolKeys, session: str) -> tuple[str, int] | Awaitable[Any] | None:

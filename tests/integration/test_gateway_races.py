@@ -24,7 +24,7 @@ async def test_the_join_and_the_queue_promoter_claiming_at_once_keep_the_assignm
     conn = Conn(ws=None, session=session)  # type: ignore[arg-type]
     gw.conns[session.id] = conn
     try:
-        answers = [await gw.registry.claim(POOL, "sid", 0), await gw.registry.claim(POOL, "sid", 0)]
+        answers = [await gw.registry.claim(POOL, "sid"), await gw.registry.claim(POOL, "sid")]
         for answer in answers:
             await gw._on_claim(conn, answer)
         assert session.phase is Phase.ASSIGNED

@@ -50,14 +50,14 @@ def test_local_pool_spawns_on_demand_and_stops_only_idle_workers_after_the_delay
     try:
         assert pool.tick(0).reason == "scale-up" and len(pool.processes) == 1
         (first,) = eventually(lambda: alive_workers(reg), timeout=10)  # type: ignore[misc]
-        assert reg.claim(POOL, "u1", 1).worker == first
-        assert reg.claim(POOL, "u2", 2).worker == first
-        assert reg.claim(POOL, "u3", 3).status == "queued"  # more users than the first worker has slots
+        assert reg.claim(POOL, "u1").worker == first
+        assert reg.claim(POOL, "u2").worker == first
+        assert reg.claim(POOL, "u3").status == "queued"  # more users than the first worker has slots
         d = pool.tick(1)
         assert (d.reason, d.replicas, len(pool.processes)) == ("scale-up", 2, 2)
         workers = eventually(lambda: len(ws := alive_workers(reg)) == 2 and ws, timeout=10)
         (second,) = set(workers) - {first}  # type: ignore[arg-type]
-        third = reg.claim(POOL, "u3", 4)
+        third = reg.claim(POOL, "u3")
         assert (third.status, third.worker) == ("assigned", second)  # the extra user is assigned
         assert pool.tick(2).reason == "steady"
 
@@ -73,7 +73,7 @@ def test_local_pool_spawns_on_demand_and_stops_only_idle_workers_after_the_delay
         assert first_proc.wait(5) is not None  # stopped
         assert [f"w{p.pid}" for p in pool.processes] == [second]
         assert pool.processes[0].poll() is None  # the busy one keeps running...
-        assert reg.claim(POOL, "u3", 9).worker == second  # ...with its session
+        assert reg.claim(POOL, "u3").worker == second  # ...with its session
         time.sleep(1.2)  # the stopped worker's heartbeat lapses
         assert alive_workers(reg) == [second]
         assert pool.tick(20).reason in ("at-min", "steady")  # min_workers=1: never below

@@ -114,12 +114,12 @@ def test_scales_up_within_one_period_and_respects_max(
     eventually(lambda: replicas(cluster, "stack-a") == 1)
     add_worker(cluster, reg, keys, "stack-a", "w0")
     for i in range(6):  # 2 assigned, 4 queued -> ceil(6/2) = 3
-        reg.claim(keys, f"s{i}", i)
+        reg.claim(keys, f"s{i}")
     t0 = time.monotonic()
     eventually(lambda: replicas(cluster, "stack-a") == 3, timeout=3)
     assert time.monotonic() - t0 < 0.4 + 0.6  # one timer period (+ request latency)
     for i in range(6, 40):  # far beyond max
-        reg.claim(keys, f"s{i}", i)
+        reg.claim(keys, f"s{i}")
     eventually(lambda: replicas(cluster, "stack-a") == 4)
     cr = eventually(lambda: (c := cluster.get("cobalt.dev/v1alpha1/teleoppools", NS, "stack-a"))
                     and c["status"].get("conditions") and c["status"]["queued"] == 38 and c)
@@ -145,7 +145,7 @@ def test_scale_down_waits_for_the_delay_then_drains_only_idle_workers(
     pods = {w: add_worker(cluster, reg, keys, "wipe-a", w) for w in ("w0", "w1", "w2")}
     held = {}
     for i in range(6):  # fills all three (packed: w0, w1, w2 in turn)
-        held[f"s{i}"] = reg.claim(keys, f"s{i}", i).worker
+        held[f"s{i}"] = reg.claim(keys, f"s{i}").worker
     eventually(lambda: replicas(cluster, "wipe-a") == 3)
     # Everyone leaves except one session on w0 and one on w1: demand ceil(2/2) = 1, but 2 are busy.
     keep = [next(s for s, w in held.items() if w == "w0"), next(s for s, w in held.items() if w == "w1")]
@@ -184,7 +184,7 @@ def test_second_region_scales_independently(cluster: Cluster, operator: Operator
     eventually(lambda: replicas(cluster, "lift-eu") == 1 and replicas(cluster, "lift-us") == 1)
     add_worker(cluster, reg, PoolKeys("lift", "eu2"), "lift-eu", "w0")
     for i in range(8):
-        reg.claim(PoolKeys("lift", "eu2"), f"s{i}", i)
+        reg.claim(PoolKeys("lift", "eu2"), f"s{i}")
     eventually(lambda: replicas(cluster, "lift-eu") == 4)
     time.sleep(0.9)
     assert replicas(cluster, "lift-us") == 1
