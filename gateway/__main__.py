@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import dataclasses
 import logging
 
 from gateway.server import run
@@ -22,7 +23,7 @@ def main(argv: list[str] | None = None) -> None:
     logging.getLogger("websockets").setLevel(logging.WARNING)
     settings = Settings.from_env()
     overrides = {k: v for k, v in (("redis_url", args.redis), ("open_mode", args.open or None)) if v}
-    settings = Settings(**{**settings.__dict__, **overrides})
+    settings = dataclasses.replace(settings, **overrides)
     try:
         import uvloop
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = Settings.from_env()
     if args.redis:
-        settings = Settings(**{**settings.__dict__, "redis_url": args.redis})
+        settings = dataclasses.replace(settings, redis_url=args.redis)
     if args.metrics_port:
         start_http_server(args.metrics_port)
     service = WorkerService(settings, args.task, args.region, args.slots, args.threads, video=args.video)
