@@ -80,8 +80,8 @@ def _sq3(v: np.ndarray) -> np.ndarray:
     return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
 
 
-class SlotController:
-    """Turns the latest `SessionCommand` of one slot into a TCP target, once per tick."""
+class _Limited:
+    """What both controllers keep from the task: workspace, per-tick limits, dead-man, cut-off."""
 
     def __init__(
         self,
@@ -94,6 +94,19 @@ class SlotController:
         self.lo, self.hi, self.dt = th.lo, th.hi, th.dt
         self.max_step, self.max_turn = th.max_step, th.max_turn
         self.deadman_ms = deadman_ms
+
+
+class SlotController(_Limited):
+    """Turns the latest `SessionCommand` of one slot into a TCP target, once per tick."""
+
+    def __init__(
+        self,
+        limits: Limits,
+        dt: float | None = None,
+        deadman_ms: float = DEADMAN_MS,
+        cutoff_factor: float | None = CUTOFF_FACTOR,
+    ) -> None:
+        super().__init__(limits, dt, deadman_ms, cutoff_factor)
         self.reset(np.clip((self.lo + self.hi) / 2, self.lo, self.hi), quat.IDENTITY)
 
     def reset(self, ee_pos: np.ndarray, ee_quat: np.ndarray) -> None:
@@ -201,7 +214,7 @@ class SlotController:
         return -q if q[0] < 0 else q
 
 
-class BatchController:
+class BatchController(_Limited):
     """All N slots' controllers as arrays: `update` equals N `SlotController.update` calls.
 
     Per tick only the command fields are read per slot (Python attribute reads into lists); the
@@ -217,10 +230,7 @@ class BatchController:
         deadman_ms: float = DEADMAN_MS,
         cutoff_factor: float | None = CUTOFF_FACTOR,
     ) -> None:
-        self._th = th = _Thresholds(limits, dt, cutoff_factor)
-        self.lo, self.hi, self.dt = th.lo, th.hi, th.dt
-        self.max_step, self.max_turn = th.max_step, th.max_turn
-        self.deadman_ms = deadman_ms
+        super().__init__(limits, dt, deadman_ms, cutoff_factor)
         self.n = n
         self.pos = np.tile(np.clip((self.lo + self.hi) / 2, self.lo, self.hi), (n, 1))
         self.quat = np.tile(quat.IDENTITY, (n, 1))
