@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import mimetypes
 import os
@@ -65,6 +66,10 @@ MAX_FRAME_BYTES = 256 * 1024  # beyond this websockets closes with 1009; below, 
 _encode = msgspec.json.Encoder().encode
 
 
+# Every command message needs its pool's keys: build (and validate) them once per pool, not per message.
+pool_keys = functools.lru_cache(maxsize=4096)(PoolKeys)
+
+
 def now_ms() -> float:
     return time.time() * 1000.0
 
@@ -96,7 +101,7 @@ class Conn:
 
     @property
     def pool(self) -> PoolKeys:
-        return PoolKeys(self.session.task, self.session.region)
+        return pool_keys(self.session.task, self.session.region)
 
 
 class Gateway:
@@ -287,7 +292,7 @@ class Gateway:
             message = {"type": "frame_clock", "rtp": rtp, "tick": tick, "rtp_per_tick": rtp_per_tick}
             conn.push(_encode(message).decode())
 
-        pool = PoolKeys(effect.task, effect.region)
+        pool = pool_keys(effect.task, effect.region)
         try:
             sdp = await self.media.start(
                 effect.session, pool, effect.worker, effect.slot, effect.sdp, on_clock
@@ -300,7 +305,7 @@ class Gateway:
         conn.push(_encode({"type": "rtc_answer", "sdp": sdp}).decode())
 
     async def _claim(self, conn: Conn, effect: ClaimSlot) -> None:
-        session, pool = conn.session, PoolKeys(effect.task, effect.region)
+        session, pool = conn.session, pool_keys(effect.task, effect.region)
         if not effect.front and session.identity is not None and not await self._within_user_limit(conn):
             limit = self.settings.max_sessions_per_user
             await self._apply_all(
@@ -353,7 +358,7 @@ class Gateway:
             # answers both with the same slot, so a second answer is no news. Only a session that left
             # while its claim was in flight gets the claim undone.
             if conn.session.phase in (Phase.READY, Phase.CLOSED):
-                await self.registry.release(PoolKeys(conn.session.task, conn.session.region), conn.session.id)
+                await self.registry.release(conn.pool, conn.session.id)
             return
         effects = conn.session.claimed(
             claim.status, worker=claim.worker, slot=claim.slot, position=claim.position, length=claim.length

@@ -90,6 +90,8 @@ class WorkerService:
         self._seqs = [-1] * slots
         self._cmd_times: list[tuple[float, float]] = [(0.0, 0.0)] * slots
         self._labels = (self.pool.task, self.pool.region)
+        self._tick_seconds = metrics.TICK_SECONDS.labels(*self._labels)  # looked up once, not per tick
+        self._slots_used = metrics.SLOTS_USED.labels(*self._labels)
         self._applied_pos = np.zeros((slots, 3))
         self._applied_quat = np.tile([1.0, 0.0, 0.0, 0.0], (slots, 1))
         self._max_step = self.task.max_lin_speed * self.dt
@@ -220,8 +222,8 @@ class WorkerService:
             self.recorder.sweep()
         self._heartbeat(time.monotonic())
         elapsed = time.perf_counter() - t0
-        metrics.TICK_SECONDS.labels(*self._labels).observe(elapsed)
-        metrics.SLOTS_USED.labels(*self._labels).set(len(slots))
+        self._tick_seconds.observe(elapsed)
+        self._slots_used.set(len(slots))
         return elapsed
 
     def _advance(
