@@ -37,7 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     token_sub = token.add_subparsers(dest="action", required=True)
     create = token_sub.add_parser("create", help="print a token for a user")
     create.add_argument("--user", required=True)
-    create.add_argument("--tasks", default="*", help="comma-separated task names, or * for all")
+    create.add_argument(
+        "--tasks", required=True, help="comma-separated task names the token may drive, or '*' for every task"
+    )
     create.add_argument("--ttl", default="24h", help="lifetime, e.g. 30m, 24h, 7d")
     create.add_argument("--secret", help="signing key (default: $COBALT_SECRET)")
 
@@ -85,7 +87,13 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 2
-        tasks = None if args.tasks.strip() == "*" else [t.strip() for t in args.tasks.split(",") if t.strip()]
+        tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+        if not tasks:
+            print(
+                "cobalt token create: --tasks names no task (give task names, or '*' for every task)",
+                file=sys.stderr,
+            )
+            return 2
         print(create_token(secret, args.user, tasks, _duration(args.ttl), time.time()))
         return 0
     return 2

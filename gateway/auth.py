@@ -2,11 +2,16 @@
 
 Tokens are HS256 JWTs (PyJWT). Verification is pure: the caller passes the current time, so expiry
 is tested without sleeping. In open mode a client without a token becomes an anonymous user.
+
+Least privilege: a token drives exactly the tasks its `tasks` claim lists; a missing or empty claim
+drives none, and every task needs an explicit `"*"`. `iat` is required, because revoking a user
+refuses the tokens issued until then (docs/protocol.md, Tokens).
 """
 
 from __future__ import annotations
 
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import jwt
@@ -20,7 +25,7 @@ AUDIENCE = "cobalt"
 @dataclass(frozen=True)
 class Identity:
     user: str
-    tasks: frozenset[str] | None  # None: every task
+    tasks: frozenset[str] | None  # None: every task (the explicit "*"); empty: none
     token_id: str = ""
     expires: float | None = None
     issued_at: float = 0.0
@@ -29,16 +34,20 @@ class Identity:
         return self.tasks is None or task in self.tasks
 
 
-def create_token(secret: str, user: str, tasks: list[str] | None, ttl_s: float, now: float) -> str:
+def create_token(secret: str, user: str, tasks: Sequence[str], ttl_s: float, now: float) -> str:
+    """A token for `user` that drives `tasks` (`["*"]`: every task) for `ttl_s` seconds from `now`."""
     if not secret:
         raise ValueError("a token secret is required (set COBALT_SECRET)")
+    tasks = [t for t in tasks if t]
+    if not tasks:
+        raise ValueError("a token must name the tasks it may drive (or '*' for every task)")
     claims = {
         "sub": user,
         "aud": AUDIENCE,
         "iat": int(now),
         "exp": int(now + ttl_s),
         "jti": secrets.token_hex(8),
-        "tasks": tasks if tasks else ["*"],
+        "tasks": tasks,
     }
     return jwt.encode(claims, secret, algorithm=ALGORITHM)
 
@@ -82,21 +91,25 @@ class TokenVerifier:
                     "verify_exp": False,
                     "verify_iat": False,
                     "verify_nbf": False,
-                    "require": ["sub", "exp", "aud"],
+                    "require": ["sub", "exp", "aud", "iat"],
                 },
             )
         except jwt.InvalidTokenError as exc:
             raise ProtocolError(ErrorCode.AUTH_INVALID, f"token rejected: {exc}") from None
         if float(claims["exp"]) <= now:
             raise ProtocolError(ErrorCode.AUTH_EXPIRED, "token expired; ask for a new one")
-        tasks = claims.get("tasks") or ["*"]
-        allowed = None if "*" in tasks else frozenset(str(t) for t in tasks)
+        tasks = claims.get("tasks", [])
+        if not isinstance(tasks, list) or not all(isinstance(t, str) for t in tasks):
+            raise ProtocolError(
+                ErrorCode.AUTH_INVALID, "token rejected: 'tasks' must be a list of task names"
+            )
+        allowed = None if "*" in tasks else frozenset(t for t in tasks if t)
         ident = Identity(
             str(claims["sub"]),
             allowed,
             str(claims.get("jti", "")),
             float(claims["exp"]),
-            float(claims.get("iat", 0)),
+            float(claims["iat"]),
         )
         if self.revocations.revoked(ident, ident.issued_at):
             raise ProtocolError(ErrorCode.AUTH_REVOKED, "this token was revoked")

@@ -99,10 +99,10 @@ async def test_oversized_frame_closes_only_that_connection(secured: tuple[Platfo
         (None, "not_authenticated"),
         ("eyJhbGciOiJIUzI1NiJ9.e30.forged", "auth_invalid"),
         (
-            create_token("another-key-0123456789abcdef0123456789", "eve", None, 3600, time.time()),
+            create_token("another-key-0123456789abcdef0123456789", "eve", ["*"], 3600, time.time()),
             "auth_invalid",
         ),
-        (create_token(SECRET, "ada", None, 60, time.time() - 3600), "auth_expired"),
+        (create_token(SECRET, "ada", ["*"], 60, time.time() - 3600), "auth_expired"),
     ],
 )
 async def test_bad_tokens_are_refused_and_closed(
@@ -130,3 +130,36 @@ async def test_valid_token_drives_only_its_tasks(secured: tuple[Platform, int]) 
     err = await d.join()
     assert (err["type"], err["code"]) == ("error", "forbidden_task")
     await d.close()
+
+
+@pytest.mark.parametrize("claims", [{}, {"tasks": []}], ids=["tasks-missing", "tasks-empty"])
+async def test_a_token_naming_no_task_drives_none(secured: tuple[Platform, int], claims: dict) -> None:
+    """The first-hour security hole: a token without `tasks` used to drive every task."""
+    import jwt
+
+    _, port = secured
+    now = int(time.time())
+    token = jwt.encode(
+        {"sub": "mallory", "aud": "cobalt", "iat": now, "exp": now + 600, **claims}, SECRET, algorithm="HS256"
+    )
+    c = await Client.connect(f"ws://127.0.0.1:{port}/ws")
+    welcome = await c.hello(token)
+    assert welcome["tasks"] == []
+    err = await c.join()
+    assert (err["type"], err["code"]) == ("error", "forbidden_task")
+    await c.close()
+
+
+async def test_a_token_without_iat_is_refused_with_a_reason(secured: tuple[Platform, int]) -> None:
+    import jwt
+
+    _, port = secured
+    token = jwt.encode(
+        {"sub": "ada", "aud": "cobalt", "exp": int(time.time()) + 600, "tasks": ["lift"]},
+        SECRET,
+        algorithm="HS256",
+    )
+    c = await Client.connect(f"ws://127.0.0.1:{port}/ws")
+    await c.send({"type": "hello", "token": token})
+    err = await c.expect("error")
+    assert (err["code"], err["fatal"]) == ("auth_invalid", True) and "iat" in err["reason"]
