@@ -189,7 +189,7 @@ def run_ticks(service: WorkerService, client: redis.Redis, n: int, ticks: int, w
 def capacity(url: str, size: int, start: int, step: int, max_n: int, ticks: int) -> list[dict]:
     settings = dataclasses.replace(Settings.from_env(), redis_url=url, record=False)  # video only
     client = redis.Redis.from_url(url)
-    service = WorkerService(settings, "lift", f"bench{size}", slots=max_n, threads=2, video=str(size))
+    service = WorkerService.build(settings, "lift", f"bench{size}", slots=max_n, threads=2, video=str(size))
     service.register()
     assert service.video is not None
     service.video.open()

@@ -39,7 +39,7 @@ class BenchWorker:
     def __init__(self, url: str, n: int, threads: int, record: bool, data_dir: str, name: str) -> None:
         self.client = redis.Redis.from_url(url)
         settings = Settings(redis_url=url, record=record, data_dir=data_dir, run="bench")
-        self.service = WorkerService(
+        self.service = WorkerService.build(
             settings, "lift", name, n, threads=threads, worker_id=f"bench-{name}-{n}"
         )
         self.service.register()

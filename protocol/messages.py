@@ -225,3 +225,48 @@ session_command_decoder = msgspec.json.Decoder(SessionCommand)
 
 def error_message(code: str, reason: str) -> dict[str, Any]:
     return {"type": "error", "code": code, "reason": reason, "fatal": code in ErrorCode.FATAL}
+
+
+# ---------------------------------------------------------------- worker -> client (state stream)
+
+
+class EePose(Struct, frozen=True):
+    p: list[float]  # world, m (rounded to 10 µm)
+    q: list[float]  # w, x, y, z
+
+
+class State(Struct, frozen=True, tag="state", tag_field="type"):
+    """One applied tick of one slot, as the worker appends it to the session's state stream.
+
+    The gateway relays the encoded bytes untouched; `seq` and the three times let every client
+    measure its own end-to-end latency.
+    """
+
+    session: str
+    worker: str
+    tick: int
+    seq: int  # last applied command's seq (-1: none yet)
+    t_sent: float  # that command's client send time, ms
+    t_recv: float  # its gateway receive time, ms
+    t_applied: float  # when the worker applied it, ms
+    ee: EePose
+    gripper: float  # opening, 0 closed .. 1 open
+    success: bool
+    cutoff: bool
+    clamped: bool
+    episode: int
+    step: int
+
+
+class EpisodeEnd(Struct, frozen=True, tag="episode_end", tag_field="type"):
+    """How an episode scored, appended to the state stream once its demo is stored."""
+
+    session: str
+    episode: int
+    demo: str
+    reason: str
+    success: bool
+    metrics: dict[str, float] = {}
+
+
+state_encoder = msgspec.json.Encoder()

@@ -17,6 +17,7 @@ class Settings:
     heartbeat_interval_s: float = 1.0
     disconnect_grace_s: float = 5.0
     shutdown_grace_s: float = 10.0  # SIGTERM: how long clients get to leave before sessions are released
+    drain_grace_s: float = 240.0  # a draining worker serves its sessions at most this long (pod grace: 300 s)
     max_sessions_per_user: int = 2
     allowed_origins: str = ""  # comma-separated; empty: same origin as the gateway only; "*": any
     ice_servers: str = "[]"  # JSON list of {urls, username, credential}; empty: host candidates only
@@ -42,6 +43,7 @@ class Settings:
             ice_servers=env.get("COBALT_ICE_SERVERS", d.ice_servers),
             ice_loopback=env.get("COBALT_ICE_LOOPBACK", "") in ("1", "true", "yes"),
             shutdown_grace_s=float(env.get("COBALT_SHUTDOWN_GRACE_S", d.shutdown_grace_s)),
+            drain_grace_s=float(env.get("COBALT_DRAIN_GRACE_S", d.drain_grace_s)),
             max_sessions_per_user=int(env.get("COBALT_MAX_SESSIONS_PER_USER", d.max_sessions_per_user)),
             allowed_origins=env.get("COBALT_ALLOWED_ORIGINS", d.allowed_origins),
             data_dir=env.get("COBALT_DATA_DIR", d.data_dir),

@@ -39,7 +39,9 @@ def main(argv: list[str] | None = None) -> None:
         settings = dataclasses.replace(settings, redis_url=args.redis)
     if args.metrics_port:
         start_http_server(args.metrics_port)
-    service = WorkerService(settings, args.task, args.region, args.slots, args.threads, video=args.video)
+    service = WorkerService.build(
+        settings, args.task, args.region, args.slots, args.threads, video=args.video
+    )
     install_signal_handlers(service)
     service.run()
 

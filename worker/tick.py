@@ -1,0 +1,304 @@
+"""The worker's pure tick core: commands and control ops in, effects out (no Redis, MuJoCo or clock).
+
+One tick, as the shell (worker/service.py) drives it:
+
+1. `control(fields)` for each control-stream message: returns what the shell must do to slots
+   (end the recorded episode, reset the slot, ask for a keyframe, start the next episode). After a
+   reset the shell reads the robot's new pose and hands it back through `reseeded()`.
+2. `reads()` says which session's latest command to read for which slot; `plan(read, now_ms)` takes
+   what was read and returns the targets to step every slot towards (the recorded action decoded,
+   so live control and replay share the arithmetic). A command older than the one already applied
+   (a lower seq) is ignored; a command read for a session that no longer holds the slot is dropped.
+3. `after_step(plan, t_applied_ms, ...)` takes what the engine reports after stepping and returns
+   the journal rows and the state messages to publish (rows first: a state a client saw is on disk).
+4. `end_tick()` closes the tick and says whether leftover journals are due for a sweep.
+
+Per-slot bookkeeping (who holds a slot, its episode and step, the last applied seq and command
+times, the last applied target) lives here, so every rule is unit-tested without servers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import nan
+from typing import Protocol
+
+import numpy as np
+
+from protocol.messages import EePose, SessionCommand, State, state_encoder
+from worker import actions
+from worker.control import BatchController, Limits
+from worker.slots import SlotTable
+
+SWEEP_TICKS = 100  # every ~5 s at 20 Hz, finalize journals that a crashed worker left behind
+# Why a slot's episode ends, as the recording stores it, per control op.
+END_REASONS = {"attach": "preempted", "detach": "leave"}
+
+
+class TaskLimits(Limits, Protocol):
+    """What the tick core needs from a task: the controller's limits and the tick length."""
+
+    @property
+    def dt(self) -> float: ...
+
+
+# ---------------------------------------------------------------- effects of control ops
+@dataclass(frozen=True)
+class EndEpisode:
+    """Close the slot's recorded episode (if one is open) for this reason."""
+
+    slot: int
+    reason: str
+    operator_success: str = ""  # "1", "0" or "" (no verdict)
+
+
+@dataclass(frozen=True)
+class ResetSlot:
+    """Reset the slot's simulation; the shell then reports the new pose through `reseeded()`."""
+
+    slot: int
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """The slot's picture jumps or a viewer needs a reference: start a new group of pictures."""
+
+    slot: int
+
+
+@dataclass(frozen=True)
+class StartEpisode:
+    """Open a recorded episode for the session that now holds the slot."""
+
+    slot: int
+    session: str
+    user: str
+    device: str
+    episode: int
+
+
+SlotEffect = EndEpisode | ResetSlot | Keyframe | StartEpisode
+
+
+# ---------------------------------------------------------------- one tick's plan and outcome
+@dataclass(frozen=True)
+class Plan:
+    """What to step: targets for all n slots (only `active` ones are stepped) and what was applied."""
+
+    slots: list[int]  # the attached slots, ascending
+    idx: np.ndarray  # the same as an index array
+    active: np.ndarray  # (n,) bool
+    actions: np.ndarray  # (k, 7): the recorded action of each attached slot
+    commands: list[SessionCommand | None]  # (k,): the command each one applied (None: none yet)
+    pos: np.ndarray  # (n, 3) applied TCP targets
+    quat: np.ndarray  # (n, 4) wxyz
+    gripper: np.ndarray  # (n,) 0 open .. 1 closed
+
+
+@dataclass(frozen=True)
+class Record:
+    """One journal row's controller side (the shell adds the physics state and observations)."""
+
+    slot: int
+    action: np.ndarray
+    command: SessionCommand | None
+    success: bool
+    times: tuple[float, float, float]  # client sent, gateway received, worker applied (s)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    records: list[Record]  # empty when not recording
+    states: list[tuple[str, int, bytes]]  # (session, slot, encoded `State`) for the fenced publish
+
+
+class TickCore:
+    """All N slots of one worker: slot table, controllers, applied targets, per-slot seq and times."""
+
+    def __init__(self, limits: TaskLimits, n: int, worker_id: str, recording: bool = False) -> None:
+        self.n, self.worker_id, self.recording = n, worker_id, recording
+        self.dt = float(limits.dt)
+        self.table = SlotTable(n)
+        self.controller = BatchController(limits, n, self.dt)
+        self.tick = 0
+        self.seqs = [-1] * n
+        self.cmd_times: list[tuple[float, float]] = [(0.0, 0.0)] * n
+        self._last: list[SessionCommand | None] = [None] * n
+        self.applied_pos = np.zeros((n, 3))
+        self.applied_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        self.max_step = float(limits.max_lin_speed) * self.dt
+        self.max_turn = float(limits.max_ang_speed) * self.dt
+
+    # ------------------------------------------------------------ control ops
+    def control(self, fields: dict[str, str]) -> list[SlotEffect]:
+        """One control-stream message (attach, detach, reset, end, keyframe) -> what to do to slots."""
+        op = fields.get("op", "")
+        try:
+            slot = int(fields.get("slot", -1))
+        except ValueError:
+            return []
+        if op == "keyframe":  # media service: a viewer attached or lost its reference
+            held = 0 <= slot < self.n and self.table.slots[slot].session == fields.get("session")
+            return [Keyframe(slot)] if held else []
+        why = self.table.apply(op, slot, fields.get("session", ""), fields)
+        if why is None:
+            return []
+        effects: list[SlotEffect] = [
+            EndEpisode(slot, END_REASONS.get(why, why), fields.get("operator_success", "")),
+            ResetSlot(slot),
+            Keyframe(slot),  # attach, reset, end: the picture jumps
+        ]
+        state = self.table.slots[slot]
+        if state.active:
+            effects.append(StartEpisode(slot, state.session, state.user, state.device, state.episode))
+        return effects
+
+    def detach_all(self, reason: str = "worker_reaped") -> list[SlotEffect]:
+        """(Re-)registration: every held slot's session lives elsewhere now."""
+        effects: list[SlotEffect] = []
+        for slot in self.table.detach_all():
+            effects += [EndEpisode(slot, reason), ResetSlot(slot)]
+        return effects
+
+    def reseeded(self, slot: int, ee_pos: np.ndarray, ee_quat: np.ndarray) -> None:
+        """The slot was reset and its robot now stands at this TCP pose: control starts from there."""
+        self.controller.reset(slot, ee_pos, ee_quat)
+        self.applied_pos[slot], self.applied_quat[slot] = ee_pos, ee_quat
+        self.seqs[slot] = -1
+        self.cmd_times[slot] = (0.0, 0.0)
+        self._last[slot] = None
+
+    # ------------------------------------------------------------ the tick
+    def reads(self) -> list[tuple[int, str]]:
+        """(slot, session) of every attached slot: whose latest command to read this tick."""
+        return [(i, s.session) for i, s in enumerate(self.table.slots) if s.active]
+
+    @property
+    def used(self) -> int:
+        return self.table.used
+
+    def plan(self, read: list[tuple[int, str, SessionCommand | None]], now_ms: float) -> Plan | None:
+        """Targets of every attached slot from the commands read; None when no slot is attached."""
+        slots = self.table.active
+        if not slots:
+            return None
+        got = {slot: cmd for slot, session, cmd in read if self.table.slots[slot].session == session}
+        n = self.n
+        idx = np.array(slots, dtype=int)
+        active = np.zeros(n, dtype=bool)
+        active[idx] = True
+        cmds: list[SessionCommand | None] = [None] * n
+        for slot in slots:
+            cmd = got.get(slot)
+            if cmd is not None and cmd.seq < self.seqs[slot]:
+                cmd = self._last[slot]  # stale: keep applying the newest command seen
+            elif cmd is not None:
+                self.seqs[slot] = cmd.seq
+                self.cmd_times[slot] = (cmd.t_sent, cmd.t_recv)
+                self._last[slot] = cmd
+            cmds[slot] = cmd
+        tpos, tquat, tgrip = self.controller.update(cmds, active, now_ms)
+        # Apply exactly what is recorded: decode(encode(target)) from the last applied target.
+        prev_p, prev_q = self.applied_pos[idx], self.applied_quat[idx]
+        acts = actions.encode_batch(
+            prev_p, prev_q, tpos[idx], tquat[idx], tgrip[idx], self.max_step, self.max_turn
+        )
+        p, q, g = actions.decode_batch(prev_p, prev_q, acts, self.max_step, self.max_turn)
+        self.applied_pos[idx], self.applied_quat[idx] = p, q
+        grip = np.zeros(n)
+        grip[idx] = g
+        applied = [cmds[s] for s in slots]
+        return Plan(slots, idx, active, acts, applied, self.applied_pos, self.applied_quat, grip)
+
+    def after_step(
+        self,
+        plan: Plan,
+        t_applied_ms: float,
+        success: np.ndarray,
+        ee_pos: np.ndarray,
+        ee_quat: np.ndarray,
+        gripper_opening: np.ndarray,
+    ) -> Outcome:
+        """Journal rows and state messages of the stepped slots (engine readings are (k, ·) rows)."""
+        records: list[Record] = []
+        if self.recording:
+            for j, slot in enumerate(plan.slots):
+                t_sent, t_recv = self.cmd_times[slot] if self.seqs[slot] >= 0 else (nan, nan)
+                records.append(
+                    Record(
+                        slot,
+                        plan.actions[j],
+                        plan.commands[j],
+                        bool(success[j]),
+                        (t_sent / 1000.0, t_recv / 1000.0, t_applied_ms / 1000.0),
+                    )
+                )
+        ps, qs = np.round(ee_pos, 5).tolist(), np.round(ee_quat, 5).tolist()
+        grips = np.round(gripper_opening, 4).tolist()
+        idx = plan.idx
+        cutoff, clamped = self.controller.cutoff[idx].tolist(), self.controller.clamped[idx].tolist()
+        states = []
+        for j, slot in enumerate(plan.slots):
+            held = self.table.slots[slot]
+            held.step += 1
+            t_sent, t_recv = self.cmd_times[slot]
+            message = State(
+                session=held.session,
+                worker=self.worker_id,
+                tick=self.tick,
+                seq=self.seqs[slot],
+                t_sent=t_sent,
+                t_recv=t_recv,
+                t_applied=t_applied_ms,
+                ee=EePose(ps[j], qs[j]),
+                gripper=grips[j],
+                success=bool(success[j]),
+                cutoff=cutoff[j],
+                clamped=clamped[j],
+                episode=held.episode,
+                step=held.step,
+            )
+            states.append((held.session, slot, state_encoder.encode(message)))
+        return Outcome(records, states)
+
+    def video_slots(self, plan: Plan | None, fenced: set[str]) -> list[tuple[int, str, int]]:
+        """(slot, session, seq) whose frame to publish: attached and not given away by the registry."""
+        if plan is None:
+            return []
+        return [
+            (s, self.table.slots[s].session, self.seqs[s])
+            for s in plan.slots
+            if self.table.slots[s].session not in fenced
+        ]
+
+    def end_tick(self) -> bool:
+        """Close the tick; True when leftover journals are due for a sweep."""
+        self.tick += 1
+        return self.tick % SWEEP_TICKS == 0
+
+
+class Drain:
+    """When a draining worker may exit: its last session left, or its grace period ran out.
+
+    A worker drains on SIGTERM or when the registry marks it draining; it stays registered (the
+    registry gives a draining worker no new session) and keeps serving the sessions it has.
+    Times are seconds on any monotonic clock, passed in.
+    """
+
+    def __init__(self, grace_s: float) -> None:
+        self.grace_s = grace_s
+        self.since: float | None = None
+
+    @property
+    def draining(self) -> bool:
+        return self.since is not None
+
+    def start(self, now: float) -> bool:
+        """Begin draining (idempotent); True the first time, when the registry must be told."""
+        if self.since is not None:
+            return False
+        self.since = now
+        return True
+
+    def done(self, now: float, used: int) -> bool:
+        return self.since is not None and (used == 0 or now - self.since >= self.grace_s)
