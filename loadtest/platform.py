@@ -259,7 +259,8 @@ class LocalPlatform:
             if s.proc.poll() is None:
                 with contextlib.suppress(OSError):
                     os.kill(s.proc.pid, signal.SIGCONT)  # a stopped worker cannot handle SIGTERM
-                s.proc.send_signal(signal.SIGTERM)
+                # SIGTERM would make a worker drain (serve its sessions to the end): stop it now.
+                s.proc.send_signal(signal.SIGINT if s.name.startswith("worker-") else signal.SIGTERM)
         deadline = time.monotonic() + timeout
         for s in reversed(self.services):
             try:

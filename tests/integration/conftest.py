@@ -32,6 +32,7 @@ class Platform:
     port: int
     env: dict[str, str]
     procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+    workers: set[str] = field(default_factory=set)
 
     @property
     def ws_url(self) -> str:
@@ -65,6 +66,7 @@ class Platform:
         ]
         proc = subprocess.Popen(argv, env=env, cwd=ROOT)
         self.procs[name] = proc
+        self.workers.add(name)
         return proc
 
     def start_gateway(
@@ -102,10 +104,11 @@ class Platform:
         )
 
     def stop(self) -> None:
-        for proc in self.procs.values():
+        for name, proc in self.procs.items():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGCONT)
-                proc.terminate()
+                # SIGTERM would make a worker drain (serve its sessions to the end): stop it now.
+                proc.send_signal(signal.SIGINT if name in self.workers else signal.SIGTERM)
         for proc in self.procs.values():
             try:
                 proc.wait(10)
