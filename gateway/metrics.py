@@ -23,3 +23,8 @@ LATENCY = Histogram(
     ["task", "region", "kind"],
     buckets=(0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0),
 )
+
+
+def count_error(code: str) -> None:
+    """Every typed error the gateway sends (and every refused upgrade) is counted here, once."""
+    ERRORS.labels(code).inc()

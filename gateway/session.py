@@ -1,9 +1,13 @@
 """The session state machine of one client connection: pure, no sockets, Redis or clock.
 
 `receive()` takes one raw client message and the current time and returns effects for the shell
-(gateway/server.py) to carry out: messages to send, a slot to claim, a command to store, a control
-message for the worker, a release, a close. Claim results and worker loss come back in through
-`claimed()` and `lost()`. Every bad message becomes a typed error; only auth errors close.
+(gateway/connections.py and gateway/bus.py) to carry out: messages to send, a slot to claim, a
+command to store, a control message for the worker, a release, a close. What the shell learns comes
+back in the same way and the session decides what follows: claim results (`claimed()`, including a
+claim that raced a leave and must be undone), worker loss (`lost()`), the video answer or its failure
+(`video_answered()`, `video_failed()`), Redis being unavailable (`redis_unavailable()`), the gateway
+draining (`draining()`) or ending the session (`terminate()`). Every message the client gets is a
+typed struct of protocol/messages.py; every bad message becomes a typed error; only auth errors close.
 """
 
 from __future__ import annotations
@@ -20,21 +24,33 @@ from protocol.messages import (
     DEVICES,
     MAX_MESSAGE_BYTES,
     PROTOCOL_VERSION,
+    Assigned,
+    ClientLimits,
     Cmd,
     End,
+    Error,
     ErrorCode,
+    FrameClock,
     Gripper,
     Hello,
     Join,
     Latency,
     Leave,
+    Left,
     Ping,
+    Pong,
     ProtocolError,
+    Queued,
+    Released,
     Reset,
+    RtcAnswer,
     RtcClose,
     RtcOffer,
+    ServerMessage,
     SessionCommand,
-    error_message,
+    Shutdown,
+    Welcome,
+    error,
     parse_client_message,
 )
 
@@ -51,9 +67,27 @@ class Phase(StrEnum):
 
 
 # ---------------------------------------------------------------- effects
+# Never evicted from a slow client's outbox: what the session's phase hangs on.
+VITAL = (Welcome, Assigned, Queued, Released, Left, Shutdown, RtcAnswer)
+
+
 @dataclass(frozen=True)
 class Send:
-    message: dict[str, Any]
+    msg: ServerMessage
+
+    @property
+    def message(self) -> dict[str, Any]:
+        """The message as JSON-shaped builtins (what the client decodes)."""
+        out: dict[str, Any] = msgspec.to_builtins(self.msg)
+        return out
+
+    @property
+    def vital(self) -> bool:
+        return isinstance(self.msg, VITAL)
+
+    @property
+    def error_code(self) -> str | None:
+        return self.msg.code if isinstance(self.msg, Error) else None
 
 
 @dataclass(frozen=True)
@@ -78,6 +112,19 @@ class Control:
 @dataclass(frozen=True)
 class Release:
     pass
+
+
+@dataclass(frozen=True)
+class UndoClaim:
+    """A claim answered after the session left: give the slot straight back."""
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """The session got its slot: count it, and relay its pool's state."""
+
+    task: str
+    region: str
 
 
 @dataclass(frozen=True)
@@ -111,7 +158,19 @@ class Close:
     reason: str
 
 
-Effect = Send | ClaimSlot | StoreCommand | Control | Release | StartVideo | StopVideo | ReportLatency | Close
+Effect = (
+    Send
+    | ClaimSlot
+    | StoreCommand
+    | Control
+    | Release
+    | UndoClaim
+    | Assignment
+    | StartVideo
+    | StopVideo
+    | ReportLatency
+    | Close
+)
 
 
 class TokenBucket:
@@ -119,7 +178,8 @@ class TokenBucket:
 
     def __init__(self, rate: float, burst: float) -> None:
         self.rate, self.burst = rate, burst
-        self.tokens, self.last = burst, None
+        self.tokens: float = burst
+        self.last: float | None = None
 
     def allow(self, now: float) -> bool:
         if self.last is not None:
@@ -139,12 +199,10 @@ class Session:
         session_id: str,
         authenticate: Callable[[str | None, float], Identity],
         catalog: Callable[[], Mapping[str, Mapping[str, Any]]],
-        regions: Callable[[], frozenset[str]] | None = None,
     ) -> None:
         self.id = session_id
         self._authenticate = authenticate
         self._catalog = catalog
-        self._regions = regions
         self.phase = Phase.NEW
         self.identity: Identity | None = None
         self.task = self.region = self.device = ""
@@ -170,7 +228,7 @@ class Session:
 
     def _error(self, code: str, reason: str) -> list[Effect]:
         self.errors[code] = self.errors.get(code, 0) + 1
-        effects: list[Effect] = [Send(error_message(code, reason))]
+        effects: list[Effect] = [Send(error(code, reason))]
         if code in ErrorCode.FATAL:
             effects += self._close(4001, reason)
         return effects
@@ -183,11 +241,11 @@ class Session:
         if self.identity and self.identity.expires is not None and self.identity.expires * 1000 <= now_ms:
             raise ProtocolError(ErrorCode.AUTH_EXPIRED, "token expired during the session")
         if isinstance(msg, Ping):
-            return [Send({"type": "pong", "t": msg.t, "server_t": now_ms})]
+            return [Send(Pong(msg.t, now_ms))]
         if isinstance(msg, Join):
             return self._join(msg)
         if isinstance(msg, Leave):
-            return [*self.leave(), Send({"type": "left", "session": self.id})]
+            return [*self.leave(), Send(Left(self.id))]
         if self.phase is Phase.READY:
             raise ProtocolError(ErrorCode.NOT_JOINED, f"'{type(msg).__name__.lower()}' needs a joined task")
         if self.phase is Phase.QUEUED:
@@ -216,19 +274,8 @@ class Session:
         self.identity = self._authenticate(msg.token, now_ms / 1000.0)
         self.phase = Phase.READY
         tasks = sorted(t for t in self._catalog() if self.identity.may_drive(t))
-        return [
-            Send(
-                {
-                    "type": "welcome",
-                    "user": self.identity.user,
-                    "session": self.id,
-                    "tasks": tasks,
-                    "protocol": PROTOCOL_VERSION,
-                    "devices": list(DEVICES),
-                    "limits": {"max_message_bytes": MAX_MESSAGE_BYTES, "command_rate_hz": COMMAND_RATE_HZ},
-                }
-            )
-        ]
+        limits = ClientLimits(MAX_MESSAGE_BYTES, COMMAND_RATE_HZ)
+        return [Send(Welcome(self.identity.user, self.id, tasks, PROTOCOL_VERSION, list(DEVICES), limits))]
 
     def _join(self, msg: Join) -> list[Effect]:
         if self.phase in (Phase.QUEUED, Phase.ASSIGNED):
@@ -240,8 +287,6 @@ class Session:
         assert self.identity is not None
         if not self.identity.may_drive(msg.task):
             raise ProtocolError(ErrorCode.FORBIDDEN_TASK, f"your token does not allow task {msg.task!r}")
-        if self._regions is not None and msg.region not in self._regions():
-            raise ProtocolError(ErrorCode.INVALID, f"this gateway serves no region {msg.region!r}")
         self.task, self.region, self.device = msg.task, msg.region, msg.device
         self.phase = Phase.QUEUED
         return [ClaimSlot(msg.task, msg.region, msg.device)]
@@ -299,7 +344,14 @@ class Session:
     def claimed(
         self, status: str, *, worker: str = "", slot: int = -1, position: int = 0, length: int = 0
     ) -> list[Effect]:
-        """Report a claim result from the registry."""
+        """Report a claim result from the registry.
+
+        The join path and the queue promoter may claim the same session at once; the registry
+        answers both with the same slot, so a second answer is no news. Only a session that left
+        while its claim was in flight gets the claim undone.
+        """
+        if self.phase in (Phase.READY, Phase.CLOSED):
+            return [UndoClaim()] if self.task else []
         if self.phase is not Phase.QUEUED:
             return []
         if status == "assigned":
@@ -307,31 +359,9 @@ class Session:
             self.last_seq = -1
             self.last_command = None
             info = dict(self._catalog().get(self.task, {}))
-            return [
-                Send(
-                    {
-                        "type": "assigned",
-                        "session": self.id,
-                        "task": self.task,
-                        "region": self.region,
-                        "worker": worker,
-                        "slot": slot,
-                        "task_info": info,
-                    }
-                )
-            ]
-        return [
-            Send(
-                {
-                    "type": "queued",
-                    "session": self.id,
-                    "task": self.task,
-                    "region": self.region,
-                    "position": position,
-                    "length": length,
-                }
-            )
-        ]
+            assigned = Assigned(self.id, self.task, self.region, worker, slot, info)
+            return [Assignment(self.task, self.region), Send(assigned)]
+        return [Send(Queued(self.id, self.task, self.region, position, length))]
 
     def lost(self, reason: str) -> list[Effect]:
         """The worker holding our slot is gone: tell the client and re-home ahead of the queue."""
@@ -340,7 +370,7 @@ class Session:
         self.phase, self.worker, self.slot = Phase.QUEUED, "", -1
         return [
             *self._stop_video(),  # the client offers again once re-assigned
-            Send({"type": "released", "session": self.id, "reason": reason, "rehoming": True}),
+            Send(Released(self.id, reason, rehoming=True)),
             ClaimSlot(self.task, self.region, self.device, front=True),
         ]
 
@@ -358,11 +388,35 @@ class Session:
         return (
             self._error(code, reason)
             if code in ErrorCode.FATAL
-            else [
-                Send({"type": "shutdown", "session": self.id, "reason": reason, "reconnect": True}),
-                *self._close(1001, reason),
-            ]
+            else [Send(Shutdown(self.id, reason)), *self._close(1001, reason)]
         )
+
+    def draining(self, reason: str, grace_s: float) -> list[Effect]:
+        """The gateway is draining: reconnect elsewhere within `grace_s` (the session still runs)."""
+        if self.phase is Phase.CLOSED:
+            return []
+        return [Send(Shutdown(self.id, reason, reconnect=True, grace_s=grace_s))]
+
+    def redis_unavailable(self) -> list[Effect]:
+        """The shell could not carry out this session's last effects; housekeeping retries them."""
+        return self._error(
+            ErrorCode.UNAVAILABLE, "the platform is briefly unavailable; your session resumes when it is back"
+        )
+
+    # ------------------------------------------------------------ video (signaling answers)
+    def video_answered(self, sdp: str) -> list[Effect]:
+        """The media service answered our offer (the answer names only this session's video)."""
+        return [Send(RtcAnswer(sdp))]
+
+    def video_failed(self, reason: str) -> list[Effect]:
+        return self._error(ErrorCode.UNAVAILABLE, f"video: {reason}"[:200])
+
+    def video_unavailable(self) -> list[Effect]:
+        """This gateway runs without a media service (aiortc not installed)."""
+        return self._error(ErrorCode.UNAVAILABLE, "this gateway has no video")
+
+    def frame_clock(self, rtp: int, tick: int, rtp_per_tick: int) -> list[Effect]:
+        return [Send(FrameClock(rtp, tick, rtp_per_tick))]
 
     def leave(self) -> list[Effect]:
         if self.phase not in (Phase.QUEUED, Phase.ASSIGNED):

@@ -221,10 +221,96 @@ session_command_decoder = msgspec.json.Decoder(SessionCommand)
 
 
 # ---------------------------------------------------------------- gateway -> client
+# Every message the gateway itself sends (state and episode_end come from the worker, below).
+
+
+class ClientLimits(Struct, frozen=True):
+    max_message_bytes: int
+    command_rate_hz: float
+
+
+class Welcome(Struct, frozen=True, tag="welcome"):
+    user: str
+    session: str
+    tasks: list[str]
+    protocol: int
+    devices: list[str]
+    limits: ClientLimits
+
+
+class Pong(Struct, frozen=True, tag="pong"):
+    t: float
+    server_t: float
+
+
+class Assigned(Struct, frozen=True, tag="assigned"):
+    session: str
+    task: str
+    region: str
+    worker: str
+    slot: int
+    task_info: dict[str, Any]
+
+
+class Queued(Struct, frozen=True, tag="queued"):
+    session: str
+    task: str
+    region: str
+    position: int
+    length: int
+
+
+class Released(Struct, frozen=True, tag="released"):
+    """The worker holding the slot is gone; with `rehoming` the session is queued ahead of others."""
+
+    session: str
+    reason: str
+    rehoming: bool
+
+
+class Left(Struct, frozen=True, tag="left"):
+    session: str
+
+
+class Shutdown(Struct, frozen=True, tag="shutdown"):
+    """The gateway is going away: reconnect (to the next one) and join again within `grace_s`."""
+
+    session: str
+    reason: str
+    reconnect: bool = True
+    grace_s: float = 0.0
+
+
+class Error(Struct, frozen=True, tag="error"):
+    code: str
+    reason: str
+    fatal: bool
+
+
+class RtcAnswer(Struct, frozen=True, tag="rtc_answer"):
+    sdp: str
+
+
+class FrameClock(Struct, frozen=True, tag="frame_clock"):
+    """Maps the video's RTP timestamps to ticks, so the client can tell which state a frame shows."""
+
+    rtp: int
+    tick: int
+    rtp_per_tick: int
+
+
+ServerMessage = (
+    Welcome | Pong | Assigned | Queued | Released | Left | Shutdown | Error | RtcAnswer | FrameClock
+)
+server_message_encoder = msgspec.json.Encoder()
+
+
+def error(code: str, reason: str) -> Error:
+    return Error(code, reason, code in ErrorCode.FATAL)
 
 
 def error_message(code: str, reason: str) -> dict[str, Any]:
-    return {"type": "error", "code": code, "reason": reason, "fatal": code in ErrorCode.FATAL}
+    return msgspec.to_builtins(error(code, reason))  # type: ignore[no-any-return]
 
 
 # ---------------------------------------------------------------- worker -> client (state stream)

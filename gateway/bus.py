@@ -1,0 +1,291 @@
+"""The Redis side of the gateway's sessions: claims, releases, the command flush, the state relay and
+the housekeeping loop (queue promotion, re-homing, leases, revocations, the catalog).
+
+Decisions stay in the session core: what a claim answer means (`Session.claimed`), a lost worker
+(`Session.lost`), a refused join (`Session.join_refused`), a revoked token (`Session.terminate`).
+This module moves data between Redis and those calls, and hands their effects back to the gateway.
+
+Commands are coalesced: every message only updates a per-pool dict of latest commands, and one MSET
+per pool per loop turn writes them (an awaited Redis call per message saturates a core at ~380
+clients). State comes back through one blocking XREAD per pool over all of its local sessions.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import defaultdict
+from typing import TYPE_CHECKING
+
+import msgspec
+import redis
+import redis.asyncio as aioredis
+
+from gateway import metrics
+from gateway.auth import Revocations
+from gateway.conn import Conn, pool_keys
+from gateway.session import ClaimSlot, Phase
+from protocol.backoff import Backoff
+from protocol.keys import REVOKED, REVOKED_USERS, TASKS, PoolKeys, user_sessions
+from protocol.messages import ErrorCode, SessionCommand, session_command_encoder
+from protocol.registry import Claim
+
+if TYPE_CHECKING:
+    from gateway.server import Gateway
+
+log = logging.getLogger("cobalt.gateway")
+USER_LEASE_MS = 30_000  # a user's session entry outlives a crashed gateway by at most this
+
+
+def now_ms() -> float:
+    return time.time() * 1000.0
+
+
+class RedisSessions:
+    def __init__(self, gw: Gateway) -> None:
+        self.gw = gw
+        self.redis, self.registry, self.settings = gw.redis, gw.registry, gw.settings
+        self.pending: dict[PoolKeys, dict[str, bytes]] = defaultdict(dict)
+        self.flush_wanted = asyncio.Event()
+        self.relays: dict[PoolKeys, asyncio.Task[None]] = {}
+        self.unreleased: set[tuple[PoolKeys, str, str]] = set()  # releases to retry once Redis is back
+
+    # ------------------------------------------------------------ commands
+    def store(self, conn: Conn, command: SessionCommand) -> None:
+        self.pending[conn.pool][conn.pool.cmd(conn.session.id)] = session_command_encoder.encode(command)
+        self.flush_wanted.set()
+
+    async def flusher(self) -> None:
+        """One MSET per pool per loop turn carries every command that arrived meanwhile."""
+        while not self.gw.closed:
+            await self.flush_wanted.wait()
+            self.flush_wanted.clear()
+            batches, self.pending = self.pending, defaultdict(dict)
+            for batch in batches.values():
+                if batch:
+                    try:
+                        await self.redis.mset(batch)
+                    except Exception as exc:
+                        reraise_if_cancelled(exc)
+                        log.warning("command flush failed: %s", exc)
+
+    # ------------------------------------------------------------ claims and releases
+    async def claim(self, conn: Conn, effect: ClaimSlot) -> None:
+        session, pool = conn.session, pool_keys(effect.task, effect.region)
+        user = session.identity.user if session.identity else ""
+        if not effect.front and session.identity is not None and not await self._within_user_limit(conn):
+            limit = self.settings.max_sessions_per_user
+            reason = f"{user} already has {limit} session(s); leave one first"
+            await self.gw.apply_all(conn, session.join_refused(ErrorCode.TOO_MANY_SESSIONS, reason))
+            return
+        if not effect.front:
+            conn.joined_at = time.time()
+            fields = {"user": user, "device": effect.device, "gateway": self.gw.id, "created": int(now_ms())}
+            await self.redis.hset(pool.session(session.id), mapping=fields)
+        claim = await self.registry.claim(
+            pool,
+            session.id,
+            user=user,
+            device=effect.device,
+            placement=self.settings.placement,
+            front=effect.front,
+        )
+        await self.on_claim(conn, claim)
+
+    async def _within_user_limit(self, conn: Conn) -> bool:
+        """Count the user's live sessions on every gateway (leases expire if a gateway dies)."""
+        assert conn.session.identity is not None
+        key, now = user_sessions(conn.session.identity.user), now_ms()
+        pipe = self.redis.pipeline(transaction=True)
+        pipe.zremrangebyscore(key, "-inf", now)
+        pipe.zadd(key, {conn.session.id: now + USER_LEASE_MS})
+        pipe.zcard(key)
+        pipe.pexpire(key, USER_LEASE_MS)
+        count = (await pipe.execute())[2]
+        if count <= self.settings.max_sessions_per_user:
+            return True
+        await self.redis.zrem(key, conn.session.id)
+        return False
+
+    async def on_claim(self, conn: Conn, claim: Claim) -> None:
+        effects = conn.session.claimed(
+            claim.status, worker=claim.worker, slot=claim.slot, position=claim.position, length=claim.length
+        )
+        await self.gw.apply_all(conn, effects)
+
+    def assigned(self, conn: Conn, task: str, region: str) -> None:
+        metrics.SESSIONS.labels(task, region).inc()
+        metrics.ASSIGN_SECONDS.labels(task, region).observe(max(0.0, time.time() - conn.joined_at))
+        self._ensure_relay(conn.pool)
+
+    async def undo_claim(self, conn: Conn) -> None:
+        await self.registry.release(conn.pool, conn.session.id)
+
+    async def release(self, conn: Conn) -> None:
+        session, pool = conn.session, conn.pool
+        self.pending[pool].pop(pool.cmd(session.id), None)
+        user = session.identity.user if session.identity else ""
+        try:
+            await self._release_in_redis(pool, session.id, user)
+        except redis.RedisError:  # never leak the slot: retried by housekeeping
+            self.unreleased.add((pool, session.id, user))
+            raise
+
+    async def _release_in_redis(self, pool: PoolKeys, sid: str, user: str) -> None:
+        freed = await self.registry.release(pool, sid)
+        await self.redis.delete(pool.cmd(sid), pool.state(sid), pool.session(sid))
+        if user:
+            await self.redis.zrem(user_sessions(user), sid)
+        if freed is not None:
+            metrics.SESSIONS.labels(pool.task, pool.region).dec()
+
+    # ------------------------------------------------------------ state relay
+    def _ensure_relay(self, pool: PoolKeys) -> None:
+        task = self.relays.get(pool)
+        if task is None or task.done():
+            self.relays[pool] = asyncio.create_task(self._relay(pool), name=f"relay {pool.name}")
+
+    async def _relay(self, pool: PoolKeys) -> None:
+        """Forward each session's state stream to its client, without re-encoding."""
+        last: dict[str, bytes | str] = {}
+        client = aioredis.Redis.from_url(self.settings.redis_url)
+        backoff = Backoff()
+        conns = self.gw.conns
+        try:
+            while not self.gw.closed:
+                local = [c for c in conns.values() if c.session.phase is Phase.ASSIGNED and c.pool == pool]
+                if not local:
+                    await asyncio.sleep(0.05)
+                    continue
+                streams = {pool.state(c.session.id): last.get(c.session.id, "0-0") for c in local}
+                try:
+                    reply = await client.xread(streams, block=100, count=32)
+                    backoff.reset()
+                except Exception as exc:
+                    reraise_if_cancelled(exc)
+                    log.warning("state relay for %s: %s", pool.name, exc)
+                    await asyncio.sleep(backoff.next())
+                    continue
+                for key, entries in reply:
+                    sid = key.decode().rsplit(":", 1)[1]
+                    last[sid] = entries[-1][0]
+                    conn = conns.get(sid)
+                    if conn is None or conn.session.phase is not Phase.ASSIGNED:
+                        continue
+                    for _, fields in entries:
+                        conn.push(fields[b"m"].decode(), droppable=True)
+                active = {c.session.id for c in local}
+                for sid in [s for s in last if s not in active]:
+                    del last[sid]
+        finally:
+            await client.aclose()
+
+    # ------------------------------------------------------------ housekeeping
+    async def refresh_catalog(self) -> None:
+        try:
+            raw = await self.redis.hgetall(TASKS)
+            self.gw.redis_ok = True
+        except Exception as exc:  # Redis down: keep serving what we know, report degraded health
+            if self.gw.redis_ok:
+                log.warning("redis unavailable: %s", exc)
+            self.gw.redis_ok = False
+            return
+        self.gw.catalog = {k.decode(): msgspec.json.decode(v) for k, v in raw.items()}
+
+    async def housekeeping(self) -> None:
+        tick = 0
+        backoff = Backoff(base=0.25, cap=2.0)
+        while not self.gw.closed:
+            await asyncio.sleep(0.25)
+            tick += 1
+            try:
+                if tick % 8 == 0 or not self.gw.redis_ok:
+                    await self.refresh_catalog()
+                if self.unreleased:
+                    await self._retry_releases()
+                await self._promote_queued(refresh_positions=tick % 4 == 0)
+                if tick % 4 == 0:
+                    await self._check_assignments()
+                    await self._renew_user_leases()
+                if tick % 8 == 4:
+                    await self._refresh_revocations()
+                backoff.reset()
+            except Exception as exc:
+                reraise_if_cancelled(exc)
+                log.warning("housekeeping: %s", exc)
+                self.gw.redis_ok = False
+                await asyncio.sleep(backoff.next())
+
+    async def _retry_releases(self) -> None:
+        for pool, sid, user in list(self.unreleased):
+            await self._release_in_redis(pool, sid, user)
+            self.unreleased.discard((pool, sid, user))
+
+    async def _renew_user_leases(self) -> None:
+        live = [
+            c
+            for c in self.gw.conns.values()
+            if c.session.phase in (Phase.QUEUED, Phase.ASSIGNED) and c.session.identity is not None
+        ]
+        if not live:
+            return
+        pipe = self.redis.pipeline(transaction=False)
+        until = now_ms() + USER_LEASE_MS
+        for conn in live:
+            assert conn.session.identity is not None
+            key = user_sessions(conn.session.identity.user)
+            pipe.zadd(key, {conn.session.id: until})
+            pipe.pexpire(key, USER_LEASE_MS)
+        await pipe.execute()
+
+    async def _refresh_revocations(self) -> None:
+        """Pick up `cobalt token revoke` from Redis and end the sessions it names."""
+        ids, users = await self.redis.smembers(REVOKED), await self.redis.hgetall(REVOKED_USERS)
+        verifier = self.gw.verifier
+        verifier.revocations = Revocations(
+            frozenset(i.decode() for i in ids), {k.decode(): float(v) for k, v in users.items()}
+        )
+        for conn in list(self.gw.conns.values()):
+            ident = conn.session.identity
+            if ident is not None and verifier.revocations.revoked(ident, ident.issued_at):
+                await self.gw.apply_all(
+                    conn, conn.session.terminate(ErrorCode.AUTH_REVOKED, "your token was revoked")
+                )
+
+    def _by_pool(self, phase: Phase) -> dict[PoolKeys, list[Conn]]:
+        groups: dict[PoolKeys, list[Conn]] = defaultdict(list)
+        for conn in self.gw.conns.values():
+            if conn.session.phase is phase:
+                groups[conn.pool].append(conn)
+        return groups
+
+    async def _promote_queued(self, refresh_positions: bool) -> None:
+        for pool, conns in self._by_pool(Phase.QUEUED).items():
+            status = await self.registry.status(pool)
+            metrics.QUEUE.labels(pool.task, pool.region).set(status.queued)
+            if status.free == 0 and not refresh_positions:
+                continue
+            for conn in conns:
+                claim = await self.registry.claim(pool, conn.session.id, placement=self.settings.placement)
+                await self.on_claim(conn, claim)
+
+    async def _check_assignments(self) -> None:
+        """Re-home sessions whose worker died (its heartbeat expired and the registry reaped it)."""
+        for pool, conns in self._by_pool(Phase.ASSIGNED).items():
+            await self.registry.reap(pool)
+            held = await self.redis.hmget(pool.sessions, [c.session.id for c in conns])
+            for conn, where in zip(conns, held, strict=True):
+                if where is None and conn.session.phase is Phase.ASSIGNED:
+                    log.info("session %s lost its worker %s; re-homing", conn.session.id, conn.session.worker)
+                    metrics.SESSIONS.labels(pool.task, pool.region).dec()
+                    metrics.REHOMED.labels(pool.task, pool.region).inc()
+                    await self.gw.apply_all(conn, conn.session.lost("worker_lost"))
+
+
+def reraise_if_cancelled(exc: BaseException) -> None:
+    """redis-py can turn a cancellation in the middle of a command into a connection error; a loop
+    that retries on errors must still stop when its task is cancelled."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError() from exc

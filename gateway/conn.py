@@ -1,0 +1,77 @@
+"""One client connection in the shell: its session core and a bounded, priority-aware outbox.
+
+A client that cannot keep up must get fresh state, not a growing backlog of stale state, and must
+never lose the messages its session hangs on. So the outbox holds at most `OUTBOX_SIZE` messages and,
+when full, drops the oldest *state* first; a message that is not state evicts the oldest ordinary
+message (an error, a pong) only when no state is queued; a vital message (`assigned`, `queued`,
+`released`, ... see `gateway.session.VITAL`) is never evicted, and may overflow the bound (there are
+only a handful per session). A state that finds no state to evict is itself dropped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+from collections import deque
+from dataclasses import dataclass, field
+
+from websockets.asyncio.server import ServerConnection
+from websockets.exceptions import ConnectionClosed
+
+from gateway import metrics
+from gateway.session import Session
+from protocol.keys import PoolKeys
+
+OUTBOX_SIZE = 64
+STATE, ORDINARY, VITAL = 0, 1, 2  # outbox priorities
+
+# Every command message needs its pool's keys: build (and validate) them once per pool, not per message.
+pool_keys = functools.lru_cache(maxsize=4096)(PoolKeys)
+
+
+@dataclass(eq=False)
+class Conn:
+    ws: ServerConnection
+    session: Session
+    outbox: deque[tuple[str | bytes, int]] = field(default_factory=deque)
+    dropped: int = 0
+    joined_at: float = 0.0  # seconds, for the assignment-time histogram
+    _ready: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def push(self, data: str | bytes, droppable: bool = False, vital: bool = False) -> None:
+        """Queue a message; when full, state is dropped oldest-first rather than buffered forever."""
+        priority = STATE if droppable else VITAL if vital else ORDINARY
+        if len(self.outbox) >= OUTBOX_SIZE:
+            victim = self._oldest(STATE)
+            if victim is None and priority != STATE:
+                victim = self._oldest(ORDINARY)
+            if victim is not None:
+                del self.outbox[victim]
+            if victim is not None or priority == STATE:
+                self.dropped += 1
+                metrics.DROPPED.inc()
+            if victim is None and priority == STATE:
+                return
+        self.outbox.append((data, priority))
+        self._ready.set()
+
+    def _oldest(self, priority: int) -> int | None:
+        return next((i for i, (_, p) in enumerate(self.outbox) if p == priority), None)
+
+    def messages(self) -> list[str | bytes]:
+        """What is queued, oldest first (for tests and debugging)."""
+        return [data for data, _ in self.outbox]
+
+    async def writer(self) -> None:
+        with contextlib.suppress(ConnectionClosed):
+            while True:
+                while not self.outbox:
+                    self._ready.clear()
+                    await self._ready.wait()
+                data, _ = self.outbox.popleft()
+                await self.ws.send(data)
+
+    @property
+    def pool(self) -> PoolKeys:
+        return pool_keys(self.session.task, self.session.region)
