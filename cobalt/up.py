@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import secrets
 import shutil
@@ -88,14 +89,23 @@ def start_redis(platform: Platform) -> str:
     raise SystemExit("redis-server did not start; see its output above")
 
 
-def wait_healthy(url: str, platform: Platform, timeout: float = 60.0) -> None:
+def serves(health_body: bytes, task: str) -> bool:
+    """Does the gateway's /healthz body list `task` (a worker of it registered its catalog entry)?"""
+    try:
+        health = json.loads(health_body)
+    except ValueError:
+        return False
+    return isinstance(health, dict) and task in health.get("tasks", [])
+
+
+def wait_healthy(url: str, platform: Platform, task: str, timeout: float = 60.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if platform.dead():
             raise SystemExit(f"a service exited during start-up: {', '.join(platform.dead())}")
         try:
             with urllib.request.urlopen(url, timeout=1) as resp:
-                if resp.status == 200 and b"lift" in resp.read():
+                if resp.status == 200 and serves(resp.read(), task):
                     return
         except OSError:
             pass
@@ -158,7 +168,7 @@ def up(
         pool.tick(time.monotonic())
         gw = [py, "-m", "gateway", "--host", host, "--port", str(port)]
         platform.spawn("gateway", gw if secure else [*gw, "--open"], env)
-        wait_healthy(f"http://{host}:{port}/healthz", platform)
+        wait_healthy(f"http://{host}:{port}/healthz", platform, task)
         print(f"\nCobalt is up: open http://{host}:{port}/ in a browser", flush=True)
         print(
             f"  task '{task}': {scaling.min_workers}..{scaling.max_workers} worker(s) x {slots} slots "

@@ -133,7 +133,7 @@ def select_demos(demos: Sequence[DemoInfo], rules: Iterable[Rule]) -> list[str]:
 
 
 def apply_filter(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     key: str,
     rules: Iterable[Rule | str],
     base_mask: str | None = None,
@@ -150,7 +150,9 @@ def apply_filter(
     return names
 
 
-def train_valid_split(names: Sequence[str], valid_fraction: float = 0.1, seed: int = 0) -> tuple[list, list]:
+def train_valid_split(
+    names: Sequence[str], valid_fraction: float = 0.1, seed: int = 0
+) -> tuple[list[str], list[str]]:
     """robomimic-style random split of demo names into (train, valid) for `mask/train`, `mask/valid`."""
     rng = np.random.default_rng(seed)
     idx = rng.permutation(len(names))

@@ -55,7 +55,8 @@ def relative_angles(rot: ArrayLike) -> np.ndarray:
     if len(r) < 2:
         return np.zeros(0)
     tr = np.einsum("tji,tji->t", r[:-1], r[1:])  # tr(AᵀB) = Σ_ij A_ij B_ij
-    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+    out: np.ndarray = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+    return out
 
 
 def _matrix_log(m: np.ndarray) -> np.ndarray:
@@ -104,7 +105,8 @@ def _accelerations(t: np.ndarray, v: np.ndarray) -> np.ndarray:
     """a_t = (v_{t+1} − v_t) / Δt′_t with Δt′_t = (Δt_t + Δt_{t+1}) / 2; v has one row per Δt."""
     dt = np.diff(t)
     dtp = (dt[:-1] + dt[1:]) / 2.0
-    return (v[1:] - v[:-1]) / dtp[:, None]
+    out: np.ndarray = (v[1:] - v[:-1]) / dtp[:, None]
+    return out
 
 
 def windowed_max_mean(acc_mag: np.ndarray, n_samples: int, window: int) -> float:
@@ -188,30 +190,30 @@ def rotation_length(rot: ArrayLike) -> float:
 
 def translational_jitter(t: ArrayLike, positions: ArrayLike, window: int = DEFAULT_WINDOW) -> float:
     """Mean windowed maximum of ‖a_t‖ (m/s²) with irregular Δt; NaN with < 3 distinct-time samples."""
-    t = np.asarray(t, dtype=np.float64)
+    times = np.asarray(t, dtype=np.float64)
     p = np.asarray(positions, dtype=np.float64)
-    keep = strictly_increasing(t)
-    t, p = t[keep], p[keep]
-    if len(t) < 3:
+    keep = strictly_increasing(times)
+    times, p = times[keep], p[keep]
+    if len(times) < 3:
         return NAN
-    v = np.diff(p, axis=0) / np.diff(t)[:, None]
-    a = _accelerations(t, v)
-    return windowed_max_mean(np.linalg.norm(a, axis=1), len(t), window)
+    v = np.diff(p, axis=0) / np.diff(times)[:, None]
+    a = _accelerations(times, v)
+    return windowed_max_mean(np.linalg.norm(a, axis=1), len(times), window)
 
 
 def rotational_jitter(t: ArrayLike, rot: ArrayLike, window: int = DEFAULT_WINDOW) -> float:
     """As translational, with ω_t = Log(R_{t+1} R_tᵀ) / Δt_t (world-frame angular velocity, rad/s)
     and α_t = (ω_{t+1} − ω_t) / Δt′_t (rad/s²)."""
-    t = np.asarray(t, dtype=np.float64)
+    times = np.asarray(t, dtype=np.float64)
     r = _as_matrices(rot)
-    keep = strictly_increasing(t)
-    t, r = t[keep], r[keep]
-    if len(t) < 3:
+    keep = strictly_increasing(times)
+    times, r = times[keep], r[keep]
+    if len(times) < 3:
         return NAN
     rel = np.einsum("tij,tkj->tik", r[1:], r[:-1])  # R_{t+1} R_tᵀ
-    w = _matrix_log(rel) / np.diff(t)[:, None]
-    a = _accelerations(t, w)
-    return windowed_max_mean(np.linalg.norm(a, axis=1), len(t), window)
+    w = _matrix_log(rel) / np.diff(times)[:, None]
+    a = _accelerations(times, w)
+    return windowed_max_mean(np.linalg.norm(a, axis=1), len(times), window)
 
 
 def loop_jitter(times: ArrayLike, dedupe: bool = False) -> float:

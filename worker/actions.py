@@ -30,7 +30,8 @@ def encode(
 ) -> np.ndarray:
     dp = (np.asarray(pos, dtype=float) - prev_pos) / max_step
     dr = quat.to_rotvec(quat.mul(q, quat.conj(prev_quat))) / max_turn
-    return np.clip(np.concatenate([dp, dr, [2.0 * gripper - 1.0]]), -1.0, 1.0)
+    out: np.ndarray = np.clip(np.concatenate([dp, dr, [2.0 * gripper - 1.0]]), -1.0, 1.0)
+    return out
 
 
 def decode(

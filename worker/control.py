@@ -77,7 +77,8 @@ class _Thresholds:
 
 
 def _sq3(v: np.ndarray) -> np.ndarray:
-    return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
+    out: np.ndarray = v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
+    return out
 
 
 class _Limited:

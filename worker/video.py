@@ -101,6 +101,11 @@ class VideoPipeline:
         self.stats = VideoStats()
         self.threads = max(1, threads)
         self._labels = labels
+        # Metric children looked up once here, not per frame (a label lookup takes a lock and a dict).
+        self._render_seconds = metrics.RENDER_SECONDS.labels(*labels)
+        self._encode_seconds = metrics.ENCODE_SECONDS.labels(*labels)
+        self._video_bytes = metrics.VIDEO_BYTES.labels(*labels)
+        self._keyframes = metrics.VIDEO_KEYFRAMES.labels(*labels)
         self._local = threading.local()  # .renderer: this thread's SlotRenderer (its GL context)
         self._pool = ThreadPoolExecutor(self.threads, "cobalt-video") if self.threads > 1 else None
         self._opened = False
@@ -228,8 +233,8 @@ class VideoPipeline:
             t2 = time.perf_counter()
             st.render_s += t1 - t0
             st.encode_s += t2 - t1
-            metrics.RENDER_SECONDS.labels(*self._labels).observe(t1 - t0)
-            metrics.ENCODE_SECONDS.labels(*self._labels).observe(t2 - t1)
+            self._render_seconds.observe(t1 - t0)
+            self._encode_seconds.observe(t2 - t1)
             if frame is None:
                 continue
             fields = {
@@ -245,9 +250,9 @@ class VideoPipeline:
             st.frames += 1
             st.keyframes += frame.keyframe
             st.bytes += len(frame.data)
-            metrics.VIDEO_BYTES.labels(*self._labels).inc(len(frame.data))
+            self._video_bytes.inc(len(frame.data))
             if frame.keyframe:
-                metrics.VIDEO_KEYFRAMES.labels(*self._labels).inc()
+                self._keyframes.inc()
             if t2 - batch_start >= self.flush_s:
                 st.publish_s += self._flush(pipe)
                 batch_start = time.perf_counter()

@@ -7,9 +7,11 @@ import mujoco
 import numpy as np
 import pytest
 import redis
+from prometheus_client import REGISTRY
 
 from protocol.keys import PoolKeys
 from worker import meshes
+from worker import metrics as worker_metrics
 from worker.encode import SessionEncoder
 from worker.engine import VectorEnv
 from worker.render import SlotRenderer
@@ -150,3 +152,42 @@ def test_pipeline_on_two_render_threads_matches_the_single_thread_one(env: Vecto
         assert video.stats.frames == 6 and video.stats.keyframes == 2
     # Same pictures, same bits: each thread's GL context renders exactly what the tick thread's does.
     assert streams[1] == streams[2]
+
+
+def test_pipeline_metrics_count_every_frame_under_task_and_region(
+    env: VectorEnv, redis_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Render/encode times, bytes and keyframes land under the pool's labels; the metric children
+    are looked up when the pipeline is built, not once per frame."""
+    labels = ("lift", "metrics-test")
+    lookups: list[tuple[str, ...]] = []
+    for metric in (
+        worker_metrics.RENDER_SECONDS,
+        worker_metrics.ENCODE_SECONDS,
+        worker_metrics.VIDEO_BYTES,
+        worker_metrics.VIDEO_KEYFRAMES,
+    ):
+        real = metric.labels
+
+        def spy(*values: str, _real=real) -> object:
+            lookups.append(values)
+            return _real(*values)
+
+        monkeypatch.setattr(metric, "labels", spy)
+    client = redis.Redis.from_url(redis_url)
+    pool = PoolKeys("lift", "metrics-test")
+    video = VideoPipeline(env.model, RenderSpec(), 1, labels=labels)
+    built = len(lookups)
+    try:
+        for tick in range(1, 6):
+            video.publish(client, pool, tick, env.data, [(0, "m1", tick)], 1000.0)
+    finally:
+        video.close()
+    assert built == 4 and len(lookups) == 4  # none per frame
+    entries = client.xrange(pool.frames("m1"))
+    sample = REGISTRY.get_sample_value
+    tags = {"task": "lift", "region": "metrics-test"}
+    assert sample("cobalt_worker_render_seconds_count", tags) == 5
+    assert sample("cobalt_worker_encode_seconds_count", tags) == 5
+    assert sample("cobalt_worker_video_bytes_total", tags) == sum(len(e[1][b"d"]) for e in entries)
+    assert sample("cobalt_worker_video_keyframes_total", tags) == sum(e[1][b"key"] == b"1" for e in entries)
