@@ -42,6 +42,7 @@ from aiortc import rtcdtlstransport as _dtls
 from aiortc.mediastreams import MediaStreamTrack
 
 from protocol.keys import CONTROL_MAXLEN, PoolKeys
+from protocol.streams import ControlMessage, FrameEntry
 
 log = logging.getLogger("cobalt.gateway.media")
 VIDEO_TIME_BASE = Fraction(1, 90_000)
@@ -161,12 +162,11 @@ class FrameTrack(MediaStreamTrack):
             self._report_clock()
         while True:
             while self._pending:
-                fields = self._pending.popleft()
-                key = fields.get(b"key") == b"1"
-                if self._need_key and not key:
+                frame = FrameEntry.from_fields(self._pending.popleft())
+                if frame is None or (self._need_key and not frame.keyframe):
                     continue
                 self._need_key = False
-                return self._packet(fields, key)
+                return self._packet(frame)
             try:
                 reply = await self._redis.xread({self._stream: self._last_id}, block=1000, count=16)
             except (ConnectionError, aioredis.RedisError) as exc:
@@ -180,16 +180,15 @@ class FrameTrack(MediaStreamTrack):
             if self._need_key and time.monotonic() - self._asked_at > KEYFRAME_RETRY_S:
                 await self._ask("no keyframe yet")
 
-    def _packet(self, fields: dict[bytes, bytes], key: bool) -> av.Packet:
-        packet = av.Packet(fields[b"d"])
-        pts = int(fields.get(b"pts", b"0"))
-        packet.pts = packet.dts = pts
+    def _packet(self, frame: FrameEntry) -> av.Packet:
+        packet = av.Packet(frame.data)
+        packet.pts = packet.dts = frame.pts
         packet.time_base = VIDEO_TIME_BASE
         if self._first is None:
-            self._first = (int(fields.get(b"tick", b"0")), pts)
+            self._first = (frame.tick, frame.pts)
             self.first_frame_at = time.monotonic()
         self.frames += 1
-        self.keyframes += key
+        self.keyframes += frame.keyframe
         return packet
 
 
@@ -225,7 +224,7 @@ class MediaService:
             log.debug("keyframe for %s (%s)", session, why)
             await self.redis.xadd(
                 pool.control(worker),
-                {"op": "keyframe", "slot": slot, "session": session, "why": why},
+                ControlMessage("keyframe", slot, session, why=why).fields(),
                 maxlen=CONTROL_MAXLEN,
                 approximate=True,
             )

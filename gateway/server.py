@@ -45,6 +45,7 @@ from protocol.keys import CONTROL_MAXLEN
 from protocol.messages import server_message_encoder
 from protocol.registry import Claim, Registry
 from protocol.settings import Settings
+from protocol.streams import ControlMessage
 
 log = logging.getLogger("cobalt.gateway")
 MAX_FRAME_BYTES = 256 * 1024  # beyond this websockets closes with 1009; below, oversize gets a typed error
@@ -142,9 +143,9 @@ class Gateway:
         elif isinstance(effect, UndoClaim):
             await self.bus.undo_claim(conn)
         elif isinstance(effect, Control):
-            fields = {"op": effect.op, "slot": session.slot, "session": session.id, **dict(effect.fields)}
+            msg = ControlMessage(effect.op, session.slot, session.id, **dict(effect.fields))
             await self.redis.xadd(
-                conn.pool.control(session.worker), fields, maxlen=CONTROL_MAXLEN, approximate=True
+                conn.pool.control(session.worker), msg.fields(), maxlen=CONTROL_MAXLEN, approximate=True
             )
         elif isinstance(effect, Release):
             await self.bus.release(conn)

@@ -24,6 +24,8 @@ from websockets.asyncio.client import ClientConnection, connect
 from loadtest import trajectory
 from loadtest.meter import Meter
 from protocol.keys import PoolKeys
+from protocol.messages import ClientMessage, Cmd, End, Gripper, Hello, Join, Leave, Pose, Reset
+from protocol.streams import FrameEntry
 
 _enc = msgspec.json.Encoder()
 _dec = msgspec.json.Decoder()
@@ -72,10 +74,12 @@ class SyntheticClient:
     def stopping(self) -> bool:
         return time.time() >= self.cfg.deadline
 
-    async def send(self, msg: dict[str, Any]) -> None:
+    async def send(self, msg: ClientMessage) -> None:
+        """Encode a protocol/ message (the same structs the gateway validates against) and send it."""
         assert self.ws is not None
         data = _enc.encode(msg)
-        self.meter.on_send(msg["type"], len(data), msg.get("seq"), msg.get("t"))
+        kind = type(msg).__struct_config__.tag
+        self.meter.on_send(str(kind), len(data), getattr(msg, "seq", None), getattr(msg, "t", None))
         await self.ws.send(data.decode())
 
     async def reader(self) -> None:
@@ -113,9 +117,7 @@ class SyntheticClient:
         self.assigned.clear()
         self.queued_at = None
         self.joined_at = now_ms()
-        await self.send(
-            {"type": "join", "task": self.cfg.task, "region": self.cfg.region, "device": self.cfg.device}
-        )
+        await self.send(Join(task=self.cfg.task, region=self.cfg.region, device=self.cfg.device))
         remaining = self.cfg.deadline - time.time()
         if remaining <= 0:
             return False
@@ -134,7 +136,7 @@ class SyntheticClient:
             _, want_closed = trajectory.pose_at(ep, t)
             if want_closed != closed:
                 closed = want_closed
-                await self.send({"type": "gripper", "closed": closed})
+                await self.send(Gripper(closed=closed))
             self.seq += 1
             await self.send(
                 trajectory.command(ep, t, self.mode, self.seq, now_ms(), self.rng, max_speed=self.max_speed)
@@ -144,24 +146,16 @@ class SyntheticClient:
             return
         if self.mode == "pose":  # release the clutch: the next episode engages afresh
             self.seq += 1
-            await self.send(
-                {
-                    "type": "cmd",
-                    "seq": self.seq,
-                    "t": now_ms(),
-                    "mode": "pose",
-                    "pose": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]},
-                    "engaged": False,
-                }
-            )
+            home = Pose(p=[0.0, 0.0, 0.0], q=[1.0, 0.0, 0.0, 0.0])
+            await self.send(Cmd(seq=self.seq, t=now_ms(), mode="pose", pose=home, engaged=False))
         if closed:
-            await self.send({"type": "gripper", "closed": False})
-        await self.send({"type": ep.finish} if ep.finish == "reset" else {"type": "end"})
+            await self.send(Gripper(closed=False))
+        await self.send(Reset() if ep.finish == "reset" else End())
         await asyncio.sleep(self.rng.uniform(0.1, 0.4))  # look at the result, then go again
 
     async def leave(self, timeout: float = 3.0) -> None:
         self.left.clear()
-        await self.send({"type": "leave"})
+        await self.send(Leave())
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self.left.wait(), timeout)
         self.assigned.clear()
@@ -175,7 +169,7 @@ class SyntheticClient:
             async with connect(self.cfg.url, open_timeout=30, max_queue=None) as ws:
                 self.ws = ws
                 reader = asyncio.create_task(self.reader())
-                await self.send({"type": "hello", "client": f"loadtest-{self.index}"})
+                await self.send(Hello(client=f"loadtest-{self.index}"))
                 await asyncio.wait_for(self.welcome.wait(), 30)
                 while not self.stopping:
                     if not await self.join():
@@ -229,8 +223,10 @@ async def _frames(clients: list[SyntheticClient], cfg: ClientConfig) -> None:
                 client = by_session.get(sid)
                 if client is None:
                     continue
-                for _, f in entries:
-                    client.meter.on_frame(int(f[b"seq"]), float(f[b"t_enc"]))
+                for _, fields in entries:
+                    frame = FrameEntry.from_fields(fields)
+                    if frame is not None:
+                        client.meter.on_frame(frame.seq, frame.t_enc)
     finally:
         await r.aclose()
 

@@ -12,7 +12,9 @@ import itertools
 import math
 import random
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
+
+from protocol.messages import Cmd, Pose, Twist
 
 Mode = Literal["pose", "twist"]
 Vec3 = tuple[float, float, float]
@@ -140,24 +142,17 @@ def command(
     pos_noise_m: float = 0.001,
     rot_noise_rad: float = 0.01,
     max_speed: float = 0.5,
-) -> dict[str, Any]:
+) -> Cmd:
     """The `cmd` message for time t of the episode: noisy pose (engaged) or clipped noisy twist."""
     if mode == "pose":
         p, _ = pose_at(ep, t)
         noisy = [round(c + rng.gauss(0.0, pos_noise_m), 5) for c in p]
         q = [round(c, 6) for c in _noisy_quat(rng, rot_noise_rad)]
-        return {
-            "type": "cmd",
-            "seq": seq,
-            "t": t_ms,
-            "mode": "pose",
-            "pose": {"p": noisy, "q": q},
-            "engaged": True,
-        }
+        return Cmd(seq=seq, t=t_ms, mode="pose", pose=Pose(p=noisy, q=q), engaged=True)
     v = [c + rng.gauss(0.0, pos_noise_m * 20.0) for c in velocity_at(ep, t)]
     v = [round(max(-max_speed, min(max_speed, c)), 5) for c in v]
     w = [round(rng.gauss(0.0, rot_noise_rad * 5.0), 5) for _ in range(3)]
-    return {"type": "cmd", "seq": seq, "t": t_ms, "mode": "twist", "twist": {"v": v, "w": w}}
+    return Cmd(seq=seq, t=t_ms, mode="twist", twist=Twist(v=v, w=w))
 
 
 def mode_of(index: int, mode: str) -> Mode:

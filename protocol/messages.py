@@ -67,6 +67,7 @@ class ProtocolError(Exception):
 
 
 # ---------------------------------------------------------------- client -> gateway
+# Encoding one (the load generator, tests) leaves out fields at their defaults, as clients do.
 
 
 class Pose(Struct, frozen=True):
@@ -79,18 +80,18 @@ class Twist(Struct, frozen=True):
     w: Annotated[list[Speed], Meta(min_length=3, max_length=3)]  # rad/s
 
 
-class Hello(Struct, frozen=True, tag="hello"):
+class Hello(Struct, frozen=True, tag="hello", omit_defaults=True):
     token: str | None = None
     client: Annotated[str, Meta(max_length=64)] = ""
 
 
-class Join(Struct, frozen=True, tag="join"):
+class Join(Struct, frozen=True, tag="join", omit_defaults=True):
     task: Name
     region: Name = "local"
     device: Device = "keyboard"
 
 
-class Cmd(Struct, frozen=True, tag="cmd"):
+class Cmd(Struct, frozen=True, tag="cmd", omit_defaults=True):
     seq: Seq
     t: Timestamp
     mode: Literal["pose", "twist"]
@@ -99,40 +100,40 @@ class Cmd(Struct, frozen=True, tag="cmd"):
     twist: Twist | None = None
 
 
-class Gripper(Struct, frozen=True, tag="gripper"):
+class Gripper(Struct, frozen=True, tag="gripper", omit_defaults=True):
     closed: bool
 
 
-class Reset(Struct, frozen=True, tag="reset"):
+class Reset(Struct, frozen=True, tag="reset", omit_defaults=True):
     pass
 
 
-class End(Struct, frozen=True, tag="end"):
+class End(Struct, frozen=True, tag="end", omit_defaults=True):
     success: bool | None = None  # the operator's own verdict, recorded beside the task's check
 
 
-class Leave(Struct, frozen=True, tag="leave"):
+class Leave(Struct, frozen=True, tag="leave", omit_defaults=True):
     pass
 
 
-class Ping(Struct, frozen=True, tag="ping"):
+class Ping(Struct, frozen=True, tag="ping", omit_defaults=True):
     t: Timestamp
 
 
-class RtcOffer(Struct, frozen=True, tag="rtc_offer"):
+class RtcOffer(Struct, frozen=True, tag="rtc_offer", omit_defaults=True):
     """WebRTC signaling: the browser's SDP offer for its own session's video (receive-only)."""
 
     sdp: Annotated[str, Meta(min_length=1, max_length=MAX_SDP_BYTES)]
 
 
-class RtcClose(Struct, frozen=True, tag="rtc_close"):
+class RtcClose(Struct, frozen=True, tag="rtc_close", omit_defaults=True):
     pass
 
 
 LatencyMs = Annotated[float, Meta(ge=0.0, le=60_000.0)]
 
 
-class Latency(Struct, frozen=True, tag="latency"):
+class Latency(Struct, frozen=True, tag="latency", omit_defaults=True):
     """A client's own latency measurements (medians over its report period), for the metrics."""
 
     rtt_ms: LatencyMs | None = None  # command sent -> state with its seq received

@@ -30,6 +30,7 @@ from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys
 from protocol.messages import EpisodeEnd, SessionCommand, session_command_decoder, state_encoder
 from protocol.registry import Registry
 from protocol.settings import Settings
+from protocol.streams import ControlMessage
 from worker import metrics
 from worker.engine import VectorEnv
 from worker.recorder import Recorder, raw_command
@@ -202,7 +203,9 @@ class WorkerService:
         for _, entries in replies[0] or []:
             for entry_id, fields in entries:
                 self._control_id = entry_id
-                self._carry_out(self.core.control({k.decode(): v.decode() for k, v in fields.items()}))
+                msg = ControlMessage.from_fields(fields)
+                if msg is not None:  # a malformed entry is skipped, not fatal
+                    self._carry_out(self.core.control(msg))
         if not reads:
             return []
         return [

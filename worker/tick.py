@@ -26,6 +26,7 @@ from typing import Protocol
 import numpy as np
 
 from protocol.messages import EePose, SessionCommand, State, state_encoder
+from protocol.streams import ControlMessage
 from worker import actions
 from worker.control import BatchController, Limits
 from worker.slots import SlotTable
@@ -130,21 +131,17 @@ class TickCore:
         self.max_turn = float(limits.max_ang_speed) * self.dt
 
     # ------------------------------------------------------------ control ops
-    def control(self, fields: dict[str, str]) -> list[SlotEffect]:
+    def control(self, msg: ControlMessage) -> list[SlotEffect]:
         """One control-stream message (attach, detach, reset, end, keyframe) -> what to do to slots."""
-        op = fields.get("op", "")
-        try:
-            slot = int(fields.get("slot", -1))
-        except ValueError:
-            return []
-        if op == "keyframe":  # media service: a viewer attached or lost its reference
-            held = 0 <= slot < self.n and self.table.slots[slot].session == fields.get("session")
+        slot = msg.slot
+        if msg.op == "keyframe":  # media service: a viewer attached or lost its reference
+            held = 0 <= slot < self.n and self.table.slots[slot].session == msg.session
             return [Keyframe(slot)] if held else []
-        why = self.table.apply(op, slot, fields.get("session", ""), fields)
+        why = self.table.apply(msg.op, slot, msg.session, {"user": msg.user, "device": msg.device})
         if why is None:
             return []
         effects: list[SlotEffect] = [
-            EndEpisode(slot, END_REASONS.get(why, why), fields.get("operator_success", "")),
+            EndEpisode(slot, END_REASONS.get(why, why), msg.operator_success),
             ResetSlot(slot),
             Keyframe(slot),  # attach, reset, end: the picture jumps
         ]

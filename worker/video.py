@@ -37,6 +37,7 @@ import mujoco
 import redis
 
 from protocol.keys import FRAMES_MAXLEN, PoolKeys
+from protocol.streams import FrameEntry
 from worker import metrics
 from worker.encode import PTS_HZ, SessionEncoder
 from worker.render import SlotRenderer
@@ -237,16 +238,10 @@ class VideoPipeline:
             self._encode_seconds.observe(t2 - t1)
             if frame is None:
                 continue
-            fields = {
-                "d": frame.data,
-                "key": b"1" if frame.keyframe else b"0",
-                "tick": tick,
-                "seq": seq,
-                "t_applied": applied_ms,
-                "t_enc": time.time() * 1000.0,
-                "pts": frame.pts,
-            }
-            pipe.xadd(pool.frames(session), fields, maxlen=FRAMES_MAXLEN, approximate=True)
+            entry = FrameEntry(
+                frame.data, frame.keyframe, tick, seq, applied_ms, time.time() * 1000.0, frame.pts
+            )
+            pipe.xadd(pool.frames(session), entry.fields(), maxlen=FRAMES_MAXLEN, approximate=True)
             st.frames += 1
             st.keyframes += frame.keyframe
             st.bytes += len(frame.data)

@@ -72,7 +72,7 @@ def test_commands_are_valid_protocol_messages(seed: int, t: float, mode: str) ->
     parsed = parse_client_message(msgspec.json.encode(msg))
     assert isinstance(parsed, Cmd) and parsed.mode == mode and parsed.seq == seed
     if mode == "twist":
-        assert all(abs(c) <= 0.5 for c in msg["twist"]["v"])
+        assert msg.twist is not None and all(abs(c) <= 0.5 for c in msg.twist.v)
 
 
 def test_mode_of() -> None:

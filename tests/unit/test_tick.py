@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from protocol.messages import Pose, SessionCommand, Twist
+from protocol.streams import ControlMessage
 from worker.control import DEADMAN_MS
 from worker.tick import (
     SWEEP_TICKS,
@@ -40,8 +41,17 @@ E0 = np.array([0.1, 0.2, 0.9])
 QE0 = np.array([1.0, 0.0, 0.0, 0.0])
 
 
+def op(name: str, slot: int | str, session: str, **extra: str) -> ControlMessage:
+    """A control-stream entry as XREAD returns it (bytes), parsed as the worker shell does."""
+    fields = {b"op": name.encode(), b"slot": str(slot).encode(), b"session": session.encode()}
+    fields.update({k.encode(): v.encode() for k, v in extra.items()})
+    msg = ControlMessage.from_fields(fields)
+    assert msg is not None
+    return msg
+
+
 def attach(core: TickCore, slot: int, session: str, **extra: str) -> list:
-    effects = core.control({"op": "attach", "slot": str(slot), "session": session, **extra})
+    effects = core.control(op("attach", slot, session, **extra))
     carry_out(core, effects)
     return effects
 
@@ -112,8 +122,8 @@ def test_attach_starts_a_fresh_episode_for_the_new_session() -> None:
 
 
 def test_detach_ends_the_episode_and_frees_the_slot(core: TickCore) -> None:
-    assert core.control({"op": "detach", "slot": "1", "session": "someone-else"}) == []  # not theirs
-    effects = core.control({"op": "detach", "slot": "1", "session": "s1"})
+    assert core.control(op("detach", 1, "someone-else")) == []  # not theirs
+    effects = core.control(op("detach", 1, "s1"))
     assert effects == [EndEpisode(1, "leave"), ResetSlot(1), Keyframe(1)]  # no next episode
     assert core.reads() == [] and core.plan([], 0.0) is None
 
@@ -127,11 +137,11 @@ def test_a_command_read_for_the_previous_holder_is_not_applied(core: TickCore) -
 
 
 def test_bad_control_messages_do_nothing(core: TickCore) -> None:
-    assert core.control({"op": "attach", "slot": "x", "session": "s"}) == []
-    assert core.control({"op": "attach", "slot": "9", "session": "s"}) == []
-    assert core.control({"op": "explode", "slot": "1", "session": "s1"}) == []
-    assert core.control({"op": "keyframe", "slot": "1", "session": "s2"}) == []  # not the holder's
-    assert core.control({"op": "keyframe", "slot": "1", "session": "s1"}) == [Keyframe(1)]
+    assert ControlMessage.from_fields({b"op": b"attach", b"slot": b"x", b"session": b"s"}) is None
+    assert ControlMessage.from_fields({b"op": b"explode", b"slot": b"1", b"session": b"s1"}) is None
+    assert core.control(op("attach", 9, "s")) == []  # no such slot
+    assert core.control(op("keyframe", 1, "s2")) == []  # not the holder's
+    assert core.control(op("keyframe", 1, "s1")) == [Keyframe(1)]
 
 
 def test_detach_all_on_reregistration(core: TickCore) -> None:
@@ -150,7 +160,7 @@ def test_reset_abandons_the_episode_and_puts_the_robot_home(core: TickCore) -> N
     for k in range(3):
         _, [state] = tick(core, {1: pose([0.02 * k, 0, 0], seq=k)})
     assert state["step"] == 3 and ee(state)[0] == pytest.approx(E0[0] + 0.04)
-    effects = core.control({"op": "reset", "slot": "1", "session": "s1"})
+    effects = core.control(op("reset", 1, "s1"))
     assert effects == [
         EndEpisode(1, "reset"),
         ResetSlot(1),
@@ -166,7 +176,7 @@ def test_reset_abandons_the_episode_and_puts_the_robot_home(core: TickCore) -> N
 
 def test_episode_end_carries_the_operators_verdict(core: TickCore) -> None:
     tick(core, {1: pose([0, 0, 0], seq=0)})
-    effects = core.control({"op": "end", "slot": "1", "session": "s1", "operator_success": "1"})
+    effects = core.control(op("end", 1, "s1", operator_success="1"))
     assert effects[0] == EndEpisode(1, "end", "1")
     assert effects[-1] == StartEpisode(1, "s1", "ada", "phone", 1)
     carry_out(core, effects)
