@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from protocol import quat
+
 DEFAULT_WINDOW = 10  # L: samples per jitter window (docs/metrics.md)
 NAN = float("nan")
 
@@ -22,22 +24,7 @@ NAN = float("nan")
 
 def quat_wxyz_to_matrix(q: ArrayLike) -> np.ndarray:
     """(…, 4) wxyz quaternions (normalized here; q and −q equal) -> (…, 3, 3) rotation matrices."""
-    q = np.asarray(q, dtype=np.float64)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    if np.any(n == 0):
-        raise ValueError("zero quaternion")
-    w, x, y, z = np.moveaxis(q / n, -1, 0)
-    r = np.empty((*q.shape[:-1], 3, 3))
-    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    r[..., 0, 1] = 2 * (x * y - w * z)
-    r[..., 0, 2] = 2 * (x * z + w * y)
-    r[..., 1, 0] = 2 * (x * y + w * z)
-    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    r[..., 1, 2] = 2 * (y * z - w * x)
-    r[..., 2, 0] = 2 * (x * z - w * y)
-    r[..., 2, 1] = 2 * (y * z + w * x)
-    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return r
+    return quat.to_matrix(np.asarray(q, dtype=np.float64))
 
 
 def _as_matrices(rot: ArrayLike) -> np.ndarray:

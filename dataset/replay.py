@@ -7,8 +7,9 @@ returns the maximum absolute difference over all steps and state entries (0 for 
 demo). MuJoCo is deterministic on one machine and build, so a faithful recording replays to ~0; a
 large value means dropped steps, a state recorded at the wrong moment, or a different model.
 
-States are MuJoCo's `mj_getState(..., STATE_SPEC)` vectors; the worker should record with
-`get_sim_state` so that the two sides agree.
+States are MuJoCo's `mj_getState(..., state_spec())` vectors. This module is the one definition of
+the recorded state: the worker's engine reads and restores states with `state_spec`,
+`get_sim_state` and `set_sim_state`, so recording and replay cannot disagree.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ StateFn = Callable[[Any, Any], np.ndarray]
 SetStateFn = Callable[[Any, Any, np.ndarray], None]
 
 
-def _spec() -> Any:
+def state_spec() -> Any:
+    """mjSTATE_FULLPHYSICS: time, qpos, qvel, act, history, plugin state (robomimic `states`)."""
     import mujoco
 
     return mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -35,7 +37,7 @@ def get_sim_state(model: Any, data: Any) -> np.ndarray:
     act, history, plugin state)."""
     import mujoco
 
-    spec = _spec()
+    spec = state_spec()
     out = np.empty(mujoco.mj_stateSize(model, spec))
     mujoco.mj_getState(model, data, out, spec)
     return out
@@ -45,7 +47,7 @@ def set_sim_state(model: Any, data: Any, state: np.ndarray) -> None:
     """Inverse of `get_sim_state`, followed by mj_forward so derived quantities are consistent."""
     import mujoco
 
-    mujoco.mj_setState(model, data, np.asarray(state, dtype=np.float64), _spec())
+    mujoco.mj_setState(model, data, np.asarray(state, dtype=np.float64), state_spec())
     mujoco.mj_forward(model, data)
 
 

@@ -25,7 +25,8 @@ import redis.asyncio as aioredis
 from gateway import metrics
 from gateway.auth import Revocations
 from gateway.conn import Conn, pool_keys
-from gateway.session import ClaimSlot, Phase
+from gateway.effects import ClaimSlot
+from gateway.session import Phase
 from protocol.backoff import Backoff
 from protocol.keys import REVOKED, REVOKED_USERS, TASKS, PoolKeys, user_sessions
 from protocol.messages import ErrorCode, SessionCommand, session_command_encoder

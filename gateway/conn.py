@@ -4,7 +4,7 @@ A client that cannot keep up must get fresh state, not a growing backlog of stal
 never lose the messages its session hangs on. So the outbox holds at most `OUTBOX_SIZE` messages and,
 when full, drops the oldest *state* first; a message that is not state evicts the oldest ordinary
 message (an error, a pong) only when no state is queued; a vital message (`assigned`, `queued`,
-`released`, ... see `gateway.session.VITAL`) is never evicted, and may overflow the bound (there are
+`released`, ... see `gateway.effects.VITAL`) is never evicted, and may overflow the bound (there are
 only a handful per session). A state that finds no state to evict is itself dropped.
 """
 

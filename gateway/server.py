@@ -26,8 +26,7 @@ from gateway.auth import TokenVerifier
 from gateway.bus import RedisSessions
 from gateway.conn import Conn, pool_keys
 from gateway.connections import SEND_BUFFER_BYTES, serve_connection
-from gateway.routes import Health, Routes
-from gateway.session import (
+from gateway.effects import (
     Assignment,
     ClaimSlot,
     Close,
@@ -41,6 +40,7 @@ from gateway.session import (
     StoreCommand,
     UndoClaim,
 )
+from gateway.routes import Health, Routes
 from protocol.keys import CONTROL_MAXLEN
 from protocol.messages import server_message_encoder
 from protocol.registry import Claim, Registry

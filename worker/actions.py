@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker import quat
+from protocol import quat
 
 ACTION_DIM = 7
 

@@ -26,8 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
+from protocol import quat
 from protocol.messages import SessionCommand
-from worker import quat
 
 DEADMAN_MS = 250.0
 CUTOFF_FACTOR = 3.0  # a one-tick jump beyond 3x the per-tick speed limit disables control

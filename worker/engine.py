@@ -23,11 +23,12 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from worker import quat as quatlib
+from dataset.replay import get_sim_state, set_sim_state, state_spec
+from protocol import quat as quatlib
 from worker import scene
 from worker.tasks import TaskSpec
 
-STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel, act, ... (robomimic `states`)
+STATE_SPEC = state_spec()  # the recorded state, defined once in dataset.replay
 IkMode = Literal["batch", "per_slot"]
 
 
@@ -351,14 +352,10 @@ class VectorEnv:
 
     def get_state(self, slot: int) -> np.ndarray:
         """Flat physics state [time, qpos, qvel, act, ...] (mjSTATE_FULLPHYSICS)."""
-        state = np.empty(self.state_size)
-        mujoco.mj_getState(self.model, self.data[slot], state, STATE_SPEC)
-        return state
+        return get_sim_state(self.model, self.data[slot])
 
     def set_state(self, slot: int, state: np.ndarray) -> None:
-        d = self.data[slot]
-        mujoco.mj_setState(self.model, d, np.asarray(state, dtype=float), STATE_SPEC)
-        mujoco.mj_forward(self.model, d)
+        set_sim_state(self.model, self.data[slot], state)
 
     def model_xml(self) -> str:
         """MJCF of the compiled model, for the recording's `model_file` (meshes by absolute path)."""

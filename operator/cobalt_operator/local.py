@@ -2,11 +2,11 @@
 
 Start with `min_workers` processes, spawn one more as soon as the free-slot buffer runs out, and
 stop idle ones only after the scale-down delay: mark the worker draining in Redis first (the
-gateway stops assigning to it), then SIGTERM the process whose worker record carries its pid. A
-process is never stopped while its worker holds a session.
+gateway stops assigning to it), then SIGTERM the process whose worker record carries its pid (an
+idle worker drains at once). A process is never stopped while its worker holds a session.
 
-Call `tick(now)` (sync Redis client) or `await reconcile(now)` (redis.asyncio client) every second
-or so; `now` is any monotonic clock in seconds. `stop_all()` on shutdown.
+Call `tick(now)` (sync Redis client) every second or so; `now` is any monotonic clock in seconds.
+`stop_all()` on shutdown.
 """
 
 from __future__ import annotations
@@ -88,17 +88,6 @@ class LocalWorkerPool:
         todo = self._plan(now, status, alive, pids)
         if todo.decision.drain:  # before the signal: no session may land on a dying worker
             self._client.sadd(self.pool.draining, *todo.decision.drain)
-        return self._execute(todo)
-
-    async def reconcile(self, now: float) -> Decision:
-        """One reconcile step with a redis.asyncio client."""
-        self._reap()
-        status: PoolStatus = await self._registry.status(self.pool)  # type: ignore[misc]
-        alive = [w.worker for w in status.workers if w.alive]
-        pids = [await self._client.hget(self.pool.worker(w), "pid") for w in alive]
-        todo = self._plan(now, status, alive, pids)
-        if todo.decision.drain:
-            await self._client.sadd(self.pool.draining, *todo.decision.drain)
         return self._execute(todo)
 
     def _plan(self, now: float, status: PoolStatus, alive: list[str], pids: list[Any]) -> Plan:

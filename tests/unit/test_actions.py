@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from worker import actions, quat
+from protocol import quat
+from worker import actions
 
 
 def test_round_trip_reproduces_the_target() -> None:

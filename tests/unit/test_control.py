@@ -10,8 +10,8 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
+from protocol import quat
 from protocol.messages import Pose, SessionCommand, Twist
-from worker import quat
 from worker.control import DEADMAN_MS, BatchController, ControlLimits, SlotController
 
 DT = 0.05

@@ -8,7 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from worker import quat, scene
+from protocol import quat
+from worker import scene
 from worker.engine import VectorEnv
 from worker.tasks import TASKS, get_task
 

@@ -1,5 +1,9 @@
 """Unit-quaternion helpers in numpy (w, x, y, z order, as MuJoCo and the client protocol use).
 
+The one quaternion module of the code base: the worker's controller, recorded actions and IK, and
+the dataset's quality metrics (`to_matrix`) all use it, so there is one convention and one set of
+formulas. It lives in protocol/ (layer 0) because poses on the wire are wxyz quaternions.
+
 The controller is a pure core that must not need MuJoCo, so these mirror `mju_mulQuat`,
 `mju_negQuat`, `mju_quat2Vel` and `mju_quatIntegrate`; the unit tests check them against MuJoCo.
 
@@ -134,3 +138,23 @@ def from_rotvec_batch(r: np.ndarray) -> np.ndarray:
         tiny[:, 1:] = 0.5 * r
         out = np.where(small[:, None], normalize_batch(tiny), out)
     return out
+
+
+def to_matrix(q: np.ndarray) -> np.ndarray:
+    """(…, 4) wxyz quaternions (normalized here; q and −q equal) -> (…, 3, 3) rotation matrices."""
+    q = np.asarray(q, dtype=np.float64)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(n == 0):
+        raise ValueError("zero quaternion")
+    w, x, y, z = np.moveaxis(q / n, -1, 0)
+    r = np.empty((*q.shape[:-1], 3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - w * z)
+    r[..., 0, 2] = 2 * (x * z + w * y)
+    r[..., 1, 0] = 2 * (x * y + w * z)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - w * x)
+    r[..., 2, 0] = 2 * (x * z - w * y)
+    r[..., 2, 1] = 2 * (y * z + w * x)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
