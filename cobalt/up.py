@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import secrets
@@ -20,8 +19,9 @@ from pathlib import Path
 import redis
 
 from cobalt_operator.local import LocalWorkerPool
+from protocol import local
 from protocol.keys import PoolKeys
-from protocol.local import free_port, redis_server_argv
+from protocol.local import Processes, gateway_argv, worker_argv
 
 
 def port_in_use(host: str, port: int) -> bool:
@@ -31,62 +31,36 @@ def port_in_use(host: str, port: int) -> bool:
 
 @dataclass
 class Platform:
-    """Child processes of one `cobalt up`, stopped together in reverse start order."""
+    """Child processes of one `cobalt up` (protocol.local.Processes) and its local worker pools."""
 
-    procs: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
+    processes: Processes = field(default_factory=Processes)
     pools: list[LocalWorkerPool] = field(default_factory=list)
     tmpdir: str = ""
 
     def spawn(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
-        proc = subprocess.Popen(argv, env=env, start_new_session=True)
-        self.procs.append((name, proc))
-        return proc
+        return self.processes.spawn(name, argv, env)
 
     def stop(self, timeout: float = 10.0) -> None:
-        gateways = [p for name, p in self.procs if name == "gateway"]
-        for proc in gateways:  # the gateway first: it releases its sessions while Redis is still up
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for proc in gateways:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(timeout)
+        self.processes.stop_gateways(timeout)  # first: they release their sessions while Redis is up
         for pool in self.pools:
             pool.stop_all()
         self.pools.clear()
-        for _name, proc in reversed(self.procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + timeout
-        for _name, proc in reversed(self.procs):
-            try:
-                proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        self.procs.clear()
+        self.processes.stop(timeout)
         if self.tmpdir:
             shutil.rmtree(self.tmpdir, ignore_errors=True)
 
     def dead(self) -> list[str]:
-        return [f"{name} (exit {p.returncode})" for name, p in self.procs if p.poll() is not None]
+        return self.processes.dead()
 
 
 def start_redis(platform: Platform) -> str:
-    port = free_port()
     platform.tmpdir = tempfile.mkdtemp(prefix="cobalt-up-")
     try:
-        argv = redis_server_argv(port, platform.tmpdir)
+        return local.start_redis(platform.processes, platform.tmpdir)
     except FileNotFoundError as exc:
         raise SystemExit(str(exc)) from None
-    platform.spawn("redis", argv, dict(os.environ))
-    client = redis.Redis(port=port)
-    for _ in range(100):
-        try:
-            client.ping()
-            return f"redis://127.0.0.1:{port}/0"
-        except redis.ConnectionError:
-            time.sleep(0.05)
-    raise SystemExit("redis-server did not start; see its output above")
+    except RuntimeError:
+        raise SystemExit("redis-server did not start; see its output above") from None
 
 
 def serves(health_body: bytes, task: str) -> bool:
@@ -152,12 +126,11 @@ def up(
         env["COBALT_SECRET"] = secret
         if data_dir:
             env["COBALT_DATA_DIR"] = str(Path(data_dir).resolve())
-        py = sys.executable
-        worker_argv = [py, "-m", "worker", "--task", task, "--slots", str(slots), "--video", video]
+        argv = worker_argv(task, "local", slots, video=video)
         pool = LocalWorkerPool(
             PoolKeys(task, "local"),
             redis.Redis.from_url(url),
-            lambda: subprocess.Popen(worker_argv, env=env, start_new_session=True),
+            lambda: subprocess.Popen(argv, env=env, start_new_session=True),
             slots_per_worker=slots,
             min_workers=scaling.min_workers,
             max_workers=scaling.max_workers,
@@ -166,8 +139,7 @@ def up(
         )
         platform.pools.append(pool)
         pool.tick(time.monotonic())
-        gw = [py, "-m", "gateway", "--host", host, "--port", str(port)]
-        platform.spawn("gateway", gw if secure else [*gw, "--open"], env)
+        platform.spawn("gateway", gateway_argv(host, port, open_mode=not secure), env)
         wait_healthy(f"http://{host}:{port}/healthz", platform, task)
         print(f"\nCobalt is up: open http://{host}:{port}/ in a browser", flush=True)
         print(

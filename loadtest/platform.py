@@ -1,19 +1,17 @@
 """A local platform for one run: redis-server, workers and a gateway as child processes.
 
 loadtest talks to the platform over the wire only (import-linter keeps it off worker/gateway/cobalt),
-so this is a small launcher of the documented commands (`python -m worker`, `python -m gateway`),
-plus what a run reads from outside: /metrics, Redis INFO, and /proc (CPU time, peak RSS = VmHWM).
-Everything binds to 127.0.0.1.
+so it launches the documented commands through protocol.local (the launcher `cobalt up` and the
+integration tests use too), plus what a run reads from outside: /metrics, Redis INFO, and /proc
+(CPU time, peak RSS = VmHWM). Everything binds to 127.0.0.1.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shutil
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.request
@@ -24,7 +22,7 @@ import redis
 
 from loadtest import prom
 from protocol.keys import PoolKeys
-from protocol.local import free_port, redis_server_argv
+from protocol.local import Processes, free_port, gateway_argv, redis_server_argv, worker_argv
 from protocol.registry import Registry
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -99,6 +97,7 @@ class LocalPlatform:
     redis_url: str = ""
     gateway_port: int = 0
     vram_peak: dict[str, int] = field(default_factory=dict)
+    processes: Processes = field(default_factory=Processes)
     _redis_argv: list[str] = field(default_factory=list)
 
     @property
@@ -111,10 +110,7 @@ class LocalPlatform:
 
     def _spawn(self, name: str, argv: list[str], env: dict[str, str], metrics_url: str = "") -> Service:
         log = Path(self.tmpdir) / f"{name}.log"
-        with log.open("wb") as fh:
-            proc = subprocess.Popen(
-                argv, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
-            )
+        proc = self.processes.spawn(name, argv, env, log=log)
         svc = Service(name, proc, metrics_url, log)
         self.services.append(svc)
         return svc
@@ -140,32 +136,17 @@ class LocalPlatform:
             COBALT_RUN="loadtest",
         )
         env.setdefault("MUJOCO_GL", "egl")
-        py = sys.executable
         for i in range(self.workers):
             mport = free_port()
-            argv = [
-                py,
-                "-m",
-                "worker",
-                "--task",
-                self.task,
-                "--region",
-                self.region,
-                "--slots",
-                str(self.slots),
-                "--threads",
-                str(self.threads),
-                "--metrics-port",
-                str(mport),
-                *self.extra_worker_args,
-            ]
-            if self.video != "off":
-                argv += ["--video", self.video]
+            video = None if self.video == "off" else self.video
+            argv = worker_argv(
+                self.task, self.region, self.slots, self.threads, video, mport, self.extra_worker_args
+            )
             self._spawn(f"worker-{i}", argv, env, f"http://127.0.0.1:{mport}/metrics")
         self.gateway_port = free_port()
         self._spawn(
             "gateway",
-            [py, "-m", "gateway", "--host", "127.0.0.1", "--port", str(self.gateway_port), "--open"],
+            gateway_argv("127.0.0.1", self.gateway_port, open_mode=True),
             env,
             f"http://127.0.0.1:{self.gateway_port}/metrics",
         )
@@ -250,24 +231,13 @@ class LocalPlatform:
         old.proc.terminate()
         old.proc.wait(10)
         self.services.remove(old)
+        self.processes.children = [c for c in self.processes.children if c.proc is not old.proc]
         self._spawn("redis", self._redis_argv, dict(os.environ))
         client = redis.Redis.from_url(self.redis_url)
         self._wait(lambda: _pings(client), 10, "redis-server did not restart")
 
     def stop(self, timeout: float = 10.0) -> None:
-        for s in reversed(self.services):
-            if s.proc.poll() is None:
-                with contextlib.suppress(OSError):
-                    os.kill(s.proc.pid, signal.SIGCONT)  # a stopped worker cannot handle SIGTERM
-                # SIGTERM would make a worker drain (serve its sessions to the end): stop it now.
-                s.proc.send_signal(signal.SIGINT if s.name.startswith("worker-") else signal.SIGTERM)
-        deadline = time.monotonic() + timeout
-        for s in reversed(self.services):
-            try:
-                s.proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                s.proc.kill()
-                s.proc.wait()
+        self.processes.stop(timeout)  # gateway first, then workers (SIGINT: now), then Redis
         self.services.clear()
         if self.tmpdir and not os.environ.get("LOADTEST_KEEP_LOGS"):
             shutil.rmtree(self.tmpdir, ignore_errors=True)

@@ -1,12 +1,22 @@
-"""Running the bus on one machine: a free loopback port and a private, non-persistent redis-server.
+"""Running the platform on one machine: free loopback ports, a private non-persistent redis-server,
+the worker and gateway commands, and the child processes stopped in a safe order.
 
-`cobalt up`, `loadtest`, the benchmarks and the tests all start Redis the same way.
+`cobalt up`, `loadtest`, the benchmarks and the integration tests all launch through this module.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import shutil
+import signal
 import socket
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
 
 REDIS_MISSING = (
     "redis-server was not found on PATH. Install it (Debian/Ubuntu: `sudo apt-get install redis-server`; "
@@ -42,3 +52,122 @@ def redis_server_argv(port: int, directory: str, bind: str = "127.0.0.1") -> lis
         "--loglevel",
         "warning",
     ]
+
+
+# ---------------------------------------------------------------- the platform's processes
+# `cobalt up`, loadtest's local platform, the integration tests and the benchmarks start the same
+# commands and stop them in the same order, through these.
+
+
+def worker_argv(
+    task: str,
+    region: str = "local",
+    slots: int = 16,
+    threads: int | None = None,
+    video: str | None = None,
+    metrics_port: int = 0,
+    extra: Sequence[str] = (),
+) -> list[str]:
+    """`python -m worker` for one process of `slots` slots of `task` in `region`.
+
+    threads and video left None: the worker's own default (COBALT_THREADS, COBALT_VIDEO or built in).
+    """
+    argv = [sys.executable, "-m", "worker", "--task", task, "--region", region, "--slots", str(slots)]
+    if threads is not None:
+        argv += ["--threads", str(threads)]
+    if video is not None:
+        argv += ["--video", video]
+    if metrics_port:
+        argv += ["--metrics-port", str(metrics_port)]
+    return [*argv, *extra]
+
+
+def gateway_argv(host: str, port: int, open_mode: bool) -> list[str]:
+    """`python -m gateway` on host:port (open mode: no tokens, local demos and tests)."""
+    argv = [sys.executable, "-m", "gateway", "--host", host, "--port", str(port)]
+    return [*argv, "--open"] if open_mode else argv
+
+
+@dataclass
+class Child:
+    name: str  # redis | gateway... | worker...
+    proc: subprocess.Popen[bytes]
+    log: Path | None = None
+
+
+@dataclass
+class Processes:
+    """The child processes of a local platform, stopped in the order that loses nothing.
+
+    Gateways go first (SIGTERM: they tell their clients and release every session while Redis is
+    still up), then workers with SIGINT (stop now: their sessions were released, their episodes are
+    finalized; SIGTERM would make them drain), then the rest (Redis). What has not exited after
+    `timeout` seconds is killed.
+    """
+
+    children: list[Child] = field(default_factory=list)
+
+    def spawn(
+        self,
+        name: str,
+        argv: list[str],
+        env: Mapping[str, str],
+        log: Path | None = None,
+        cwd: str | None = None,
+    ) -> subprocess.Popen[bytes]:
+        if log is None:
+            proc = subprocess.Popen(argv, env=dict(env), cwd=cwd, start_new_session=True)
+        else:
+            with log.open("wb") as fh:
+                proc = subprocess.Popen(
+                    argv, env=dict(env), cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
+                )
+        self.children.append(Child(name, proc, log))
+        return proc
+
+    def named(self, prefix: str) -> list[Child]:
+        return [c for c in self.children if c.name.startswith(prefix)]
+
+    def dead(self) -> list[str]:
+        return [f"{c.name} (exit {c.proc.returncode})" for c in self.children if c.proc.poll() is not None]
+
+    def stop_gateways(self, timeout: float = 10.0) -> None:
+        self._stop(self.named("gateway"), signal.SIGTERM, timeout)
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.stop_gateways(timeout)
+        self._stop(self.named("worker"), signal.SIGINT, timeout)
+        self._stop(list(reversed(self.children)), signal.SIGTERM, timeout)
+        self.children.clear()
+
+    def remove(self, child: Child) -> None:
+        self.children.remove(child)
+
+    @staticmethod
+    def _stop(children: list[Child], sig: signal.Signals, timeout: float) -> None:
+        for c in children:
+            if c.proc.poll() is None:
+                with contextlib.suppress(OSError):
+                    os.kill(c.proc.pid, signal.SIGCONT)  # a stopped process cannot handle a signal
+                    c.proc.send_signal(sig)
+        deadline = time.monotonic() + timeout
+        for c in children:
+            try:
+                c.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+
+
+def start_redis(processes: Processes, directory: str, timeout: float = 10.0) -> str:
+    """A private redis-server (see `redis_server_argv`) as a child; returns its URL once it answers."""
+    port = free_port()
+    processes.spawn("redis", redis_server_argv(port, directory), os.environ)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=1) as s:
+            s.sendall(b"PING\r\n")
+            if s.recv(16).startswith(b"+PONG"):
+                return f"redis://127.0.0.1:{port}/0"
+        time.sleep(0.05)
+    raise RuntimeError(f"redis-server on port {port} did not answer within {timeout:.0f} s")

@@ -5,9 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import signal
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.request
@@ -19,7 +17,7 @@ import pytest
 import redis
 import websockets
 
-from protocol.local import free_port
+from protocol.local import Processes, free_port, gateway_argv, worker_argv
 from tests.conftest import RedisServer
 
 SECRET = "test-secret-not-for-production"
@@ -32,7 +30,7 @@ class Platform:
     port: int
     env: dict[str, str]
     procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
-    workers: set[str] = field(default_factory=set)
+    processes: Processes = field(default_factory=Processes)  # the launcher `cobalt up` uses too
 
     @property
     def ws_url(self) -> str:
@@ -51,22 +49,10 @@ class Platform:
         extra_env: dict[str, str] | None = None,
     ) -> subprocess.Popen[bytes]:
         env = {**self.env, **(extra_env or {})}
-        argv = [
-            sys.executable,
-            "-m",
-            "worker",
-            "--task",
-            task,
-            "--region",
-            region,
-            "--slots",
-            str(slots),
-            "--threads",
-            "1",
-        ]
-        proc = subprocess.Popen(argv, env=env, cwd=ROOT)
+        proc = self.processes.spawn(
+            f"worker {name}", worker_argv(task, region, slots, threads=1), env, cwd=ROOT
+        )
         self.procs[name] = proc
-        self.workers.add(name)
         return proc
 
     def start_gateway(
@@ -77,8 +63,9 @@ class Platform:
         extra_env: dict[str, str] | None = None,
     ) -> int:
         port = port or self.port
-        argv = [sys.executable, "-m", "gateway", "--port", str(port)] + (["--open"] if open_mode else [])
-        self.procs[name] = subprocess.Popen(argv, env={**self.env, **(extra_env or {})}, cwd=ROOT)
+        argv = gateway_argv("127.0.0.1", port, open_mode)
+        env = {**self.env, **(extra_env or {})}
+        self.procs[name] = self.processes.spawn(f"gateway {name}", argv, env, cwd=ROOT)
         wait_for(lambda: _healthy(f"http://127.0.0.1:{port}/healthz"), 30, f"{name} healthy")
         return port
 
@@ -104,16 +91,7 @@ class Platform:
         )
 
     def stop(self) -> None:
-        for name, proc in self.procs.items():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGCONT)
-                # SIGTERM would make a worker drain (serve its sessions to the end): stop it now.
-                proc.send_signal(signal.SIGINT if name in self.workers else signal.SIGTERM)
-        for proc in self.procs.values():
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        self.processes.stop(10)  # gateways, then workers (SIGINT: stop now), then the rest
 
 
 def _healthy(url: str) -> bool:
