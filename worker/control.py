@@ -34,20 +34,33 @@ CUTOFF_FACTOR = 3.0  # a one-tick jump beyond 3x the per-tick speed limit disabl
 
 
 class Limits(Protocol):
-    """What the controller needs from a task (a `TaskSpec` satisfies it)."""
+    """The per-task limits: what the controllers and the tick core need from a task.
 
-    workspace_min: tuple[float, float, float]
-    workspace_max: tuple[float, float, float]
-    max_lin_speed: float
-    max_ang_speed: float
+    The one limits type of the worker: a `TaskSpec` satisfies it, and so does `ControlLimits`
+    (plain values, for tests and tools). `dt` is the control tick (1 / the task's rate).
+    """
+
+    @property
+    def workspace_min(self) -> tuple[float, float, float]: ...
+    @property
+    def workspace_max(self) -> tuple[float, float, float]: ...
+    @property
+    def max_lin_speed(self) -> float: ...
+    @property
+    def max_ang_speed(self) -> float: ...
+    @property
+    def dt(self) -> float: ...
 
 
 @dataclass(frozen=True)
 class ControlLimits:
+    """`Limits` as plain values."""
+
     workspace_min: tuple[float, float, float]
     workspace_max: tuple[float, float, float]
     max_lin_speed: float
     max_ang_speed: float
+    dt: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -65,7 +78,7 @@ class _Thresholds:
     def __init__(self, limits: Limits, dt: float | None, cutoff_factor: float | None) -> None:
         self.lo = np.asarray(limits.workspace_min, dtype=float)
         self.hi = np.asarray(limits.workspace_max, dtype=float)
-        self.dt = float(dt if dt is not None else getattr(limits, "dt", 0.05))
+        self.dt = float(dt if dt is not None else limits.dt)
         self.max_step = float(limits.max_lin_speed) * self.dt
         self.max_turn = float(limits.max_ang_speed) * self.dt
         factor = np.inf if cutoff_factor is None else float(cutoff_factor)

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from math import nan
-from typing import Protocol
 
 import numpy as np
 
@@ -34,13 +33,6 @@ from worker.slots import SlotTable
 SWEEP_TICKS = 100  # every ~5 s at 20 Hz, finalize journals that a crashed worker left behind
 # Why a slot's episode ends, as the recording stores it, per control op.
 END_REASONS = {"attach": "preempted", "detach": "leave"}
-
-
-class TaskLimits(Limits, Protocol):
-    """What the tick core needs from a task: the controller's limits and the tick length."""
-
-    @property
-    def dt(self) -> float: ...
 
 
 # ---------------------------------------------------------------- effects of control ops
@@ -116,7 +108,7 @@ class Outcome:
 class TickCore:
     """All N slots of one worker: slot table, controllers, applied targets, per-slot seq and times."""
 
-    def __init__(self, limits: TaskLimits, n: int, worker_id: str, recording: bool = False) -> None:
+    def __init__(self, limits: Limits, n: int, worker_id: str, recording: bool = False) -> None:
         self.n, self.worker_id, self.recording = n, worker_id, recording
         self.dt = float(limits.dt)
         self.table = SlotTable(n)
