@@ -261,7 +261,7 @@ def export_lerobot(
         for path, names in plan:
             for _name, ep in read_demos(path, names):
                 if features is None:
-                    features, image_keys, lowdim_keys = _features(ep, state_keys, sim_state_key, fps)
+                    features, image_keys, lowdim_keys = _features(ep, state_keys, sim_state_key)
                     schema = _schema(features)
                     videos = {k: _VideoOut(video_key(k), _Roller(video_files_size_in_mb * 2**20, chunks_size),
                                            vcodec, fps) for k in image_keys}
@@ -356,7 +356,7 @@ def _task_text(ep: Episode, desc: Mapping[str, str] | None) -> str:
 
 
 def _features(
-    ep: Episode, state_keys: Sequence[str] | None, sim_state_key: str | None, fps: int
+    ep: Episode, state_keys: Sequence[str] | None, sim_state_key: str | None
 ) -> tuple[dict[str, dict], list[str], list[str]]:
     image_keys = sorted(k for k, v in ep.obs.items()
                         if k.endswith(IMAGE_SUFFIX) and v.dtype == np.uint8 and v.ndim == 4)

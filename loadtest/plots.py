@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 
-def latency_hist(doc: dict[str, Any], path: Path, samples: dict[str, list[float]] | None = None) -> Path:
+def latency_hist(doc: dict[str, Any], path: Path) -> Path:
     """Bar chart of p50/p95/p99 per latency kind (the raw samples are not kept in the document)."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
     kinds = [k for k, v in doc["latency_ms"].items() if v.get("n")]
