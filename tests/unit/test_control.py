@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 
 from protocol import quat
 from protocol.messages import Pose, SessionCommand, Twist
-from worker.control import DEADMAN_MS, BatchController, ControlLimits, SlotController
+from tests.unit.slot_controller import SlotController
+from worker.control import DEADMAN_MS, BatchController, ControlLimits
 
 DT = 0.05
 LIMITS = ControlLimits(
