@@ -103,7 +103,7 @@ class _Limited:
 
 
 class BatchController(_Limited):
-    """All N slots' controllers as arrays: `update` equals N `SlotController.update` calls.
+    """All N slots' controllers as arrays: `update` equals N per-slot `SlotController.update` calls.
 
     Per tick only the command fields are read per slot (Python attribute reads into lists); the
     clutch, twist integration, dead-man, cut-off, workspace clamp and speed limits are numpy over
