@@ -5,7 +5,9 @@ never lose the messages its session hangs on. So the outbox holds at most `OUTBO
 when full, drops the oldest *state* first; a message that is not state evicts the oldest ordinary
 message (an error, a pong) only when no state is queued; a vital message (`assigned`, `queued`,
 `released`, ... see `gateway.effects.VITAL`) is never evicted, and may overflow the bound (there are
-only a handful per session). A state that finds no state to evict is itself dropped.
+only a handful per session) up to `HARD_LIMIT`: a client that reads nothing while it keeps joining
+and leaving loses the new messages beyond that, rather than growing the gateway's memory. A state
+that finds no state to evict is itself dropped.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from gateway.session import Session
 from protocol.keys import PoolKeys
 
 OUTBOX_SIZE = 64
+HARD_LIMIT = 4 * OUTBOX_SIZE  # vital messages only go past OUTBOX_SIZE, and never past this
 STATE, ORDINARY, VITAL = 0, 1, 2  # outbox priorities
 
 # Every command message needs its pool's keys: build (and validate) them once per pool, not per message.
@@ -42,6 +45,10 @@ class Conn:
     def push(self, data: str | bytes, droppable: bool = False, vital: bool = False) -> None:
         """Queue a message; when full, state is dropped oldest-first rather than buffered forever."""
         priority = STATE if droppable else VITAL if vital else ORDINARY
+        if len(self.outbox) >= HARD_LIMIT:
+            self.dropped += 1
+            metrics.DROPPED.inc()
+            return
         if len(self.outbox) >= OUTBOX_SIZE:
             victim = self._oldest(STATE)
             if victim is None and priority != STATE:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from gateway.conn import OUTBOX_SIZE, Conn
+from gateway.conn import HARD_LIMIT, OUTBOX_SIZE, Conn
 from gateway.session import Send, Session
 from protocol.messages import Assigned, Pong, error
 
@@ -61,3 +61,11 @@ def test_vital_messages_overflow_rather_than_vanish() -> None:
     for i in range(OUTBOX_SIZE + 2):
         push(conn, Send(Assigned("sid", "lift", "local", "w1", i, {})))
     assert len(conn.messages()) == OUTBOX_SIZE + 2
+
+
+def test_a_client_that_reads_nothing_cannot_grow_the_outbox_without_bound() -> None:
+    conn = make()
+    push(conn, Send(Assigned("sid", "lift", "local", "w1", 0, {})))
+    for _ in range(10 * HARD_LIMIT):  # join/leave forever, never reading
+        push(conn, Send(Assigned("sid", "lift", "local", "w1", 1, {})))
+    assert len(conn.messages()) == HARD_LIMIT and json.loads(conn.messages()[0])["slot"] == 0
