@@ -2,7 +2,8 @@
 
 One tick, as the shell (worker/service.py) drives it:
 
-1. `control(fields)` for each control-stream message: returns what the shell must do to slots
+1. `control(msg)` for each control-stream message (`protocol.streams.ControlMessage`): returns what
+   the shell must do to slots
    (end the recorded episode, reset the slot, ask for a keyframe, start the next episode). After a
    reset the shell reads the robot's new pose and hands it back through `reseeded()`.
 2. `reads()` says which session's latest command to read for which slot; `plan(read, now_ms)` takes
@@ -14,7 +15,8 @@ One tick, as the shell (worker/service.py) drives it:
 4. `end_tick()` closes the tick and says whether leftover journals are due for a sweep.
 
 Per-slot bookkeeping (who holds a slot, its episode and step, the last applied seq and command
-times, the last applied target) lives here, so every rule is unit-tested without servers.
+times, the last applied target) lives here, so every rule is unit-tested without servers. `Drain`
+decides when a draining worker may exit.
 """
 
 from __future__ import annotations
