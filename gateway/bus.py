@@ -51,6 +51,7 @@ class RedisSessions:
         self.flush_wanted = asyncio.Event()
         self.relays: dict[PoolKeys, asyncio.Task[None]] = {}
         self.unreleased: set[tuple[PoolKeys, str, str]] = set()  # releases to retry once Redis is back
+        self.queue_pools: set[PoolKeys] = set()  # pools whose queue gauge this gateway keeps fresh
 
     # ------------------------------------------------------------ commands
     def store(self, conn: Conn, command: SessionCommand) -> None:
@@ -110,6 +111,9 @@ class RedisSessions:
         return False
 
     async def on_claim(self, conn: Conn, claim: Claim) -> None:
+        if conn.pool not in self.queue_pools:
+            metrics.prepare_pool(conn.pool.task, conn.pool.region)
+            self.queue_pools.add(conn.pool)
         effects = conn.session.claimed(
             claim.status, worker=claim.worker, slot=claim.slot, position=claim.position, length=claim.length
         )
@@ -262,7 +266,11 @@ class RedisSessions:
         return groups
 
     async def _promote_queued(self, refresh_positions: bool) -> None:
-        for pool, conns in self._by_pool(Phase.QUEUED).items():
+        queued = self._by_pool(Phase.QUEUED)
+        if refresh_positions:  # the queue gauge must also fall back once this gateway's waiters are served
+            for pool in self.queue_pools - queued.keys():
+                metrics.QUEUE.labels(pool.task, pool.region).set((await self.registry.status(pool)).queued)
+        for pool, conns in queued.items():
             status = await self.registry.status(pool)
             metrics.QUEUE.labels(pool.task, pool.region).set(status.queued)
             if status.free == 0 and not refresh_positions:

@@ -2,6 +2,8 @@
 
 from prometheus_client import Counter, Gauge, Histogram
 
+from protocol.messages import ErrorCode
+
 CONNECTIONS = Gauge("cobalt_gateway_connections", "Open client WebSocket connections")
 MESSAGES = Counter("cobalt_gateway_messages_received_total", "Client messages received")
 DROPPED = Counter("cobalt_gateway_dropped_messages_total", "State messages dropped for slow clients")
@@ -28,3 +30,11 @@ LATENCY = Histogram(
 def count_error(code: str) -> None:
     """Every typed error the gateway sends (and every refused upgrade) is counted here, once."""
     ERRORS.labels(code).inc()
+
+
+REDIS_UP = Gauge("cobalt_gateway_redis_up", "1 while the gateway's last Redis round trip succeeded, else 0")
+
+# Every error code exists from the start at 0: a bounded set of series, and rate() sees the first error.
+for _code in sorted({v for k, v in vars(ErrorCode).items() if k.isupper() and isinstance(v, str)}):
+    ERRORS.labels(_code)
+ERRORS.labels("origin_refused")

@@ -67,6 +67,7 @@ class Gateway:
         self.catalog: dict[str, dict[str, Any]] = {}
         self.conns: dict[str, Conn] = {}
         self.redis_ok = False
+        metrics.REDIS_UP.set_function(lambda: float(self.redis_ok))  # read on each scrape
         self.stopping = False  # draining: no new connections
         self.closed = False  # stopped: background loops end
         self.bus = RedisSessions(self)

@@ -97,6 +97,7 @@ class WorkerService:
         self._tick_seconds = metrics.TICK_SECONDS.labels(*self._labels)  # looked up once, not per tick
         self._slots_used = metrics.SLOTS_USED.labels(*self._labels)
         self._overruns = metrics.OVERRUNS.labels(*self._labels)
+        metrics.prepare(self._labels, recorder.journal_dir if recorder is not None else None)
         self._applied_ms = 0.0
 
     @classmethod

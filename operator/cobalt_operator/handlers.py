@@ -152,7 +152,13 @@ async def _pods_of(
 
 
 @kopf.timer(GROUP, VERSION, PLURAL, interval=INTERVAL, id="scale")
-async def scale(
+async def scale(spec: kopf.Spec, **kwargs: Any) -> None:
+    """The scaling timer; a failed evaluation counts in cobalt_operator_reconcile_errors_total."""
+    with metrics.count_errors(str(spec.get("task")), str(spec.get("region"))):
+        await _scale(spec=spec, **kwargs)
+
+
+async def _scale(
     name: str,
     namespace: str,
     uid: str,
@@ -201,9 +207,7 @@ async def scale(
         reason = "ScaleUp" if decision.reason == "scale-up" else "ScaleDown"
         kopf.event(body, type="Normal", reason=reason, message=message)
         logger.info(message)
-    metrics.DESIRED.labels(pool.task, pool.region).set(decision.desired)
-    metrics.WORKERS.labels(pool.task, pool.region).set(decision.replicas)
-    metrics.DECISIONS.labels(pool.task, pool.region, decision.reason).inc()
+    metrics.publish(pool.task, pool.region, decision, ps, demand.free)
 
     live = [w for w in demand.workers if w.alive and not w.draining and w.worker not in drained]
     patch.status.update(pool_status(

@@ -6,7 +6,8 @@ gateway stops assigning to it), then SIGTERM the process whose worker record car
 idle worker drains at once). A process is never stopped while its worker holds a session.
 
 Call `tick(now)` (sync Redis client) every second or so; `now` is any monotonic clock in seconds.
-`stop_all()` on shutdown.
+`stop_all()` on shutdown. Each step publishes the operator's metrics (cobalt_operator_*), as the
+Kubernetes timer does.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from cobalt_operator import metrics
 from cobalt_operator.policy import Decision, PoolSpec, ScalingPolicy
 from protocol.keys import PoolKeys
 from protocol.registry import PoolStatus, Registry
@@ -81,6 +83,10 @@ class LocalWorkerPool:
     # -- I/O shells: read demand and worker pids, mark drained workers, then act on the pure plan
     def tick(self, now: float) -> Decision:
         """One reconcile step with a sync redis client."""
+        with metrics.count_errors(self.pool.task, self.pool.region):
+            return self._tick(now)
+
+    def _tick(self, now: float) -> Decision:
         self._reap()
         status: PoolStatus = self._registry.status(self.pool)  # type: ignore[assignment]
         alive = [w.worker for w in status.workers if w.alive]
@@ -94,6 +100,7 @@ class LocalWorkerPool:
         pid_of = {w: p for w, raw in zip(alive, pids, strict=True) if (p := _pid(raw)) is not None}
         running = [p.pid for p in self.processes]
         decision = self.policy.decide(now, len(running), status.queued, status.workers)
+        metrics.publish(self.pool.task, self.pool.region, decision, self.policy.spec, status.free)
         return plan(decision, running, pid_of)
 
     def _execute(self, todo: Plan) -> Decision:
