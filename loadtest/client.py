@@ -69,6 +69,8 @@ class SyntheticClient:
         self.joined_at = 0.0
         self.max_speed = 0.5
         self.ws: ClientConnection | None = None
+        self._reported_at = time.time()
+        self._reported_n = 0
 
     @property
     def stopping(self) -> bool:
@@ -141,6 +143,7 @@ class SyntheticClient:
             await self.send(
                 trajectory.command(ep, t, self.mode, self.seq, now_ms(), self.rng, max_speed=self.max_speed)
             )
+            await self.report_latency()
             await asyncio.sleep(trajectory.next_interval(self.rng, self.cfg.rate_hz))
         if not self.assigned.is_set() or self.stopping:
             return
@@ -152,6 +155,17 @@ class SyntheticClient:
             await self.send(Gripper(closed=False))
         await self.send(Reset() if ep.finish == "reset" else End())
         await asyncio.sleep(self.rng.uniform(0.1, 0.4))  # look at the result, then go again
+
+    async def report_latency(self, period_s: float = 2.0) -> None:
+        """Every period, the median command round trip since the last report, as the web client sends it
+        (the gateway's cobalt_gateway_latency_seconds{kind="command_rtt"})."""
+        now = time.time()
+        if now - self._reported_at < period_s:
+            return
+        fresh = self.meter.e2e_ms[self._reported_n :]
+        self._reported_at, self._reported_n = now, len(self.meter.e2e_ms)
+        if fresh:
+            await self.send({"type": "latency", "rtt_ms": min(60000.0, statistics.median(fresh))})
 
     async def leave(self, timeout: float = 3.0) -> None:
         self.left.clear()

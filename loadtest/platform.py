@@ -98,6 +98,7 @@ class LocalPlatform:
     gateway_port: int = 0
     vram_peak: dict[str, int] = field(default_factory=dict)
     processes: Processes = field(default_factory=Processes)
+    _env: dict[str, str] = field(default_factory=dict)
     _redis_argv: list[str] = field(default_factory=list)
 
     @property
@@ -136,13 +137,9 @@ class LocalPlatform:
             COBALT_RUN="loadtest",
         )
         env.setdefault("MUJOCO_GL", "egl")
-        for i in range(self.workers):
-            mport = free_port()
-            video = None if self.video == "off" else self.video
-            argv = worker_argv(
-                self.task, self.region, self.slots, self.threads, video, mport, self.extra_worker_args
-            )
-            self._spawn(f"worker-{i}", argv, env, f"http://127.0.0.1:{mport}/metrics")
+        self._env = env
+        for _ in range(self.workers):
+            self.spawn_worker()
         self.gateway_port = free_port()
         self._spawn(
             "gateway",
@@ -154,12 +151,23 @@ class LocalPlatform:
 
         def ready() -> bool:
             alive = sum(w.alive for w in registry.status(self.pool).workers)
-            return alive >= self.workers and _healthy(
-                f"http://127.0.0.1:{self.gateway_port}/healthz", self.task
+            return alive >= self.workers and _healthy(  # no workers yet: the task is not listed yet
+                f"http://127.0.0.1:{self.gateway_port}/healthz", self.task if self.workers else ""
             )
 
         self._wait(ready, timeout, "the platform did not become ready")
         return self
+
+    def spawn_worker(self) -> subprocess.Popen[bytes]:
+        """Start one more worker (`python -m worker`) with its own /metrics port; also what an
+        autoscaler outside this package calls to grow the platform (see cobalt.promstack)."""
+        i = len(self.by_prefix("worker-"))
+        mport = free_port()
+        video = None if self.video == "off" else self.video
+        argv = worker_argv(
+            self.task, self.region, self.slots, self.threads, video, mport, self.extra_worker_args
+        )
+        return self._spawn(f"worker-{i}", argv, self._env, f"http://127.0.0.1:{mport}/metrics").proc
 
     def _wait(self, check: object, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout

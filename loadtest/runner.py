@@ -142,10 +142,16 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def run_load(opts: RunOptions, disturb: Disturb | None = None) -> dict[str, Any]:
-    """Run one scenario end to end; returns the result document (see report.run_markdown)."""
+def run_load(
+    opts: RunOptions, disturb: Disturb | None = None, platform: LocalPlatform | None = None
+) -> dict[str, Any]:
+    """Run one scenario end to end; returns the result document (see report.run_markdown).
+
+    `platform`: a started LocalPlatform to drive (and leave running), e.g. one a Prometheus scrapes;
+    its workers and slots must be those of `opts`."""
     o = opts.resolved()
-    platform: LocalPlatform | None = None
+    if platform is not None:
+        return _drive(o, platform, disturb)
     if not o.url:
         workers = o.workers + (1 if o.chaos == "worker" else 0)  # spare capacity to re-home onto
         platform = LocalPlatform(
@@ -342,6 +348,7 @@ def aggregate(
         "config": {**asdict(o), "capacity": o.workers * o.slots, "local_platform": platform is not None},
         "physics": physics_settings(o.task) if platform else {"note": "remote platform: not known here"},
         "window_s": window_s,
+        "window_t": [start.get("t"), end.get("t")],  # Unix s: to line the window up with scraped data
         "clients": {
             "n": o.clients,
             "assigned": sum(c["assigned"] for c in clients),

@@ -9,9 +9,9 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
-from prometheus_client import Counter, Gauge
+from prometheus_client import CollectorRegistry, Counter, Gauge, start_http_server
 
-from cobalt_operator.policy import Decision, PoolSpec
+from cobalt_operator.policy import REASONS, Decision, PoolSpec
 
 DESIRED = Gauge("cobalt_operator_desired_workers", "Workers the policy wants for the pool",
                 ["task", "region"])
@@ -33,6 +33,8 @@ def publish(task: str, region: str, decision: Decision, spec: PoolSpec, free_slo
     WORKERS.labels(task, region).set(decision.replicas)
     MAX_WORKERS.labels(task, region).set(spec.max_workers)
     FREE_SLOTS.labels(task, region).set(free_slots)
+    for reason in REASONS:  # every outcome's series exists (at 0): increase() sees the first one
+        DECISIONS.labels(task, region, reason)
     DECISIONS.labels(task, region, decision.reason).inc()
 
 
@@ -52,3 +54,12 @@ def forget(task: str, region: str) -> None:
     for gauge in (DESIRED, WORKERS, MAX_WORKERS, FREE_SLOTS):
         with contextlib.suppress(KeyError):
             gauge.remove(task, region)
+
+
+def serve(port: int, host: str = "127.0.0.1") -> None:
+    """Serve only the operator's series on host:port /metrics (a process that hosts other metrics too,
+    such as a test, exposes no one else's series as the operator's)."""
+    registry = CollectorRegistry(auto_describe=True)
+    for collector in (DESIRED, WORKERS, MAX_WORKERS, FREE_SLOTS, DECISIONS, ERRORS):
+        registry.register(collector)
+    start_http_server(port, addr=host, registry=registry)

@@ -1,0 +1,165 @@
+"""A local Prometheus (Debian's `prometheus` binary) scraping a `cobalt up`-style platform on loopback.
+
+Its own config, data directory and free port; scrape targets come from file-based discovery (one
+JSON file per job: gateway, worker, operator), so workers that the local autoscaler starts and stops
+appear and disappear without a restart. The chart's alerting rules are loaded, so /alerts shows them.
+Used by `cobalt up --prometheus` and by the Prometheus test tier (tests/prometheus).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from protocol.local import free_port
+
+ROOT = Path(__file__).resolve().parent.parent
+RULES = ROOT / "charts" / "cobalt" / "files" / "alerts.yaml"
+JOBS = ("gateway", "worker", "operator")
+
+
+class PrometheusError(RuntimeError):
+    """Prometheus could not start, or answered a query with an error."""
+
+
+def config_text(targets_dir: Path, rules: Path | None, interval_s: float) -> str:
+    """prometheus.yml for loopback scraping (JSON is valid YAML). Pure."""
+    doc: dict[str, Any] = {
+        "global": {"scrape_interval": f"{interval_s:g}s", "evaluation_interval": f"{interval_s:g}s"},
+        "rule_files": [str(rules)] if rules is not None else [],
+        "scrape_configs": [
+            {
+                "job_name": job,
+                "file_sd_configs": [{"files": [str(targets_dir / f"{job}.json")], "refresh_interval": "1s"}],
+            }
+            for job in JOBS
+        ],
+    }
+    return json.dumps(doc, indent=2)
+
+
+class LocalPrometheus:
+    """One prometheus process; `set_targets` any time, `query` its HTTP API, `stop` removes its data."""
+
+    def __init__(self, interval_s: float = 1.0, rules: Path | None = RULES, host: str = "127.0.0.1") -> None:
+        self.interval_s = interval_s
+        self.rules = rules
+        self.host = host
+        self.port = 0
+        self.dir = Path()
+        self.proc: subprocess.Popen[bytes] | None = None
+        self._targets: dict[str, tuple[str, ...]] = {}
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    def start(self, timeout: float = 30.0) -> LocalPrometheus:
+        exe = shutil.which("prometheus")
+        if exe is None:
+            raise PrometheusError("no prometheus binary: apt-get install prometheus (or make system-deps)")
+        self.dir = Path(tempfile.mkdtemp(prefix="cobalt-prometheus-"))
+        (self.dir / "targets").mkdir()
+        for job in JOBS:
+            self.set_targets(job, ())
+        config = self.dir / "prometheus.yml"
+        config.write_text(config_text(self.dir / "targets", self.rules, self.interval_s))
+        self.port = free_port()
+        argv = [
+            exe,
+            f"--config.file={config}",
+            f"--storage.tsdb.path={self.dir / 'data'}",
+            f"--web.listen-address={self.host}:{self.port}",
+            "--storage.tsdb.retention.time=1d",
+            "--log.level=warn",
+        ]
+        with (self.dir / "prometheus.log").open("wb") as log:
+            self.proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise PrometheusError(f"prometheus exited: {self.log_tail()}")
+            with contextlib.suppress(OSError), urllib.request.urlopen(f"{self.url}/-/ready", timeout=1) as r:
+                if r.status == 200:
+                    return self
+            time.sleep(0.2)
+        self.stop()
+        raise PrometheusError(f"prometheus was not ready within {timeout:.0f} s")
+
+    def log_tail(self, n: int = 2000) -> str:
+        with contextlib.suppress(OSError):
+            return (self.dir / "prometheus.log").read_text(errors="replace")[-n:]
+        return ""
+
+    def set_targets(self, job: str, addresses: Iterable[str]) -> None:
+        """Scrape exactly these host:port for `job` (written atomically; Prometheus re-reads in ~1 s)."""
+        addrs = tuple(sorted(addresses))
+        if self._targets.get(job) == addrs:
+            return
+        path = self.dir / "targets" / f"{job}.json"
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps([{"targets": list(addrs), "labels": {}}]))
+        os.replace(tmp, path)
+        self._targets[job] = addrs
+
+    def api(self, path: str, **params: str) -> Any:
+        url = f"{self.url}/api/v1/{path}?{urllib.parse.urlencode(params)}"
+        try:
+            with urllib.request.urlopen(url, timeout=10) as resp:
+                body = json.load(resp)
+        except urllib.error.HTTPError as exc:
+            body = json.load(exc)
+        if body.get("status") != "success":
+            raise PrometheusError(f"{path} {params}: {body.get('error', body)}")
+        return body["data"]
+
+    def query(self, expr: str, at: float | None = None) -> list[dict[str, Any]]:
+        """An instant query: [{'metric': {labels}, 'value': float}], at `at` (Unix s) or now."""
+        params = {"query": expr} | ({"time": f"{at:.3f}"} if at is not None else {})
+        data = self.api("query", **params)
+        return [{"metric": r["metric"], "value": float(r["value"][1])} for r in data["result"]]
+
+    def query_range(self, expr: str, start: float, end: float, step: float) -> list[dict[str, Any]]:
+        """[{'metric': {labels}, 'values': [(t, v), ...]}]"""
+        data = self.api("query_range", query=expr, start=f"{start:.3f}", end=f"{end:.3f}", step=f"{step:g}")
+        return [
+            {"metric": r["metric"], "values": [(float(t), float(v)) for t, v in r["values"]]}
+            for r in data["result"]
+        ]
+
+    def targets_up(self) -> dict[str, int]:
+        """job -> number of targets whose last scrape succeeded."""
+        up: dict[str, int] = {}
+        for t in self.api("targets")["activeTargets"]:
+            job = t["labels"]["job"]
+            up[job] = up.get(job, 0) + (t["health"] == "up")
+        return up
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.proc = None
+        if self.dir != Path() and not os.environ.get("COBALT_KEEP_PROMETHEUS"):
+            shutil.rmtree(self.dir, ignore_errors=True)
+
+    def __enter__(self) -> LocalPrometheus:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
