@@ -32,6 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--redis", help="use this Redis instead of starting a private one")
     up.add_argument("--secure", action="store_true", help="require tokens (default: open mode)")
     up.add_argument("--data-dir", help="where demonstrations are written")
+    up.add_argument("--prometheus", action="store_true",
+                    help="also run a local Prometheus scraping every service (Debian's prometheus)")
 
     token = sub.add_parser("token", help="signed access tokens")
     token_sub = token.add_subparsers(dest="action", required=True)
@@ -76,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             args.secure,
             args.data_dir,
             args.video,
+            prometheus=args.prometheus,
         )
     if args.command == "token":
         from gateway.auth import create_token

@@ -163,3 +163,45 @@ class LocalPrometheus:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+class UpMonitor:
+    """`cobalt up --prometheus`: workers get a /metrics port, this process serves the local autoscaler's
+    series, and a LocalPrometheus scrapes them all plus the gateway. Call `sync()` after each
+    autoscaling step so stopped workers leave the targets and new ones join."""
+
+    def __init__(self, interval_s: float = 5.0) -> None:
+        self.prom = LocalPrometheus(interval_s=interval_s)
+        self._workers: list[tuple[subprocess.Popen[bytes], int]] = []
+
+    @property
+    def url(self) -> str:
+        return self.prom.url
+
+    def start(self, gateway: str) -> UpMonitor:
+        from cobalt_operator import metrics as operator_metrics
+
+        try:
+            self.prom.start()
+        except PrometheusError as exc:
+            raise SystemExit(f"cobalt up --prometheus: {exc}") from None
+        op_port = free_port()
+        operator_metrics.serve(op_port)
+        self.prom.set_targets("operator", [f"127.0.0.1:{op_port}"])
+        self.prom.set_targets("gateway", [gateway])
+        self.sync()
+        return self
+
+    def spawn_worker(self, argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
+        port = free_port()
+        proc = subprocess.Popen([*argv, "--metrics-port", str(port)], env=env, start_new_session=True)
+        self._workers.append((proc, port))
+        return proc
+
+    def sync(self) -> None:
+        self._workers = [(p, port) for p, port in self._workers if p.poll() is None]
+        if self.prom.proc is not None:
+            self.prom.set_targets("worker", [f"127.0.0.1:{port}" for _, port in self._workers])
+
+    def stop(self) -> None:
+        self.prom.stop()

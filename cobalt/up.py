@@ -13,11 +13,13 @@ import sys
 import tempfile
 import time
 import urllib.request
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import redis
 
+from cobalt.monitor import UpMonitor
 from cobalt_operator.local import LocalWorkerPool
 from protocol import local
 from protocol.keys import PoolKeys
@@ -36,6 +38,7 @@ class Platform:
     processes: Processes = field(default_factory=Processes)
     pools: list[LocalWorkerPool] = field(default_factory=list)
     tmpdir: str = ""
+    closers: list[Callable[[], None]] = field(default_factory=list)  # e.g. the local Prometheus
 
     def spawn(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
         return self.processes.spawn(name, argv, env)
@@ -46,6 +49,9 @@ class Platform:
             pool.stop_all()
         self.pools.clear()
         self.processes.stop(timeout)
+        for close in self.closers:
+            close()
+        self.closers.clear()
         if self.tmpdir:
             shutil.rmtree(self.tmpdir, ignore_errors=True)
 
@@ -107,6 +113,7 @@ def up(
     secure: bool,
     data_dir: str | None,
     video: str = "off",
+    prometheus: bool = False,
 ) -> int:
     if port_in_use(host, port):
         raise SystemExit(f"port {port} on {host} is already in use; pick another with --port")
@@ -127,10 +134,13 @@ def up(
         if data_dir:
             env["COBALT_DATA_DIR"] = str(Path(data_dir).resolve())
         argv = worker_argv(task, "local", slots, video=video)
+        monitor = UpMonitor() if prometheus else None
         pool = LocalWorkerPool(
             PoolKeys(task, "local"),
             redis.Redis.from_url(url),
-            lambda: subprocess.Popen(argv, env=env, start_new_session=True),
+            (lambda: monitor.spawn_worker(argv, env))
+            if monitor
+            else lambda: subprocess.Popen(argv, env=env, start_new_session=True),
             slots_per_worker=slots,
             min_workers=scaling.min_workers,
             max_workers=scaling.max_workers,
@@ -153,6 +163,11 @@ def up(
             print(f"  tokens required; a 24 h demo token:\n  {token}")
         else:
             print("  OPEN MODE: anyone who can reach this port can drive without a token (local demo).")
+        if monitor is not None:
+            scrape_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+            monitor.start(f"{scrape_host}:{port}")
+            platform.closers.append(monitor.stop)
+            print(f"  Prometheus at {monitor.url}/ (alerts: {monitor.url}/alerts)")
         print("  Ctrl-C stops everything.\n", flush=True)
         last = pool.last
         while not stopping:
@@ -160,6 +175,8 @@ def up(
                 print(f"cobalt up: {', '.join(platform.dead())}; stopping", file=sys.stderr)
                 return 1
             decision = pool.tick(time.monotonic())
+            if monitor is not None:
+                monitor.sync()
             if last is None or decision.replicas != last.replicas:
                 print(
                     f"cobalt up: {decision.reason}: {decision.replicas} worker(s) ({decision.busy} busy)",
