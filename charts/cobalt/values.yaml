@@ -102,6 +102,11 @@ metrics:
     enabled: true
     interval: 15s
     labels: {}
+  prometheusRule:
+    # -- The alerting rules (files/alerts.yaml), only when the cluster serves monitoring.coreos.com/v1.
+    enabled: true
+    # -- Labels your Prometheus selects rules by (e.g. release: kube-prometheus-stack).
+    labels: {}
   dashboard:
     enabled: true
     # -- Labels the Grafana sidecar picks dashboards up by.

@@ -58,3 +58,18 @@ data:
   cobalt.json: |-
     {{- .Files.Get "files/dashboard.json" | nindent 4 }}
 {{- end }}
+{{- if and .Values.metrics.prometheusRule.enabled (or (.Capabilities.APIVersions.Has "monitoring.coreos.com/v1/PrometheusRule") (.Capabilities.APIVersions.Has "monitoring.coreos.com/v1")) }}
+---
+# The alerting rules of files/alerts.yaml (also docs/prometheus-rules.yaml for a plain Prometheus).
+apiVersion: monitoring.coreos.com/v1
+kind: PrometheusRule
+metadata:
+  name: {{ include "cobalt.fullname" . }}-alerts
+  labels:
+    {{- include "cobalt.labels" . | nindent 4 }}
+    {{- with .Values.metrics.prometheusRule.labels }}
+    {{- toYaml . | nindent 4 }}
+    {{- end }}
+spec:
+  {{- .Files.Get "files/alerts.yaml" | nindent 2 }}
+{{- end }}
