@@ -1,11 +1,12 @@
 """A real Prometheus (Debian's) scrapes a `cobalt up`-style platform under a loadtest; every dashboard
 expression must then show data with the panel's labels, matching what the loadtest itself measured.
 
-The platform: Redis, one gateway and the workers that the local autoscaler (cobalt_operator.local,
-the policy `cobalt up` runs) starts, each serving /metrics; the autoscaler's own series are served from
-this process. Prometheus finds them by file discovery (cobalt.monitor), scrapes each second, and loads
-the chart's alerting rules. Workers run lift with a 10 ms physics step (5 substeps instead of 25): a
-cheap configuration, since this tier checks the metrics, not the speed.
+The platform (cobalt.promstack.PromStack): Redis, one gateway and the workers that the local
+autoscaler (cobalt_operator.local, the policy `cobalt up` runs) starts, each serving /metrics; the
+autoscaler's own series are served from this process. Prometheus finds them by file discovery
+(cobalt.monitor), scrapes each second, and loads the chart's alerting rules. Workers run lift with a
+10 ms physics step (5 substeps instead of 25): a cheap configuration, since this tier checks the
+metrics, not the speed.
 
 Tolerances: sessions, slots, workers and queue are exact (gauges, read as the panel's maximum over
 the run). Quantiles (the panels' expressions with their 5 min range narrowed to the loadtest's
@@ -20,23 +21,13 @@ import bisect
 import json
 import os
 import re
-import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlparse
 
 import pytest
-import redis
 
-from cobalt.monitor import LocalPrometheus
-from cobalt_operator import metrics as operator_metrics
-from cobalt_operator.local import LocalWorkerPool
-from loadtest.platform import LocalPlatform
-from loadtest.runner import RunOptions, run_load
-from protocol.keys import PoolKeys
-from protocol.local import free_port
+from cobalt.promstack import PromStack
 
 ROOT = Path(__file__).resolve().parents[2]
 DASHBOARD = ROOT / "charts" / "cobalt" / "files" / "dashboard.json"
@@ -70,86 +61,14 @@ def bucket_index(value: float, bounds: tuple[float, ...]) -> int:
     return bisect.bisect_left(bounds, value)
 
 
-class Stack:
-    """Platform + autoscaler + Prometheus, with the loadtest documents of the two runs."""
-
-    def __init__(self) -> None:
-        self.platform = LocalPlatform(workers=0, slots=SLOTS, threads=1, task=TASK, region=REGION)
-        self.prom = LocalPrometheus(interval_s=1.0)
-        self.stop_event = threading.Event()
-        self.runs: dict[int, dict[str, Any]] = {}
-        self.series: dict[int, int] = {}
-        self.windows: dict[int, tuple[float, float]] = {}
-        self.thread: threading.Thread | None = None
-        self.pool: LocalWorkerPool | None = None
-        self.errors: list[BaseException] = []
-
-    def start(self) -> None:
-        self.platform.start()
-        self.prom.start()
-        op_port = free_port()
-        operator_metrics.serve(op_port)
-        self.prom.set_targets("operator", [f"127.0.0.1:{op_port}"])
-        self.prom.set_targets("gateway", [f"127.0.0.1:{self.platform.gateway_port}"])
-        self.pool = LocalWorkerPool(
-            PoolKeys(TASK, REGION),
-            redis.Redis.from_url(self.platform.redis_url),
-            self.platform.spawn_worker,
-            slots_per_worker=SLOTS,
-            min_workers=WORKERS,
-            max_workers=WORKERS,
-            scale_down_delay_s=600.0,
-        )
-        self.thread = threading.Thread(target=self._autoscale, daemon=True)
-        self.thread.start()
-        deadline = time.monotonic() + 120
-        want = {"gateway": 1, "worker": WORKERS, "operator": 1}
-        while self.prom.targets_up() != want:
-            assert time.monotonic() < deadline, f"targets {self.prom.targets_up()}; {self.prom.log_tail()}"
-            assert not self.errors, self.errors
-            time.sleep(0.5)
-        time.sleep(3)  # a few idle scrapes before the load
-
-    def _autoscale(self) -> None:
-        """What `cobalt up`'s loop does: one policy step a second, and the worker targets kept current."""
-        assert self.pool is not None
-        while not self.stop_event.is_set():
-            try:
-                self.pool.tick(time.monotonic())
-                alive = [s for s in self.platform.by_prefix("worker-") if s.proc.poll() is None]
-                self.prom.set_targets("worker", [urlparse(s.metrics_url).netloc for s in alive])
-            except Exception as exc:  # reported by the test, not swallowed
-                self.errors.append(exc)
-            self.stop_event.wait(0.5)
-
-    def run(self, clients: int) -> None:
-        opts = RunOptions(
-            clients=clients, task=TASK, region=REGION, duration=14.0, rate=10.0, workers=WORKERS,
-            slots=SLOTS, threads=1, progress=False, mode="mixed",
-        )
-        t0 = time.time()
-        self.runs[clients] = run_load(opts, platform=self.platform)
-        t1 = time.time()
-        self.windows[clients] = (t0, t1)
-        time.sleep(3)  # the last samples are scraped
-        self.series[clients] = int(self.prom.query('count({__name__=~"cobalt_.+"})')[0]["value"])
-
-    def stop(self) -> None:
-        self.stop_event.set()
-        if self.thread is not None:
-            self.thread.join(5)
-        self.platform.stop()
-        self.prom.stop()
-
-
 @pytest.fixture(scope="module")
-def stack() -> Iterator[Stack]:
+def stack() -> Iterator[PromStack]:
     old = os.environ.get("COBALT_PHYSICS_TIMESTEP")
     os.environ["COBALT_PHYSICS_TIMESTEP"] = "0.01"  # cheap workers (see the module docstring)
-    s = Stack()
+    s = PromStack(TASK, REGION, workers=WORKERS, slots=SLOTS)
     try:
         s.start()
-        s.run(SMALL)
+        s.run(SMALL, duration=14.0)
         s.dashboard = {  # type: ignore[attr-defined]
             t["expr"]: s.prom.query_range(substitute(t["expr"]), *s.windows[SMALL], step=1.0)
             for t in dashboard_targets()
@@ -162,7 +81,7 @@ def stack() -> Iterator[Stack]:
         }
         s.alerts = s.prom.api("alerts")["alerts"]  # type: ignore[attr-defined]
         s.rules = s.prom.api("rules")["groups"]  # type: ignore[attr-defined]
-        s.run(LARGE)
+        s.run(LARGE, duration=14.0)
         yield s
     finally:
         s.stop()
@@ -178,7 +97,7 @@ def peak(series: list[dict[str, Any]]) -> float:
 
 @pytest.mark.parametrize("target", dashboard_targets(), ids=lambda t: f"{t['panel']}:{t['legend']}")
 def test_every_dashboard_expression_returns_series_with_the_panel_labels(
-    stack: Stack, target: dict[str, Any]
+    stack: PromStack, target: dict[str, Any]
 ) -> None:
     series = stack.dashboard[target["expr"]]  # type: ignore[attr-defined]
     assert series, f"{target['panel']}: no data for {substitute(target['expr'])}"
@@ -190,14 +109,15 @@ def test_every_dashboard_expression_returns_series_with_the_panel_labels(
     assert any(v == v for s in series for _, v in s["values"]), "only NaN"
 
 
-def test_the_dashboard_variables_list_the_pool(stack: Stack) -> None:
+def test_the_dashboard_variables_list_the_pool(stack: PromStack) -> None:
     tasks = stack.prom.api("label/task/values", **{"match[]": "cobalt_operator_workers"})
     match = f'cobalt_operator_workers{{task="{TASK}"}}'
     regions = stack.prom.api("label/region/values", **{"match[]": match})
     assert tasks == [TASK] and regions == [REGION]
 
 
-def test_gauges_match_what_the_loadtest_drove(stack: Stack) -> None:
+def test_gauges_match_what_the_loadtest_drove(stack: PromStack) -> None:
+    assert not stack.errors  # the autoscaler's steps all succeeded
     doc = stack.runs[SMALL]
     by_panel = {t["panel"] + t["legend"]: stack.dashboard[t["expr"]] for t in dashboard_targets()}  # type: ignore[attr-defined]
     assert doc["clients"]["assigned"] == SMALL
@@ -212,7 +132,7 @@ def test_gauges_match_what_the_loadtest_drove(stack: Stack) -> None:
     assert peak(decisions) > 0
 
 
-def test_quantiles_match_the_loadtest_within_one_bucket(stack: Stack) -> None:
+def test_quantiles_match_the_loadtest_within_one_bucket(stack: PromStack) -> None:
     doc = stack.runs[SMALL]
     tick = stack.p50_at_end["p50 {{task}}/{{region}}"]  # type: ignore[attr-defined]
     assert len(tick) == 1
@@ -226,7 +146,7 @@ def test_quantiles_match_the_loadtest_within_one_bucket(stack: Stack) -> None:
     assert abs(gap) <= 1, (prom_rtt, load_rtt)
 
 
-def test_series_count_does_not_grow_with_sessions(stack: Stack) -> None:
+def test_series_count_does_not_grow_with_sessions(stack: PromStack) -> None:
     assert stack.runs[LARGE]["clients"]["assigned"] >= LARGE // 2, stack.runs[LARGE]["clients"]
     assert stack.series[LARGE] == stack.series[SMALL]
 
@@ -234,7 +154,7 @@ def test_series_count_does_not_grow_with_sessions(stack: Stack) -> None:
 LOAD_ALERTS = {"CobaltWorkerTickOverruns", "CobaltCommandLatencyHigh"}  # depend on this shared machine
 
 
-def test_rules_evaluate_and_none_is_even_pending_after_a_healthy_run(stack: Stack) -> None:
+def test_rules_evaluate_and_none_is_even_pending_after_a_healthy_run(stack: PromStack) -> None:
     rules = [r for g in stack.rules for r in g["rules"]]  # type: ignore[attr-defined]
     assert len(rules) == 8 and all(r["health"] == "ok" for r in rules), rules
     active = [a["labels"]["alertname"] for a in stack.alerts]  # type: ignore[attr-defined]

@@ -1,0 +1,49 @@
+"""Metric hygiene of every Cobalt series, read from the services' own registries: base units, labels
+bounded to task and region (plus a bounded kind/code/reason), histogram buckets that resolve 20 Hz."""
+
+from __future__ import annotations
+
+import itertools
+
+from prometheus_client import REGISTRY, Histogram
+
+import cobalt_operator.metrics
+import gateway.metrics
+import worker.metrics
+
+MODULES = (gateway.metrics, worker.metrics, cobalt_operator.metrics)
+BOUNDED_LABELS = {"task", "region", "kind", "code", "reason"}
+TICK_S = 1 / 20
+
+
+def cobalt_metrics() -> list[object]:
+    return [m for mod in MODULES for m in vars(mod).values() if hasattr(m, "_labelnames")
+            and getattr(m, "_name", "").startswith("cobalt_")]
+
+
+def test_names_carry_base_units_and_labels_are_bounded() -> None:
+    found = cobalt_metrics()
+    assert len(found) >= 20
+    for m in found:
+        name, labels = m._name, set(m._labelnames)  # type: ignore[attr-defined]
+        assert labels <= BOUNDED_LABELS, (name, labels)  # never user, session, worker id, ...
+        assert not any(unit in name for unit in ("_ms", "_milliseconds", "_kb", "_mb", "_percent")), name
+        if isinstance(m, Histogram):
+            assert name.endswith("_seconds"), name
+        if m._type == "counter":  # type: ignore[attr-defined]
+            collected = REGISTRY._names_to_collectors
+            assert f"{name}_total" in collected, name
+
+
+def test_tick_buckets_resolve_a_20_hz_budget() -> None:
+    bounds = list(worker.metrics.TICK_SECONDS._upper_bounds)
+    assert TICK_S in bounds  # "within budget" is a bucket edge
+    below = [b for b in bounds if 0.01 <= b < TICK_S]
+    assert len(below) >= 4  # 10, 15, 20, 30, 40 ms: how close to the budget ticks run
+    assert any(TICK_S < b <= 2 * TICK_S for b in bounds)  # how far over it
+
+
+def test_latency_buckets_resolve_one_tick_period() -> None:
+    bounds = gateway.metrics.LATENCY._upper_bounds
+    steps = [b - a for a, b in itertools.pairwise(bounds) if b <= 0.2]
+    assert max(steps) <= TICK_S + 1e-9  # up to 200 ms, a round trip is placed within one tick period
