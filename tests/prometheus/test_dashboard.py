@@ -21,6 +21,9 @@ import bisect
 import json
 import os
 import re
+import shutil
+import subprocess
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -68,7 +71,7 @@ def stack() -> Iterator[PromStack]:
     s = PromStack(TASK, REGION, workers=WORKERS, slots=SLOTS)
     try:
         s.start()
-        s.run(SMALL, duration=14.0)
+        s.run(SMALL, duration=10.0)
         s.dashboard = {  # type: ignore[attr-defined]
             t["expr"]: s.prom.query_range(substitute(t["expr"]), *s.windows[SMALL], step=1.0)
             for t in dashboard_targets()
@@ -81,7 +84,7 @@ def stack() -> Iterator[PromStack]:
         }
         s.alerts = s.prom.api("alerts")["alerts"]  # type: ignore[attr-defined]
         s.rules = s.prom.api("rules")["groups"]  # type: ignore[attr-defined]
-        s.run(LARGE, duration=14.0)
+        s.run(LARGE, duration=10.0)
         yield s
     finally:
         s.stop()
@@ -159,3 +162,17 @@ def test_rules_evaluate_and_none_is_even_pending_after_a_healthy_run(stack: Prom
     assert len(rules) == 8 and all(r["health"] == "ok" for r in rules), rules
     active = [a["labels"]["alertname"] for a in stack.alerts]  # type: ignore[attr-defined]
     assert not set(active) - LOAD_ALERTS, active
+
+
+def test_promtool_finds_nothing_to_lint_on_any_target(stack: PromStack) -> None:
+    promtool = shutil.which("promtool")
+    assert promtool, "promtool is not installed: apt-get install prometheus (make test does this)"
+    targets = stack.prom.api("targets")["activeTargets"]
+    assert {t["labels"]["job"] for t in targets} == {"gateway", "worker", "operator"}
+    for t in targets:
+        with urllib.request.urlopen(t["scrapeUrl"], timeout=5) as resp:
+            text = resp.read()
+        out = subprocess.run([promtool, "check", "metrics"], input=text, capture_output=True, timeout=30)
+        assert out.returncode == 0 and not out.stdout.strip() and not out.stderr.strip(), (
+            t["scrapeUrl"], out.stdout.decode(), out.stderr.decode()
+        )

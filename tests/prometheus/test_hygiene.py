@@ -4,12 +4,14 @@ bounded to task and region (plus a bounded kind/code/reason), histogram buckets 
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 from prometheus_client import REGISTRY, Histogram
 
 import cobalt_operator.metrics
 import gateway.metrics
 import worker.metrics
+from dataset.journal import SUFFIX as JOURNAL_SUFFIX
 
 MODULES = (gateway.metrics, worker.metrics, cobalt_operator.metrics)
 BOUNDED_LABELS = {"task", "region", "kind", "code", "reason"}
@@ -47,3 +49,26 @@ def test_latency_buckets_resolve_one_tick_period() -> None:
     bounds = gateway.metrics.LATENCY._upper_bounds
     steps = [b - a for a, b in itertools.pairwise(bounds) if b <= 0.2]
     assert max(steps) <= TICK_S + 1e-9  # up to 200 ms, a round trip is placed within one tick period
+
+
+def test_journal_files_are_counted_at_each_scrape(tmp_path: Path) -> None:
+    labels = ("hygiene-task", "hygiene-region")
+    worker.metrics.prepare(labels, tmp_path)
+
+    def scraped() -> float | None:
+        return REGISTRY.get_sample_value(
+            "cobalt_worker_journal_files", {"task": labels[0], "region": labels[1]}
+        )
+
+    assert scraped() == 0
+    (tmp_path / f"a{JOURNAL_SUFFIX}").write_bytes(b"")
+    (tmp_path / f"b{JOURNAL_SUFFIX}").write_bytes(b"")
+    (tmp_path / "a.hdf5").write_bytes(b"")  # not a journal
+    assert scraped() == 2
+    (tmp_path / f"a{JOURNAL_SUFFIX}").unlink()  # written out as a demo
+    assert scraped() == 1
+    # A worker that does not record still has the series, at 0 (the alert's arithmetic needs it).
+    worker.metrics.prepare(("hygiene-task", "no-recording"), None)
+    assert REGISTRY.get_sample_value(
+        "cobalt_worker_journal_files", {"task": "hygiene-task", "region": "no-recording"}
+    ) == 0
