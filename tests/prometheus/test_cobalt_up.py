@@ -58,6 +58,10 @@ async def test_cobalt_up_prometheus_scrapes_every_service_and_follows_autoscalin
                  'cobalt_gateway_sessions{task="lift", region="local"}',
                  'cobalt_operator_workers{task="lift", region="local"}'):
         wait_for(lambda e=expr: _value(prom, e) == 2, 30, f"{expr} == 2")
+    # The second client waited in the queue; once it is served the gauge must fall back (it used to
+    # keep its last value while no session of this gateway was queued).
+    wait_for(lambda: _value(prom, 'cobalt_gateway_queue_length{task="lift", region="local"}') == 0, 30,
+             "queue length back to 0")
     for c in clients:
         await c.close()
     up.proc.send_signal(signal.SIGINT)
