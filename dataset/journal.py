@@ -308,3 +308,16 @@ def finalize_journals(
         if name is not None:
             names.append(name)
     return names
+
+
+def count_waiting(directory: str | Path) -> int:
+    """Journals no live writer holds: episodes that ended or whose worker died, not yet written out as
+    demos (finalize_journals writes them). For the worker's backlog metric; holds each lock only for
+    the instant of the test, so a concurrent finalize_journals at worst retries that file next sweep."""
+    waiting = 0
+    for path in Path(directory).glob(f"*{SUFFIX}"):
+        fd = _try_lock(path)
+        if fd is not None:
+            os.close(fd)
+            waiting += 1
+    return waiting

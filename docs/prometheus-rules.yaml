@@ -57,17 +57,15 @@ groups:
           summary: "gateway {{ $labels.instance }} cannot reach Redis"
           description: Without the bus no session is assigned and no command reaches a worker. Check the Redis pod and the network policy.
       - alert: CobaltDemosWaitingForUpload
-        expr: |
-          max by (task, region) (cobalt_worker_journal_files)
-            - sum by (task, region) (cobalt_worker_slots_used) > 0
+        expr: max by (task, region) (cobalt_worker_journals_waiting) > 0
         for: 15m
         labels: {severity: warning}
         annotations:
           summary: "{{ $labels.task }}/{{ $labels.region }}: {{ $value | humanize }} finished episode journal(s) not yet written out"
           description: >-
-            More episode journals than live sessions for 15 min: finished demos are not reaching durable
-            storage (storage unreachable or full). They are safe in the journals; fix storage, and the
-            worker's sweep writes them out.
+            Episode journals that no live writer holds have stayed for 15 min: finished demos are not
+            reaching durable storage (storage unreachable or full). They are safe in the journals; fix
+            storage, and the workers' periodic sweep writes them out.
       - alert: CobaltOperatorReconcileErrors
         expr: sum by (task, region) (increase(cobalt_operator_reconcile_errors_total[5m])) > 0
         for: 10m

@@ -4,7 +4,7 @@ from pathlib import Path
 
 from prometheus_client import Counter, Gauge, Histogram
 
-from dataset.journal import SUFFIX as JOURNAL_SUFFIX
+from dataset.journal import count_waiting
 
 TICK_SECONDS = Histogram(
     "cobalt_worker_tick_seconds",
@@ -27,18 +27,18 @@ ENCODE_SECONDS = Histogram(
 )
 VIDEO_BYTES = Counter("cobalt_worker_video_bytes_total", "Encoded video bytes published", ["task", "region"])
 VIDEO_KEYFRAMES = Counter("cobalt_worker_video_keyframes_total", "Keyframes published", ["task", "region"])
-JOURNAL_FILES = Gauge(
-    "cobalt_worker_journal_files",
-    "Episode journals in the worker's journal directory: open episodes plus demos not yet written out",
+JOURNALS_WAITING = Gauge(
+    "cobalt_worker_journals_waiting",
+    "Episode journals in the worker's journal directory that no live writer holds: demos not yet written out",
     ["task", "region"],
 )
 
 
 def prepare(labels: tuple[str, str], journal_dir: Path | None) -> None:
     """Create this worker's series at start (at 0), so rate() and alerts see them before the first event,
-    and count journal files on each scrape (a directory listing, only when Prometheus asks)."""
+    and count waiting journals on each scrape (a directory listing, only when Prometheus asks)."""
     for metric in (TICK_SECONDS, OVERRUNS, SLOTS_USED, VIDEO_BYTES, VIDEO_KEYFRAMES):
         metric.labels(*labels)
-    child = JOURNAL_FILES.labels(*labels)
+    child = JOURNALS_WAITING.labels(*labels)
     if journal_dir is not None:
-        child.set_function(lambda: float(sum(1 for _ in journal_dir.glob(f"*{JOURNAL_SUFFIX}"))))
+        child.set_function(lambda: float(count_waiting(journal_dir)))

@@ -135,11 +135,10 @@ tests:
   - name: finished demos waiting to be written out for 15 min
     interval: 1m
     input_series:
-      # local: 5 journals, 3 live sessions (2 finished demos stuck); eu: one journal per live session.
-      - {series: 'cobalt_worker_journal_files{task="lift", region="local", instance="w1"}', values: 5x30}
-      - {series: 'cobalt_worker_slots_used{task="lift", region="local", instance="w1"}', values: 3x30}
-      - {series: 'cobalt_worker_journal_files{task="lift", region="eu", instance="w2"}', values: 3x30}
-      - {series: 'cobalt_worker_slots_used{task="lift", region="eu", instance="w2"}', values: 3x30}
+      # local: 2 journals nobody holds (storage is failing); eu: one came and was written out in 5 min.
+      - {series: 'cobalt_worker_journals_waiting{task="lift", region="local", instance="w1"}', values: 0 0 2x30}
+      - {series: 'cobalt_worker_journals_waiting{task="lift", region="local", instance="w3"}', values: 0 0 2x30}
+      - {series: 'cobalt_worker_journals_waiting{task="lift", region="eu", instance="w2"}', values: 0 1 1 1 1 1 0x30}
     alert_rule_test:
       - {eval_time: 10m, alertname: CobaltDemosWaitingForUpload, exp_alerts: []}
       - eval_time: 20m
@@ -148,7 +147,7 @@ tests:
           - exp_labels: {severity: warning, task: lift, region: local}
             exp_annotations:
               summary: "lift/local: 2 finished episode journal(s) not yet written out"
-              description: "More episode journals than live sessions for 15 min: finished demos are not reaching durable storage (storage unreachable or full). They are safe in the journals; fix storage, and the worker's sweep writes them out."
+              description: "Episode journals that no live writer holds have stayed for 15 min: finished demos are not reaching durable storage (storage unreachable or full). They are safe in the journals; fix storage, and the workers' periodic sweep writes them out."
 
   - name: operator evaluations failing for 10 min
     interval: 1m

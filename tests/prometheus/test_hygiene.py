@@ -12,6 +12,7 @@ import cobalt_operator.metrics
 import gateway.metrics
 import worker.metrics
 from dataset.journal import SUFFIX as JOURNAL_SUFFIX
+from dataset.journal import Journal
 
 MODULES = (gateway.metrics, worker.metrics, cobalt_operator.metrics)
 BOUNDED_LABELS = {"task", "region", "kind", "code", "reason"}
@@ -51,24 +52,26 @@ def test_latency_buckets_resolve_one_tick_period() -> None:
     assert max(steps) <= TICK_S + 1e-9  # up to 200 ms, a round trip is placed within one tick period
 
 
-def test_journal_files_are_counted_at_each_scrape(tmp_path: Path) -> None:
+def test_waiting_journals_are_counted_at_each_scrape(tmp_path: Path) -> None:
     labels = ("hygiene-task", "hygiene-region")
     worker.metrics.prepare(labels, tmp_path)
 
     def scraped() -> float | None:
         return REGISTRY.get_sample_value(
-            "cobalt_worker_journal_files", {"task": labels[0], "region": labels[1]}
+            "cobalt_worker_journals_waiting", {"task": labels[0], "region": labels[1]}
         )
 
+    live = Journal(tmp_path, task="lift", session="live")  # an open episode: its writer holds the lock
     assert scraped() == 0
-    (tmp_path / f"a{JOURNAL_SUFFIX}").write_bytes(b"")
-    (tmp_path / f"b{JOURNAL_SUFFIX}").write_bytes(b"")
-    (tmp_path / "a.hdf5").write_bytes(b"")  # not a journal
-    assert scraped() == 2
-    (tmp_path / f"a{JOURNAL_SUFFIX}").unlink()  # written out as a demo
+    (tmp_path / f"dead{JOURNAL_SUFFIX}").write_bytes(b"")  # a dead worker's journal: nobody holds it
+    (tmp_path / "demo.hdf5").write_bytes(b"")  # not a journal
     assert scraped() == 1
-    # A worker that does not record still has the series, at 0 (the alert's arithmetic needs it).
+    live.close()  # its episode ended but it was not written out (storage failing)
+    assert scraped() == 2
+    live.path.unlink()  # written out as a demo
+    assert scraped() == 1
+    # A worker that does not record still has the series, at 0.
     worker.metrics.prepare(("hygiene-task", "no-recording"), None)
     assert REGISTRY.get_sample_value(
-        "cobalt_worker_journal_files", {"task": "hygiene-task", "region": "no-recording"}
+        "cobalt_worker_journals_waiting", {"task": "hygiene-task", "region": "no-recording"}
     ) == 0

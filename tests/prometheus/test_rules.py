@@ -59,7 +59,7 @@ def test_the_rules_use_only_metrics_the_services_export() -> None:
     import gateway.metrics
     import worker.metrics
 
-    assert cobalt_operator.metrics.ERRORS and gateway.metrics.REDIS_UP and worker.metrics.JOURNAL_FILES
+    assert cobalt_operator.metrics.ERRORS and gateway.metrics.REDIS_UP and worker.metrics.JOURNALS_WAITING
     exported = set(REGISTRY._names_to_collectors)  # every sample name: _bucket, _total, ...
     used = {m for a in alerts() for m in re.findall(r"\bcobalt_[a-z_]+", a["expr"])}
     assert used and used <= exported, sorted(used - exported)
