@@ -34,7 +34,8 @@ class PromStack:
         self.prom = LocalPrometheus(interval_s=1.0)
         self.stop_event = threading.Event()
         self.runs: dict[int, dict[str, Any]] = {}
-        self.series: dict[int, int] = {}
+        self.series: dict[int, int] = {}  # cobalt_* series after the run of that many clients
+        self.series_sets: dict[int, set[str]] = {}  # the same, as label strings (instance dropped)
         self.windows: dict[int, tuple[float, float]] = {}
         self.thread: threading.Thread | None = None
         self.pool: LocalWorkerPool | None = None
@@ -89,7 +90,14 @@ class PromStack:
         self.runs[clients] = run_load(opts, platform=self.platform)
         self.windows[clients] = (t0, time.time())
         time.sleep(3)  # the last samples are scraped
-        self.series[clients] = int(self.prom.query('count({__name__=~"cobalt_.+"})')[0]["value"])
+        # Every series with a sample during the run (the series API, not an instant query: a scrape of
+        # a busy worker that timed out must not make its series look gone).
+        found = self.prom.api("series", **{"match[]": '{__name__=~"cobalt_.+"}', "start": f"{t0:.3f}",
+                                           "end": f"{time.time():.3f}"})
+        self.series[clients] = len(found)
+        self.series_sets[clients] = {
+            ",".join(f"{k}={v}" for k, v in sorted(labels.items()) if k != "instance") for labels in found
+        }
         return self.runs[clients]
 
     def stop(self) -> None:

@@ -38,3 +38,10 @@ REDIS_UP = Gauge("cobalt_gateway_redis_up", "1 while the gateway's last Redis ro
 for _code in sorted({v for k, v in vars(ErrorCode).items() if k.isupper() and isinstance(v, str)}):
     ERRORS.labels(_code)
 ERRORS.labels("origin_refused")
+
+
+def prepare_pool(task: str, region: str) -> None:
+    """Create a pool's series at 0 when the gateway first serves it: increase() and the alerts then see
+    the first re-homed session, and the series count does not depend on which events happened."""
+    for metric in (SESSIONS, QUEUE, REHOMED, ASSIGN_SECONDS):
+        metric.labels(task, region)

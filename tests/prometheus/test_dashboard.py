@@ -151,7 +151,8 @@ def test_quantiles_match_the_loadtest_within_one_bucket(stack: PromStack) -> Non
 
 def test_series_count_does_not_grow_with_sessions(stack: PromStack) -> None:
     assert stack.runs[LARGE]["clients"]["assigned"] >= LARGE // 2, stack.runs[LARGE]["clients"]
-    assert stack.series[LARGE] == stack.series[SMALL]
+    small, large = stack.series_sets[SMALL], stack.series_sets[LARGE]
+    assert stack.series[LARGE] == stack.series[SMALL], (sorted(large - small), sorted(small - large))
 
 
 LOAD_ALERTS = {"CobaltWorkerTickOverruns", "CobaltCommandLatencyHigh"}  # depend on this shared machine
