@@ -22,7 +22,13 @@ echo "installing system packages: ${need[*]}"
 $SUDO apt-get update -qq
 DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
 # Debian's package enables its own service on :9090. Cobalt never uses it (each run starts its own
-# Prometheus with its own config, data dir and a free loopback port): stop and disable the one we installed.
-if [[ " ${need[*]} " == *" prometheus "* ]] && [ -d /run/systemd/system ]; then
-  $SUDO systemctl disable --now prometheus >/dev/null 2>&1 || true
+# Prometheus with its own config, data dir and a free loopback port): stop and disable the one we
+# installed, under systemd or SysV init (in containers policy-rc.d usually kept it from starting).
+if [[ " ${need[*]} " == *" prometheus "* ]]; then
+  if [ -d /run/systemd/system ]; then
+    $SUDO systemctl disable --now prometheus >/dev/null 2>&1 || true
+  elif [ -x /etc/init.d/prometheus ]; then
+    $SUDO /etc/init.d/prometheus stop >/dev/null 2>&1 || true
+    $SUDO update-rc.d prometheus disable >/dev/null 2>&1 || true
+  fi
 fi
