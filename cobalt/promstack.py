@@ -11,10 +11,14 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 from urllib.parse import urlparse
 
 import redis
+from prometheus_client import CollectorRegistry, start_http_server
+from prometheus_client.metrics_core import Metric
+from prometheus_client.registry import Collector
 
 from cobalt.monitor import LocalPrometheus
 from cobalt_operator import metrics as operator_metrics
@@ -23,6 +27,23 @@ from loadtest.platform import LocalPlatform
 from loadtest.runner import RunOptions, run_load
 from protocol.keys import PoolKeys
 from protocol.local import free_port
+
+
+class _OnePool(Collector):
+    """The operator's series of one pool only: this process may hold other pools' series (a test
+    suite drives other operators in the same process), and they are not this platform's."""
+
+    def __init__(self, task: str, region: str) -> None:
+        self.task, self.region = task, region
+
+    def collect(self) -> Iterator[Metric]:
+        for collector in operator_metrics.COLLECTORS:
+            for family in collector.collect():  # fresh objects on each call
+                family.samples = [
+                    s for s in family.samples
+                    if s.labels.get("task") == self.task and s.labels.get("region") == self.region
+                ]
+                yield family
 
 
 class PromStack:
@@ -45,7 +66,9 @@ class PromStack:
         self.platform.start()
         self.prom.start()
         op_port = free_port()
-        operator_metrics.serve(op_port)
+        registry = CollectorRegistry(auto_describe=True)
+        registry.register(_OnePool(self.task, self.region))
+        start_http_server(op_port, addr="127.0.0.1", registry=registry)
         self.prom.set_targets("operator", [f"127.0.0.1:{op_port}"])
         self.prom.set_targets("gateway", [f"127.0.0.1:{self.platform.gateway_port}"])
         self.pool = LocalWorkerPool(

@@ -56,10 +56,13 @@ def forget(task: str, region: str) -> None:
             gauge.remove(task, region)
 
 
+COLLECTORS = (DESIRED, WORKERS, MAX_WORKERS, FREE_SLOTS, DECISIONS, ERRORS)
+
+
 def serve(port: int, host: str = "127.0.0.1") -> None:
     """Serve only the operator's series on host:port /metrics (a process that hosts other metrics too,
-    such as a test, exposes no one else's series as the operator's)."""
+    such as `cobalt up`, exposes no one else's series as the operator's)."""
     registry = CollectorRegistry(auto_describe=True)
-    for collector in (DESIRED, WORKERS, MAX_WORKERS, FREE_SLOTS, DECISIONS, ERRORS):
+    for collector in COLLECTORS:
         registry.register(collector)
     start_http_server(port, addr=host, registry=registry)

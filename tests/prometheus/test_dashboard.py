@@ -34,7 +34,7 @@ from cobalt.promstack import PromStack
 
 ROOT = Path(__file__).resolve().parents[2]
 DASHBOARD = ROOT / "charts" / "cobalt" / "files" / "dashboard.json"
-TASK, REGION = "lift", "local"
+TASK, REGION = "lift", "promtier"  # a region no other test in this process uses
 WORKERS, SLOTS = 2, 32
 SMALL, LARGE = 8, 64  # sessions: the cardinality check compares the series after each
 TICK_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.015, 0.02, 0.03, 0.04, 0.05, 0.075, 0.1, 0.2, 0.5)
