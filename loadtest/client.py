@@ -24,7 +24,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from loadtest import trajectory
 from loadtest.meter import Meter
 from protocol.keys import PoolKeys
-from protocol.messages import ClientMessage, Cmd, End, Gripper, Hello, Join, Leave, Pose, Reset
+from protocol.messages import ClientMessage, Cmd, End, Gripper, Hello, Join, Latency, Leave, Pose, Reset
 from protocol.streams import FrameEntry
 
 _enc = msgspec.json.Encoder()
@@ -165,7 +165,7 @@ class SyntheticClient:
         fresh = self.meter.e2e_ms[self._reported_n :]
         self._reported_at, self._reported_n = now, len(self.meter.e2e_ms)
         if fresh:
-            await self.send({"type": "latency", "rtt_ms": min(60000.0, statistics.median(fresh))})
+            await self.send(Latency(rtt_ms=min(60000.0, statistics.median(fresh))))
 
     async def leave(self, timeout: float = 3.0) -> None:
         self.left.clear()
