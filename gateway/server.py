@@ -43,7 +43,7 @@ from gateway.effects import (
 from gateway.routes import Health, Routes
 from protocol.keys import CONTROL_MAXLEN
 from protocol.messages import server_message_encoder
-from protocol.registry import Claim, Registry
+from protocol.registry import AsyncRegistry, Claim
 from protocol.settings import Settings
 from protocol.streams import ControlMessage
 
@@ -62,7 +62,7 @@ class Gateway:
         # queue for Redis, not fail with "Too many connections".
         pool = aioredis.BlockingConnectionPool.from_url(settings.redis_url, max_connections=64, timeout=10)
         self.redis = aioredis.Redis(connection_pool=pool)
-        self.registry = Registry(self.redis)
+        self.registry = AsyncRegistry(self.redis)
         self.verifier = TokenVerifier(settings.secret, settings.open_mode)
         self.catalog: dict[str, dict[str, Any]] = {}
         self.conns: dict[str, Conn] = {}

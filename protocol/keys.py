@@ -21,6 +21,7 @@ def user_sessions(user: str) -> str:
     """sorted set session id -> lease expiry (ms) of the user's live sessions, on every gateway."""
     return f"{PREFIX}:user:{user}:sessions"
 
+
 TASKS = f"{PREFIX}:tasks"  # hash task name -> JSON task info, written by workers (the catalog)
 
 
@@ -61,6 +62,11 @@ class PoolKeys:
     def queue(self) -> str:
         """sorted set session id -> enqueue time (ms): the demand signal."""
         return f"{self.base}:queue"
+
+    @property
+    def ticket(self) -> str:
+        """counter beside the queue: a strictly increasing ticket keeps arrival order (ms clocks tie)."""
+        return f"{self.base}:queue:ticket"
 
     @property
     def sessions(self) -> str:

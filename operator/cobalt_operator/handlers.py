@@ -38,7 +38,7 @@ from cobalt_operator.resources import (
     pool_status,
 )
 from protocol.keys import PoolKeys
-from protocol.registry import PoolStatus, Registry
+from protocol.registry import AsyncRegistry, PoolStatus
 
 INTERVAL = float(os.environ.get("COBALT_OPERATOR_INTERVAL", "5"))
 FINALIZER = f"{GROUP}/finalizer"
@@ -73,7 +73,7 @@ async def startup(settings: kopf.OperatorSettings, memo: kopf.Memo, **_: Any) ->
     settings.persistence.diffbase_storage = kopf.AnnotationsDiffBaseStorage(prefix=GROUP)
     settings.posting.level = logging.WARNING  # events: our scale decisions and real problems only
     memo.redis = aioredis.from_url(_redis_url())
-    memo.registry = Registry(memo.redis)
+    memo.registry = AsyncRegistry(memo.redis)
     memo.api = await connect()
     memo.kube = Kube(memo.api)
     memo.policies = {}  # pool uid -> ScalingPolicy (the scale-down delay's clock)
@@ -151,7 +151,7 @@ async def _pods_of(
     return out
 
 
-@kopf.timer(GROUP, VERSION, PLURAL, interval=INTERVAL, id="scale")
+@kopf.timer(GROUP, VERSION, PLURAL, interval=INTERVAL, backoff=INTERVAL, id="scale")  # retry next interval
 async def scale(spec: kopf.Spec, **kwargs: Any) -> None:
     """The scaling timer; a failed evaluation counts in cobalt_operator_reconcile_errors_total."""
     with metrics.count_errors(str(spec.get("task")), str(spec.get("region"))):
@@ -183,8 +183,9 @@ async def _scale(
 
     # Order matters: drain first (no new sessions land there), then make those pods the cheapest
     # to delete, and only then lower replicas, so the ReplicaSet removes exactly the idle ones.
-    if decision.drain:
-        await memo.redis.sadd(pool.draining, *decision.drain)
+    # Drain-if-idle is one script: a worker that took a session since `demand` was read refuses,
+    # keeps its cost, and replicas drop only by the workers that did drain.
+    decision = decision.after_drain(current, await memo.registry.drain_if_idle(pool, decision.drain))
     drained = set(decision.drain)
     workers_by_pod = await _pods_of(memo.redis, pool, demand, drained)
     for pod in await memo.kube.list_pods(namespace, {POOL_LABEL: name}):

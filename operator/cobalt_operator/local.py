@@ -1,9 +1,10 @@
 """The scaling policy driving local worker processes (`cobalt up`): the same rules as on Kubernetes.
 
 Start with `min_workers` processes, spawn one more as soon as the free-slot buffer runs out, and
-stop idle ones only after the scale-down delay: mark the worker draining in Redis first (the
-gateway stops assigning to it), then SIGTERM the process whose worker record carries its pid (an
-idle worker drains at once). A process is never stopped while its worker holds a session.
+stop idle ones only after the scale-down delay: drain the worker in Redis first, atomically and
+only if it is still idle (`Registry.drain_if_idle`; the gateway stops assigning to it), then
+SIGTERM the process whose worker record carries its pid (an idle worker drains at once). A
+process is never stopped while its worker holds a session.
 
 Call `tick(now)` (sync Redis client) every second or so; `now` is any monotonic clock in seconds.
 `stop_all()` on shutdown. Each step publishes the operator's metrics (cobalt_operator_*), as the
@@ -21,7 +22,7 @@ from typing import Any
 from cobalt_operator import metrics
 from cobalt_operator.policy import Decision, PoolSpec, ScalingPolicy
 from protocol.keys import PoolKeys
-from protocol.registry import PoolStatus, Registry
+from protocol.registry import Registry
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ class LocalWorkerPool:
         self._stopping: list[subprocess.Popen[Any]] = []
         self.last: Decision | None = None
 
-    # -- I/O shells: read demand and worker pids, mark drained workers, then act on the pure plan
+    # -- the I/O shell: read demand and worker pids, drain idle workers atomically, act on the plan
     def tick(self, now: float) -> Decision:
         """One reconcile step with a sync redis client."""
         with metrics.count_errors(self.pool.task, self.pool.region):
@@ -88,20 +89,17 @@ class LocalWorkerPool:
 
     def _tick(self, now: float) -> Decision:
         self._reap()
-        status: PoolStatus = self._registry.status(self.pool)  # type: ignore[assignment]
+        status = self._registry.status(self.pool)
         alive = [w.worker for w in status.workers if w.alive]
         pids = [self._client.hget(self.pool.worker(w), "pid") for w in alive]
-        todo = self._plan(now, status, alive, pids)
-        if todo.decision.drain:  # before the signal: no session may land on a dying worker
-            self._client.sadd(self.pool.draining, *todo.decision.drain)
-        return self._execute(todo)
-
-    def _plan(self, now: float, status: PoolStatus, alive: list[str], pids: list[Any]) -> Plan:
         pid_of = {w: p for w, raw in zip(alive, pids, strict=True) if (p := _pid(raw)) is not None}
         running = [p.pid for p in self.processes]
         decision = self.policy.decide(now, len(running), status.queued, status.workers)
+        # Before any signal: a worker that took a session since `status` refuses, and stays.
+        drained = self._registry.drain_if_idle(self.pool, decision.drain)
+        decision = decision.after_drain(len(running), drained)
         metrics.publish(self.pool.task, self.pool.region, decision, self.policy.spec, status.free)
-        return plan(decision, running, pid_of)
+        return self._execute(plan(decision, running, pid_of))
 
     def _execute(self, todo: Plan) -> Decision:
         for pid in todo.stop:

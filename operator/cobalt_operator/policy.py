@@ -88,6 +88,17 @@ class Decision:
     def changes(self, current: int) -> bool:
         return self.replicas != current or bool(self.drain)
 
+    def after_drain(self, current: int, drained: Sequence[str]) -> Decision:
+        """The decision once drain-if-idle has run: a worker that took a session after demand was
+        read refused to drain and stays, so replicas drop only by the workers that really drained."""
+        kept = tuple(w for w in self.drain if w in set(drained))
+        refused = len(self.drain) - len(kept)
+        if not refused:
+            return self
+        replicas = min(current, self.replicas + refused)
+        reason: Reason = self.reason if replicas != current else "hold-busy"
+        return Decision(replicas, self.desired, reason, drain=kept, busy=self.busy + refused)
+
 
 @dataclass
 class ScalingPolicy:

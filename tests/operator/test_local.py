@@ -8,12 +8,13 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import redis
 from harness import eventually
 
 from cobalt_operator.local import LocalWorkerPool
 from protocol.keys import PoolKeys
-from protocol.registry import Registry
+from protocol.registry import PoolStatus, Registry
 
 ROOT = Path(__file__).resolve().parents[2]
 POOL = PoolKeys("lift", "local")
@@ -39,7 +40,7 @@ def spawner(url: str, slots: int) -> subprocess.Popen[bytes]:
 
 
 def alive_workers(reg: Registry) -> list[str]:
-    return [w.worker for w in reg.status(POOL).workers if w.alive]  # type: ignore[union-attr]
+    return [w.worker for w in reg.status(POOL).workers if w.alive]
 
 
 def test_local_pool_spawns_on_demand_and_stops_only_idle_workers_after_the_delay(redis_url: str) -> None:
@@ -94,5 +95,42 @@ def test_local_pool_replaces_a_crashed_worker(redis_url: str) -> None:
         pool.processes[0].wait(5)
         d = pool.tick(1)
         assert d.reason == "scale-up" and len(pool.processes) == 1 and pool.processes[0].poll() is None
+    finally:
+        pool.stop_all()
+
+
+def test_local_pool_never_stops_a_worker_that_took_a_session_while_it_decided(
+    redis_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The drain race on `cobalt up`: the pool reads an idle spare worker, a session lands on it,
+    then the pool drains. Drain-if-idle refuses, so that process is not signalled."""
+    r = redis.Redis.from_url(redis_url)
+    reg = Registry(r)
+    pool = LocalWorkerPool(POOL, r, lambda: spawner(redis_url, 1), slots_per_worker=1, min_workers=1,
+                           max_workers=3, scale_down_delay_s=0)
+    try:
+        pool.tick(0)
+        reg.claim(POOL, "a")  # queued: no worker yet
+        eventually(lambda: len(alive_workers(reg)) == 1, timeout=10)
+        assert reg.claim(POOL, "a").status == "assigned"
+        reg.claim(POOL, "b")
+        assert pool.tick(1).replicas == 2  # b queued: a second worker
+        eventually(lambda: len(alive_workers(reg)) == 2, timeout=10)
+        reg.release(POOL, "b")  # b leaves before it is placed: the second worker is spare
+        real_status = Registry.status
+        late: list[str] = []
+
+        def status_then_claim(self: Registry, p: PoolKeys) -> PoolStatus:
+            seen = real_status(self, p)
+            if not late:
+                late.append(Registry(redis.Redis.from_url(redis_url)).claim(p, "late").worker)
+            return seen
+
+        monkeypatch.setattr(Registry, "status", status_then_claim)
+        d = pool.tick(2)
+        assert late and (d.replicas, d.drain, d.reason) == (2, (), "hold-busy")
+        assert len(pool.processes) == 2 and all(p.poll() is None for p in pool.processes)
+        assert not r.smembers(POOL.draining)
+        assert {c.worker for c in (reg.claim(POOL, "a"), reg.claim(POOL, "late"))} == set(alive_workers(reg))
     finally:
         pool.stop_all()

@@ -17,7 +17,7 @@ from k8semu import Cluster
 from cobalt_operator import rbac
 from cobalt_operator.resources import DELETION_COST, POOL_LABEL
 from protocol.keys import PoolKeys
-from protocol.registry import Registry
+from protocol.registry import AsyncRegistry, Registry
 
 NS = "default"
 POOLS = f"/apis/cobalt.dev/v1alpha1/namespaces/{NS}/teleoppools"
@@ -174,6 +174,43 @@ def test_scale_down_waits_for_the_delay_then_drains_only_idle_workers(
     events = [e["message"] for e in cluster.items("v1/events", NS)
               if e.get("involvedObject", {}).get("name") == "wipe-a" and e.get("reason") == "ScaleDown"]
     assert any("3 -> 2" in m and "w2" in m for m in events)
+
+
+def test_a_session_claimed_while_the_operator_decides_is_not_drained(
+    cluster: Cluster, operator: Operator, redis_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 17's drain race, made to happen every time: the operator reads Redis (both spare
+    workers idle), then a gateway claims a slot on one of them, then the operator drains. The
+    drain-if-idle script refuses the busy worker: it is not draining, its pod keeps a busy cost,
+    and replicas drop only by the worker that really drained."""
+    r = redis.Redis.from_url(redis_url)
+    reg, keys = Registry(r), PoolKeys("race", "eu")
+    make_pool(cluster, "race-a", "race", "eu", minWorkers=1, slotsPerWorker=1, scaleDownDelaySeconds=0)
+    eventually(lambda: replicas(cluster, "race-a") == 1)
+    pods = {w: add_worker(cluster, reg, keys, "race-a", w, slots=1) for w in ("w0", "w1", "w2")}
+    reg.claim(keys, "a")  # w0 busy: demand 1 session on 1-slot workers
+    claimed: list[str] = []
+    real_status = AsyncRegistry.status
+
+    async def status_then_claim(self: AsyncRegistry, pool: PoolKeys) -> Any:
+        seen = await real_status(self, pool)
+        if pool == keys and not claimed:  # a gateway's claim lands right after the operator's read
+            claimed.append((await self.claim(pool, "late", placement="packed")).worker)
+        return seen
+
+    cluster.api("PATCH", f"/apis/apps/v1/namespaces/{NS}/deployments/race-a-workers",
+                {"spec": {"replicas": 3}})
+    monkeypatch.setattr(AsyncRegistry, "status", status_then_claim)
+    eventually(lambda: claimed and replicas(cluster, "race-a") == 2, timeout=4)
+    late = claimed[0]
+    assert late in ("w1", "w2")
+    other = ({"w1", "w2"} - {late}).pop()
+    assert r.smembers(keys.draining) == {other.encode()}  # the late session's worker was refused
+    eventually(lambda: cost(cluster, pods[late]) is not None and cost(cluster, pods[other]) is not None)
+    assert cost(cluster, pods[other]) < cost(cluster, pods[late])  # the ReplicaSet removes `other`
+    eventually(lambda: cost(cluster, pods[late]) == 100)  # next tick: a busy pod's cost
+    time.sleep(1.0)  # more ticks: both busy workers stay
+    assert replicas(cluster, "race-a") == 2 and reg.status(keys).used == 2
 
 
 def test_second_region_scales_independently(cluster: Cluster, operator: Operator, redis_url: str) -> None:
