@@ -202,3 +202,15 @@ def test_no_scale_down_before_the_delay(delay: float, dt: float) -> None:
     p.decide(0, 3, 0, idle)
     d = p.decide(dt, 3, 0, idle)
     assert (d.reason == "scale-down") == (dt >= delay)
+
+
+def test_after_drain_keeps_refused_workers_and_lowers_replicas_only_by_the_drained() -> None:
+    d = Decision(replicas=2, desired=1, reason="scale-down", drain=("w2", "w1"), busy=1)
+    assert d.after_drain(4, ("w2", "w1")) is d
+    one = d.after_drain(4, ("w1",))
+    assert (one.replicas, one.drain, one.reason, one.busy) == (3, ("w1",), "scale-down", 2)
+    none = d.after_drain(4, ())
+    assert (none.replicas, none.drain, none.reason) == (4, (), "hold-busy")
+    # Vacant replicas (no worker) still go even when every drain is refused.
+    vacant = Decision(replicas=1, desired=1, reason="scale-down", drain=("w1",)).after_drain(3, ())
+    assert (vacant.replicas, vacant.reason) == (2, "scale-down")
