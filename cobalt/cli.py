@@ -105,12 +105,12 @@ def main(argv: list[str] | None = None) -> int:
 def _revoke(args: argparse.Namespace) -> int:
     """Gateways pick revocations up within seconds and close the sessions they affect."""
     import jwt
-    import redis
 
+    from protocol.bus import connect
     from protocol.keys import REVOKED, REVOKED_USERS
     from protocol.settings import Settings
 
-    client = redis.Redis.from_url(args.redis or Settings.from_env().redis_url)
+    client = connect(args.redis or Settings.from_env().redis_url)
     if args.user:
         client.hset(REVOKED_USERS, args.user, time.time())
         print(f"revoked every token of {args.user} issued until now")

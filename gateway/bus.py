@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING
 
 import msgspec
 import redis
-import redis.asyncio as aioredis
 
 from gateway import metrics
 from gateway.auth import Revocations
@@ -28,6 +27,7 @@ from gateway.conn import Conn, pool_keys
 from gateway.effects import ClaimSlot
 from gateway.session import Phase
 from protocol.backoff import Backoff
+from protocol.bus import connect_async
 from protocol.keys import REVOKED, REVOKED_USERS, TASKS, PoolKeys, user_sessions
 from protocol.messages import ErrorCode, SessionCommand, session_command_encoder
 from protocol.registry import Claim
@@ -154,7 +154,7 @@ class RedisSessions:
     async def _relay(self, pool: PoolKeys) -> None:
         """Forward each session's state stream to its client, without re-encoding."""
         last: dict[str, bytes | str] = {}
-        client = aioredis.Redis.from_url(self.settings.redis_url)
+        client = connect_async(self.settings.redis_url)
         backoff = Backoff()
         conns = self.gw.conns
         try:

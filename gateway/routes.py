@@ -49,6 +49,8 @@ class Routes:
             if not self.health().accepting:
                 return response(HTTPStatus.SERVICE_UNAVAILABLE, b"shutting down\n", "text/plain")
             return None
+        if path == "/livez":  # liveness: the process serves HTTP; never Redis (an outage must not restart us)
+            return response(HTTPStatus.OK, b"ok\n", "text/plain")
         if path == "/healthz":
             h = self.health()
             body = _encode(

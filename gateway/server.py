@@ -18,7 +18,6 @@ import time
 from collections.abc import Iterable
 from typing import Any
 
-import redis.asyncio as aioredis
 from websockets.asyncio.server import ServerConnection, serve
 
 from gateway import metrics
@@ -41,6 +40,7 @@ from gateway.effects import (
     UndoClaim,
 )
 from gateway.routes import Health, Routes
+from protocol.bus import connect_async
 from protocol.keys import CONTROL_MAXLEN
 from protocol.messages import server_message_encoder
 from protocol.registry import AsyncRegistry, Claim
@@ -60,8 +60,7 @@ class Gateway:
         self.id = gateway_id or f"gw-{os.uname().nodename}-{os.getpid()}"
         # A bounded pool that waits for a free connection: hundreds of clients joining at once must
         # queue for Redis, not fail with "Too many connections".
-        pool = aioredis.BlockingConnectionPool.from_url(settings.redis_url, max_connections=64, timeout=10)
-        self.redis = aioredis.Redis(connection_pool=pool)
+        self.redis = connect_async(settings.redis_url, max_connections=64)
         self.registry = AsyncRegistry(self.redis)
         self.verifier = TokenVerifier(settings.secret, settings.open_mode)
         self.catalog: dict[str, dict[str, Any]] = {}
@@ -103,7 +102,8 @@ class Gateway:
             task.cancel()
         await asyncio.gather(*self._tasks, *relays, return_exceptions=True)
         await self.redis.aclose()
-        await self.redis.connection_pool.disconnect()
+        if (pool := getattr(self.redis, "connection_pool", None)) is not None:  # a cluster has none
+            await pool.disconnect()
 
     async def drain(self, grace_s: float) -> None:
         """SIGTERM: refuse new clients, tell every client, give them `grace_s` to leave, then close."""

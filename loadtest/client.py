@@ -212,10 +212,10 @@ class SyntheticClient:
 
 async def _frames(clients: list[SyntheticClient], cfg: ClientConfig) -> None:
     """Read every assigned client's frames stream: frame latency = t_enc − t_sent of its seq."""
-    import redis.asyncio as aioredis
+    from protocol.bus import connect_async
 
     pool = PoolKeys(cfg.task, cfg.region)
-    r = aioredis.Redis.from_url(cfg.redis_url)
+    r = connect_async(cfg.redis_url)
     last: dict[str, bytes | str] = {}
     by_session: dict[str, SyntheticClient] = {}
     try:

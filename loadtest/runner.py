@@ -29,6 +29,7 @@ from loadtest import prom
 from loadtest.client import ClientConfig, process_main
 from loadtest.platform import LocalPlatform
 from loadtest.stats import bucket_delta, histogram_quantile, merge_buckets, summarize
+from protocol.bus import connect
 from protocol.keys import PoolKeys
 from protocol.registry import Registry
 
@@ -186,7 +187,7 @@ def _drive(o: RunOptions, platform: LocalPlatform | None, disturb: Disturb | Non
     url = o.url or (platform.ws_url if platform else "")
     redis_url = o.redis_url or (platform.redis_url if platform else "")
     pool = PoolKeys(o.task, o.region)
-    registry = Registry(redis.Redis.from_url(redis_url)) if redis_url else None
+    registry = Registry(connect(redis_url)) if redis_url else None
     capacity = o.workers * o.slots if platform else o.clients
     idle: dict[str, Any] = {}
     if platform is not None:  # fixed costs, before any client: the capacity model's intercept
@@ -308,7 +309,7 @@ def _chaos_step(
 
 def _rates(a: dict[str, Any], b: dict[str, Any], sessions: int) -> dict[str, Any]:
     """CPU cores per service and Redis rates between two counter snapshots."""
-    if not a or not b:
+    if "cpu" not in a or "cpu" not in b:  # against a running platform (--url) there are no counters
         return {}
     dt = b["t"] - a["t"]
     cores = {k: (b["cpu"][k] - a["cpu"].get(k, 0.0)) / dt for k in b["cpu"]}

@@ -26,6 +26,7 @@ import msgspec
 import redis
 
 from protocol.backoff import Backoff
+from protocol.bus import connect
 from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys
 from protocol.messages import EpisodeEnd, SessionCommand, session_command_decoder, state_encoder
 from protocol.registry import Registry
@@ -117,7 +118,7 @@ class WorkerService:
             spec = with_timestep(spec, settings.physics_timestep)
         pool = PoolKeys(task, region)
         # Timeouts: a worker cut off from Redis must notice (and back off) rather than hang in a read.
-        client = redis.Redis.from_url(settings.redis_url, socket_timeout=2.0, socket_connect_timeout=2.0)
+        client = connect(settings.redis_url, socket_timeout=2.0, socket_connect_timeout=2.0)
         env = VectorEnv(spec, slots, threads=threads)
         render = parse_video(video, spec.render)  # None: video off
         pipeline = None
@@ -199,7 +200,9 @@ class WorkerService:
         pipe = self.redis.pipeline(transaction=False)
         pipe.xread({self.pool.control(self.id): self._control_id}, count=CONTROL_MAXLEN)
         if reads:
-            pipe.mget([self.pool.cmd(session) for _, session in reads])
+            # One MGET (a pool's keys share one cluster slot); execute_command: RedisCluster's pipeline
+            # refuses mget() by name, since it cannot know the keys share a slot.
+            pipe.execute_command("MGET", *(self.pool.cmd(session) for _, session in reads))
         replies = pipe.execute()
         for _, entries in replies[0] or []:
             for entry_id, fields in entries:

@@ -64,7 +64,7 @@ worker:
     maxUnavailable: 1
 
 redis:
-  # -- Deploy a single Redis StatefulSet. Set false and give external.url to use your own.
+  # -- Deploy a single Redis StatefulSet. Set false and give external.url to use your own (or a Redis Cluster).
   enabled: true
   image:
     repository: docker.io/library/redis
@@ -77,7 +77,11 @@ redis:
     requests: {cpu: 100m, memory: 128Mi}
     limits: {cpu: "1", memory: 512Mi}
   external:
+    # -- redis://[:password@]host:6379/0 for one server; with `cluster: true`, any node of a Redis
+    # Cluster (redis:// or redis+cluster://). See docs/operations.md "When one Redis is outgrown".
     url: ""
+    # -- The external Redis is a Redis Cluster: every service connects with the cluster client.
+    cluster: false
 
 # -- One TeleopPool per entry (task x region). Fields as in the TeleopPool CRD.
 pools:

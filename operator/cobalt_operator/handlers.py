@@ -20,7 +20,6 @@ import time
 from typing import Any
 
 import kopf
-import redis.asyncio as aioredis
 from prometheus_client import start_http_server
 
 from cobalt_operator import metrics
@@ -37,6 +36,7 @@ from cobalt_operator.resources import (
     pool_spec,
     pool_status,
 )
+from protocol.bus import connect_async
 from protocol.keys import PoolKeys
 from protocol.registry import AsyncRegistry, PoolStatus
 
@@ -72,7 +72,7 @@ async def startup(settings: kopf.OperatorSettings, memo: kopf.Memo, **_: Any) ->
     settings.persistence.progress_storage = kopf.AnnotationsProgressStorage(prefix=GROUP)
     settings.persistence.diffbase_storage = kopf.AnnotationsDiffBaseStorage(prefix=GROUP)
     settings.posting.level = logging.WARNING  # events: our scale decisions and real problems only
-    memo.redis = aioredis.from_url(_redis_url())
+    memo.redis = connect_async(_redis_url())
     memo.registry = AsyncRegistry(memo.redis)
     memo.api = await connect()
     memo.kube = Kube(memo.api)

@@ -159,6 +159,43 @@ def test_external_redis_and_ingress(helm: str) -> None:
     assert res.returncode != 0 and "redis.external.url is required" in res.stderr
 
 
+def test_external_redis_cluster_reaches_every_service(helm: str) -> None:
+    """`redis.external.cluster` turns the URL into a cluster URL (protocol.bus connects with
+    redis-py's RedisCluster) for the gateway, the operator and, through it, the workers."""
+    docs = render(
+        helm,
+        "--set",
+        "redis.enabled=false",
+        "--set",
+        "redis.external.url=redis://:pw@rc-0.rc:6379",
+        "--set",
+        "redis.external.cluster=true",
+    )
+    assert not by_kind(docs, "StatefulSet")
+    urls = {}
+    for dep in by_kind(docs, "Deployment"):
+        for e in dep["spec"]["template"]["spec"]["containers"][0].get("env", []):
+            if e["name"] in ("COBALT_REDIS_URL", "COBALT_WORKER_REDIS_URL"):
+                urls[(dep["metadata"]["name"], e["name"])] = e["value"]
+    assert ("r-cobalt-gateway", "COBALT_REDIS_URL") in urls and (
+        "r-cobalt-operator",
+        "COBALT_REDIS_URL",
+    ) in urls
+    assert set(urls.values()) == {"redis+cluster://:pw@rc-0.rc:6379"}
+    same = render(
+        helm,
+        "--set",
+        "redis.enabled=false",
+        "--set",
+        "redis.external.url=rediss+cluster://rc:6379",
+        "--set",
+        "redis.external.cluster=true",
+    )
+    gw = next(d for d in by_kind(same, "Deployment") if d["metadata"]["name"] == "r-cobalt-gateway")
+    env = {e["name"]: e.get("value") for e in gw["spec"]["template"]["spec"]["containers"][0]["env"]}
+    assert env["COBALT_REDIS_URL"] == "rediss+cluster://rc:6379"
+
+
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
     """The collection URL of a manifest, from the emulator's discovery data (kind -> plural)."""
     assert cluster.emu is not None

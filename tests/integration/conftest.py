@@ -79,10 +79,11 @@ class Platform:
     def wait_workers(
         self, count: int, task: str = "lift", region: str = "local", timeout: float = 60
     ) -> None:
+        from protocol.bus import connect
         from protocol.keys import PoolKeys
         from protocol.registry import Registry
 
-        reg = Registry(redis.Redis.from_url(self.redis_url))
+        reg = Registry(connect(self.redis_url))
         pool = PoolKeys(task, region)
         wait_for(
             lambda: sum(w.alive for w in reg.status(pool).workers) >= count,

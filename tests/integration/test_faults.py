@@ -6,6 +6,8 @@ from __future__ import annotations
 import asyncio
 import signal
 import time
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,6 +31,14 @@ def own_redis() -> Iterator[RedisServer]:
     server = RedisServer()
     yield server
     server.stop()
+
+
+def _http_status(url: str) -> int:
+    try:
+        with urllib.request.urlopen(url, timeout=2) as resp:
+            return int(resp.status)
+    except urllib.error.HTTPError as exc:
+        return int(exc.code)
 
 
 def status(plat: Platform) -> object:
@@ -93,6 +103,10 @@ async def test_redis_restart_everything_recovers_within_10_s(own_redis: RedisSer
         own_redis.stop()
         await asyncio.sleep(1.0)
         await c.pose([0.0, 0.0, 0.0])  # the connection stays up while Redis is gone
+        # Readiness reports the outage; liveness does not (Kubernetes must not restart the gateway).
+        unready = lambda: _http_status(plat.http_url + "/healthz") == 503  # noqa: E731
+        await asyncio.to_thread(wait_for, unready, 10, "the gateway unready")
+        assert await asyncio.to_thread(_http_status, plat.http_url + "/livez") == 200
         own_redis.start()
         t0 = time.monotonic()
         await c.expect("assigned", timeout=10)
@@ -100,8 +114,6 @@ async def test_redis_restart_everything_recovers_within_10_s(own_redis: RedisSer
         assert time.monotonic() - t0 < 10.0
         assert state["seq"] == c.seq
         wait_for(lambda: status(plat).used == 1, 5, "registry consistent after the restart")
-        import urllib.request
-
         with urllib.request.urlopen(plat.http_url + "/healthz") as resp:
             assert resp.status == 200
     finally:

@@ -35,7 +35,11 @@ app.kubernetes.io/component: {{ .component }}
 {{- if .Values.redis.enabled -}}
 {{- printf "redis://%s-redis:6379/0" (include "cobalt.fullname" .) -}}
 {{- else -}}
-{{- required "redis.external.url is required when redis.enabled is false" .Values.redis.external.url -}}
+{{- $url := required "redis.external.url is required when redis.enabled is false" .Values.redis.external.url -}}
+{{- if and .Values.redis.external.cluster (not (contains "+cluster://" $url)) -}}
+{{- $url = regexReplaceAll "^(rediss?)://" $url "${1}+cluster://" -}}
+{{- end -}}
+{{- $url -}}
 {{- end -}}
 {{- end -}}
 

@@ -61,8 +61,8 @@ spec:
           readinessProbe:
             httpGet: {path: /healthz, port: http}
             periodSeconds: 5
-          livenessProbe:
-            httpGet: {path: /healthz, port: http}
+          livenessProbe:  # /livez never asks Redis: a Redis outage makes gateways unready, not restarted
+            httpGet: {path: /livez, port: http}
             initialDelaySeconds: 10
             periodSeconds: 15
           resources:
