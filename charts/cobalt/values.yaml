@@ -59,9 +59,8 @@ worker:
   image:
     repository: worker
     tag: ""
-  # -- PodDisruptionBudget over all worker pods: voluntary evictions at a time.
-  pdb:
-    maxUnavailable: 1
+  # Busy worker pods (a live session) get a PDB with maxUnavailable 0 and the cluster-autoscaler /
+  # Karpenter do-not-evict annotations from the operator; idle ones are free to move.
 
 redis:
   # -- Deploy a single Redis StatefulSet. Set false and give external.url to use your own (or a Redis Cluster).
@@ -93,6 +92,8 @@ pools:
     maxWorkers: 4
     bufferSlots: 2
     scaleDownDelaySeconds: 120
+    # -- SIGTERM'd workers keep serving their live sessions this long (then they are killed).
+    terminationGracePeriodSeconds: 300
     resources:
       requests: {cpu: "2", memory: 2Gi}
       limits: {cpu: "4", memory: 4Gi}

@@ -24,15 +24,15 @@ from prometheus_client import start_http_server
 
 from cobalt_operator import metrics
 from cobalt_operator.kube import Kube, connect
-from cobalt_operator.policy import ScalingPolicy, deletion_cost
+from cobalt_operator.policy import ScalingPolicy
 from cobalt_operator.rbac import GROUP, PLURAL, VERSION
 from cobalt_operator.resources import (
-    DELETION_COST,
     POOL_LABEL,
     adoption_patch,
     deployment,
     deployment_name,
     needs_adoption,
+    pod_marks_patch,
     pool_spec,
     pool_status,
 )
@@ -193,10 +193,9 @@ async def _scale(
         if meta.get("deletionTimestamp"):
             continue
         used, draining = workers_by_pod.get(meta["name"], (0, False))
-        cost = str(deletion_cost(used, draining))
-        if (meta.get("annotations") or {}).get(DELETION_COST) != cost:
-            annotate = {"metadata": {"annotations": {DELETION_COST: cost}}}
-            await memo.kube.patch_pod(namespace, meta["name"], annotate)
+        marks = pod_marks_patch(meta, used, draining)  # cost, not-evictable while busy, PDB label
+        if marks is not None:
+            await memo.kube.patch_pod(namespace, meta["name"], marks)
     if decision.replicas != current:
         scale_to = {"spec": {"replicas": decision.replicas}}
         await memo.kube.patch_deployment(namespace, deployment_name(name), scale_to)

@@ -10,12 +10,15 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from cobalt_operator.policy import Decision, PoolSpec
+from cobalt_operator.policy import Decision, PoolSpec, deletion_cost
 from cobalt_operator.rbac import GROUP, KIND, VERSION
 
 POOL_LABEL = f"{GROUP}/pool"
 TEMPLATE_HASH = f"{GROUP}/template-hash"
 DELETION_COST = "controller.kubernetes.io/pod-deletion-cost"
+SAFE_TO_EVICT = "cluster-autoscaler.kubernetes.io/safe-to-evict"
+DO_NOT_DISRUPT = "karpenter.sh/do-not-disrupt"
+BUSY_LABEL = f"{GROUP}/busy"  # the chart's worker PDB (maxUnavailable 0) selects pods with it
 WORKER_METRICS_PORT = 9100
 DEFAULT_IMAGE = "ghcr.io/cobalt-teleop/worker:latest"
 
@@ -148,6 +151,27 @@ def adoption_patch(
                      "annotations": {TEMPLATE_HASH: template_hash(template)}},
         "spec": {"template": template},
     }
+
+
+def pod_marks_patch(meta: Mapping[str, Any], used: int, draining: bool) -> dict[str, Any] | None:
+    """The merge patch that marks a worker pod for what it holds now, or None if it already is.
+
+    Busy (a live session): not evictable by the cluster autoscaler or Karpenter, labelled for the
+    PDB that refuses node-drain evictions, and the highest deletion cost. Idle: none of those (a
+    node drain or consolidation may move it), cost 0, or -1000 once drained (deleted first)."""
+    busy = used > 0
+    want_ann: dict[str, str | None] = {
+        DELETION_COST: str(deletion_cost(used, draining)),
+        SAFE_TO_EVICT: "false" if busy else None,
+        DO_NOT_DISRUPT: "true" if busy else None,
+    }
+    want_lab: dict[str, str | None] = {BUSY_LABEL: "true" if busy else None}
+    have_ann, have_lab = meta.get("annotations") or {}, meta.get("labels") or {}
+    ann = {k: v for k, v in want_ann.items() if have_ann.get(k) != v}
+    lab = {k: v for k, v in want_lab.items() if have_lab.get(k) != v}
+    if not ann and not lab:
+        return None
+    return {"metadata": {**({"annotations": ann} if ann else {}), **({"labels": lab} if lab else {})}}
 
 
 def template_hash(template: Mapping[str, Any]) -> str:

@@ -196,6 +196,35 @@ def test_external_redis_cluster_reaches_every_service(helm: str) -> None:
     assert env["COBALT_REDIS_URL"] == "rediss+cluster://rc:6379"
 
 
+def test_worker_pdb_refuses_evicting_busy_workers_only(helm: str) -> None:
+    """One PDB, over the pods the operator labels busy (cobalt_operator.resources.BUSY_LABEL), with
+    maxUnavailable 0: a node drain waits for their sessions; idle workers carry no PDB."""
+    from cobalt_operator.resources import BUSY_LABEL, worker_labels
+
+    docs = render(helm)
+    (pdb,) = [d for d in by_kind(docs, "PodDisruptionBudget") if "worker" in d["metadata"]["name"]]
+    assert pdb["spec"]["maxUnavailable"] == 0
+    selector = pdb["spec"]["selector"]["matchLabels"]
+    pod_labels = worker_labels("lift-local", {"task": "lift", "region": "local"})
+    assert selector == {**{k: pod_labels[k] for k in selector if k != BUSY_LABEL}, BUSY_LABEL: "true"}
+    assert {k: v for k, v in selector.items() if k != BUSY_LABEL}.items() <= pod_labels.items()
+
+
+def test_termination_grace_period_is_a_pool_setting(helm: str) -> None:
+    sets = ["pools[0].name=p", "pools[0].task=lift", "pools[0].region=eu",
+            "pools[0].terminationGracePeriodSeconds=900", "pools[0].priorityClassName=gpu"]
+    docs = render(helm, *(a for kv in sets for a in ("--set", kv)))
+    (pool,) = by_kind(docs, "TeleopPool")
+    assert pool["spec"]["template"]["terminationGracePeriodSeconds"] == 900
+    assert pool["spec"]["template"]["priorityClassName"] == "gpu"
+    from cobalt_operator.resources import pod_template
+
+    pod = pod_template("p", pool["spec"], "redis://r")
+    assert (pod["spec"]["terminationGracePeriodSeconds"], pod["spec"]["priorityClassName"]) == (900, "gpu")
+    (default,) = by_kind(render(helm), "TeleopPool")
+    assert default["spec"]["template"]["terminationGracePeriodSeconds"] == 300
+
+
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
     """The collection URL of a manifest, from the emulator's discovery data (kind -> plural)."""
     assert cluster.emu is not None

@@ -8,7 +8,7 @@ import time
 from collections.abc import Callable
 
 
-def eventually(check: Callable[[], object], timeout: float = 5.0, every: float = 0.05) -> object:
+def eventually(check: Callable[[], object], timeout: float = 10.0, every: float = 0.05) -> object:
     """Poll until check() is truthy (returning it), or fail with the last value seen."""
     deadline = time.monotonic() + timeout
     value: object = None

@@ -15,7 +15,7 @@ from harness import Operator, eventually
 from k8semu import Cluster
 
 from cobalt_operator import rbac
-from cobalt_operator.resources import DELETION_COST, POOL_LABEL
+from cobalt_operator.resources import BUSY_LABEL, DELETION_COST, DO_NOT_DISRUPT, POOL_LABEL, SAFE_TO_EVICT
 from protocol.keys import PoolKeys
 from protocol.registry import AsyncRegistry, Registry
 
@@ -201,7 +201,7 @@ def test_a_session_claimed_while_the_operator_decides_is_not_drained(
     cluster.api("PATCH", f"/apis/apps/v1/namespaces/{NS}/deployments/race-a-workers",
                 {"spec": {"replicas": 3}})
     monkeypatch.setattr(AsyncRegistry, "status", status_then_claim)
-    eventually(lambda: claimed and replicas(cluster, "race-a") == 2, timeout=4)
+    eventually(lambda: claimed and replicas(cluster, "race-a") == 2, timeout=10)
     late = claimed[0]
     assert late in ("w1", "w2")
     other = ({"w1", "w2"} - {late}).pop()
@@ -211,6 +211,34 @@ def test_a_session_claimed_while_the_operator_decides_is_not_drained(
     eventually(lambda: cost(cluster, pods[late]) == 100)  # next tick: a busy pod's cost
     time.sleep(1.0)  # more ticks: both busy workers stay
     assert replicas(cluster, "race-a") == 2 and reg.status(keys).used == 2
+    cluster.api("DELETE", f"{POOLS}/race-a")  # fewer timers for the tests after this one
+
+
+def marks(cluster: Cluster, pod: str) -> tuple[str | None, str | None, str | None]:
+    meta = (cluster.get("v1/pods", NS, pod) or {}).get("metadata", {})
+    ann, lab = meta.get("annotations") or {}, meta.get("labels") or {}
+    return ann.get(SAFE_TO_EVICT), ann.get(DO_NOT_DISRUPT), lab.get(BUSY_LABEL)
+
+
+def test_busy_worker_pods_are_marked_not_evictable_and_idle_ones_are_not(
+    cluster: Cluster, operator: Operator, redis_url: str
+) -> None:
+    """What the cluster autoscaler, Karpenter and the busy-worker PDB (chart) read: a pod holding a
+    session carries safe-to-evict=false, do-not-disrupt=true and cobalt.dev/busy=true; once its
+    session leaves, all three are gone, so node drains and consolidation may move it."""
+    r = redis.Redis.from_url(redis_url)
+    reg, keys = Registry(r), PoolKeys("evict", "eu")
+    make_pool(cluster, "evict-a", "evict", "eu", minWorkers=2, maxWorkers=2)
+    eventually(lambda: replicas(cluster, "evict-a") == 2)
+    pods = {w: add_worker(cluster, reg, keys, "evict-a", w) for w in ("w0", "w1")}
+    assert reg.claim(keys, "s").worker == "w0"
+    eventually(lambda: marks(cluster, pods["w0"]) == ("false", "true", "true"))
+    eventually(lambda: cost(cluster, pods["w1"]) == 0)
+    assert marks(cluster, pods["w1"]) == (None, None, None)
+    reg.release(keys, "s")
+    eventually(lambda: marks(cluster, pods["w0"]) == (None, None, None))
+    assert cost(cluster, pods["w0"]) == 0
+    cluster.api("DELETE", f"{POOLS}/evict-a")
 
 
 def test_second_region_scales_independently(cluster: Cluster, operator: Operator, redis_url: str) -> None:

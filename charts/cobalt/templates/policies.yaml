@@ -54,16 +54,20 @@ spec:
         - {port: 9100, protocol: TCP}
 {{- end }}
 ---
-# Workers: a node drain evicts at most this many at a time (each may hold live sessions).
+# Workers holding a live session: a node drain may evict none of them (the operator labels busy
+# pods cobalt.dev/busy=true each interval, and removes the label once they are idle, so idle
+# workers stay freely evictable: one PDB per pod, as the eviction API requires). Agones does the
+# same for allocated game servers.
 apiVersion: policy/v1
 kind: PodDisruptionBudget
 metadata:
-  name: {{ include "cobalt.fullname" . }}-workers
+  name: {{ include "cobalt.fullname" . }}-busy-workers
   labels:
     {{- include "cobalt.labels" . | nindent 4 }}
 spec:
-  maxUnavailable: {{ .Values.worker.pdb.maxUnavailable }}
+  maxUnavailable: 0
   selector:
     matchLabels:
       app.kubernetes.io/name: cobalt-worker
       app.kubernetes.io/managed-by: cobalt-operator
+      cobalt.dev/busy: "true"

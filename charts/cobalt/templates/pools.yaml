@@ -31,6 +31,10 @@ spec:
     tolerations:
       {{- toYaml . | nindent 6 }}
     {{- end }}
+    terminationGracePeriodSeconds: {{ if hasKey $p "terminationGracePeriodSeconds" }}{{ $p.terminationGracePeriodSeconds }}{{ else }}300{{ end }}
+    {{- with $p.priorityClassName }}
+    priorityClassName: {{ . | quote }}
+    {{- end }}
     {{- with $p.env }}
     env:
       {{- toYaml . | nindent 6 }}
