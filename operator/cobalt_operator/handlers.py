@@ -21,8 +21,9 @@ from typing import Any
 
 import kopf
 from prometheus_client import start_http_server
+from redis.exceptions import RedisError
 
-from cobalt_operator import metrics
+from cobalt_operator import metrics, resources
 from cobalt_operator.kube import Kube, connect
 from cobalt_operator.policy import ScalingPolicy
 from cobalt_operator.rbac import GROUP, PLURAL, VERSION
@@ -31,16 +32,22 @@ from cobalt_operator.resources import (
     adoption_patch,
     deployment,
     deployment_name,
+    duplicate_of,
     needs_adoption,
     pod_marks_patch,
     pool_spec,
     pool_status,
+    set_condition,
 )
 from protocol.bus import connect_async
 from protocol.keys import PoolKeys
 from protocol.registry import AsyncRegistry, PoolStatus
 
 INTERVAL = float(os.environ.get("COBALT_OPERATOR_INTERVAL", "5"))
+# Two releases in one namespace: each operator handles only its own release's pools (the chart
+# sets COBALT_RELEASE and labels its pools app.kubernetes.io/instance=<release>).
+RELEASE = os.environ.get("COBALT_RELEASE", "")
+SELECT = {"app.kubernetes.io/instance": RELEASE} if RELEASE else None
 FINALIZER = f"{GROUP}/finalizer"
 _metrics_started = False
 
@@ -111,16 +118,45 @@ async def ensure_deployment(
     return existing
 
 
-@kopf.on.resume(GROUP, VERSION, PLURAL)
-@kopf.on.create(GROUP, VERSION, PLURAL)
-@kopf.on.update(GROUP, VERSION, PLURAL, field="spec")
+@kopf.index(GROUP, VERSION, PLURAL, labels=SELECT)
+def pools_by_key(
+    name: str, spec: kopf.Spec, meta: kopf.Meta, **_: Any
+) -> dict[tuple[str, str], tuple[str, str]]:
+    """task+region -> (creationTimestamp, name) of every pool: kopf fills it before any handler runs."""
+    created = str(meta.get("creationTimestamp") or "")
+    return {(str(spec.get("task")), str(spec.get("region"))): (created, name)}
+
+
+def _conflict(name: str, spec: kopf.Spec, index: kopf.Index[Any, Any]) -> str | None:
+    return duplicate_of(name, index.get((str(spec.get("task")), str(spec.get("region"))), []))
+
+
+def _mark_conflict(owner: str, body: kopf.Body, status: kopf.Status, patch: kopf.Patch) -> None:
+    spec = body.get("spec", {})
+    message = f"pool {owner} already serves task {spec.get('task')} in region {spec.get('region')}"
+    if not resources.condition_is(dict(status), "Conflict", "True"):
+        kopf.event(body, type="Warning", reason="Conflict", message=f"{message}; this pool is not scaled")
+    patch.status["conditions"] = set_condition(dict(status), "Conflict", True, "DuplicateTaskRegion",
+                                               message, _now_iso())
+
+
+@kopf.on.resume(GROUP, VERSION, PLURAL, labels=SELECT)
+@kopf.on.create(GROUP, VERSION, PLURAL, labels=SELECT)
+@kopf.on.update(GROUP, VERSION, PLURAL, field="spec", labels=SELECT)
 async def reconcile_deployment(
-    name: str, namespace: str, uid: str, spec: kopf.Spec, memo: kopf.Memo, logger: logging.Logger, **_: Any
+    name: str, namespace: str, uid: str, spec: kopf.Spec, body: kopf.Body, status: kopf.Status,
+    patch: kopf.Patch, memo: kopf.Memo, logger: logging.Logger, pools_by_key: kopf.Index[Any, Any], **_: Any
 ) -> None:
+    if (owner := _conflict(name, spec, pools_by_key)) is not None:
+        _mark_conflict(owner, body, status, patch)
+        return
     await ensure_deployment(memo.kube, name, namespace, uid, dict(spec), logger)
 
 
-@kopf.on.delete(GROUP, VERSION, PLURAL)
+# kopf's timers need its finalizer on every pool. `helm uninstall` deletes the Role before the
+# pools, so the chart's pre-delete hook (cobalt_operator.uninstall) deletes the pools first, while
+# this operator can still release them; owner references let GC take the Deployments too.
+@kopf.on.delete(GROUP, VERSION, PLURAL, labels=SELECT)
 async def delete_pool(
     name: str, namespace: str, uid: str, spec: kopf.Spec, memo: kopf.Memo, logger: logging.Logger, **_: Any
 ) -> None:
@@ -151,9 +187,10 @@ async def _pods_of(
     return out
 
 
-@kopf.timer(GROUP, VERSION, PLURAL, interval=INTERVAL, backoff=INTERVAL, id="scale")  # retry next interval
+@kopf.timer(GROUP, VERSION, PLURAL, interval=INTERVAL, backoff=INTERVAL, id="scale", labels=SELECT)
 async def scale(spec: kopf.Spec, **kwargs: Any) -> None:
-    """The scaling timer; a failed evaluation counts in cobalt_operator_reconcile_errors_total."""
+    """The scaling timer; a failed evaluation counts in cobalt_operator_reconcile_errors_total and
+    retries after one interval (backoff), not kopf's default 60 s."""
     with metrics.count_errors(str(spec.get("task")), str(spec.get("region"))):
         await _scale(spec=spec, **kwargs)
 
@@ -168,15 +205,30 @@ async def _scale(
     patch: kopf.Patch,
     memo: kopf.Memo,
     logger: logging.Logger,
+    pools_by_key: kopf.Index[Any, Any],
     **_: Any,
 ) -> None:
+    """One evaluation; a failure retries after one interval (backoff), not kopf's default 60 s."""
+    if (owner := _conflict(name, spec, pools_by_key)) is not None:
+        _mark_conflict(owner, body, status, patch)
+        return
     spec_d = dict(spec)
     ps = pool_spec(spec_d)
     pool = PoolKeys(str(spec_d["task"]), str(spec_d["region"]))
     policy: ScalingPolicy = memo.policies.setdefault(uid, ScalingPolicy(ps))
     policy.spec = ps  # a spec edit takes effect at once; the delay clock is kept
 
-    demand: PoolStatus = await memo.registry.status(pool)
+    try:
+        demand: PoolStatus = await memo.registry.status(pool)
+    except (RedisError, OSError) as exc:  # scaling pauses; the next interval tries again
+        if not resources.condition_is(dict(status), "RedisReachable", "False"):
+            kopf.event(body, type="Warning", reason="RedisUnreachable",
+                       message=f"cannot read demand from Redis ({exc}); scaling paused, "
+                               f"retrying every {INTERVAL} s")
+        patch.status["conditions"] = set_condition(dict(status), "RedisReachable", False, "RedisError",
+                                                   str(exc)[:300], _now_iso())
+        logger.warning("Redis unreachable: %s", exc)
+        return
     dep = await ensure_deployment(memo.kube, name, namespace, uid, spec_d, logger)
     current = int(dep.get("spec", {}).get("replicas", ps.min_workers))
     decision = policy.decide(time.monotonic(), current, demand.queued, demand.workers)
@@ -208,6 +260,8 @@ async def _scale(
         kopf.event(body, type="Normal", reason=reason, message=message)
         logger.info(message)
     metrics.publish(pool.task, pool.region, decision, ps, demand.free)
+    running = int((dep.get("status") or {}).get("readyReplicas") or 0)  # pods Ready (Pending GPU pods: not)
+    metrics.RUNNING.labels(pool.task, pool.region).set(running)
 
     live = [w for w in demand.workers if w.alive and not w.draining and w.worker not in drained]
     patch.status.update(pool_status(
@@ -219,5 +273,6 @@ async def _scale(
         queued=demand.queued,
         now=_now_iso(),
         old=dict(status),
+        running=running,
     ))
 

@@ -15,7 +15,11 @@ from cobalt_operator.policy import REASONS, Decision, PoolSpec
 
 DESIRED = Gauge("cobalt_operator_desired_workers", "Workers the policy wants for the pool",
                 ["task", "region"])
-WORKERS = Gauge("cobalt_operator_workers", "Worker replicas the pool runs now", ["task", "region"])
+WORKERS = Gauge("cobalt_operator_workers", "Worker replicas the pool asks for now (Deployment spec)",
+                ["task", "region"])
+RUNNING = Gauge("cobalt_operator_running_workers",
+                "Worker pods Ready now (the Deployment's readyReplicas; Pending GPU pods are not)",
+                ["task", "region"])
 MAX_WORKERS = Gauge("cobalt_operator_max_workers", "The pool's maxWorkers", ["task", "region"])
 FREE_SLOTS = Gauge("cobalt_operator_free_slots",
                    "Free slots on live, non-draining workers at the last evaluation", ["task", "region"])
@@ -51,12 +55,12 @@ def count_errors(task: str, region: str) -> Iterator[None]:
 
 def forget(task: str, region: str) -> None:
     """Drop a deleted pool's series so dashboards stop showing it."""
-    for gauge in (DESIRED, WORKERS, MAX_WORKERS, FREE_SLOTS):
+    for gauge in (DESIRED, WORKERS, RUNNING, MAX_WORKERS, FREE_SLOTS):
         with contextlib.suppress(KeyError):
             gauge.remove(task, region)
 
 
-COLLECTORS = (DESIRED, WORKERS, MAX_WORKERS, FREE_SLOTS, DECISIONS, ERRORS)
+COLLECTORS = (DESIRED, WORKERS, RUNNING, MAX_WORKERS, FREE_SLOTS, DECISIONS, ERRORS)
 
 
 def serve(port: int, host: str = "127.0.0.1") -> None:

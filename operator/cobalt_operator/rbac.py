@@ -25,3 +25,9 @@ RULES: dict[tuple[str, str], frozenset[str]] = {
     # kopf posts a Kubernetes event per scale decision.
     ("", "events"): frozenset({"create"}),
 }
+
+# The chart's pre-delete hook (cobalt_operator.uninstall): find the release's pools, delete them,
+# and watch them go. Nothing else.
+UNINSTALL_RULES: dict[tuple[str, str], frozenset[str]] = {
+    (GROUP, PLURAL): frozenset({"list", "delete"}),
+}

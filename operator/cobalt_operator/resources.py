@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from cobalt_operator.policy import Decision, PoolSpec, deletion_cost
@@ -196,6 +196,27 @@ def condition(type_: str, ok: bool, reason: str, message: str, now: str,
             "lastTransitionTime": since}
 
 
+def set_condition(old: Mapping[str, Any], type_: str, ok: bool, reason: str, message: str,
+                  now: str) -> list[dict[str, Any]]:
+    """The status conditions with one condition set and the others kept (for ticks that stop early)."""
+    kept = [dict(c) for c in old.get("conditions") or [] if c.get("type") != type_]
+    return [*kept, condition(type_, ok, reason, message, now, old.get("conditions") or [])]
+
+
+def condition_is(old: Mapping[str, Any], type_: str, status: str) -> bool:
+    return any(c.get("type") == type_ and c.get("status") == status for c in old.get("conditions") or [])
+
+
+def duplicate_of(name: str, claims: Iterable[tuple[str, str]]) -> str | None:
+    """Pools claiming one task+region: the oldest (creationTimestamp, then name) owns it. Returns
+    the owner when it is another pool (this one must not scale), else None."""
+    entries = sorted(claims)
+    if not entries:
+        return None
+    owner = entries[0][1]
+    return None if owner == name else owner
+
+
 def pool_status(
     decision: Decision,
     *,
@@ -206,11 +227,13 @@ def pool_status(
     queued: int,
     now: str,
     old: Mapping[str, Any],
+    running: int | None = None,
 ) -> dict[str, Any]:
     """The TeleopPool status after one evaluation."""
     old_conditions = old.get("conditions") or []
     status: dict[str, Any] = {
         "workers": replicas,
+        "runningWorkers": running,
         "readyWorkers": ready,
         "slotsTotal": slots_total,
         "slotsUsed": slots_used,
@@ -224,6 +247,9 @@ def pool_status(
                       f"{ready}/{replicas} workers registered", now, old_conditions),
             condition("AtMaxWorkers", decision.reason == "at-max", decision.reason,
                       "demand exceeds maxWorkers" if decision.reason == "at-max" else "demand within limits",
+                      now, old_conditions),
+            condition("RedisReachable", True, "DemandRead", "demand read from Redis", now, old_conditions),
+            condition("Conflict", False, "OwnsTaskRegion", "no other pool serves this task and region",
                       now, old_conditions),
         ],
     }

@@ -11,6 +11,7 @@ import pytest
 
 os.environ.setdefault("COBALT_OPERATOR_INTERVAL", "0.4")
 os.environ.setdefault("COBALT_OPERATOR_METRICS_PORT", "0")
+os.environ.setdefault("COBALT_RELEASE", "r")  # the release whose pools the operator handles (helm template r)
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "operator"))  # k8semu and harness

@@ -108,7 +108,8 @@ def test_crd_schema_rejects_bad_pools(helm: str) -> None:
 
 
 def test_operator_role_grants_exactly_the_verbs_the_operator_uses(helm: str) -> None:
-    (role,) = by_kind(render(helm), "Role")
+    operator = [d for d in render(helm) if not (d["metadata"].get("annotations") or {}).get("helm.sh/hook")]
+    (role,) = by_kind(operator, "Role")
     granted: dict[tuple[str, str], set[str]] = {}
     for rule in role["rules"]:
         for group in rule["apiGroups"]:
@@ -116,8 +117,8 @@ def test_operator_role_grants_exactly_the_verbs_the_operator_uses(helm: str) -> 
                 granted.setdefault((group, res), set()).update(rule["verbs"])
     assert granted == {k: set(v) for k, v in rbac.RULES.items()}
     assert not by_kind(render(helm), "ClusterRole")  # namespaced only
-    (binding,) = by_kind(render(helm), "RoleBinding")
-    (sa,) = by_kind(render(helm), "ServiceAccount")
+    (binding,) = by_kind(operator, "RoleBinding")
+    sa = next(d for d in by_kind(operator, "ServiceAccount") if d["metadata"]["name"].endswith("-operator"))
     assert binding["subjects"][0]["name"] == sa["metadata"]["name"]
 
 
@@ -223,6 +224,23 @@ def test_termination_grace_period_is_a_pool_setting(helm: str) -> None:
     assert (pod["spec"]["terminationGracePeriodSeconds"], pod["spec"]["priorityClassName"]) == (900, "gpu")
     (default,) = by_kind(render(helm), "TeleopPool")
     assert default["spec"]["template"]["terminationGracePeriodSeconds"] == 300
+
+
+def test_uninstall_hook_deletes_the_pools_before_helm_deletes_the_role(helm: str) -> None:
+    """pre-delete: a Job (cobalt_operator.uninstall) with exactly rbac.UNINSTALL_RULES; helm runs it
+    before deleting anything, so the operator still releases each pool (tests/operator runs it)."""
+    docs = render(helm)
+    hooks = [d for d in docs if (d["metadata"].get("annotations") or {}).get("helm.sh/hook") == "pre-delete"]
+    assert {d["kind"] for d in hooks} == {"ServiceAccount", "Role", "RoleBinding", "Job"}
+    (job,) = by_kind(hooks, "Job")
+    cmd = job["spec"]["template"]["spec"]["containers"][0]["command"]
+    assert cmd[:3] == ["python", "-m", "cobalt_operator.uninstall"] and cmd[cmd.index("--release") + 1] == "r"
+    (role,) = by_kind(hooks, "Role")
+    granted = {(g, r): frozenset(rule["verbs"]) for rule in role["rules"]
+               for g in rule["apiGroups"] for r in rule["resources"]}
+    assert granted == rbac.UNINSTALL_RULES
+    sa = job["spec"]["template"]["spec"]["serviceAccountName"]
+    assert sa == by_kind(hooks, "ServiceAccount")[0]["metadata"]["name"]
 
 
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:

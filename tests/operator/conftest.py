@@ -12,6 +12,7 @@ import pytest
 # Read at import by cobalt_operator.handlers (kopf fixes a timer's interval when it is declared).
 os.environ.setdefault("COBALT_OPERATOR_INTERVAL", "0.4")
 os.environ.setdefault("COBALT_OPERATOR_METRICS_PORT", "0")
+os.environ.setdefault("COBALT_RELEASE", "r")  # the release whose pools the operator handles (helm template r)
 
 sys.path.insert(0, str(Path(__file__).parent))
 import k8semu

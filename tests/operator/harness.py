@@ -50,3 +50,4 @@ class Operator:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(20)
+

@@ -24,6 +24,8 @@ spec:
         - {name: Region, type: string, jsonPath: .spec.region}
         - {name: Desired, type: integer, jsonPath: .status.desiredWorkers}
         - {name: Workers, type: integer, jsonPath: .status.workers}
+        - {name: Running, type: integer, jsonPath: .status.runningWorkers}
+        - {name: Registered, type: integer, jsonPath: .status.readyWorkers}
         - {name: Used, type: integer, jsonPath: .status.slotsUsed}
         - {name: Queued, type: integer, jsonPath: .status.queued}
         - {name: Reason, type: string, jsonPath: .status.lastScaleReason}
@@ -143,7 +145,8 @@ spec:
             status:
               type: object
               properties:
-                workers: {type: integer, description: Worker replicas the pool runs now.}
+                workers: {type: integer, description: Worker replicas the pool asks for now (Deployment spec).}
+                runningWorkers: {type: integer, description: Worker pods Ready now (Pending GPU pods are not).}
                 readyWorkers: {type: integer, description: Workers registered and heartbeating in Redis.}
                 slotsTotal: {type: integer}
                 slotsUsed: {type: integer}

@@ -94,6 +94,8 @@ spec:
               value: {{ include "cobalt.redisUrl" . | quote }}
             - name: COBALT_OPERATOR_INTERVAL
               value: {{ .Values.operator.interval | quote }}
+            - name: COBALT_RELEASE  # only this release's pools: two releases in one namespace never share pools
+              value: {{ .Release.Name | quote }}
             - name: COBALT_OPERATOR_METRICS_PORT
               value: "8080"
           ports:
