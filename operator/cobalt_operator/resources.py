@@ -20,7 +20,10 @@ SAFE_TO_EVICT = "cluster-autoscaler.kubernetes.io/safe-to-evict"
 DO_NOT_DISRUPT = "karpenter.sh/do-not-disrupt"
 BUSY_LABEL = f"{GROUP}/busy"  # the chart's worker PDB (maxUnavailable 0) selects pods with it
 WORKER_METRICS_PORT = 9100
-DEFAULT_IMAGE = "ghcr.io/cobalt-teleop/worker:latest"
+DEFAULT_IMAGE = "ghcr.io/cobalt-teleop/worker:0.1.0"  # = the CRD's default: a pinned tag, never :latest
+# A pool that names no resources still gets requests (schedulable, not BestEffort-evicted first)
+# and a memory limit (a leaking renderer is restarted, not the node's other pods starved).
+DEFAULT_RESOURCES = {"requests": {"cpu": "1", "memory": "1Gi"}, "limits": {"memory": "4Gi"}}
 
 
 def pool_spec(spec: Mapping[str, Any]) -> PoolSpec:
@@ -92,10 +95,10 @@ def pod_template(pool: str, spec: Mapping[str, Any], redis_url: str) -> dict[str
             "capabilities": {"drop": ["ALL"]},
         },
     }
-    if "resources" in tpl:
-        container["resources"] = tpl["resources"]
+    container["resources"] = tpl.get("resources") or DEFAULT_RESOURCES
     pod_spec: dict[str, Any] = {
         "containers": [container],
+        "automountServiceAccountToken": False,  # workers never call the Kubernetes API
         # a draining worker exits once its last session leaves; give sessions time to finish.
         "terminationGracePeriodSeconds": int(tpl.get("terminationGracePeriodSeconds", 300)),
         "securityContext": {"runAsNonRoot": True, "runAsUser": 10001, "runAsGroup": 10001,

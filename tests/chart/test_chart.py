@@ -243,6 +243,26 @@ def test_uninstall_hook_deletes_the_pools_before_helm_deletes_the_role(helm: str
     assert sa == by_kind(hooks, "ServiceAccount")[0]["metadata"]["name"]
 
 
+def test_operator_built_worker_deployments_validate_against_kubernetes_schemas(helm: str) -> None:
+    """What the operator sends (resources.deployment, adoption_patch's template) for every pool the
+    chart renders, with the multi-pool values too, checked strictly against the 1.32 schemas; plus the
+    defaults a pool that names nothing gets."""
+    from cobalt_operator.resources import DEFAULT_IMAGE, deployment
+
+    for values in ((), (MULTI,)):
+        for pool in by_kind(render(helm, values=values), "TeleopPool"):
+            dep = deployment(pool["metadata"]["name"], "default", "uid-1", pool["spec"], "redis://r", 1)
+            kubernetes_validate.validate(dep, K8S_VERSION, strict=True)
+    bare = deployment("bare", "default", "uid-2", {"task": "lift", "region": "eu"}, "redis://r", 0)
+    kubernetes_validate.validate(bare, K8S_VERSION, strict=True)
+    pod = bare["spec"]["template"]["spec"]
+    assert pod["automountServiceAccountToken"] is False
+    assert pod["containers"][0]["resources"]["requests"] and pod["containers"][0]["resources"]["limits"]
+    template = crd_schema(render(helm))["properties"]["spec"]["properties"]["template"]
+    crd_image = template["properties"]["image"]
+    assert crd_image["default"] == DEFAULT_IMAGE and not DEFAULT_IMAGE.endswith(":latest")
+
+
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
     """The collection URL of a manifest, from the emulator's discovery data (kind -> plural)."""
     assert cluster.emu is not None

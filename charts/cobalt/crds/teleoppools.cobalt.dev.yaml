@@ -93,7 +93,7 @@ spec:
                     image:
                       type: string
                       minLength: 1
-                      default: ghcr.io/cobalt-teleop/worker:latest
+                      default: ghcr.io/cobalt-teleop/worker:0.1.0
                     imagePullPolicy:
                       type: string
                       enum: [Always, IfNotPresent, Never]
