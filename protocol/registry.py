@@ -180,6 +180,16 @@ end
 return out
 """
 
+# KEYS: capacity draining | ARGV: workers...  -> the workers now draining (busy or not)
+# Retiring a worker on a template change: it keeps its live sessions and takes no new ones.
+_RETIRE = """
+local out = {}
+for _, w in ipairs(ARGV) do
+  if redis.call('HEXISTS', KEYS[1], w) == 1 then redis.call('SADD', KEYS[2], w); table.insert(out, w) end
+end
+return out
+"""
+
 # KEYS: capacity used draining queue sessions, roster keys | ARGV: roster  -> {'stale'} | {lost sessions}
 _REAP_ONLY = (
     _ROSTER
@@ -233,6 +243,7 @@ SCRIPTS = {
     "register": _REGISTER,
     "heartbeat": _HEARTBEAT,
     "drain_if_idle": _DRAIN_IF_IDLE,
+    "retire": _RETIRE,
     "reap": _REAP_ONLY,
     "status": _STATUS,
 }
@@ -396,6 +407,13 @@ def drain_if_idle_steps(pool: PoolKeys, workers: Sequence[str]) -> Steps[tuple[s
     return tuple(_s(w) for w in reply)
 
 
+def retire_steps(pool: PoolKeys, workers: Sequence[str]) -> Steps[tuple[str, ...]]:
+    if not workers:
+        return ()
+    reply = yield Script("retire", [pool.capacity, pool.draining], list(workers))
+    return tuple(_s(w) for w in reply)
+
+
 def reap_steps(pool: PoolKeys) -> Steps[list[str]]:
     keys = [pool.capacity, pool.used, pool.draining, pool.queue, pool.sessions]
     reply = yield from _with_roster(pool, "reap", keys, [])
@@ -479,6 +497,11 @@ class Registry:
         """Mark each worker draining if it holds no session, atomically; returns those drained."""
         return self._run(drain_if_idle_steps(pool, workers))
 
+    def retire(self, pool: PoolKeys, workers: Sequence[str]) -> tuple[str, ...]:
+        """Drain these workers even if busy (a template change): they keep their sessions, take no
+        new ones; returns those registered (and now draining)."""
+        return self._run(retire_steps(pool, workers))
+
     def reap(self, pool: PoolKeys) -> list[str]:
         """Remove workers whose heartbeat expired; returns the sessions they held."""
         return self._run(reap_steps(pool))
@@ -550,6 +573,10 @@ class AsyncRegistry:
     async def drain_if_idle(self, pool: PoolKeys, workers: Sequence[str]) -> tuple[str, ...]:
         """Mark each worker draining if it holds no session, atomically; returns those drained."""
         return await self._run(drain_if_idle_steps(pool, workers))
+
+    async def retire(self, pool: PoolKeys, workers: Sequence[str]) -> tuple[str, ...]:
+        """As `Registry.retire`."""
+        return await self._run(retire_steps(pool, workers))
 
     async def reap(self, pool: PoolKeys) -> list[str]:
         """Remove workers whose heartbeat expired; returns the sessions they held."""

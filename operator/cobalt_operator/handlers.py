@@ -17,6 +17,7 @@ import datetime
 import logging
 import os
 import time
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 import kopf
@@ -29,6 +30,7 @@ from cobalt_operator.policy import ScalingPolicy
 from cobalt_operator.rbac import GROUP, PLURAL, VERSION
 from cobalt_operator.resources import (
     POOL_LABEL,
+    RETIRED_LABEL,
     adoption_patch,
     deployment,
     deployment_name,
@@ -37,6 +39,7 @@ from cobalt_operator.resources import (
     pod_marks_patch,
     pool_spec,
     pool_status,
+    retire_patch,
     set_condition,
 )
 from protocol.bus import connect_async
@@ -97,9 +100,11 @@ async def cleanup(memo: kopf.Memo, **_: Any) -> None:
 
 
 async def ensure_deployment(
-    kube: Kube, name: str, namespace: str, uid: str, spec: dict[str, Any], logger: logging.Logger
+    kube: Kube, name: str, namespace: str, uid: str, spec: dict[str, Any], logger: logging.Logger,
+    before_template_change: Callable[[], Awaitable[None]] | None = None,
 ) -> dict[str, Any]:
-    """Create the pool's Deployment at minWorkers, or adopt an existing one. Safe to repeat."""
+    """Create the pool's Deployment at minWorkers, or adopt an existing one. Safe to repeat.
+    `before_template_change` runs before a changed template is written (it retires busy pods)."""
     dep_name = deployment_name(name)
     existing = await kube.get_deployment(namespace, dep_name)
     if existing is None:
@@ -113,6 +118,8 @@ async def ensure_deployment(
             raise kopf.TemporaryError("Deployment vanished while adopting it", delay=1)
     patch = adoption_patch(name, uid, spec, _worker_redis_url(), existing)
     if needs_adoption(existing, uid, patch):
+        if before_template_change is not None:
+            await before_template_change()
         await kube.patch_deployment(namespace, dep_name, patch)
         logger.info("adopted/updated Deployment %s", dep_name)
     return existing
@@ -150,7 +157,42 @@ async def reconcile_deployment(
     if (owner := _conflict(name, spec, pools_by_key)) is not None:
         _mark_conflict(owner, body, status, patch)
         return
-    await ensure_deployment(memo.kube, name, namespace, uid, dict(spec), logger)
+    await ensure_deployment(memo.kube, name, namespace, uid, dict(spec), logger,
+                            lambda: _retire_busy(memo, name, namespace, spec, logger))
+
+
+async def _retire_busy(memo: kopf.Memo, name: str, namespace: str, spec: kopf.Spec,
+                       logger: logging.Logger) -> None:
+    """A template change must reach only idle workers. Before the Deployment's template changes,
+    every pod holding a session is drained in Redis (no new sessions: those go to new-template
+    workers) and relabelled out of the Deployment's selector, so the rollout cannot delete it (the
+    ReplicaSet orphans it and starts a new-template pod instead). `scale` deletes it once empty."""
+    pool = PoolKeys(str(spec["task"]), str(spec["region"]))
+    demand = await memo.registry.status(pool)
+    by_pod = await _pods_of(memo.redis, pool, demand, set())
+    busy = {pod for pod, (used, _) in by_pod.items() if used > 0}
+    workers = [w.worker for w in demand.workers if w.alive and w.used > 0]
+    if workers:
+        await memo.registry.retire(pool, workers)
+    for pod in await memo.kube.list_pods(namespace, {POOL_LABEL: name}):
+        if pod["metadata"]["name"] in busy:
+            await memo.kube.patch_pod(namespace, pod["metadata"]["name"], retire_patch(name))
+            logger.info("retired busy pod %s: keeps its sessions, goes when empty", pod["metadata"]["name"])
+
+
+async def _remove_empty_retired(memo: kopf.Memo, name: str, namespace: str,
+                                by_pod: dict[str, tuple[int, bool]], logger: logging.Logger) -> None:
+    """Retired (old-template) pods go once their last session has left, or their worker is gone."""
+    for pod in await memo.kube.list_pods(namespace, {RETIRED_LABEL: name}):
+        meta = pod["metadata"]
+        if meta.get("deletionTimestamp"):
+            continue
+        used, draining = by_pod.get(meta["name"], (0, True))
+        if used == 0:
+            await memo.kube.delete_pod(namespace, meta["name"])
+            logger.info("deleted retired pod %s (empty)", meta["name"])
+        elif (marks := pod_marks_patch(meta, used, draining)) is not None:
+            await memo.kube.patch_pod(namespace, meta["name"], marks)
 
 
 # kopf's timers need its finalizer on every pool. `helm uninstall` deletes the Role before the
@@ -229,7 +271,8 @@ async def _scale(
                                                    str(exc)[:300], _now_iso())
         logger.warning("Redis unreachable: %s", exc)
         return
-    dep = await ensure_deployment(memo.kube, name, namespace, uid, spec_d, logger)
+    dep = await ensure_deployment(memo.kube, name, namespace, uid, spec_d, logger,
+                                  lambda: _retire_busy(memo, name, namespace, spec, logger))
     current = int(dep.get("spec", {}).get("replicas", ps.min_workers))
     decision = policy.decide(time.monotonic(), current, demand.queued, demand.workers)
 
@@ -240,6 +283,7 @@ async def _scale(
     decision = decision.after_drain(current, await memo.registry.drain_if_idle(pool, decision.drain))
     drained = set(decision.drain)
     workers_by_pod = await _pods_of(memo.redis, pool, demand, drained)
+    await _remove_empty_retired(memo, name, namespace, workers_by_pod, logger)
     for pod in await memo.kube.list_pods(namespace, {POOL_LABEL: name}):
         meta = pod.get("metadata", {})
         if meta.get("deletionTimestamp"):

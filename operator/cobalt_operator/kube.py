@@ -92,3 +92,12 @@ class Kube:
     async def patch_pod(self, namespace: str, name: str, body: dict[str, Any]) -> None:
         await _raw(self.core.patch_namespaced_pod(
             name, namespace, body, _content_type="application/merge-patch+json", _preload_content=False))
+
+    async def delete_pod(self, namespace: str, name: str) -> bool:
+        try:
+            await _raw(self.core.delete_namespaced_pod(name, namespace, _preload_content=False))
+        except ApiException as exc:
+            if exc.status == 404:
+                return False
+            raise
+        return True

@@ -20,8 +20,9 @@ RULES: dict[tuple[str, str], frozenset[str]] = {
     (GROUP, f"{PLURAL}/status"): frozenset({"patch"}),
     # one worker Deployment per pool: read, create/adopt, scale, clean up on pool deletion.
     ("apps", "deployments"): frozenset({"get", "create", "patch", "delete"}),
-    # find the pool's worker pods by label and set their pod-deletion-cost annotation.
-    ("", "pods"): frozenset({"list", "patch"}),
+    # find the pool's worker pods by label; mark them (deletion cost, not-evictable while busy);
+    # retire busy ones out of a changing Deployment, and delete those once empty.
+    ("", "pods"): frozenset({"list", "patch", "delete"}),
     # kopf posts a Kubernetes event per scale decision.
     ("", "events"): frozenset({"create"}),
 }

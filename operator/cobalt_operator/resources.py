@@ -19,6 +19,7 @@ DELETION_COST = "controller.kubernetes.io/pod-deletion-cost"
 SAFE_TO_EVICT = "cluster-autoscaler.kubernetes.io/safe-to-evict"
 DO_NOT_DISRUPT = "karpenter.sh/do-not-disrupt"
 BUSY_LABEL = f"{GROUP}/busy"  # the chart's worker PDB (maxUnavailable 0) selects pods with it
+RETIRED_LABEL = f"{GROUP}/retired-from"  # a busy old-template pod taken out of its Deployment
 WORKER_METRICS_PORT = 9100
 DEFAULT_IMAGE = "ghcr.io/cobalt-teleop/worker:0.1.0"  # = the CRD's default: a pinned tag, never :latest
 # A pool that names no resources still gets requests (schedulable, not BestEffort-evicted first)
@@ -175,6 +176,12 @@ def pod_marks_patch(meta: Mapping[str, Any], used: int, draining: bool) -> dict[
     if not ann and not lab:
         return None
     return {"metadata": {**({"annotations": ann} if ann else {}), **({"labels": lab} if lab else {})}}
+
+
+def retire_patch(pool: str) -> dict[str, Any]:
+    """Take a pod out of its Deployment's selector (the ReplicaSet orphans it, never deletes it) and
+    remember its pool, so it can finish its sessions under the old template and go when empty."""
+    return {"metadata": {"labels": {POOL_LABEL: None, RETIRED_LABEL: pool}}}
 
 
 def template_hash(template: Mapping[str, Any]) -> str:

@@ -19,7 +19,14 @@ from harness import Operator, eventually
 from k8semu import Cluster
 
 from cobalt_operator import rbac
-from cobalt_operator.resources import BUSY_LABEL, DELETION_COST, DO_NOT_DISRUPT, POOL_LABEL, SAFE_TO_EVICT
+from cobalt_operator.resources import (
+    BUSY_LABEL,
+    DELETION_COST,
+    DO_NOT_DISRUPT,
+    POOL_LABEL,
+    RETIRED_LABEL,
+    SAFE_TO_EVICT,
+)
 from protocol.keys import PoolKeys
 from protocol.registry import AsyncRegistry, Registry
 from tests.conftest import RedisServer
@@ -253,6 +260,61 @@ def test_busy_worker_pods_are_marked_not_evictable_and_idle_ones_are_not(
     eventually(lambda: marks(cluster, pods["w0"]) == (None, None, None))
     assert cost(cluster, pods["w0"]) == 0
     cluster.api("DELETE", f"{POOLS}/evict-a")
+
+
+def rollout(cluster: Cluster, pool: str) -> list[str]:
+    """Stands in for the Deployment and ReplicaSet controllers on a template change (the emulator
+    runs none): every pod the Deployment's selector still matches runs the old template, and a
+    real rollout replaces all of them. Deletes those pods; returns their names."""
+    dep = cluster.get(DEP, NS, f"{pool}-workers")
+    assert dep is not None
+    selector = dep["spec"]["selector"]["matchLabels"]
+    gone = []
+    for pod in list(cluster.items("v1/pods", NS)):
+        labels = pod["metadata"].get("labels") or {}
+        if all(labels.get(k) == v for k, v in selector.items()):
+            cluster.api("DELETE", f"/api/v1/namespaces/{NS}/pods/{pod['metadata']['name']}")
+            gone.append(pod["metadata"]["name"])
+    return gone
+
+
+def test_a_template_change_reaches_only_idle_workers(
+    cluster: Cluster, operator: Operator, redis_url: str
+) -> None:
+    """Issue 17: `helm upgrade` with a new worker image rolled every worker and killed a live
+    session. Now the operator first drains the busy worker (no new sessions there) and takes its
+    pod out of the Deployment's selector, so the rollout replaces only idle pods; the old pod
+    finishes its session and the operator deletes it once empty."""
+    r = redis.Redis.from_url(redis_url)
+    reg, keys = Registry(r), PoolKeys("roll", "eu")
+    make_pool(cluster, "roll-a", "roll", "eu", minWorkers=2, maxWorkers=3)
+    eventually(lambda: replicas(cluster, "roll-a") == 2)
+    pods = {w: add_worker(cluster, reg, keys, "roll-a", w) for w in ("w0", "w1")}
+    assert reg.claim(keys, "live").worker == "w0"
+    eventually(lambda: cost(cluster, pods["w0"]) == 100)
+    cluster.api("PATCH", f"{POOLS}/roll-a", {"spec": {"template": {"image": "worker:v2"}}})
+
+    def image() -> str:
+        dep = cluster.get(DEP, NS, "roll-a-workers") or {}
+        containers = dep.get("spec", {}).get("template", {}).get("spec", {}).get("containers", [{}])
+        return str(containers[0].get("image"))
+
+    eventually(lambda: image() == "worker:v2")
+    old = cluster.get("v1/pods", NS, pods["w0"])
+    assert old is not None
+    labels = old["metadata"].get("labels") or {}
+    assert labels.get(POOL_LABEL) is None and labels.get(RETIRED_LABEL) == "roll-a"
+    assert r.sismember(keys.draining, "w0") and not r.sismember(keys.draining, "w1")
+    assert rollout(cluster, "roll-a") == [pods["w1"]]  # the idle one is replaced, the busy one is not
+    assert cluster.get("v1/pods", NS, pods["w0"]) is not None
+    add_worker(cluster, reg, keys, "roll-a", "w2")  # a new-template worker comes up
+    assert reg.claim(keys, "new").worker != "w0"  # new sessions go to new-template workers
+    assert reg.claim(keys, "live").worker == "w0"  # the live session is where it was
+    time.sleep(1.0)
+    assert cluster.get("v1/pods", NS, pods["w0"]) is not None  # never while it holds a session
+    reg.release(keys, "live")
+    eventually(lambda: cluster.get("v1/pods", NS, pods["w0"]) is None)  # empty: now it goes
+    cluster.api("DELETE", f"{POOLS}/roll-a")
 
 
 def test_second_region_scales_independently(cluster: Cluster, operator: Operator, redis_url: str) -> None:

@@ -27,7 +27,7 @@ rules:
     verbs: ["get", "create", "patch", "delete"]
   - apiGroups: [""]
     resources: ["pods"]
-    verbs: ["list", "patch"]
+    verbs: ["list", "patch", "delete"]
   - apiGroups: [""]
     resources: ["events"]
     verbs: ["create"]
