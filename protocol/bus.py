@@ -8,6 +8,7 @@ carries its pool's `{task:region}` hash tag and is passed in KEYS (protocol/regi
 
 from __future__ import annotations
 
+import os
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
@@ -17,6 +18,7 @@ from redis.asyncio.cluster import RedisCluster as AsyncRedisCluster
 from redis.cluster import RedisCluster
 
 CLUSTER_SCHEMES = {"redis+cluster": "redis", "rediss+cluster": "rediss"}
+PASSWORD_ENV = "COBALT_REDIS_PASSWORD"  # the chart sets it from a Secret; never put it in a URL there
 
 SyncClient = redis.Redis | RedisCluster
 AsyncClient = aioredis.Redis | AsyncRedisCluster
@@ -32,8 +34,17 @@ def _seed(url: str) -> str:
     return urlunsplit((CLUSTER_SCHEMES[parts.scheme], parts.netloc, "", parts.query, ""))
 
 
+def _auth(url: str, options: dict[str, Any]) -> dict[str, Any]:
+    """$COBALT_REDIS_PASSWORD, unless the URL or the caller gives a password already."""
+    password = os.environ.get(PASSWORD_ENV, "")
+    if password and urlsplit(url).password is None and "password" not in options:
+        return {**options, "password": password}
+    return options
+
+
 def connect(url: str, **options: Any) -> SyncClient:
     """A sync client for `url`; options go to redis-py (socket_timeout, ...)."""
+    options = _auth(url, options)
     if is_cluster(url):
         return RedisCluster.from_url(_seed(url), **options)
     return redis.Redis.from_url(url, **options)
@@ -42,6 +53,7 @@ def connect(url: str, **options: Any) -> SyncClient:
 def connect_async(url: str, max_connections: int | None = None, **options: Any) -> AsyncClient:
     """An asyncio client for `url`. `max_connections` bounds the pool (per node on a cluster);
     a single server then waits for a free connection (up to 10 s) instead of failing."""
+    options = _auth(url, options)
     if is_cluster(url):
         if max_connections is not None:
             options["max_connections"] = max_connections

@@ -75,6 +75,12 @@ redis:
   resources:
     requests: {cpu: 100m, memory: 128Mi}
     limits: {cpu: "1", memory: 512Mi}
+  auth:
+    # -- Require a password (every service and worker uses it). Off only for a trusted, isolated Redis.
+    enabled: true
+    # -- Secret with key `password`. Empty: the chart creates one (kept across upgrades). For an
+    # external Redis give the Secret holding its password.
+    existingSecret: ""
   external:
     # -- redis://[:password@]host:6379/0 for one server; with `cluster: true`, any node of a Redis
     # Cluster (redis:// or redis+cluster://). See docs/operations.md "When one Redis is outgrown".

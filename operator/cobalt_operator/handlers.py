@@ -63,6 +63,11 @@ def _worker_redis_url() -> str:
     return os.environ.get("COBALT_WORKER_REDIS_URL", _redis_url())
 
 
+def _worker_redis_secret() -> str:
+    """Secret (key `password`) the worker pods read Redis' password from; empty: no password."""
+    return os.environ.get("COBALT_WORKER_REDIS_SECRET", "")
+
+
 def _now_iso() -> str:
     return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
@@ -108,7 +113,8 @@ async def ensure_deployment(
     dep_name = deployment_name(name)
     existing = await kube.get_deployment(namespace, dep_name)
     if existing is None:
-        body = deployment(name, namespace, uid, spec, _worker_redis_url(), pool_spec(spec).min_workers)
+        body = deployment(name, namespace, uid, spec, _worker_redis_url(), pool_spec(spec).min_workers,
+                          _worker_redis_secret())
         created = await kube.create_deployment(namespace, body)
         if created is not None:
             logger.info("created Deployment %s", dep_name)
@@ -116,7 +122,7 @@ async def ensure_deployment(
         existing = await kube.get_deployment(namespace, dep_name)  # lost a race: adopt it
         if existing is None:
             raise kopf.TemporaryError("Deployment vanished while adopting it", delay=1)
-    patch = adoption_patch(name, uid, spec, _worker_redis_url(), existing)
+    patch = adoption_patch(name, uid, spec, _worker_redis_url(), existing, _worker_redis_secret())
     if needs_adoption(existing, uid, patch):
         if before_template_change is not None:
             await before_template_change()

@@ -90,8 +90,13 @@ class Kube:
                 if all(p.get("metadata", {}).get("labels", {}).get(k) == v for k, v in labels.items())]
 
     async def patch_pod(self, namespace: str, name: str, body: dict[str, Any]) -> None:
-        await _raw(self.core.patch_namespaced_pod(
-            name, namespace, body, _content_type="application/merge-patch+json", _preload_content=False))
+        """Patch a pod; one that went away since it was listed is no error (the next tick relists)."""
+        try:
+            await _raw(self.core.patch_namespaced_pod(
+                name, namespace, body, _content_type="application/merge-patch+json", _preload_content=False))
+        except ApiException as exc:
+            if exc.status != 404:
+                raise
 
     async def delete_pod(self, namespace: str, name: str) -> bool:
         try:

@@ -64,8 +64,10 @@ def owner_reference(name: str, uid: str) -> dict[str, Any]:
     }
 
 
-def worker_env(spec: Mapping[str, Any], redis_url: str) -> list[dict[str, Any]]:
-    """The worker's configuration; the pod name comes from the downward API (the registry's `pod` field)."""
+def worker_env(spec: Mapping[str, Any], redis_url: str, redis_secret: str = "") -> list[dict[str, Any]]:
+    """The worker's configuration; the pod name comes from the downward API (the registry's `pod` field).
+    `redis_secret` names the Secret (key `password`) with Redis' password: read by the kubelet, never
+    copied into the Deployment."""
     base: list[dict[str, Any]] = [
         {"name": "COBALT_TASK", "value": str(spec["task"])},
         {"name": "COBALT_REGION", "value": str(spec["region"])},
@@ -74,12 +76,17 @@ def worker_env(spec: Mapping[str, Any], redis_url: str) -> list[dict[str, Any]]:
         {"name": "COBALT_POD_NAME", "valueFrom": {"fieldRef": {"fieldPath": "metadata.name"}}},
         {"name": "COBALT_METRICS_PORT", "value": str(WORKER_METRICS_PORT)},
     ]
+    if redis_secret:
+        ref = {"secretKeyRef": {"name": redis_secret, "key": "password"}}
+        base.append({"name": "COBALT_REDIS_PASSWORD", "valueFrom": ref})
     ours = {e["name"] for e in base}
     extra = [dict(e) for e in spec.get("template", {}).get("env", []) if e.get("name") not in ours]
     return base + extra
 
 
-def pod_template(pool: str, spec: Mapping[str, Any], redis_url: str) -> dict[str, Any]:
+def pod_template(
+    pool: str, spec: Mapping[str, Any], redis_url: str, redis_secret: str = ""
+) -> dict[str, Any]:
     tpl = spec.get("template", {})
     ps = pool_spec(spec)
     container: dict[str, Any] = {
@@ -88,7 +95,7 @@ def pod_template(pool: str, spec: Mapping[str, Any], redis_url: str) -> dict[str
         "imagePullPolicy": tpl.get("imagePullPolicy", "IfNotPresent"),
         "command": ["python", "-m", "worker", "--task", str(spec["task"]), "--region", str(spec["region"]),
                     "--slots", str(ps.slots_per_worker)],
-        "env": worker_env(spec, redis_url),
+        "env": worker_env(spec, redis_url, redis_secret),
         "ports": [{"name": "metrics", "containerPort": WORKER_METRICS_PORT}],
         "securityContext": {
             "allowPrivilegeEscalation": False,
@@ -114,11 +121,12 @@ def pod_template(pool: str, spec: Mapping[str, Any], redis_url: str) -> dict[str
 
 
 def deployment(
-    pool: str, namespace: str, uid: str, spec: Mapping[str, Any], redis_url: str, replicas: int
+    pool: str, namespace: str, uid: str, spec: Mapping[str, Any], redis_url: str, replicas: int,
+    redis_secret: str = "",
 ) -> dict[str, Any]:
     """The worker Deployment of one pool, owned by its TeleopPool."""
     labels = worker_labels(pool, spec)
-    template = pod_template(pool, spec, redis_url)
+    template = pod_template(pool, spec, redis_url, redis_secret)
     return {
         "apiVersion": "apps/v1",
         "kind": "Deployment",
@@ -140,13 +148,14 @@ def deployment(
 
 
 def adoption_patch(
-    pool: str, uid: str, spec: Mapping[str, Any], redis_url: str, existing: Mapping[str, Any]
+    pool: str, uid: str, spec: Mapping[str, Any], redis_url: str, existing: Mapping[str, Any],
+    redis_secret: str = "",
 ) -> dict[str, Any]:
     """Take over an existing Deployment: owner, labels, template; keep its replicas (the timer owns
     them) and its selector (immutable): the template keeps carrying the selector's labels."""
     meta = existing.get("metadata", {})
     refs = [r for r in meta.get("ownerReferences") or [] if r.get("uid") != uid and not r.get("controller")]
-    template = pod_template(pool, spec, redis_url)
+    template = pod_template(pool, spec, redis_url, redis_secret)
     selector = (existing.get("spec", {}).get("selector") or {}).get("matchLabels") or {}
     template["metadata"]["labels"] = {**selector, **template["metadata"]["labels"]}
     owners = [*refs, owner_reference(pool, uid)]

@@ -263,6 +263,37 @@ def test_operator_built_worker_deployments_validate_against_kubernetes_schemas(h
     assert crd_image["default"] == DEFAULT_IMAGE and not DEFAULT_IMAGE.endswith(":latest")
 
 
+def test_redis_requires_a_password_that_every_service_and_worker_uses(helm: str) -> None:
+    docs = render(helm)
+    (secret,) = [d for d in by_kind(docs, "Secret") if d["metadata"]["name"] == "r-cobalt-redis"]
+    assert secret["data"]["password"]
+    (sts,) = by_kind(docs, "StatefulSet")
+    redis_c = sts["spec"]["template"]["spec"]["containers"][0]
+    assert redis_c["args"][redis_c["args"].index("--requirepass") + 1] == "$(REDISCLI_AUTH)"
+    ref = {"secretKeyRef": {"name": "r-cobalt-redis", "key": "password"}}
+    assert {e["name"]: e.get("valueFrom") for e in redis_c["env"]}["REDISCLI_AUTH"] == ref
+    envs = {}
+    for dep in by_kind(docs, "Deployment"):
+        container = dep["spec"]["template"]["spec"]["containers"][0]
+        envs[dep["metadata"]["name"]] = {e["name"]: e for e in container["env"]}
+    for name in ("r-cobalt-gateway", "r-cobalt-operator"):
+        assert envs[name]["COBALT_REDIS_PASSWORD"]["valueFrom"] == ref  # from the Secret, never a literal
+    # The workers: the operator builds their Deployment with the Secret the chart names.
+    from cobalt_operator.resources import deployment
+
+    secret_name = envs["r-cobalt-operator"]["COBALT_WORKER_REDIS_SECRET"]["value"]
+    (pool,) = by_kind(docs, "TeleopPool")
+    worker = deployment("lift-local", "default", "u", pool["spec"], "redis://r-cobalt-redis:6379/0", 1,
+                        secret_name)
+    env = {e["name"]: e for e in worker["spec"]["template"]["spec"]["containers"][0]["env"]}
+    assert env["COBALT_REDIS_PASSWORD"]["valueFrom"] == ref
+    assert all("valueFrom" in e or "pw" not in str(e.get("value")) for e in env.values())
+    off = render(helm, "--set", "redis.auth.enabled=false")
+    assert not [d for d in by_kind(off, "Secret") if d["metadata"]["name"] == "r-cobalt-redis"]
+    off_redis = by_kind(off, "StatefulSet")[0]["spec"]["template"]["spec"]["containers"][0]
+    assert "--requirepass" not in off_redis["args"]
+
+
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
     """The collection URL of a manifest, from the emulator's discovery data (kind -> plural)."""
     assert cluster.emu is not None

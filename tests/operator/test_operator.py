@@ -341,32 +341,6 @@ def test_deleting_the_pool_cleans_up(cluster: Cluster, operator: Operator, redis
     eventually(lambda: cluster.get(CRS, NS, "gone-a") is None)
 
 
-def test_the_uninstall_hook_deletes_every_pool_of_the_release_and_their_workers(
-    cluster: Cluster, operator: Operator, tmp_path: Path
-) -> None:
-    """The chart's pre-delete hook runs `python -m cobalt_operator.uninstall` before helm deletes
-    the Role: pools are deleted while the operator can still release its finalizer, so nothing is
-    left Terminating and no worker Deployment keeps running. Another release's pool stays."""
-    make_pool(cluster, "un-a", "un", "eu")
-    make_pool(cluster, "un-b", "un", "us")
-    make_pool(cluster, "keep-a", "keep", "eu", release="s")
-    eventually(lambda: replicas(cluster, "un-a") == 1 and replicas(cluster, "un-b") == 1)
-    cfg = cluster.kubeconfig(tmp_path / "kubeconfig")
-    env = {**os.environ, "KUBECONFIG": str(cfg), "PYTHONPATH": str(ROOT)}
-    env.pop("KUBERNETES_SERVICE_HOST", None)
-    argv = [sys.executable, "-m", "cobalt_operator.uninstall", "--namespace", NS, "--release", "r",
-            "--timeout", "60"]
-    out = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=90)
-    assert out.returncode == 0, out.stderr[-2000:]
-    releases = [(p["metadata"].get("labels") or {}).get("app.kubernetes.io/instance")
-                for p in cluster.items(CRS, NS)]
-    assert "deleted" in out.stdout and "r" not in releases
-    for name in ("un-a", "un-b"):
-        assert cluster.get(CRS, NS, name) is None and cluster.get(DEP, NS, f"{name}-workers") is None
-    assert cluster.get(CRS, NS, "keep-a") is not None
-    cluster.api("DELETE", f"{POOLS}/keep-a")
-
-
 def test_a_second_pool_for_the_same_task_and_region_gets_a_conflict_and_is_not_scaled(
     cluster: Cluster, operator: Operator, redis_url: str
 ) -> None:
@@ -440,6 +414,33 @@ def test_a_redis_outage_is_reported_and_scaling_resumes_within_two_intervals(
     eventually(lambda: (c := cluster.get(CRS, NS, "blip-a"))
                and conditions(c).get("RedisReachable", {}).get("status") == "True")
     cluster.api("DELETE", f"{POOLS}/blip-a")
+
+
+def test_the_uninstall_hook_deletes_every_pool_of_the_release_and_their_workers(
+    cluster: Cluster, operator: Operator, tmp_path: Path
+) -> None:
+    """The chart's pre-delete hook runs `python -m cobalt_operator.uninstall` before helm deletes
+    the Role: pools are deleted while the operator can still release its finalizer, so nothing is
+    left Terminating and no worker Deployment keeps running. Another release's pool stays.
+    Runs near the end of the module: it deletes every pool of release r the tests above left."""
+    make_pool(cluster, "un-a", "un", "eu")
+    make_pool(cluster, "un-b", "un", "us")
+    make_pool(cluster, "keep-a", "keep", "eu", release="s")
+    eventually(lambda: replicas(cluster, "un-a") == 1 and replicas(cluster, "un-b") == 1)
+    cfg = cluster.kubeconfig(tmp_path / "kubeconfig")
+    env = {**os.environ, "KUBECONFIG": str(cfg), "PYTHONPATH": str(ROOT)}
+    env.pop("KUBERNETES_SERVICE_HOST", None)
+    argv = [sys.executable, "-m", "cobalt_operator.uninstall", "--namespace", NS, "--release", "r",
+            "--timeout", "240"]
+    out = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    releases = [(p["metadata"].get("labels") or {}).get("app.kubernetes.io/instance")
+                for p in cluster.items(CRS, NS)]
+    assert "deleted" in out.stdout and "r" not in releases
+    for name in ("un-a", "un-b"):
+        assert cluster.get(CRS, NS, name) is None and cluster.get(DEP, NS, f"{name}-workers") is None
+    assert cluster.get(CRS, NS, "keep-a") is not None
+    cluster.api("DELETE", f"{POOLS}/keep-a")
 
 
 def verb(request: Any) -> str:

@@ -43,6 +43,22 @@ app.kubernetes.io/component: {{ .component }}
 {{- end -}}
 {{- end -}}
 
+{{/* Secret (key `password`) with Redis' password; empty when auth is off. */}}
+{{- define "cobalt.redisSecret" -}}
+{{- if .Values.redis.auth.enabled -}}
+{{- .Values.redis.auth.existingSecret | default (printf "%s-redis" (include "cobalt.fullname" .)) -}}
+{{- end -}}
+{{- end -}}
+
+{{/* env entry giving a container Redis' password (protocol/bus.py reads it) */}}
+{{- define "cobalt.redisPasswordEnv" -}}
+{{- if .Values.redis.auth.enabled }}
+- name: COBALT_REDIS_PASSWORD
+  valueFrom:
+    secretKeyRef: {name: {{ include "cobalt.redisSecret" . }}, key: password}
+{{- end }}
+{{- end -}}
+
 {{- define "cobalt.gatewaySecret" -}}
 {{- .Values.gateway.existingSecret | default (printf "%s-gateway" (include "cobalt.fullname" .)) -}}
 {{- end -}}

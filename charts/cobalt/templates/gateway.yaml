@@ -49,6 +49,7 @@ spec:
           env:
             - name: COBALT_REDIS_URL
               value: {{ include "cobalt.redisUrl" . | quote }}
+            {{- include "cobalt.redisPasswordEnv" . | nindent 12 }}
             - name: COBALT_REGION
               value: {{ .Values.region | quote }}
             - name: COBALT_SECRET

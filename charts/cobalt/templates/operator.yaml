@@ -92,6 +92,9 @@ spec:
               value: {{ include "cobalt.redisUrl" . | quote }}
             - name: COBALT_WORKER_REDIS_URL
               value: {{ include "cobalt.redisUrl" . | quote }}
+            {{- include "cobalt.redisPasswordEnv" . | nindent 12 }}
+            - name: COBALT_WORKER_REDIS_SECRET  # workers read the password from it, not from the operator
+              value: {{ include "cobalt.redisSecret" . | quote }}
             - name: COBALT_OPERATOR_INTERVAL
               value: {{ .Values.operator.interval | quote }}
             - name: COBALT_RELEASE  # only this release's pools: two releases in one namespace never share pools

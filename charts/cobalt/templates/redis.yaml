@@ -1,3 +1,20 @@
+{{- if and .Values.redis.auth.enabled (not .Values.redis.auth.existingSecret) }}
+{{- $secret := printf "%s-redis" (include "cobalt.fullname" .) }}
+{{- $old := lookup "v1" "Secret" .Release.Namespace $secret }}
+apiVersion: v1
+kind: Secret
+metadata:
+  name: {{ $secret }}
+  labels:
+    {{- include "cobalt.labels" . | nindent 4 }}
+  annotations:
+    helm.sh/resource-policy: keep
+type: Opaque
+data:
+  # kept across upgrades (every service and worker reads it at start)
+  password: {{ if $old }}{{ index $old.data "password" }}{{ else }}{{ randAlphaNum 40 | b64enc }}{{ end }}
+---
+{{- end }}
 {{- if .Values.redis.enabled }}
 {{- $name := printf "%s-redis" (include "cobalt.fullname" .) }}
 apiVersion: v1
@@ -44,9 +61,19 @@ spec:
         - name: redis
           image: {{ printf "%s:%s" .Values.redis.image.repository .Values.redis.image.tag }}
           imagePullPolicy: {{ .Values.image.pullPolicy }}
+          {{- if .Values.redis.auth.enabled }}
+          env:
+            - name: REDISCLI_AUTH  # redis-cli (the readiness probe) authenticates with it
+              valueFrom:
+                secretKeyRef: {name: {{ include "cobalt.redisSecret" . }}, key: password}
+          {{- end }}
           args:
             - --dir
             - /data
+            {{- if .Values.redis.auth.enabled }}
+            - --requirepass
+            - $(REDISCLI_AUTH)
+            {{- end }}
             {{- if .Values.redis.persistence.enabled }}
             - --appendonly
             - "yes"
