@@ -114,7 +114,7 @@ async def ensure_deployment(
     existing = await kube.get_deployment(namespace, dep_name)
     if existing is None:
         body = deployment(name, namespace, uid, spec, _worker_redis_url(), pool_spec(spec).min_workers,
-                          _worker_redis_secret())
+                          _worker_redis_secret(), RELEASE)
         created = await kube.create_deployment(namespace, body)
         if created is not None:
             logger.info("created Deployment %s", dep_name)
@@ -122,7 +122,7 @@ async def ensure_deployment(
         existing = await kube.get_deployment(namespace, dep_name)  # lost a race: adopt it
         if existing is None:
             raise kopf.TemporaryError("Deployment vanished while adopting it", delay=1)
-    patch = adoption_patch(name, uid, spec, _worker_redis_url(), existing, _worker_redis_secret())
+    patch = adoption_patch(name, uid, spec, _worker_redis_url(), existing, _worker_redis_secret(), RELEASE)
     if needs_adoption(existing, uid, patch):
         if before_template_change is not None:
             await before_template_change()

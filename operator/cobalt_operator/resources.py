@@ -42,8 +42,10 @@ def deployment_name(pool: str) -> str:
     return f"{pool}-workers"
 
 
-def worker_labels(pool: str, spec: Mapping[str, Any]) -> dict[str, str]:
-    return {
+def worker_labels(pool: str, spec: Mapping[str, Any], release: str = "") -> dict[str, str]:
+    """`release` (the operator's COBALT_RELEASE) lets the chart's NetworkPolicies pick this release's
+    workers only: any pod can claim component=worker, not a release's pool."""
+    labels = {
         "app.kubernetes.io/name": "cobalt-worker",
         "app.kubernetes.io/component": "worker",
         "app.kubernetes.io/managed-by": "cobalt-operator",
@@ -51,6 +53,9 @@ def worker_labels(pool: str, spec: Mapping[str, Any]) -> dict[str, str]:
         f"{GROUP}/task": str(spec["task"]),
         f"{GROUP}/region": str(spec["region"]),
     }
+    if release:
+        labels["app.kubernetes.io/instance"] = release
+    return labels
 
 
 def owner_reference(name: str, uid: str) -> dict[str, Any]:
@@ -85,7 +90,7 @@ def worker_env(spec: Mapping[str, Any], redis_url: str, redis_secret: str = "") 
 
 
 def pod_template(
-    pool: str, spec: Mapping[str, Any], redis_url: str, redis_secret: str = ""
+    pool: str, spec: Mapping[str, Any], redis_url: str, redis_secret: str = "", release: str = ""
 ) -> dict[str, Any]:
     tpl = spec.get("template", {})
     ps = pool_spec(spec)
@@ -115,18 +120,18 @@ def pod_template(
     for key in ("nodeSelector", "tolerations", "serviceAccountName", "priorityClassName"):
         if key in tpl:
             pod_spec[key] = tpl[key]
-    labels = worker_labels(pool, spec)
+    labels = worker_labels(pool, spec, release)
     annotations = {"prometheus.io/scrape": "true", "prometheus.io/port": str(WORKER_METRICS_PORT)}
     return {"metadata": {"labels": labels, "annotations": annotations}, "spec": pod_spec}
 
 
 def deployment(
     pool: str, namespace: str, uid: str, spec: Mapping[str, Any], redis_url: str, replicas: int,
-    redis_secret: str = "",
+    redis_secret: str = "", release: str = "",
 ) -> dict[str, Any]:
     """The worker Deployment of one pool, owned by its TeleopPool."""
-    labels = worker_labels(pool, spec)
-    template = pod_template(pool, spec, redis_url, redis_secret)
+    labels = worker_labels(pool, spec, release)
+    template = pod_template(pool, spec, redis_url, redis_secret, release)
     return {
         "apiVersion": "apps/v1",
         "kind": "Deployment",
@@ -149,18 +154,18 @@ def deployment(
 
 def adoption_patch(
     pool: str, uid: str, spec: Mapping[str, Any], redis_url: str, existing: Mapping[str, Any],
-    redis_secret: str = "",
+    redis_secret: str = "", release: str = "",
 ) -> dict[str, Any]:
     """Take over an existing Deployment: owner, labels, template; keep its replicas (the timer owns
     them) and its selector (immutable): the template keeps carrying the selector's labels."""
     meta = existing.get("metadata", {})
     refs = [r for r in meta.get("ownerReferences") or [] if r.get("uid") != uid and not r.get("controller")]
-    template = pod_template(pool, spec, redis_url, redis_secret)
+    template = pod_template(pool, spec, redis_url, redis_secret, release)
     selector = (existing.get("spec", {}).get("selector") or {}).get("matchLabels") or {}
     template["metadata"]["labels"] = {**selector, **template["metadata"]["labels"]}
     owners = [*refs, owner_reference(pool, uid)]
     return {
-        "metadata": {"labels": worker_labels(pool, spec), "ownerReferences": owners,
+        "metadata": {"labels": worker_labels(pool, spec, release), "ownerReferences": owners,
                      "annotations": {TEMPLATE_HASH: template_hash(template)}},
         "spec": {"template": template},
     }

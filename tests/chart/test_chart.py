@@ -294,6 +294,30 @@ def test_redis_requires_a_password_that_every_service_and_worker_uses(helm: str)
     assert "--requirepass" not in off_redis["args"]
 
 
+def test_redis_accepts_only_this_releases_gateway_operator_and_workers(helm: str) -> None:
+    """A pod labelled component=worker by anyone must not reach Redis: the policy also needs the
+    release label, which the operator (COBALT_RELEASE) puts on its worker pods."""
+    from cobalt_operator.resources import pod_template
+
+    docs = render(helm)
+    (pol,) = [d for d in by_kind(docs, "NetworkPolicy") if d["metadata"]["name"] == "r-cobalt-redis"]
+    (peer,) = pol["spec"]["ingress"][0]["from"]
+    selector = peer["podSelector"]
+
+    def admitted(labels: dict[str, str]) -> bool:
+        ok = all(labels.get(k) == v for k, v in selector.get("matchLabels", {}).items())
+        return ok and all(labels.get(e["key"]) in e["values"] for e in selector.get("matchExpressions", []))
+
+    (pool,) = by_kind(docs, "TeleopPool")
+    def worker(release: str) -> dict[str, str]:
+        return pod_template("lift-local", pool["spec"], "redis://x", release=release)["metadata"]["labels"]
+
+    assert admitted(worker("r")) and not admitted(worker("other"))
+    assert not admitted({"app.kubernetes.io/component": "worker"})
+    for dep in by_kind(docs, "Deployment"):
+        assert admitted(dep["spec"]["template"]["metadata"]["labels"]), dep["metadata"]["name"]
+
+
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
     """The collection URL of a manifest, from the emulator's discovery data (kind -> plural)."""
     assert cluster.emu is not None

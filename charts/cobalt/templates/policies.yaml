@@ -13,7 +13,9 @@ spec:
   policyTypes: [Ingress]
   ingress:
     - from:
-        - podSelector:
+        - podSelector:  # this release's pods only (the operator labels its workers with the release)
+            matchLabels:
+              app.kubernetes.io/instance: {{ .Release.Name }}
             matchExpressions:
               - {key: app.kubernetes.io/component, operator: In, values: [gateway, operator, worker]}
       ports:
