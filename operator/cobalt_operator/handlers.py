@@ -30,7 +30,9 @@ from cobalt_operator.policy import ScalingPolicy
 from cobalt_operator.rbac import GROUP, PLURAL, VERSION
 from cobalt_operator.resources import (
     POOL_LABEL,
+    REGION_LABEL,
     RETIRED_LABEL,
+    TASK_LABEL,
     adoption_patch,
     deployment,
     deployment_name,
@@ -186,10 +188,10 @@ async def _retire_busy(memo: kopf.Memo, name: str, namespace: str, spec: kopf.Sp
             logger.info("retired busy pod %s: keeps its sessions, goes when empty", pod["metadata"]["name"])
 
 
-async def _remove_empty_retired(memo: kopf.Memo, name: str, namespace: str,
+async def _remove_empty_retired(memo: kopf.Memo, retired: list[dict[str, Any]], namespace: str,
                                 by_pod: dict[str, tuple[int, bool]], logger: logging.Logger) -> None:
     """Retired (old-template) pods go once their last session has left, or their worker is gone."""
-    for pod in await memo.kube.list_pods(namespace, {RETIRED_LABEL: name}):
+    for pod in retired:
         meta = pod["metadata"]
         if meta.get("deletionTimestamp"):
             continue
@@ -289,8 +291,11 @@ async def _scale(
     decision = decision.after_drain(current, await memo.registry.drain_if_idle(pool, decision.drain))
     drained = set(decision.drain)
     workers_by_pod = await _pods_of(memo.redis, pool, demand, drained)
-    await _remove_empty_retired(memo, name, namespace, workers_by_pod, logger)
-    for pod in await memo.kube.list_pods(namespace, {POOL_LABEL: name}):
+    # One list for the pool's pods, live and retired (both keep the task and region labels).
+    pods = await memo.kube.list_pods(namespace, {TASK_LABEL: pool.task, REGION_LABEL: pool.region})
+    retired = [p for p in pods if (p["metadata"].get("labels") or {}).get(RETIRED_LABEL) == name]
+    await _remove_empty_retired(memo, retired, namespace, workers_by_pod, logger)
+    for pod in [p for p in pods if (p["metadata"].get("labels") or {}).get(POOL_LABEL) == name]:
         meta = pod.get("metadata", {})
         if meta.get("deletionTimestamp"):
             continue

@@ -14,6 +14,8 @@ from cobalt_operator.policy import Decision, PoolSpec, deletion_cost
 from cobalt_operator.rbac import GROUP, KIND, VERSION
 
 POOL_LABEL = f"{GROUP}/pool"
+TASK_LABEL = f"{GROUP}/task"
+REGION_LABEL = f"{GROUP}/region"
 TEMPLATE_HASH = f"{GROUP}/template-hash"
 DELETION_COST = "controller.kubernetes.io/pod-deletion-cost"
 SAFE_TO_EVICT = "cluster-autoscaler.kubernetes.io/safe-to-evict"
@@ -50,8 +52,8 @@ def worker_labels(pool: str, spec: Mapping[str, Any], release: str = "") -> dict
         "app.kubernetes.io/component": "worker",
         "app.kubernetes.io/managed-by": "cobalt-operator",
         POOL_LABEL: pool,
-        f"{GROUP}/task": str(spec["task"]),
-        f"{GROUP}/region": str(spec["region"]),
+        TASK_LABEL: str(spec["task"]),
+        REGION_LABEL: str(spec["region"]),
     }
     if release:
         labels["app.kubernetes.io/instance"] = release

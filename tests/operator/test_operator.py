@@ -24,8 +24,10 @@ from cobalt_operator.resources import (
     DELETION_COST,
     DO_NOT_DISRUPT,
     POOL_LABEL,
+    REGION_LABEL,
     RETIRED_LABEL,
     SAFE_TO_EVICT,
+    TASK_LABEL,
 )
 from protocol.keys import PoolKeys
 from protocol.registry import AsyncRegistry, Registry
@@ -62,7 +64,8 @@ def add_worker(
     pod = f"{pool}-{worker}"
     cluster.api("POST", f"/api/v1/namespaces/{NS}/pods", {
         "apiVersion": "v1", "kind": "Pod",
-        "metadata": {"name": pod, "labels": {POOL_LABEL: pool}},
+        "metadata": {"name": pod,  # the labels a worker pod has from its template (resources.worker_labels)
+                     "labels": {POOL_LABEL: pool, TASK_LABEL: keys.task, REGION_LABEL: keys.region}},
         "spec": {"containers": [{"name": "worker", "image": "worker:test"}]}})
     reg.register(keys, worker, slots, TTL_MS, {"pod": pod, "pid": 0})
     return pod
