@@ -14,7 +14,10 @@ COPY operator operator
 RUN pip wheel --no-cache-dir --wheel-dir /wheels .
 
 FROM python:3.11-slim
-ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 MUJOCO_GL=egl
+# EGL rendering on NVIDIA GPUs needs the `graphics` driver capability (the NVIDIA container runtime's
+# default, `compute,utility`, mounts no EGL/GL libraries).
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 MUJOCO_GL=egl \
+    NVIDIA_DRIVER_CAPABILITIES=graphics,compute,utility NVIDIA_VISIBLE_DEVICES=all
 # GL/EGL runtime for headless rendering (the NVIDIA container runtime supplies the GPU driver).
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libegl1 libgl1 libgles2 libglib2.0-0 \

@@ -119,7 +119,8 @@ def pod_template(
         "securityContext": {"runAsNonRoot": True, "runAsUser": 10001, "runAsGroup": 10001,
                             "fsGroup": 10001, "seccompProfile": {"type": "RuntimeDefault"}},
     }
-    for key in ("nodeSelector", "tolerations", "serviceAccountName", "priorityClassName"):
+    for key in ("nodeSelector", "tolerations", "serviceAccountName", "priorityClassName", "runtimeClassName",
+                "affinity", "topologySpreadConstraints"):
         if key in tpl:
             pod_spec[key] = tpl[key]
     labels = worker_labels(pool, spec, release)

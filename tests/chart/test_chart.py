@@ -318,6 +318,29 @@ def test_redis_accepts_only_this_releases_gateway_operator_and_workers(helm: str
         assert admitted(dep["spec"]["template"]["metadata"]["labels"]), dep["metadata"]["name"]
 
 
+def test_gpu_values_reach_the_worker_pods(helm: str) -> None:
+    """values-gpu.yaml: runtime class, priority class, GPU limit and toleration, region affinity and
+    zone spread arrive in the operator-built pod spec, which validates against Kubernetes 1.32."""
+    from cobalt_operator.resources import deployment
+
+    docs = render(helm, values=(CHART / "values-gpu.yaml",))
+    (pool,) = by_kind(docs, "TeleopPool")
+    jsonschema.validate(pool, crd_schema(docs))
+    dep = deployment("lift-eu", "default", "u", pool["spec"], "redis://r", 1)
+    kubernetes_validate.validate(dep, K8S_VERSION, strict=True)
+    pod = dep["spec"]["template"]["spec"]
+    assert (pod["runtimeClassName"], pod["priorityClassName"]) == ("nvidia", "cobalt-workers")
+    assert pod["containers"][0]["resources"]["limits"]["nvidia.com/gpu"] == 1
+    required = pod["affinity"]["nodeAffinity"]["requiredDuringSchedulingIgnoredDuringExecution"]
+    terms = required["nodeSelectorTerms"]
+    assert terms[0]["matchExpressions"][0]["key"] == "topology.kubernetes.io/region"
+    assert pod["topologySpreadConstraints"][0]["topologyKey"] == "topology.kubernetes.io/zone"
+    assert pod["terminationGracePeriodSeconds"] == 900
+    dockerfile = (ROOT / "docker/worker.Dockerfile").read_text()
+    assert "NVIDIA_DRIVER_CAPABILITIES=graphics,compute,utility" in dockerfile
+    assert "MUJOCO_GL=egl" in dockerfile
+
+
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
     """The collection URL of a manifest, from the emulator's discovery data (kind -> plural)."""
     assert cluster.emu is not None

@@ -137,6 +137,16 @@ spec:
                             x-kubernetes-preserve-unknown-fields: true
                     serviceAccountName: {type: string}
                     priorityClassName: {type: string}
+                    runtimeClassName: {type: string, description: "e.g. nvidia (the GPU container runtime)"}
+                    affinity:
+                      type: object
+                      description: Pod affinity (e.g. GPU node pools of the pool's region).
+                      x-kubernetes-preserve-unknown-fields: true
+                    topologySpreadConstraints:
+                      type: array
+                      items:
+                        type: object
+                        x-kubernetes-preserve-unknown-fields: true
                     terminationGracePeriodSeconds:
                       type: integer
                       minimum: 0

@@ -35,6 +35,17 @@ spec:
     {{- with $p.priorityClassName }}
     priorityClassName: {{ . | quote }}
     {{- end }}
+    {{- with $p.runtimeClassName }}
+    runtimeClassName: {{ . | quote }}
+    {{- end }}
+    {{- with $p.affinity }}
+    affinity:
+      {{- toYaml . | nindent 6 }}
+    {{- end }}
+    {{- with $p.topologySpreadConstraints }}
+    topologySpreadConstraints:
+      {{- toYaml . | nindent 6 }}
+    {{- end }}
     {{- with $p.env }}
     env:
       {{- toYaml . | nindent 6 }}
