@@ -341,6 +341,15 @@ def test_gpu_values_reach_the_worker_pods(helm: str) -> None:
     assert "MUJOCO_GL=egl" in dockerfile
 
 
+def test_gateway_liveness_never_asks_redis_readiness_does(helm: str) -> None:
+    """A Redis outage must make gateways unready (no new clients), never restart them (every
+    WebSocket would drop): liveness is /livez, readiness /healthz (tests/integration/test_faults)."""
+    gw = next(d for d in by_kind(render(helm), "Deployment") if d["metadata"]["name"] == "r-cobalt-gateway")
+    container = gw["spec"]["template"]["spec"]["containers"][0]
+    assert container["livenessProbe"]["httpGet"]["path"] == "/livez"
+    assert container["readinessProbe"]["httpGet"]["path"] == "/healthz"
+
+
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
     """The collection URL of a manifest, from the emulator's discovery data (kind -> plural)."""
     assert cluster.emu is not None
