@@ -322,6 +322,13 @@ class EePose(Struct, frozen=True):
     q: list[float]  # w, x, y, z
 
 
+class StateObs(Struct, frozen=True):
+    """What a client sees of the task's objects: pos (3) + quat wxyz (4) per body of
+    `task_info.objects`, in that order (the dataset's `obs/object`)."""
+
+    object: list[float]
+
+
 class State(Struct, frozen=True, tag="state", tag_field="type"):
     """One applied tick of one slot, as the worker appends it to the session's state stream.
 
@@ -343,6 +350,8 @@ class State(Struct, frozen=True, tag="state", tag_field="type"):
     clamped: bool
     episode: int
     step: int
+    stage: int = 0  # sub-goals of the task reached this episode (latched, in order)
+    obs: StateObs | None = None  # the task's low-dimensional object observation
 
 
 class EpisodeEnd(Struct, frozen=True, tag="episode_end", tag_field="type"):

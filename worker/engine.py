@@ -81,6 +81,8 @@ class VectorEnv:
         self.home_arm = m.key_qpos[self.home_key][self.arm_qadr].copy()
         self.object_bodies = [m.body(b).id for b in task.objects]
         self.state_size = mujoco.mj_stateSize(m, STATE_SPEC)
+        # Sub-goals reached per slot (latched in order, `TaskSpec.stage`); recorded as an observation.
+        self.stages = np.zeros(n_slots, dtype=np.int64)
         # Batch IK: index forms for MjData rows, preallocated gather buffers (N rows each).
         self._arm_q = _as_index(self.arm_qadr)
         self._arm_d = _as_index(self.arm_dadr)
@@ -115,6 +117,7 @@ class VectorEnv:
         mujoco.mj_resetDataKeyframe(self.model, d, self.home_key)
         self.task.reset(self.model, d, np.random.default_rng(seed))
         mujoco.mj_forward(self.model, d)
+        self.stages[slot] = self.task.stage(self.model, d, 0)
 
     # ------------------------------------------------------------ stepping
 
@@ -156,6 +159,13 @@ class VectorEnv:
                 mujoco.mj_comPos(m, d)
 
         self._map(run, slots.size)
+        self._update_stages(slots)
+
+    def _update_stages(self, slots: np.ndarray) -> None:
+        if self.task.subgoals:
+            stage, m, datas = self.task.stage, self.model, self.data
+            for s in slots:
+                self.stages[s] = stage(m, datas[s], int(self.stages[s]))
 
     def _map(self, run: Callable[[range], None], k: int) -> None:
         """Call run(range) on `threads` contiguous chunks of 0..k-1 and wait for all of them."""
@@ -182,6 +192,7 @@ class VectorEnv:
             chunks = [c for c in np.array_split(slots, self.threads) if c.size]
             for future in [self._pool.submit(run, c) for c in chunks]:
                 future.result()
+        self._update_stages(slots)
 
     def solve_ik_batch(self, slots: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """Joint targets (k, 7) for slots (k,) towards TCP targets pos (k, 3), quat (k, 4) wxyz.
@@ -320,6 +331,7 @@ class VectorEnv:
             "robot0_joint_pos": d.qpos[self.arm_qadr].copy(),
             "robot0_joint_vel": d.qvel[self.arm_dadr].copy(),
             "object": np.concatenate(objects) if objects else np.zeros(0),
+            "subgoal_stage": np.array(self.stages[slot]),
         }
 
     def observations(self, slots: np.ndarray | list[int]) -> list[dict[str, np.ndarray]]:
@@ -335,6 +347,7 @@ class VectorEnv:
             objects = np.concatenate([xpos, xquat], axis=2).reshape(len(datas), -1)
         else:
             objects = np.zeros((len(datas), 0))
+        stages = self.stages[np.asarray(slots, dtype=int)].copy()
         fq, fd, aq, ad = self.finger_qadr, self.finger_dadr, self._arm_q, self._arm_d
         grip_q, grip_v, arm_q, arm_v = qpos[:, fq], qvel[:, fd], qpos[:, aq], qvel[:, ad]
         return [
@@ -346,16 +359,33 @@ class VectorEnv:
                 "robot0_joint_pos": arm_q[j],
                 "robot0_joint_vel": arm_v[j],
                 "object": objects[j],
+                "subgoal_stage": stages[j],
             }
             for j in range(len(datas))
         ]
+
+    def object_poses(self, slots: np.ndarray | list[int]) -> np.ndarray:
+        """The `object` observation of each slot, (k, 7 x objects): pos (3) + quat wxyz (4) per body."""
+        bodies = self.object_bodies
+        if not bodies:
+            return np.zeros((len(slots), 0))
+        xpos = np.array([self.data[s].xpos[bodies] for s in slots])
+        xquat = np.array([self.data[s].xquat[bodies] for s in slots])
+        return np.concatenate([xpos, xquat], axis=2).reshape(len(slots), -1)
 
     def get_state(self, slot: int) -> np.ndarray:
         """Flat physics state [time, qpos, qvel, act, ...] (mjSTATE_FULLPHYSICS)."""
         return get_sim_state(self.model, self.data[slot])
 
-    def set_state(self, slot: int, state: np.ndarray) -> None:
-        set_sim_state(self.model, self.data[slot], state)
+    def set_state(self, slot: int, state: np.ndarray, stage: int | None = None) -> None:
+        """Put a recorded state back; `stage` the sub-goals reached by then (None: those it satisfies)."""
+        d = self.data[slot]
+        set_sim_state(self.model, d, state)
+        self.stages[slot] = self.task.stage(self.model, d, 0) if stage is None else stage
+
+    def stage(self, slot: int) -> int:
+        """Sub-goals the slot has reached this episode (latched, in order)."""
+        return int(self.stages[slot])
 
     def model_xml(self) -> str:
         """MJCF of the compiled model, for the recording's `model_file` (meshes by absolute path)."""

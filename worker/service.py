@@ -50,15 +50,8 @@ def make_worker_id(task: str) -> str:
 
 
 def task_info(task: TaskSpec) -> dict[str, Any]:
-    """What the gateway's catalog tells clients about a task."""
-    return {
-        "name": task.name,
-        "description": task.description,
-        "rate_hz": task.hz,
-        "workspace": {"min": list(task.workspace_min), "max": list(task.workspace_max)},
-        "max_linear_speed": task.max_lin_speed,
-        "max_angular_speed": task.max_ang_speed,
-    }
+    """What the gateway's catalog tells clients about a task (`TaskSpec.info`)."""
+    return task.info()
 
 
 class WorkerService:
@@ -100,6 +93,11 @@ class WorkerService:
         self._overruns = metrics.OVERRUNS.labels(*self._labels)
         metrics.prepare(self._labels, recorder.journal_dir if recorder is not None else None)
         self._applied_ms = 0.0
+        # COBALT_RESET_SEED: reset slot s for the k-th time with seed base + 1000 s + k (tests, benchmarks);
+        # unset: every reset draws fresh randomness.
+        seed = os.environ.get("COBALT_RESET_SEED", "")
+        self._reset_seed = int(seed) if seed else None
+        self._resets = [0] * self.n
 
     @classmethod
     def build(
@@ -181,7 +179,7 @@ class WorkerService:
     def _carry_out(self, effects: list[SlotEffect]) -> None:
         for effect in effects:
             if isinstance(effect, ResetSlot):
-                self.env.reset(effect.slot)
+                self.env.reset(effect.slot, seed=self._seed_for(effect.slot))
                 pos, quat = self.env.ee_pose(effect.slot)
                 self.core.reseeded(effect.slot, pos, quat)
             elif isinstance(effect, Keyframe):
@@ -193,6 +191,12 @@ class WorkerService:
                 self.recorder.finish(effect.slot, effect.reason, effect.operator_success)
             elif isinstance(effect, StartEpisode):
                 self.recorder.start(effect.slot, effect.session, effect.user, effect.device, effect.episode)
+
+    def _seed_for(self, slot: int) -> int | None:
+        if self._reset_seed is None:
+            return None
+        self._resets[slot] += 1
+        return self._reset_seed + 1000 * slot + self._resets[slot] - 1
 
     def _read_inputs(self) -> list[tuple[int, str, SessionCommand | None]]:
         """One pipeline: the control stream (applied at once) and the latest command of each slot."""
@@ -256,7 +260,16 @@ class WorkerService:
         self._applied_ms = time.time() * 1000.0
         success = env.successes(idx)
         pos, quat = env.ee_poses(idx)
-        out = self.core.after_step(plan, self._applied_ms, success, pos, quat, env.gripper_openings(idx))
+        out = self.core.after_step(
+            plan,
+            self._applied_ms,
+            success,
+            pos,
+            quat,
+            env.gripper_openings(idx),
+            stages=env.stages[idx],
+            objects=env.object_poses(idx),  # the state's `obs`: what a scripted client sees
+        )
         if self.recorder is not None:  # before publishing: a state the client saw is on disk
             for j, rec in enumerate(out.records):
                 self.recorder.record(

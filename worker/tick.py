@@ -26,7 +26,7 @@ from math import nan
 
 import numpy as np
 
-from protocol.messages import EePose, SessionCommand, State, state_encoder
+from protocol.messages import EePose, SessionCommand, State, StateObs, state_encoder
 from protocol.streams import ControlMessage
 from worker import actions
 from worker.control import BatchController, Limits
@@ -209,8 +209,13 @@ class TickCore:
         ee_pos: np.ndarray,
         ee_quat: np.ndarray,
         gripper_opening: np.ndarray,
+        stages: np.ndarray | None = None,
+        objects: np.ndarray | None = None,
     ) -> Outcome:
-        """Journal rows and state messages of the stepped slots (engine readings are (k, ·) rows)."""
+        """Journal rows and state messages of the stepped slots (engine readings are (k, ·) rows).
+
+        `stages` (k,): sub-goals reached; `objects` (k, 7 x objects): the task's object observation,
+        sent as the state's `obs` so a scripted client or a policy sees the objects."""
         records: list[Record] = []
         if self.recording:
             for j, slot in enumerate(plan.slots):
@@ -228,6 +233,8 @@ class TickCore:
         grips = np.round(gripper_opening, 4).tolist()
         idx = plan.idx
         cutoff, clamped = self.controller.cutoff[idx].tolist(), self.controller.clamped[idx].tolist()
+        stage = [0] * len(plan.slots) if stages is None else np.asarray(stages).tolist()
+        obj = None if objects is None else np.round(objects, 5).tolist()
         states = []
         for j, slot in enumerate(plan.slots):
             held = self.table.slots[slot]
@@ -244,6 +251,8 @@ class TickCore:
                 ee=EePose(ps[j], qs[j]),
                 gripper=grips[j],
                 success=bool(success[j]),
+                stage=int(stage[j]),
+                obs=None if obj is None else StateObs(obj[j]),
                 cutoff=cutoff[j],
                 clamped=clamped[j],
                 episode=held.episode,

@@ -1,0 +1,61 @@
+"""Scripted experts through the real gateway and worker (the client protocol, recording on)."""
+
+from __future__ import annotations
+
+import glob
+from collections.abc import Iterator
+
+import h5py
+import numpy as np
+import pytest
+
+from tests.conftest import RedisServer
+from tests.integration.conftest import Platform, make_platform, wait_for
+from worker.experts.ws import GatewayClient
+from worker.replay import Replayer
+from worker.tasks import get_task
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def lift_platform(redis_server: RedisServer) -> Iterator[Platform]:
+    plat = make_platform(redis_server)
+    plat.start_worker("w", 1, task="lift")
+    plat.wait_workers(1, task="lift")
+    plat.start_gateway()
+    yield plat
+    plat.stop()
+
+
+@pytest.mark.timeout(300)
+async def test_lift_expert_succeeds_through_the_gateway_and_its_demos_replay(lift_platform: Platform) -> None:
+    task = get_task("lift")
+    client = await GatewayClient.open(lift_platform.ws_url, "lift")
+    assert client.task_info["objects"] == ["cube"]
+    assert client.task_info["subgoals"] == [g.name for g in task.subgoals]
+    try:
+        results = [await client.episode(task.expert(seed=s)) for s in range(20)]
+    finally:
+        await client.close()
+    assert sum(r.success for r in results) >= 18, [(r.success, r.steps) for r in results]
+    for r in results:  # the HUD's stage: starts at 0, never goes back, reaches every sub-goal
+        assert r.stages[0] == 0 and r.stages == sorted(r.stages)
+        if r.success:
+            assert r.stages[-1] == len(task.subgoals)
+    # the recorded demos re-simulate exactly, and record the stage per step
+    path = f"{lift_platform.env['COBALT_DATA_DIR']}"
+    wait_for(lambda: glob.glob(f"{path}/lift-*.hdf5"), 30, "the dataset file")
+    names = [r.demo for r in results]  # episode_end comes after the demo is written
+    replayer = Replayer("lift")
+    try:
+        with h5py.File(glob.glob(f"{path}/lift-*.hdf5")[0], "r") as f:
+            assert all(n in f["data"] for n in names)
+            for name in names[:3]:
+                demo = f["data"][name]
+                states, actions = demo["states"][()], demo["actions"][()]
+                assert replayer.divergence(states, actions) == 0.0
+                stage = demo["obs"]["subgoal_stage"][()]
+                assert stage[0] == 0 and np.all(np.diff(stage) >= 0)
+    finally:
+        replayer.close()

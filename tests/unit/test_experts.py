@@ -1,0 +1,83 @@
+"""Scripted experts, in process: the worker's engine, controller and action encoding, no servers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from worker.experts.base import ExpertParams, Observation
+from worker.experts.driver import InProcessDriver
+from worker.experts.lift import LiftExpert
+from worker.replay import Replayer
+from worker.tasks import get_task
+
+SEEDS = range(20)
+
+
+@pytest.fixture(scope="module")
+def lift_driver():
+    with InProcessDriver(get_task("lift")) as driver:
+        yield driver
+
+
+def test_lift_expert_succeeds_on_20_seeded_resets(lift_driver: InProcessDriver) -> None:
+    results = [lift_driver.run(LiftExpert(seed=s), seed=s) for s in SEEDS]
+    assert sum(r.success for r in results) >= 18, [r.success for r in results]
+    # every sub-goal fired, in order: grasped before lifted
+    for r in results:
+        if r.success:
+            first = r.first_step_of_stage()
+            assert len(first) == 2 and first[0] <= first[1]
+
+
+def test_the_same_seed_gives_the_same_demo(lift_driver: InProcessDriver) -> None:
+    a = lift_driver.run(LiftExpert(seed=3), seed=3)
+    b = lift_driver.run(LiftExpert(seed=3), seed=3)
+    np.testing.assert_array_equal(np.array(a.actions), np.array(b.actions))
+    c = lift_driver.run(LiftExpert(seed=4), seed=3)  # another expert seed: other noise
+    assert not np.array_equal(np.array(a.actions[: c.steps]), np.array(c.actions[: a.steps]))
+
+
+def test_an_expert_demo_replays_exactly(lift_driver: InProcessDriver) -> None:
+    r = lift_driver.run(LiftExpert(seed=5), seed=5)
+    replayer = Replayer("lift")
+    try:
+        assert replayer.divergence(np.array(r.states), np.array(r.actions)) == 0.0
+    finally:
+        replayer.close()
+
+
+def test_lift_is_not_a_success_at_reset_nor_after_a_wrong_sequence(lift_driver: InProcessDriver) -> None:
+    """Close the gripper in the air, then lift: nothing is held, nothing is lifted."""
+
+    class Wrong(LiftExpert):
+        def phases(self):
+            ps = super().phases()
+            return [ps[2], ps[3]]  # grasp where it is (above the cube), then lift
+
+    for seed in range(3):
+        lift_driver.reset(seed)
+        assert not lift_driver.env.success(0) and lift_driver.env.stage(0) == 0
+        r = lift_driver.run(Wrong(seed=seed), seed=seed, max_steps=150)
+        assert not r.success and not any(r.successes) and max(r.stages) == 0
+
+
+def test_observation_from_a_state_message_reads_obs_and_stage() -> None:
+    msg = {
+        "ee": {"p": [0.1, 0.2, 0.9], "q": [0, 1, 0, 0]},
+        "gripper": 0.5,
+        "stage": 1,
+        "success": False,
+        "step": 7,
+        "obs": {"object": [0.0, 0.0, 0.825, 1.0, 0.0, 0.0, 0.0]},
+    }
+    obs = Observation.from_state(msg, ["cube"])
+    assert obs.stage == 1 and obs.step == 7 and obs.pos("cube")[2] == pytest.approx(0.825)
+    with pytest.raises(ValueError, match="expected 7 x 2"):
+        Observation.from_state(msg, ["cube", "other"])
+
+
+def test_hesitation_makes_the_expert_slower_but_not_wrong(lift_driver: InProcessDriver) -> None:
+    calm = lift_driver.run(LiftExpert(ExpertParams(seed=1, hesitation=0.0)), seed=1)
+    hesitant = lift_driver.run(LiftExpert(ExpertParams(seed=1, hesitation=0.2)), seed=1)
+    assert calm.success and hesitant.success and hesitant.steps > calm.steps

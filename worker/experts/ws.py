@@ -1,0 +1,157 @@
+"""Run an expert through the real client protocol: a WebSocket client of the gateway, like an operator.
+
+The expert reacts to each `state` message (ee pose, gripper, `obs.object`, `stage`, `success`) with
+one pose-mode command (clutch engaged: the first command anchors at the robot's pose, so the
+commanded pose is the TCP target) and a `gripper` message whenever it changes its mind; when it is
+done, it holds a few ticks, then sends `end` and waits for the worker's `episode_end`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from websockets.asyncio.client import ClientConnection, connect
+
+from worker.experts.base import Expert, Observation
+
+
+@dataclass
+class EpisodeResult:
+    success: bool  # the worker's verdict (`episode_end.success`)
+    steps: int
+    stages: list[int] = field(default_factory=list)  # `stage` of every state received
+    demo: str = ""
+    reason: str = ""
+
+
+class GatewayClient:
+    """One session: hello, join, then episodes driven by experts."""
+
+    def __init__(self, ws: ClientConnection) -> None:
+        self.ws = ws
+        self.seq = 0
+        self.task_info: dict[str, Any] = {}
+
+    @classmethod
+    async def open(
+        cls, url: str, task: str, region: str = "local", token: str | None = None, timeout: float = 60.0
+    ) -> GatewayClient:
+        ws = await connect(url, compression=None, max_size=2**22, open_timeout=timeout)
+        client = cls(ws)
+        await client.send({"type": "hello", "token": token} if token else {"type": "hello"})
+        await client.expect("welcome", timeout)
+        await client.send({"type": "join", "task": task, "region": region, "device": "script"})
+        assigned = await client.expect("assigned", timeout)
+        client.task_info = assigned.get("task_info") or {}
+        return client
+
+    async def send(self, msg: dict[str, Any]) -> None:
+        await self.ws.send(json.dumps(msg))
+
+    async def recv(self, timeout: float) -> dict[str, Any]:
+        msg = json.loads(await asyncio.wait_for(self.ws.recv(), timeout))
+        if msg.get("type") == "error" and msg.get("fatal"):
+            raise RuntimeError(f"gateway error: {msg}")
+        return msg
+
+    async def expect(self, kind: str, timeout: float = 10.0) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = await self.recv(max(0.01, deadline - time.monotonic()))
+            if msg["type"] == kind:
+                return msg
+            if msg["type"] == "error":
+                raise RuntimeError(f"expected {kind}, got {msg}")
+
+    async def episode(
+        self,
+        expert: Expert,
+        max_steps: int = 600,
+        hold: int = 5,
+        timeout: float = 10.0,
+        on_state: Callable[[dict[str, Any]], None] | None = None,
+    ) -> EpisodeResult:
+        """Drive one episode from the current (fresh) reset; ends it with `end`."""
+        objects = list(self.task_info.get("objects", []))
+        result = EpisodeResult(False, 0)
+        closed = False
+        left: int | None = None
+        episode: int | None = None
+        while result.steps < max_steps:
+            msg = await self.recv(timeout)
+            if msg["type"] != "state":
+                continue
+            if episode is None:
+                episode = msg["episode"]
+            elif msg["episode"] != episode:
+                continue  # a late state of another episode
+            if on_state is not None:
+                on_state(msg)
+            result.stages.append(int(msg.get("stage", 0)))
+            cmd = expert.act(Observation.from_state(msg, objects))
+            result.steps += 1
+            if cmd.gripper_closed != closed:
+                closed = cmd.gripper_closed
+                await self.send({"type": "gripper", "closed": closed})
+            self.seq += 1
+            await self.send(
+                {
+                    "type": "cmd",
+                    "seq": self.seq,
+                    "t": time.time() * 1000.0,
+                    "mode": "pose",
+                    "pose": {"p": [float(x) for x in cmd.pos], "q": [float(x) for x in cmd.quat]},
+                    "engaged": True,
+                }
+            )
+            if cmd.done and left is None:
+                left = hold
+            if left is not None:
+                left -= 1
+                if left <= 0:
+                    break
+        self.seq += 1  # release the clutch, so the next episode anchors afresh
+        await self.send(
+            {
+                "type": "cmd",
+                "seq": self.seq,
+                "t": time.time() * 1000.0,
+                "mode": "pose",
+                "pose": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]},
+                "engaged": False,
+            }
+        )
+        if closed:
+            await self.send({"type": "gripper", "closed": False})
+        await self.send({"type": "end"})
+        end = await self.expect("episode_end", timeout)
+        result.success, result.demo, result.reason = (
+            bool(end.get("success")),
+            end.get("demo", ""),
+            end.get("reason", ""),
+        )
+        return result
+
+    async def close(self) -> None:
+        try:
+            await self.send({"type": "leave"})
+            await self.expect("left", 5.0)
+        except Exception:  # leaving is best effort: the gateway also cleans up on disconnect
+            pass
+        await self.ws.close()
+
+
+async def run_over_gateway(
+    url: str, task: str, make_expert: Callable[[int], Expert], episodes: int, **kw: Any
+) -> list[EpisodeResult]:
+    """`episodes` episodes of one session, expert `make_expert(i)` for episode i."""
+    client = await GatewayClient.open(url, task)
+    try:
+        return [await client.episode(make_expert(i), **kw) for i in range(episodes)]
+    finally:
+        await client.close()

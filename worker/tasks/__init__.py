@@ -1,0 +1,245 @@
+"""Task registry: what a worker can simulate, by name, found through the `cobalt.tasks` entry points.
+
+A task bundles the model builder, the control rate, the operator's limits (workspace box and speed
+caps the controller enforces), its reset randomisation, success check, staged sub-goals, cameras and
+a scripted expert. Each built-in task is one module of this package (`worker.tasks.lift`, ...); a
+lab adds its own in its own package by declaring an entry point (docs/tasks.md):
+
+    [project.entry-points."cobalt.tasks"]
+    my_task = "my_package.my_module:TASK"
+
+The value is a `TaskSpec` (or a zero-argument callable returning one). Entry points are loaded
+lazily, the first time a task is looked up, so a broken third-party task fails only when it is used
+(with its name in the error), never the worker of another task.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import TYPE_CHECKING, Any
+
+import mujoco
+import numpy as np
+
+from worker import scene
+
+if TYPE_CHECKING:
+    from worker.experts.base import Expert
+
+log = logging.getLogger("cobalt.worker.tasks")
+
+ENTRY_POINT_GROUP = "cobalt.tasks"
+# The built-in task modules, also declared as entry points in pyproject.toml. Listed here as well so
+# a source checkout whose installed metadata predates a task (an editable install made before the
+# task existed) still finds it.
+BUILTIN_MODULES = ("worker.tasks.lift",)
+
+BuildSpec = Callable[[], mujoco.MjSpec]
+SuccessFn = Callable[[mujoco.MjModel, mujoco.MjData], bool]
+ResetFn = Callable[[mujoco.MjModel, mujoco.MjData, np.random.Generator], None]
+ExpertFactory = Callable[..., "Expert"]
+
+
+def _no_reset(model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    """Video quality of a task: what each active slot renders and encodes every `fps_divisor` ticks.
+
+    On a CPU renderer (Mesa llvmpipe) the cost is set by triangles, MSAA and extra passes, not by
+    resolution: measured with the decimated meshes, ~2-6 ms per 128x128 frame with everything off,
+    2x that with 4x MSAA or reflections, and ~110 ms with shadows (two 4096² shadow maps). Defaults
+    are the cheap look; a GPU node can afford more.
+    """
+
+    width: int = 128
+    height: int = 128
+    camera: str = "front"
+    msaa: int = 0  # offscreen multisamples (vis.quality.offsamples)
+    reflections: bool = False
+    shadows: bool = False
+    fps_divisor: int = 1  # render every n-th tick: 1 = the task rate (20 fps at 20 Hz)
+    bitrate_kbps: int = 0  # 0: by size, ~150 kbps at 128², ~400 at 256²
+
+    @property
+    def bitrate(self) -> int:
+        """Target bit/s: 150 kbps at 128², growing with pixels^0.7 (~400 kbps at 256²)."""
+        if self.bitrate_kbps:
+            return self.bitrate_kbps * 1000
+        return max(100_000, round(150_000 * (self.width * self.height / 128**2) ** 0.7))
+
+
+@dataclass(frozen=True)
+class SubGoal:
+    """One stage of a task: a readable name and a predicate on the physics state.
+
+    Stages are latched in order: stage k counts as reached the first tick its predicate holds after
+    stages 0..k-1 were reached, so a stage that is undone later (a drawer opened, then closed again)
+    stays reached. `stages_reached` computes the same from a recorded state sequence.
+    """
+
+    name: str
+    check: SuccessFn
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One task. Positions are world coordinates in metres; the workspace bounds the TCP target."""
+
+    name: str
+    description: str
+    build_spec: BuildSpec
+    success: SuccessFn
+    reset: ResetFn = _no_reset
+    substeps: int = 25  # physics steps per control tick: 25 x 2 ms = one 20 Hz tick
+    hz: float = 20.0
+    # z floor: the fingertips end 3.5 cm below the TCP, so 3 cm keeps them just off the table.
+    workspace_min: tuple[float, float, float] = (-0.25, -0.35, scene.TABLE_TOP_Z + 0.03)
+    workspace_max: tuple[float, float, float] = (0.35, 0.35, scene.TABLE_TOP_Z + 0.55)
+    max_lin_speed: float = 0.5  # m/s of the TCP target
+    max_ang_speed: float = 2.0  # rad/s of the TCP target
+    objects: tuple[str, ...] = ()  # bodies whose pose (pos + wxyz quat) forms the `object` observation
+    render: RenderSpec = RenderSpec()
+    cameras: tuple[str, ...] = ("front", "wrist")  # every camera a renderer may use; render.camera first
+    subgoals: tuple[SubGoal, ...] = ()  # staged progress, in order (HUD, dataset)
+    expert: ExpertFactory | None = None  # scripted expert: expert(seed=..., **params) -> Expert
+    source: str = ""  # where the task comes from: "module:attr" of its definition
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.hz
+
+    def build_model(self) -> mujoco.MjModel:
+        return self.build_spec().compile()
+
+    def stage(self, model: mujoco.MjModel, data: mujoco.MjData, reached: int) -> int:
+        """Sub-goals reached after this state, given `reached` before it (latched, in order)."""
+        while reached < len(self.subgoals) and self.subgoals[reached].check(model, data):
+            reached += 1
+        return reached
+
+    def info(self) -> dict[str, Any]:
+        """What clients and tools are told about the task (the gateway's catalog entry)."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "rate_hz": self.hz,
+            "workspace": {"min": list(self.workspace_min), "max": list(self.workspace_max)},
+            "max_linear_speed": self.max_lin_speed,
+            "max_angular_speed": self.max_ang_speed,
+            "cameras": list(self.cameras),
+            "objects": list(self.objects),
+            "subgoals": [g.name for g in self.subgoals],
+            "physics_timestep": timestep_of(self),
+        }
+
+
+def with_timestep(task: TaskSpec, timestep: float) -> TaskSpec:
+    """The task with another physics timestep, substeps adjusted so a tick still spans 1/hz.
+
+    A coarser step is cheaper (5 ms x 10 costs ~2.3x less than 2 ms x 25 here) at some contact
+    fidelity; the timestep is recorded with every demo so replay uses the same physics."""
+    substeps = round(1.0 / (task.hz * timestep))
+    if substeps < 1 or abs(substeps * timestep * task.hz - 1.0) > 1e-6:
+        raise ValueError(f"timestep {timestep} s does not divide one {1000 / task.hz:.0f} ms tick")
+    base = task.build_spec
+
+    def build() -> mujoco.MjSpec:
+        spec = base()
+        spec.option.timestep = timestep
+        return spec
+
+    return dataclasses.replace(task, build_spec=build, substeps=substeps)
+
+
+def timestep_of(task: TaskSpec) -> float:
+    return 1.0 / (task.hz * task.substeps)
+
+
+def stages_reached(task: TaskSpec, model: mujoco.MjModel, datas: Iterable[mujoco.MjData]) -> list[int]:
+    """The latched stage after each of a sequence of states (what the worker records per step)."""
+    out, reached = [], 0
+    for d in datas:
+        reached = task.stage(model, d, reached)
+        out.append(reached)
+    return out
+
+
+# ---------------------------------------------------------------- the registry
+
+TASKS: dict[str, TaskSpec] = {}
+_discovered = False
+
+
+def register(task: TaskSpec) -> TaskSpec:
+    if task.name in TASKS:
+        raise ValueError(f"task {task.name!r} is already registered")
+    missing = [c for c in (task.render.camera,) if c not in task.cameras]
+    if missing:
+        raise ValueError(f"task {task.name!r}: render camera {missing[0]!r} is not in its cameras")
+    TASKS[task.name] = task
+    return task
+
+
+def _load(value: Any, where: str) -> None:
+    task = value() if callable(value) and not isinstance(value, TaskSpec) else value
+    if not isinstance(task, TaskSpec):
+        raise TypeError(f"entry point {where} gave {type(task).__name__}, not a TaskSpec")
+    existing = TASKS.get(task.name)
+    if existing is not None and existing.source == (task.source or where):
+        return  # discovered again (discover(force=True))
+    if existing is not None:
+        raise ValueError(f"task {task.name!r} from {where} is already registered by {existing.source}")
+    TASKS[task.name] = dataclasses.replace(task, source=task.source or where)
+
+
+def discover(force: bool = False) -> dict[str, TaskSpec]:
+    """Register the built-in tasks and every `cobalt.tasks` entry point (once); returns the registry."""
+    global _discovered
+    if _discovered and not force:
+        return TASKS
+    _discovered = True
+    _load_builtins()
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.value in {f"{m}:TASK" for m in BUILTIN_MODULES}:
+            continue
+        try:
+            _load(ep.load(), ep.value)
+        except Exception as exc:  # one broken plugin must not hide the others
+            log.warning("task entry point %s = %s failed to load: %s", ep.name, ep.value, exc)
+            _broken[ep.name] = f"{ep.value}: {type(exc).__name__}: {exc}"
+    return TASKS
+
+
+_broken: dict[str, str] = {}
+
+
+def _load_builtins() -> None:
+    for module in BUILTIN_MODULES:
+        _load(importlib.import_module(module).TASK, f"{module}:TASK")
+
+
+def get_task(name: str) -> TaskSpec:
+    discover()
+    try:
+        return TASKS[name]
+    except KeyError:
+        if name in _broken:
+            raise KeyError(f"task {name!r} is installed but failed to load: {_broken[name]}") from None
+        known = ", ".join(sorted(TASKS)) or "none"
+        raise KeyError(f"unknown task {name!r}; known tasks: {known}") from None
+
+
+def all_tasks() -> list[TaskSpec]:
+    """Every installed task, by name."""
+    return [TASKS[n] for n in sorted(discover())]
+
+
+_load_builtins()  # the built-in tasks are there from the first import; plugins on first lookup

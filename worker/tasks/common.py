@@ -1,0 +1,52 @@
+"""Predicates and reset helpers shared by the task modules (pure functions of model and data)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+FINGER_GEOM_BODIES = ("panda0_leftfinger", "panda0_rightfinger")
+
+
+def free_qpos_adr(model: mujoco.MjModel, joint: str) -> int:
+    """qpos address of a free joint (pos 3, then quat wxyz 4)."""
+    return int(model.jnt_qposadr[model.joint(joint).id])
+
+
+def set_free_pose(
+    model: mujoco.MjModel, data: mujoco.MjData, joint: str, pos: np.ndarray, yaw: float = 0.0
+) -> None:
+    """Place a free body at `pos`, turned by `yaw` about world z, at rest."""
+    adr = free_qpos_adr(model, joint)
+    data.qpos[adr : adr + 3] = pos
+    data.qpos[adr + 3 : adr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+    dof = int(model.jnt_dofadr[model.joint(joint).id])
+    data.qvel[dof : dof + 6] = 0.0
+
+
+def body_pos(model: mujoco.MjModel, data: mujoco.MjData, body: str) -> np.ndarray:
+    return data.xpos[model.body(body).id]
+
+
+def finger_geoms(model: mujoco.MjModel) -> tuple[list[int], list[int]]:
+    """The collision geoms of each finger (the pad capsules and the tip box)."""
+    out = []
+    for body in FINGER_GEOM_BODIES:
+        bid = model.body(body).id
+        out.append([g for g in range(model.ngeom) if model.geom_bodyid[g] == bid and model.geom_contype[g]])
+    return out[0], out[1]
+
+
+def geom_gap(model: mujoco.MjModel, data: mujoco.MjData, a: int, b: int, cap: float = 0.05) -> float:
+    """Signed distance between two geoms (negative: penetrating), capped at `cap`."""
+    return float(mujoco.mj_geomDistance(model, data, a, b, cap, None))
+
+
+def grasped(model: mujoco.MjModel, data: mujoco.MjData, geom: str, gap: float = 0.003) -> bool:
+    """Both finger pads within `gap` of the geom: it is held between them.
+
+    Kinematic (poses only, no contact list), so it is the same whether the state comes from the live
+    step or from a recorded state put back with mj_setState + mj_forward.
+    """
+    gid = model.geom(geom).id
+    return all(min(geom_gap(model, data, g, gid) for g in finger) < gap for finger in finger_geoms(model))
