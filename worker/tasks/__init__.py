@@ -37,7 +37,13 @@ ENTRY_POINT_GROUP = "cobalt.tasks"
 # The built-in task modules, also declared as entry points in pyproject.toml. Listed here as well so
 # a source checkout whose installed metadata predates a task (an editable install made before the
 # task existed) still finds it.
-BUILTIN_MODULES = ("worker.tasks.lift",)
+BUILTIN_MODULES = (
+    "worker.tasks.lift",
+    "worker.tasks.stack",
+    "worker.tasks.cleanup",
+    "worker.tasks.mug_cleanup",
+    "worker.tasks.coffee",
+)
 
 BuildSpec = Callable[[], mujoco.MjSpec]
 SuccessFn = Callable[[mujoco.MjModel, mujoco.MjData], bool]

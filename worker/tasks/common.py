@@ -50,3 +50,46 @@ def grasped(model: mujoco.MjModel, data: mujoco.MjData, geom: str, gap: float = 
     """
     gid = model.geom(geom).id
     return all(min(geom_gap(model, data, g, gid) for g in finger) < gap for finger in finger_geoms(model))
+
+
+def sample_apart(
+    rng: np.random.Generator, n: int, lo: tuple[float, float], hi: tuple[float, float], min_dist: float
+) -> np.ndarray:
+    """n points (x, y) uniform in the box lo..hi, pairwise at least min_dist apart (rejection)."""
+    for _ in range(1000):
+        pts = rng.uniform(lo, hi, size=(n, 2))
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.eye(n) * 1e9
+        if d.min() >= min_dist:
+            return pts
+    raise RuntimeError("could not place the objects apart; the region is too small")
+
+
+def on_top(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    upper: str,
+    lower: str,
+    dz: float,
+    xy_tol: float,
+    z_tol: float = 0.006,
+) -> bool:
+    """Body `upper` rests on `lower`: centred within xy_tol, its centre dz above (±z_tol)."""
+    a, b = data.xpos[model.body(upper).id], data.xpos[model.body(lower).id]
+    return bool(np.hypot(a[0] - b[0], a[1] - b[1]) < xy_tol and abs(a[2] - b[2] - dz) < z_tol)
+
+
+def joint_qpos(model: mujoco.MjModel, data: mujoco.MjData, joint: str) -> float:
+    return float(data.qpos[model.jnt_qposadr[model.joint(joint).id]])
+
+
+def set_joint(model: mujoco.MjModel, data: mujoco.MjData, joint: str, value: float) -> None:
+    data.qpos[model.jnt_qposadr[model.joint(joint).id]] = value
+
+
+def inside(
+    model: mujoco.MjModel, data: mujoco.MjData, obj: str, frame: str, lo: np.ndarray, hi: np.ndarray
+) -> bool:
+    """Body `obj`'s centre lies in the box lo..hi of body `frame`'s coordinates."""
+    f = model.body(frame).id
+    local = data.xmat[f].reshape(3, 3).T @ (data.xpos[model.body(obj).id] - data.xpos[f])
+    return bool(np.all(local >= lo) and np.all(local <= hi))

@@ -1,0 +1,101 @@
+"""Every built-in task, in process: its expert succeeds on 20 seeded resets, every sub-goal fires in
+order, its demos replay exactly, and it is no success at reset nor after a wrong action sequence.
+
+The same engine, controller and action encoding as the worker (`worker.experts.driver`); one run
+per task through the real gateway and worker is in tests/integration/test_experts_gateway.py.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from worker.experts.base import Expert
+from worker.experts.coffee import NoLidCoffeeExpert
+from worker.experts.drawers import DropBesideCleanupExpert, LeaveOpenMugCleanupExpert
+from worker.experts.driver import InProcessDriver, Rollout
+from worker.experts.stack import WrongOrderStackExpert
+from worker.replay import Replayer
+from worker.tasks import TaskSpec, get_task
+
+SEEDS = range(20)
+SUITE = ["stack", "cleanup", "mug_cleanup", "coffee"]  # lift: tests/unit/test_experts.py
+# A plausible but wrong sequence per task: it must not count as success.
+WRONG: dict[str, Callable[[int], Expert]] = {
+    "stack": lambda s: WrongOrderStackExpert(seed=s),
+    "cleanup": lambda s: DropBesideCleanupExpert(seed=s),
+    "mug_cleanup": lambda s: LeaveOpenMugCleanupExpert(seed=s),
+    "coffee": lambda s: NoLidCoffeeExpert(seed=s),
+}
+
+pytestmark = pytest.mark.slow  # ~20 s per task on a shared 2-core machine
+
+
+@pytest.fixture(scope="module", params=SUITE)
+def task(request: pytest.FixtureRequest) -> TaskSpec:
+    return get_task(request.param)
+
+
+@pytest.fixture(scope="module")
+def driver(task: TaskSpec) -> Iterator[InProcessDriver]:
+    with InProcessDriver(task) as d:
+        yield d
+
+
+@pytest.fixture(scope="module")
+def rollouts(task: TaskSpec, driver: InProcessDriver) -> list[Rollout]:
+    assert task.expert is not None
+    return [driver.run(task.expert(seed=s), seed=s, max_steps=900) for s in SEEDS]
+
+
+def test_the_expert_succeeds_on_at_least_90_percent_of_20_seeded_resets(rollouts: list[Rollout]) -> None:
+    assert sum(r.success for r in rollouts) >= 18, [(r.seed, r.success, r.steps) for r in rollouts]
+
+
+def test_every_sub_goal_fires_in_order(task: TaskSpec, rollouts: list[Rollout]) -> None:
+    for r in rollouts:
+        assert r.stages[0] <= 1 and r.stages == sorted(r.stages)  # latched: never goes back
+        if r.success:
+            first = r.first_step_of_stage()
+            assert len(first) == len(task.subgoals) and first == sorted(first)
+
+
+def test_the_success_is_false_at_reset(task: TaskSpec, driver: InProcessDriver) -> None:
+    for seed in SEEDS:
+        driver.reset(seed)
+        assert not driver.env.success(0) and driver.env.stage(0) == 0
+
+
+def test_a_wrong_action_sequence_is_no_success(task: TaskSpec, driver: InProcessDriver) -> None:
+    for seed in range(3):
+        r = driver.run(WRONG[task.name](seed), seed=seed, max_steps=900)
+        assert not any(r.successes), (seed, r.steps)
+        assert max(r.stages) < len(task.subgoals)
+
+
+def test_a_recorded_demo_replays_exactly(task: TaskSpec, rollouts: list[Rollout]) -> None:
+    r = next(r for r in rollouts if r.success)
+    replayer = Replayer(task.name)
+    try:
+        assert replayer.divergence(np.array(r.states), np.array(r.actions)) == 0.0
+        # and the replay reaches the same stages (they are a function of the states)
+        replayer._set_state(None, None, r.states[0])
+        stages = []
+        for k in range(r.steps):
+            replayer._step(None, None, r.actions[k])
+            stages.append(replayer.env.stage(0))
+        assert stages == r.stages
+    finally:
+        replayer.close()
+
+
+def test_seeded_resets_differ_and_repeat(task: TaskSpec, driver: InProcessDriver) -> None:
+    driver.reset(1)
+    a = driver.env.object_poses([0])[0].copy()
+    driver.reset(2)
+    b = driver.env.object_poses([0])[0].copy()
+    driver.reset(1)
+    np.testing.assert_array_equal(a, driver.env.object_poses([0])[0])
+    assert not np.array_equal(a, b)
