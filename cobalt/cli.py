@@ -45,9 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     create.add_argument("--ttl", default="24h", help="lifetime, e.g. 30m, 24h, 7d")
     create.add_argument("--secret", help="signing key (default: $COBALT_SECRET)")
 
-    from cobalt import data
+    from cobalt import catalog, data
 
     data.add_parser(sub)
+    catalog.add_parser(sub)
 
     revoke = token_sub.add_parser("revoke", help="revoke a token, or every token a user holds now")
     which = revoke.add_mutually_exclusive_group(required=True)
@@ -61,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         return _revoke(args)
     if args.command == "data":
         return data.run(args)
+    if args.command == "tasks":
+        return catalog.run(args)
     if args.command == "up":
         from cobalt.up import Scaling
         from cobalt.up import up as run_up

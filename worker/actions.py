@@ -39,8 +39,11 @@ def decode(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Target pose and gripper (0 open .. 1 closed) that `action` asks for from the previous target."""
     pos, q, g = decode_batch(
-        np.asarray(prev_pos, dtype=float)[None], np.asarray(prev_quat, dtype=float)[None],
-        np.asarray(action, dtype=float)[None], max_step, max_turn,
+        np.asarray(prev_pos, dtype=float)[None],
+        np.asarray(prev_quat, dtype=float)[None],
+        np.asarray(action, dtype=float)[None],
+        max_step,
+        max_turn,
     )
     return pos[0], q[0], float(g[0])
 

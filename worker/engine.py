@@ -300,8 +300,8 @@ class VectorEnv:
 
     def successes(self, slots: np.ndarray | list[int]) -> np.ndarray:
         """`success` of each slot, (k,) bool."""
-        m, success = self.model, self.task.success
-        return np.array([bool(success(m, self.data[s])) for s in slots], dtype=bool)
+        m, succeeded, stages = self.model, self.task.succeeded, self.stages
+        return np.array([succeeded(m, self.data[s], int(stages[s])) for s in slots], dtype=bool)
 
     def states(self, slots: np.ndarray | list[int]) -> np.ndarray:
         """`get_state` of each slot as rows of one (k, state_size) array."""
@@ -316,7 +316,7 @@ class VectorEnv:
         return width / (2 * scene.FINGER_OPEN)
 
     def success(self, slot: int) -> bool:
-        return self.task.success(self.model, self.data[slot])
+        return self.task.succeeded(self.model, self.data[slot], int(self.stages[slot]))
 
     def observation(self, slot: int) -> dict[str, np.ndarray]:
         """Low-dimensional observations under robomimic's names (quaternions are wxyz)."""

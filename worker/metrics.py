@@ -18,11 +18,15 @@ OVERRUNS = Counter(
 SLOTS_USED = Gauge("cobalt_worker_slots_used", "Slots holding a session", ["task", "region"])
 _FRAME_BUCKETS = (0.0005, 0.001, 0.002, 0.004, 0.006, 0.008, 0.012, 0.016, 0.025, 0.05, 0.1)
 RENDER_SECONDS = Histogram(
-    "cobalt_worker_render_seconds", "Wall time to render one slot's frame", ["task", "region"],
+    "cobalt_worker_render_seconds",
+    "Wall time to render one slot's frame",
+    ["task", "region"],
     buckets=_FRAME_BUCKETS,
 )
 ENCODE_SECONDS = Histogram(
-    "cobalt_worker_encode_seconds", "Wall time to encode one frame (RGB->YUV + H.264)", ["task", "region"],
+    "cobalt_worker_encode_seconds",
+    "Wall time to encode one frame (RGB->YUV + H.264)",
+    ["task", "region"],
     buckets=_FRAME_BUCKETS,
 )
 VIDEO_BYTES = Counter("cobalt_worker_video_bytes_total", "Encoded video bytes published", ["task", "region"])

@@ -59,3 +59,37 @@ async def test_lift_expert_succeeds_through_the_gateway_and_its_demos_replay(lif
                 assert stage[0] == 0 and np.all(np.diff(stage) >= 0)
     finally:
         replayer.close()
+
+
+SUITE = ["stack", "cleanup", "mug_cleanup", "coffee", "pour", "assembly", "kitchen"]
+
+
+@pytest.fixture(scope="module")
+def suite_platform(redis_server: RedisServer) -> Iterator[Platform]:
+    """A gateway alone; each test starts (and stops) the 1-slot worker of its task."""
+    plat = make_platform(redis_server, COBALT_RESET_SEED="0")
+    plat.start_gateway()
+    yield plat
+    plat.stop()
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("name", SUITE)
+async def test_each_task_expert_succeeds_through_the_gateway(suite_platform: Platform, name: str) -> None:
+    """One seeded episode per task end to end (20 seeds per task run in process: test_task_suite.py)."""
+    task = get_task(name)
+    worker = suite_platform.start_worker(f"w-{name}", 1, task=name)
+    try:
+        suite_platform.wait_workers(1, task=name)
+        client = await GatewayClient.open(suite_platform.ws_url, name)
+        try:
+            assert client.task_info["subgoals"] == [g.name for g in task.subgoals]
+            result = await client.episode(task.expert(seed=0), max_steps=1200)
+        finally:
+            await client.close()
+        assert result.success, (result.steps, result.stages[-1:])
+        assert result.stages[0] == 0 and result.stages == sorted(result.stages)
+        assert result.stages[-1] == len(task.subgoals)
+    finally:
+        worker.terminate()
+        worker.wait(10)

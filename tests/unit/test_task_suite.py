@@ -12,22 +12,36 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
+from worker.experts.assembly import CapFirstAssemblyExpert
 from worker.experts.base import Expert
 from worker.experts.coffee import NoLidCoffeeExpert
 from worker.experts.drawers import DropBesideCleanupExpert, LeaveOpenMugCleanupExpert
 from worker.experts.driver import InProcessDriver, Rollout
+from worker.experts.kitchen import NoBreadKitchenExpert
+from worker.experts.pour import NoTiltPourExpert
 from worker.experts.stack import WrongOrderStackExpert
 from worker.replay import Replayer
 from worker.tasks import TaskSpec, get_task
 
 SEEDS = range(20)
-SUITE = ["stack", "cleanup", "mug_cleanup", "coffee"]  # lift: tests/unit/test_experts.py
+SUITE = [
+    "stack",
+    "cleanup",
+    "mug_cleanup",
+    "coffee",
+    "pour",
+    "assembly",
+    "kitchen",
+]  # lift: tests/unit/test_experts.py
 # A plausible but wrong sequence per task: it must not count as success.
 WRONG: dict[str, Callable[[int], Expert]] = {
     "stack": lambda s: WrongOrderStackExpert(seed=s),
     "cleanup": lambda s: DropBesideCleanupExpert(seed=s),
     "mug_cleanup": lambda s: LeaveOpenMugCleanupExpert(seed=s),
     "coffee": lambda s: NoLidCoffeeExpert(seed=s),
+    "pour": lambda s: NoTiltPourExpert(seed=s),
+    "assembly": lambda s: CapFirstAssemblyExpert(seed=s),
+    "kitchen": lambda s: NoBreadKitchenExpert(seed=s),
 }
 
 pytestmark = pytest.mark.slow  # ~20 s per task on a shared 2-core machine
@@ -47,7 +61,7 @@ def driver(task: TaskSpec) -> Iterator[InProcessDriver]:
 @pytest.fixture(scope="module")
 def rollouts(task: TaskSpec, driver: InProcessDriver) -> list[Rollout]:
     assert task.expert is not None
-    return [driver.run(task.expert(seed=s), seed=s, max_steps=900) for s in SEEDS]
+    return [driver.run(task.expert(seed=s), seed=s, max_steps=1200) for s in SEEDS]
 
 
 def test_the_expert_succeeds_on_at_least_90_percent_of_20_seeded_resets(rollouts: list[Rollout]) -> None:

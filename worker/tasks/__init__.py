@@ -43,6 +43,9 @@ BUILTIN_MODULES = (
     "worker.tasks.cleanup",
     "worker.tasks.mug_cleanup",
     "worker.tasks.coffee",
+    "worker.tasks.pour",
+    "worker.tasks.assembly",
+    "worker.tasks.kitchen",
 )
 
 BuildSpec = Callable[[], mujoco.MjSpec]
@@ -117,6 +120,9 @@ class TaskSpec:
     subgoals: tuple[SubGoal, ...] = ()  # staged progress, in order (HUD, dataset)
     expert: ExpertFactory | None = None  # scripted expert: expert(seed=..., **params) -> Expert
     source: str = ""  # where the task comes from: "module:attr" of its definition
+    # A sequential task (e.g. kitchen: the switch goes on, then off) whose end state alone cannot
+    # tell whether the sequence happened: success also needs every sub-goal reached, in order.
+    success_needs_all_subgoals: bool = False
 
     @property
     def dt(self) -> float:
@@ -130,6 +136,12 @@ class TaskSpec:
         while reached < len(self.subgoals) and self.subgoals[reached].check(model, data):
             reached += 1
         return reached
+
+    def succeeded(self, model: mujoco.MjModel, data: mujoco.MjData, stage: int) -> bool:
+        """The success the worker reports and records, given the sub-goals reached so far."""
+        if self.success_needs_all_subgoals and stage < len(self.subgoals):
+            return False
+        return bool(self.success(model, data))
 
     def info(self) -> dict[str, Any]:
         """What clients and tools are told about the task (the gateway's catalog entry)."""
@@ -241,6 +253,12 @@ def get_task(name: str) -> TaskSpec:
             raise KeyError(f"task {name!r} is installed but failed to load: {_broken[name]}") from None
         known = ", ".join(sorted(TASKS)) or "none"
         raise KeyError(f"unknown task {name!r}; known tasks: {known}") from None
+
+
+def broken() -> dict[str, str]:
+    """Entry points that failed to load: name -> why."""
+    discover()
+    return dict(_broken)
 
 
 def all_tasks() -> list[TaskSpec]:

@@ -42,14 +42,18 @@ def geom_gap(model: mujoco.MjModel, data: mujoco.MjData, a: int, b: int, cap: fl
     return float(mujoco.mj_geomDistance(model, data, a, b, cap, None))
 
 
-def grasped(model: mujoco.MjModel, data: mujoco.MjData, geom: str, gap: float = 0.003) -> bool:
-    """Both finger pads within `gap` of the geom: it is held between them.
+def grasped(
+    model: mujoco.MjModel, data: mujoco.MjData, geom: str | tuple[str, ...], gap: float = 0.003
+) -> bool:
+    """Both finger pads within `gap` of the object (any of its geoms): it is held between them.
 
     Kinematic (poses only, no contact list), so it is the same whether the state comes from the live
     step or from a recorded state put back with mj_setState + mj_forward.
     """
-    gid = model.geom(geom).id
-    return all(min(geom_gap(model, data, g, gid) for g in finger) < gap for finger in finger_geoms(model))
+    gids = [model.geom(g).id for g in ((geom,) if isinstance(geom, str) else geom)]
+    return all(
+        min(geom_gap(model, data, f, g) for f in finger for g in gids) < gap for finger in finger_geoms(model)
+    )
 
 
 def sample_apart(

@@ -41,7 +41,7 @@ def drawer_open(model: mujoco.MjModel, data: mujoco.MjData) -> bool:
 
 
 def held(model: mujoco.MjModel, data: mujoco.MjData) -> bool:
-    return any(grasped(model, data, g) for g in MUG_GEOMS)
+    return grasped(model, data, MUG_GEOMS)
 
 
 _LO = np.array([-INNER[0], -INNER[1], -INNER[2]])
