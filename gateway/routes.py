@@ -1,13 +1,14 @@
 """The gateway's HTTP routes, served beside the WebSocket on the same port.
 
-`/ws` (the upgrade: origin check, refused while draining), `/healthz`, `/metrics`, `/ice.json` and
+`/ws` (the upgrade: origin check, refused while draining), `/healthz`, `/metrics`, `/tasks.json` (the
+catalog the workers publish, for the web client's task picker), `/ice.json` and
 the static web client. Everything else is a 404; paths never leave `gateway/web/`.
 """
 
 from __future__ import annotations
 
 import mimetypes
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from http import HTTPStatus
 from pathlib import Path
@@ -34,9 +35,15 @@ class Health:
 
 
 class Routes:
-    def __init__(self, settings: Settings, health: Callable[[], Health]) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        health: Callable[[], Health],
+        catalog: Callable[[], Mapping[str, object]] = dict,
+    ) -> None:
         self.settings = settings
         self.health = health
+        self.catalog = catalog
         self.allowed = [o.strip() for o in settings.allowed_origins.split(",") if o.strip()]
 
     async def process_request(self, connection: ServerConnection, request: Request) -> Response | None:
@@ -65,6 +72,8 @@ class Routes:
             return response(status, body, "application/json")
         if path == "/metrics":
             return response(HTTPStatus.OK, generate_latest(), CONTENT_TYPE_LATEST)
+        if path == "/tasks.json":  # each task's task_info, as workers publish it
+            return response(HTTPStatus.OK, _encode(self.catalog()), "application/json")
         if path == "/ice.json":  # the browser's STUN/TURN servers: the same COBALT_ICE_SERVERS
             return response(HTTPStatus.OK, self.settings.ice_servers.encode(), "application/json")
         return static(path)

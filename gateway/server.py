@@ -70,7 +70,7 @@ class Gateway:
         self.stopping = False  # draining: no new connections
         self.closed = False  # stopped: background loops end
         self.bus = RedisSessions(self)
-        self.routes = Routes(settings, self.health)
+        self.routes = Routes(settings, self.health, lambda: self.catalog)
         self._tasks: list[asyncio.Task[None]] = []
         self.media: Any = None  # gateway.media.MediaService, when aiortc is installed
 

@@ -62,6 +62,7 @@ function onMessage(m) {
       app.session = m.session;
       setStatus(`connected as ${m.user}`);
       $("task").replaceChildren(...m.tasks.map((t) => new Option(t, t)));
+      loadCatalog();
       $("device").replaceChildren(...supportedDevices(m.devices).map((d) => new Option(d, d)));
       if (params.get("device")) $("device").value = params.get("device");
       $("join").hidden = false;
@@ -185,6 +186,31 @@ function tick() {
   send({ type: "cmd", seq: app.seq, t: Date.now(), ...cmd });
 }
 
+// The task picker shows the selected task's description and sub-goals (GET /tasks.json: the catalog).
+async function loadCatalog() {
+  try {
+    app.catalog = await (await fetch("tasks.json")).json();
+  } catch {
+    app.catalog = {};
+  }
+  showTask();
+}
+
+function showTask() {
+  const info = (app.catalog || {})[$("task").value] || {};
+  $("task-desc").textContent = info.description || "";
+  $("task-goals").replaceChildren(...(info.subgoals || []).map((g) => Object.assign(document.createElement("li"), { textContent: g })));
+}
+
+$("task").onchange = showTask;
+
+// HUD: the task's sub-goals, ticked off as the worker's `stage` reaches them (latched, in order).
+function showGoals(st) {
+  const goals = app.assigned?.task_info?.subgoals || [];
+  $("hud-goals-row").hidden = goals.length === 0;
+  $("hud-goals").textContent = goals.map((g, i) => `${i < (st.stage || 0) ? "✓" : "·"} ${g}`).join("  ");
+}
+
 function onState(st) {
   const now = Date.now();
   app.lastState = st;
@@ -196,6 +222,7 @@ function onState(st) {
     $("hud-success").textContent = "–";
   }
   if (st.success) $("hud-success").textContent = "yes ✓";
+  showGoals(st);
   // Safety: a jump beyond the speed limit (a dropped phone) disables control until re-engaged.
   $("hud-control").textContent = st.cutoff ? "CUT OFF: release and re-engage" : st.clamped ? "at workspace limit" : "ok";
   $("hud-control").className = st.cutoff ? "alert" : "";

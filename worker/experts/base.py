@@ -153,7 +153,7 @@ class ScriptedExpert:
             self._cmd = (obs.ee_pos.copy(), quatlib.normalize(obs.ee_quat))
         pos, q = self._cmd
         if self._i >= len(self._phases):
-            return Command(pos.copy(), q.copy(), self._phases[-1].closed, done=True)
+            return Command(pos + self._bias, q.copy(), self._phases[-1].closed, done=True)  # hold still
         phase = self._phases[self._i]
         if self._goal is None or phase.track:
             if self._goal is None:

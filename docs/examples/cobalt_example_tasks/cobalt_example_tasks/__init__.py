@@ -1,0 +1,1 @@
+"""An example task package for Cobalt (docs/tasks.md)."""
