@@ -36,6 +36,10 @@ async def test_lift_expert_succeeds_through_the_gateway_and_its_demos_replay(lif
     client = await GatewayClient.open(lift_platform.ws_url, "lift")
     assert client.task_info["objects"] == ["cube"]
     assert client.task_info["subgoals"] == [g.name for g in task.subgoals]
+    with urllib.request.urlopen(f"{lift_platform.http_url}/tasks.json", timeout=5) as resp:
+        catalog = json.loads(resp.read())  # what the web client's task picker shows
+    assert catalog["lift"]["description"] == task.description
+    assert catalog["lift"]["subgoals"] == client.task_info["subgoals"]
     try:
         results = [await client.episode(task.expert(seed=s)) for s in range(20)]
     finally:
