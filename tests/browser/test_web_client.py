@@ -150,6 +150,10 @@ def _drive(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                 page.on("console", lambda m: console.append(m.text))
                 page.goto(f"{plat.http_url}/?device=keyboard")
                 page.wait_for_selector("#task option[value=lift]", state="attached", timeout=10_000)
+                # the picker shows the task's description and sub-goals (from /tasks.json)
+                page.wait_for_function("/red cube/.test(document.getElementById('task-desc').textContent)")
+                goals = page.locator("#task-goals li").all_inner_texts()
+                assert goals == ["cube grasped", "cube lifted 4 cm"], goals
                 t_join = time.monotonic()
                 page.click("#join-btn")
                 page.wait_for_function("window.cobalt.assigned !== null", timeout=10_000)
@@ -197,6 +201,7 @@ def _drive(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                 fps = (stats["framesDecoded"] - decoded0) / (time.monotonic() - t0)
                 lat = page.evaluate("window.cobalt.meter.summary()")
                 hud = page.inner_text("#hud")
+                assert "· cube grasped" in page.inner_text("#hud-goals"), hud  # the HUD's sub-goals, none yet
                 metrics_url = f"{plat.http_url}/metrics"
                 wait_for(
                     lambda: (
