@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from worker import quat as quatlib
+from protocol import quat as quatlib
 from worker.experts.base import ExpertParams, Observation, Phase, ScriptedExpert, square_yaw
 from worker.experts.drawers import hold, up_to
 from worker.experts.lift import grasp_pose

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from worker import quat as quatlib
+from protocol import quat as quatlib
 
 MAX_BIAS = 0.03  # m
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # TCP pointing down, fingers sliding along world y (home)

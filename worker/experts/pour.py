@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from worker import quat as quatlib
+from protocol import quat as quatlib
 from worker.experts.base import ExpertParams, Observation, Phase, ScriptedExpert, yaw_quat
 from worker.experts.drawers import hold, pick
 
