@@ -44,7 +44,9 @@ WRONG: dict[str, Callable[[int], Expert]] = {
     "kitchen": lambda s: NoBreadKitchenExpert(seed=s),
 }
 
-pytestmark = pytest.mark.slow  # ~20 s per task on a shared 2-core machine
+# slow: 20 expert episodes per task (kitchen ~600 ticks each): 20-90 s per task on a shared 2-core
+# machine, so the module-scoped rollouts get a generous timeout.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 
 @pytest.fixture(scope="module", params=SUITE)
