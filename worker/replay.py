@@ -1,7 +1,8 @@
 """Re-simulate a recorded demo: restore its first state, apply its actions through the same engine.
 
 The worker applies `actions.decode` of the recorded action from the previous applied target, and
-so does this replay, so a faithful recording reproduces every recorded state (divergence ~0).
+so does this replay (through `gym_env.TaskSlots`, the same stepping the gymnasium envs use), so a
+faithful recording reproduces every recorded state (divergence ~0).
 """
 
 from __future__ import annotations
@@ -9,8 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from dataset.replay import replay_divergence
-from worker import actions as act
-from worker.engine import VectorEnv
+from worker.gym_env import TaskSlots
 from worker.tasks import get_task, with_timestep
 
 
@@ -19,19 +19,15 @@ class Replayer:
 
     def __init__(self, task: str, timestep: float | None = None) -> None:
         self.task = get_task(task) if not timestep else with_timestep(get_task(task), timestep)
-        self.env = VectorEnv(self.task, 1, threads=1)
-        self.max_step = self.task.max_lin_speed * self.task.dt
-        self.max_turn = self.task.max_ang_speed * self.task.dt
-        self._pos, self._quat = self.env.ee_pose(0)
+        self.slots = TaskSlots(self.task, 1)
+        self.env = self.slots.engine
+        self._one = np.array([True])
 
     def _set_state(self, _model: object, _data: object, state: np.ndarray) -> None:
-        self.env.set_state(0, state)
-        self._pos, self._quat = self.env.ee_pose(0)
+        self.slots.set_state(0, state)
 
     def _step(self, _model: object, _data: object, action: np.ndarray) -> None:
-        pos, quat, grip = act.decode(self._pos, self._quat, action, self.max_step, self.max_turn)
-        self._pos, self._quat = pos, quat
-        self.env.step(pos[None], quat[None], np.array([grip]), np.array([True]))
+        self.slots.step(np.asarray(action)[None], self._one)
 
     def divergence(self, states: np.ndarray, actions: np.ndarray) -> float:
         return replay_divergence(
