@@ -1,0 +1,164 @@
+"""robomimic's own scripts on a file recorded through the real gateway and worker.
+
+Runs where robomimic is installed (`pip install -e .[robomimic,test]`, e.g. the `.venv-rl` of
+docs/policy.md); CI's default install has no torch, so there it is skipped with the reason, and
+`benchmarks/bench_policy.py` covers the same path end to end.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+pytest.importorskip("robomimic", reason="robomimic is an optional extra: pip install -e .[robomimic]")
+
+from tests.conftest import RedisServer
+from tests.integration.conftest import ROOT, Client, make_platform
+from tests.integration.test_gym_replay import drive_grasp
+
+
+def robomimic(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    """One of robomimic's scripts, unmodified, with our envs registered."""
+    return subprocess.run(
+        [sys.executable, "-m", "worker.robomimic_env", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def recorded(redis_server: RedisServer, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Two demos recorded through the gateway and a worker."""
+    out = tmp_path_factory.mktemp("robomimic")
+    plat = make_platform(redis_server, COBALT_DATA_DIR=str(out), COBALT_RUN="rm")
+
+    async def drive() -> None:
+        c = await Client.joined(plat.ws_url)
+        for _ in range(2):
+            await drive_grasp(c, steps=30)
+        await c.close()
+
+    try:
+        plat.start_basic(1)
+        asyncio.run(drive())
+    finally:
+        plat.stop()
+    yield out / "lift-rm.hdf5"
+
+
+def test_robomimic_creates_our_env_from_the_files_env_args(recorded: Path) -> None:
+    import robomimic.utils.env_utils as EnvUtils
+    import robomimic.utils.file_utils as FileUtils
+
+    from worker.robomimic_env import EnvCobalt, register
+
+    register()
+    meta = FileUtils.get_env_metadata_from_dataset(dataset_path=str(recorded))
+    env = EnvUtils.create_env_from_metadata(env_meta=meta)
+    assert isinstance(env, EnvCobalt) and env.action_dimension == 7
+    legacy = {k: v for k, v in meta.items() if k != "type"} | {"env_type": 2}  # files before `type`
+    assert isinstance(EnvUtils.create_env_from_metadata(env_meta=legacy), EnvCobalt)
+    with h5py.File(recorded, "r") as f:
+        states = f["data/demo_0/states"][()]
+        obs0 = {k: f["data/demo_0/obs"][k][0] for k in f["data/demo_0/obs"]}
+    env.reset()
+    got = env.reset_to({"states": states[0]})
+    for k, v in obs0.items():
+        np.testing.assert_array_equal(got[k], v)
+    np.testing.assert_array_equal(env.get_state()["states"], states[0])
+
+
+def test_playback_dataset_replays_our_demos_without_divergence(recorded: Path, tmp_path: Path) -> None:
+    video = tmp_path / "playback.mp4"
+    res = robomimic(
+        "playback_dataset",
+        "--dataset",
+        str(recorded),
+        "--use-actions",
+        "--render_image_names",
+        "front",
+        "--video_path",
+        str(video),
+        "--video_skip",
+        "2",
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "diverged" not in res.stdout, res.stdout[-3000:]  # robomimic warns when a state differs
+    assert video.stat().st_size > 1000
+
+
+def test_dataset_states_to_obs_renders_our_cameras(recorded: Path) -> None:
+    name = "lift-rm-img.hdf5"
+    res = robomimic(
+        "dataset_states_to_obs",
+        "--dataset",
+        str(recorded),
+        "--output_name",
+        name,
+        "--camera_names",
+        "front",
+        "wrist",
+        "--camera_height",
+        "48",
+        "--camera_width",
+        "64",
+        "--done_mode",
+        "2",
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    with h5py.File(recorded, "r") as src, h5py.File(recorded.parent / name, "r") as out:
+        for demo in ("demo_0", "demo_1"):
+            g, s = out["data"][demo], src["data"][demo]
+            assert g["obs/front_image"].shape == (len(s["actions"]), 48, 64, 3)
+            assert g["obs/wrist_image"].dtype == np.uint8 and g["obs/wrist_image"][()].std() > 1
+            np.testing.assert_array_equal(g["obs/object"][()], s["obs/object"][()])
+        env_args = json.loads(out["data"].attrs["env_args"])
+    assert env_args["type"] == 2 and env_args["env_kwargs"]["camera_names"] == ["front", "wrist"]
+
+
+def test_train_with_rollouts_then_run_trained_agent(recorded: Path, tmp_path: Path) -> None:
+    from robomimic.config import config_factory
+
+    config = config_factory("bc")
+    with config.values_unlocked():
+        config.train.data = str(recorded)
+        config.train.output_dir = str(tmp_path / "runs")
+        config.train.num_epochs = 2
+        config.train.batch_size = 16
+        config.experiment.name = "cobalt-test"
+        config.experiment.epoch_every_n_steps = 5
+        config.experiment.validate = False
+        config.experiment.rollout.enabled = True
+        config.experiment.rollout.n = 2
+        config.experiment.rollout.horizon = 15
+        config.experiment.rollout.rate = 1
+        config.experiment.save.enabled = True
+        config.experiment.save.every_n_epochs = 2
+        config.observation.modalities.obs.low_dim = [
+            "robot0_eef_pos",
+            "robot0_eef_quat",
+            "robot0_gripper_qpos",
+            "object",
+        ]
+    cfg = tmp_path / "bc.json"
+    cfg.write_text(json.dumps(config, indent=2) if isinstance(config, dict) else config.dump())
+    res = robomimic("train", "--config", str(cfg), timeout=600)
+    assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
+    assert "Rollouts took" in res.stdout and '"Success_Rate"' in res.stdout, res.stdout[-3000:]
+    ckpts = sorted((tmp_path / "runs").rglob("*.pth"))
+    assert ckpts, res.stdout[-2000:]
+    res = robomimic(
+        "run_trained_agent", "--agent", str(ckpts[-1]), "--n_rollouts", "2", "--horizon", "15", "--seed", "0"
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert '"Success_Rate"' in res.stdout or "Success_Rate" in res.stdout, res.stdout[-2000:]
