@@ -89,9 +89,12 @@ class EnvCobalt(EB.EnvBase):
 
     # ------------------------------------------------------------ episode
     def reset(self) -> dict[str, np.ndarray]:
-        seed = None if self._seeded else self._seed  # seed once; later resets continue the stream
-        self._seeded = True
-        self.env.reset(seed=seed)
+        if self._seeded:  # seeded once; later resets continue the env's stream
+            self.env.reset()
+        else:  # robomimic seeds numpy's global generator (run_trained_agent --seed): follow it
+            seed = self._seed if self._seed is not None else int(np.random.randint(2**31 - 1))
+            self.env.reset(seed=seed)
+            self._seeded = True
         self._reward = 0.0
         return self.get_observation()
 

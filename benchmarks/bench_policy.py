@@ -1,0 +1,333 @@
+"""The policy loop end to end: collect expert demos through the gateway, filter, train BC-RNN, evaluate.
+
+1. A real platform on this machine (redis-server, one worker with `--slots` slots, recording on, the
+   open-mode gateway); `--slots` scripted experts (`task.expert(seed=i)`) drive sessions through the
+   client protocol until `--demos` demos are recorded.
+2. The paper's filter, with `dataset.filtering`: success, then path length ≤ its p50 among those.
+3. robomimic's own `train.py` (through `python -m worker.robomimic_env train`), BC-RNN low-dim with
+   the robomimic paper's hyper-parameters (RNN 2x400, seq 10, GMM, lr 1e-4, batch 100, obs
+   eef pos/quat, gripper qpos, object), rollouts in our env enabled at the last epoch. Epochs are
+   bounded (`--epochs` x `--steps-per-epoch`; the paper trains 2000 x 100).
+4. robomimic's own `run_trained_agent.py` on the last checkpoint: `--rollouts` episodes in our env.
+
+Prints a table next to the paper's, writes the training curve PNG and a JSON summary. Needs the
+robomimic extra: run it with the robomimic venv,
+
+    .venv-rl/bin/python -m benchmarks.bench_policy --task lift --demos 40
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import redis
+
+from dataset import filtering
+from dataset.robomimic import read_demo_infos
+from protocol.keys import PoolKeys
+from protocol.local import free_port, redis_server_argv
+from protocol.registry import Registry
+from worker.experts.ws import GatewayClient
+from worker.tasks import get_task
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = {("lift", "BC-RNN"): 1.00}  # the paper's Lift results: BC-RNN 1.00 (Diffusion 1.00, ACT 0.88)
+SHOWN = ("Train Epoch", "Epoch ", "Average Rollout")  # robomimic output lines echoed as progress
+OBS_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+# ---------------------------------------------------------------- 1. collect
+
+
+def _wait(cond: Any, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if cond():
+                return
+        except Exception:  # not up yet
+            pass
+        time.sleep(0.2)
+    raise RuntimeError(f"timed out waiting for {what}")
+
+
+def _healthy(url: str) -> bool:
+    with urllib.request.urlopen(url, timeout=1) as resp:
+        return resp.status == 200
+
+
+async def _drive(url: str, task: str, demos: int, slots: int) -> list[Any]:
+    spec = get_task(task)
+    done: list[Any] = []
+    seeds = iter(range(demos))
+
+    async def session() -> None:
+        client = await GatewayClient.open(url, task)
+        try:
+            for seed in seeds:
+                r = await client.episode(spec.expert(seed=seed))
+                done.append(r)
+                if len(done) % 10 == 0 or len(done) == demos:
+                    ok = sum(x.success for x in done)
+                    log(f"collected {len(done)}/{demos} demos ({ok} successful)")
+        finally:
+            await client.close()
+
+    await asyncio.gather(*(session() for _ in range(slots)))
+    return done
+
+
+def collect(task: str, demos: int, slots: int, data_dir: Path) -> Path:
+    """Run the platform, let `slots` experts record `demos` episodes, stop it; returns the HDF5 path."""
+    work = Path(tempfile.mkdtemp(prefix="cobalt-bench-policy-"))
+    port, gw_port = free_port(), free_port()
+    procs: list[subprocess.Popen[bytes]] = []
+    env = {
+        **os.environ,
+        "COBALT_REDIS_URL": f"redis://127.0.0.1:{port}/0",
+        "COBALT_DATA_DIR": str(data_dir),
+        "COBALT_RUN": "bench",
+        "COBALT_SECRET": "bench-secret-not-for-production",
+        "PYTHONPATH": str(ROOT),
+    }
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    try:
+        procs.append(subprocess.Popen(redis_server_argv(port, str(work)), **quiet))
+        _wait(lambda: redis.Redis(port=port).ping(), 20, "redis")
+        worker = [sys.executable, "-m", "worker", "--task", task, "--slots", str(slots), "--threads", "1"]
+        procs.append(subprocess.Popen(worker, env=env, cwd=ROOT, **quiet))
+        registry, pool = Registry(redis.Redis(port=port)), PoolKeys(task, "local")
+        _wait(lambda: any(w.alive for w in registry.status(pool).workers), 60, "the worker's slots")
+        gateway = [sys.executable, "-m", "gateway", "--port", str(gw_port), "--open"]  # reads the catalog
+        procs.append(subprocess.Popen(gateway, env=env, cwd=ROOT, **quiet))
+        _wait(lambda: _healthy(f"http://127.0.0.1:{gw_port}/healthz"), 60, "gateway")
+        asyncio.run(_drive(f"ws://127.0.0.1:{gw_port}/ws", task, demos, slots))
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        shutil.rmtree(work, ignore_errors=True)
+    return data_dir / f"{task}-bench.hdf5"
+
+
+# ---------------------------------------------------------------- 3. train
+
+
+def bc_rnn_config(data: Path, out: Path, epochs: int, steps: int, rollouts: int, horizon: int) -> dict:
+    """robomimic's BC config with the paper's BC-RNN low-dim settings (generate_paper_configs.py)."""
+    from robomimic.config import config_factory
+
+    config = config_factory("bc")
+    with config.values_unlocked():
+        config.experiment.name = "bc_rnn_lowdim"
+        config.experiment.validate = False
+        config.experiment.epoch_every_n_steps = steps
+        config.experiment.logging.log_tb = False
+        config.experiment.render_video = False  # rollouts without 512² video frames
+        config.experiment.save.enabled = True
+        config.experiment.save.every_n_epochs = epochs
+        config.experiment.save.on_best_rollout_success_rate = False
+        config.experiment.rollout.enabled = True
+        config.experiment.rollout.n = rollouts
+        config.experiment.rollout.horizon = horizon
+        config.experiment.rollout.rate = epochs  # once, after the last epoch's training
+        config.experiment.rollout.warmstart = 0
+        config.train.data = str(data)
+        config.train.output_dir = str(out)
+        config.train.hdf5_filter_key = "paper"
+        config.train.num_epochs = epochs
+        config.train.batch_size = 100
+        config.train.seq_length = 10
+        config.train.seed = 1
+        config.algo.optim_params.policy.learning_rate.initial = 1e-4
+        config.algo.actor_layer_dims = []
+        config.algo.gmm.enabled = True
+        config.algo.rnn.enabled = True
+        config.algo.rnn.horizon = 10
+        config.algo.rnn.hidden_dim = 400
+        config.algo.rnn.num_layers = 2
+        config.observation.modalities.obs.low_dim = OBS_KEYS
+        config.observation.modalities.obs.rgb = []
+    return json.loads(config.dump())
+
+
+def robomimic(args: list[str], log_path: Path) -> str:
+    """One of robomimic's scripts with our envs registered; output teed to `log_path`."""
+    cmd = [sys.executable, "-m", "worker.robomimic_env", *args]
+    lines = []
+    with subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as p:
+        assert p.stdout is not None
+        with log_path.open("w") as f:
+            for line in p.stdout:
+                f.write(line)
+                lines.append(line)
+                if (
+                    line.startswith(("Train Epoch", "Epoch ", "Average Rollout", "saved"))
+                    or "Success_Rate" in line
+                ):
+                    print("   " + line.rstrip(), flush=True)
+    out = "".join(lines)
+    if p.returncode != 0:
+        raise RuntimeError(
+            f"{' '.join(args[:1])} failed (exit {p.returncode}); see {log_path}\n{out[-3000:]}"
+        )
+    return out
+
+
+def json_after(text: str, marker: str) -> list[dict]:
+    """Every JSON object printed right after a line starting with `marker`."""
+    out, dec = [], json.JSONDecoder()
+    for m in re.finditer(re.escape(marker) + r"[^\n]*\n", text):
+        rest = text[m.end() :]
+        start = rest.find("{")
+        if start >= 0:
+            with contextlib.suppress(json.JSONDecodeError):
+                out.append(dec.raw_decode(rest[start:])[0])
+    return out
+
+
+def plot_curve(losses: list[float], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(range(1, len(losses) + 1), losses)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("training loss (GMM negative log-likelihood)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------- main
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", default="lift")
+    ap.add_argument("--demos", type=int, default=40, help="expert demos to record through the gateway")
+    ap.add_argument("--slots", type=int, default=4, help="concurrent expert sessions (worker slots)")
+    ap.add_argument("--epochs", type=int, default=60)
+    ap.add_argument("--steps-per-epoch", type=int, default=50)
+    ap.add_argument("--rollouts", type=int, default=50, help="evaluation rollouts (run_trained_agent)")
+    ap.add_argument("--train-rollouts", type=int, default=5, help="train.py's own rollouts at the end")
+    ap.add_argument("--horizon", type=int, default=300)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "bench"), help="where the PNG and JSON go")
+    ap.add_argument("--work", help="keep the data and run here (default: a temporary directory)")
+    args = ap.parse_args(argv)
+
+    work = Path(args.work or tempfile.mkdtemp(prefix="cobalt-policy-"))
+    work.mkdir(parents=True, exist_ok=True)
+    walls: dict[str, float] = {}
+    t0 = time.monotonic()
+
+    log(f"1/4 collecting {args.demos} {args.task} expert demos through the gateway ({args.slots} sessions)")
+    data = collect(args.task, args.demos, args.slots, work / "data")
+    walls["collect"] = time.monotonic() - t0
+
+    t = time.monotonic()
+    kept = filtering.apply_filter(str(data), "paper", ["success", "path_length_m<=p50"], progress=None)
+    infos = read_demo_infos(data)
+    ok = sum(bool(i.attrs.get("success")) for i in infos)
+    log(f"2/4 filter: {len(infos)} demos, {ok} successful, {len(kept)} kept (success and path ≤ p50)")
+    walls["filter"] = time.monotonic() - t
+
+    t = time.monotonic()
+    cfg = bc_rnn_config(
+        data, work / "runs", args.epochs, args.steps_per_epoch, args.train_rollouts, args.horizon
+    )
+    (work / "bc_rnn.json").write_text(json.dumps(cfg, indent=2))
+    log(f"3/4 robomimic train.py: BC-RNN low-dim, {args.epochs} epochs x {args.steps_per_epoch} steps")
+    out = robomimic(["train", "--config", str(work / "bc_rnn.json")], work / "train.log")
+    losses = [e["Loss"] for e in json_after(out, "Train Epoch")]
+    train_rollouts = json_after(out, "Env: ")
+    walls["train"] = time.monotonic() - t
+    ckpts = sorted((work / "runs").rglob("model_epoch_*.pth"), key=lambda p: p.stat().st_mtime)
+    if not ckpts:
+        raise RuntimeError(f"no checkpoint written; see {work / 'train.log'}")
+
+    t = time.monotonic()
+    log(f"4/4 robomimic run_trained_agent.py: {args.rollouts} rollouts, horizon {args.horizon}")
+    res = robomimic(
+        [
+            "run_trained_agent",
+            "--agent",
+            str(ckpts[-1]),
+            "--n_rollouts",
+            str(args.rollouts),
+            "--horizon",
+            str(args.horizon),
+            "--seed",
+            "0",
+        ],
+        work / "eval.log",
+    )
+    stats = json_after(res, "Average Rollout Stats")[-1]
+    walls["evaluate"] = time.monotonic() - t
+    walls["total"] = time.monotonic() - t0
+
+    out_dir = Path(args.out)
+    png = out_dir / f"policy_{args.task}_bc_rnn.png"
+    plot_curve(losses, png, f"{args.task}: BC-RNN on {len(kept)} filtered expert demos")
+    paper = PAPER.get((args.task, "BC-RNN"))
+    summary = {
+        "task": args.task,
+        "demos": len(infos),
+        "successful": ok,
+        "kept": len(kept),
+        "epochs": args.epochs,
+        "steps_per_epoch": args.steps_per_epoch,
+        "batch_size": 100,
+        "final_loss": losses[-1] if losses else None,
+        "train_rollouts": train_rollouts[-1] if train_rollouts else None,
+        "eval": stats,
+        "paper_success": paper,
+        "wall_s": {k: round(v, 1) for k, v in walls.items()},
+        "checkpoint": str(ckpts[-1]),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
+    (out_dir / f"policy_{args.task}_bc_rnn.json").write_text(json.dumps(summary, indent=2))
+
+    sr = float(stats["Success_Rate"])
+    print()
+    print("| task | policy | demos (successful / kept) | training | rollouts | success (Cobalt) | paper |")
+    print("|---|---|---|---|---|---|---|")
+    print(
+        f"| {args.task} | BC-RNN low-dim | {len(infos)} ({ok} / {len(kept)}) | {args.epochs} x "
+        f"{args.steps_per_epoch} steps, batch 100 | {int(stats['Num_Success'])}/{args.rollouts} | "
+        f"**{sr:.2f}** | {paper if paper is not None else '-'} |"
+    )
+    print()
+    print("wall time (s): " + ", ".join(f"{k} {v:.0f}" for k, v in walls.items()))
+    print(f"training curve: {png}")
+    print(f"work dir: {work}")
+
+
+if __name__ == "__main__":
+    main()
