@@ -45,10 +45,11 @@ def main(argv: list[str] | None = None) -> int:
     create.add_argument("--ttl", default="24h", help="lifetime, e.g. 30m, 24h, 7d")
     create.add_argument("--secret", help="signing key (default: $COBALT_SECRET)")
 
-    from cobalt import catalog, data
+    from cobalt import catalog, data, policy
 
     data.add_parser(sub)
     catalog.add_parser(sub)
+    policy.add_parser(sub)
 
     revoke = token_sub.add_parser("revoke", help="revoke a token, or every token a user holds now")
     which = revoke.add_mutually_exclusive_group(required=True)
@@ -64,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
         return data.run(args)
     if args.command == "tasks":
         return catalog.run(args)
+    if args.command == "policy":
+        return policy.run(args)
     if args.command == "up":
         from cobalt.up import Scaling
         from cobalt.up import up as run_up

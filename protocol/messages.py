@@ -28,8 +28,8 @@ Name = Annotated[str, Meta(pattern=NAME_PATTERN)]
 Timestamp = Annotated[float, Meta(ge=0.0, le=1e13)]  # ms since the Unix epoch
 Seq = Annotated[int, Meta(ge=0, le=2**53)]
 
-DEVICES = ("keyboard", "gamepad", "spacemouse", "phone", "vr", "script")
-Device = Literal["keyboard", "gamepad", "spacemouse", "phone", "vr", "script"]
+DEVICES = ("keyboard", "gamepad", "spacemouse", "phone", "vr", "script", "policy")
+Device = Literal["keyboard", "gamepad", "spacemouse", "phone", "vr", "script", "policy"]
 
 
 class ErrorCode:

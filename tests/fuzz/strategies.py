@@ -121,7 +121,7 @@ invalid_fields = st.one_of(
     st.builds(
         lambda d: _dump({"type": "join", "task": "lift", "device": d}),
         st.text(max_size=10).filter(
-            lambda d: d not in {"keyboard", "gamepad", "spacemouse", "phone", "vr", "script"}
+            lambda d: d not in {"keyboard", "gamepad", "spacemouse", "phone", "vr", "script", "policy"}
         ),
     ),
     st.builds(

@@ -39,13 +39,19 @@ class GatewayClient:
 
     @classmethod
     async def open(
-        cls, url: str, task: str, region: str = "local", token: str | None = None, timeout: float = 60.0
+        cls,
+        url: str,
+        task: str,
+        region: str = "local",
+        token: str | None = None,
+        timeout: float = 60.0,
+        device: str = "script",
     ) -> GatewayClient:
         ws = await connect(url, compression=None, max_size=2**22, open_timeout=timeout)
         client = cls(ws)
         await client.send({"type": "hello", "token": token} if token else {"type": "hello"})
         await client.expect("welcome", timeout)
-        await client.send({"type": "join", "task": task, "region": region, "device": "script"})
+        await client.send({"type": "join", "task": task, "region": region, "device": device})
         assigned = await client.expect("assigned", timeout)
         client.task_info = assigned.get("task_info") or {}
         return client
