@@ -134,8 +134,20 @@ def collect(task: str, demos: int, slots: int, data_dir: Path) -> Path:
 # ---------------------------------------------------------------- 3. train
 
 
-def bc_rnn_config(data: Path, out: Path, epochs: int, steps: int, rollouts: int, horizon: int) -> dict:
-    """robomimic's BC config with the paper's BC-RNN low-dim settings (generate_paper_configs.py)."""
+def bc_rnn_config(
+    data: Path,
+    out: Path,
+    epochs: int,
+    steps: int,
+    rollouts: int,
+    horizon: int,
+    hidden: int = 400,
+    lr: float = 1e-4,
+    save_every: int | None = None,
+) -> dict:
+    """robomimic's BC config with the paper's BC-RNN low-dim settings (generate_paper_configs.py);
+    `hidden` (the paper: 400) sizes the LSTM, whose cost grows with its square; `lr` (the paper:
+    1e-4) is worth raising when the step budget is a few thousand instead of 200k."""
     from robomimic.config import config_factory
 
     config = config_factory("bc")
@@ -146,7 +158,7 @@ def bc_rnn_config(data: Path, out: Path, epochs: int, steps: int, rollouts: int,
         config.experiment.logging.log_tb = False
         config.experiment.render_video = False  # rollouts without 512² video frames
         config.experiment.save.enabled = True
-        config.experiment.save.every_n_epochs = epochs
+        config.experiment.save.every_n_epochs = save_every or epochs
         config.experiment.save.on_best_rollout_success_rate = False
         config.experiment.rollout.enabled = True
         config.experiment.rollout.n = rollouts
@@ -160,23 +172,30 @@ def bc_rnn_config(data: Path, out: Path, epochs: int, steps: int, rollouts: int,
         config.train.batch_size = 100
         config.train.seq_length = 10
         config.train.seed = 1
-        config.algo.optim_params.policy.learning_rate.initial = 1e-4
+        config.algo.optim_params.policy.learning_rate.initial = lr
         config.algo.actor_layer_dims = []
         config.algo.gmm.enabled = True
         config.algo.rnn.enabled = True
         config.algo.rnn.horizon = 10
-        config.algo.rnn.hidden_dim = 400
+        config.algo.rnn.hidden_dim = hidden
         config.algo.rnn.num_layers = 2
         config.observation.modalities.obs.low_dim = OBS_KEYS
         config.observation.modalities.obs.rgb = []
     return json.loads(config.dump())
 
 
-def robomimic(args: list[str], log_path: Path) -> str:
-    """One of robomimic's scripts with our envs registered; output teed to `log_path`."""
-    cmd = [sys.executable, "-m", "worker.robomimic_env", *args]
+def robomimic(args: list[str], log_path: Path, threads: int = 1) -> str:
+    """One of robomimic's scripts with our envs registered; output teed to `log_path`.
+
+    torch gets `threads` intra-op threads: on a small shared machine one thread per process is
+    several times faster than torch's default of one per core (its threads spin against the load).
+    """
+    cmd = [sys.executable, "-u", "-m", "worker.robomimic_env", *args]
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     lines = []
-    with subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as p:
+    with subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    ) as p:
         assert p.stdout is not None
         with log_path.open("w") as f:
             for line in p.stdout:
@@ -240,6 +259,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--horizon", type=int, default=300)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench"), help="where the PNG and JSON go")
     ap.add_argument("--work", help="keep the data and run here (default: a temporary directory)")
+    ap.add_argument("--data", help="skip collecting: use this recorded file (a previous run's)")
+    ap.add_argument("--torch-threads", type=int, default=1)
+    ap.add_argument("--rnn-hidden", type=int, default=400, help="LSTM width (the paper: 400)")
+    ap.add_argument("--lr", type=float, default=1e-4, help="learning rate (the paper: 1e-4)")
+    ap.add_argument("--save-every", type=int, help="also checkpoint every n epochs")
     args = ap.parse_args(argv)
 
     work = Path(args.work or tempfile.mkdtemp(prefix="cobalt-policy-"))
@@ -247,8 +271,15 @@ def main(argv: list[str] | None = None) -> None:
     walls: dict[str, float] = {}
     t0 = time.monotonic()
 
-    log(f"1/4 collecting {args.demos} {args.task} expert demos through the gateway ({args.slots} sessions)")
-    data = collect(args.task, args.demos, args.slots, work / "data")
+    if args.data:
+        data = Path(args.data)
+        log(f"1/4 using the demos recorded in {data}")
+    else:
+        log(
+            f"1/4 collecting {args.demos} {args.task} expert demos through the gateway"
+            f" ({args.slots} sessions)"
+        )
+        data = collect(args.task, args.demos, args.slots, work / "data")
     walls["collect"] = time.monotonic() - t0
 
     t = time.monotonic()
@@ -263,8 +294,11 @@ def main(argv: list[str] | None = None) -> None:
         data, work / "runs", args.epochs, args.steps_per_epoch, args.train_rollouts, args.horizon
     )
     (work / "bc_rnn.json").write_text(json.dumps(cfg, indent=2))
-    log(f"3/4 robomimic train.py: BC-RNN low-dim, {args.epochs} epochs x {args.steps_per_epoch} steps")
-    out = robomimic(["train", "--config", str(work / "bc_rnn.json")], work / "train.log")
+    log(
+        f"3/4 robomimic train.py: BC-RNN low-dim (LSTM 2x{args.rnn_hidden}), "
+        f"{args.epochs} epochs x {args.steps_per_epoch} steps"
+    )
+    out = robomimic(["train", "--config", str(work / "bc_rnn.json")], work / "train.log", args.torch_threads)
     losses = [e["Loss"] for e in json_after(out, "Train Epoch")]
     train_rollouts = json_after(out, "Env: ")
     walls["train"] = time.monotonic() - t
@@ -287,6 +321,7 @@ def main(argv: list[str] | None = None) -> None:
             "0",
         ],
         work / "eval.log",
+        args.torch_threads,
     )
     stats = json_after(res, "Average Rollout Stats")[-1]
     walls["evaluate"] = time.monotonic() - t
@@ -304,6 +339,8 @@ def main(argv: list[str] | None = None) -> None:
         "epochs": args.epochs,
         "steps_per_epoch": args.steps_per_epoch,
         "batch_size": 100,
+        "rnn_hidden": args.rnn_hidden,
+        "lr": args.lr,
         "final_loss": losses[-1] if losses else None,
         "train_rollouts": train_rollouts[-1] if train_rollouts else None,
         "eval": stats,
@@ -319,8 +356,9 @@ def main(argv: list[str] | None = None) -> None:
     print("| task | policy | demos (successful / kept) | training | rollouts | success (Cobalt) | paper |")
     print("|---|---|---|---|---|---|---|")
     print(
-        f"| {args.task} | BC-RNN low-dim | {len(infos)} ({ok} / {len(kept)}) | {args.epochs} x "
-        f"{args.steps_per_epoch} steps, batch 100 | {int(stats['Num_Success'])}/{args.rollouts} | "
+        f"| {args.task} | BC-RNN low-dim, LSTM 2x{args.rnn_hidden} | {len(infos)} ({ok} / {len(kept)}) | "
+        f"{args.epochs} x {args.steps_per_epoch} steps, batch 100, lr {args.lr:g} | "
+        f"{int(stats['Num_Success'])}/{args.rollouts} | "
         f"**{sr:.2f}** | {paper if paper is not None else '-'} |"
     )
     print()

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("robomimic", reason="robomimic is an optional extra: pip install -e .[robomimic]")
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # robomimic scripts start torch: slow here
 
 from tests.conftest import RedisServer
 from tests.integration.conftest import ROOT, Client, make_platform
@@ -126,18 +127,26 @@ def test_dataset_states_to_obs_renders_our_cameras(recorded: Path) -> None:
     assert env_args["type"] == 2 and env_args["env_kwargs"]["camera_names"] == ["front", "wrist"]
 
 
-def test_train_with_rollouts_then_run_trained_agent(recorded: Path, tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def trained(recorded: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """A tiny BC-RNN trained by robomimic's train.py on the recorded file, rollouts in our env on."""
     from robomimic.config import config_factory
 
+    runs = tmp_path_factory.mktemp("runs")
     config = config_factory("bc")
     with config.values_unlocked():
         config.train.data = str(recorded)
-        config.train.output_dir = str(tmp_path / "runs")
+        config.train.output_dir = str(runs)
         config.train.num_epochs = 2
         config.train.batch_size = 16
+        config.train.seq_length = 5
+        config.algo.rnn.enabled = True
+        config.algo.rnn.horizon = 5
+        config.algo.rnn.hidden_dim = 32
         config.experiment.name = "cobalt-test"
         config.experiment.epoch_every_n_steps = 5
         config.experiment.validate = False
+        config.experiment.render_video = False
         config.experiment.rollout.enabled = True
         config.experiment.rollout.n = 2
         config.experiment.rollout.horizon = 15
@@ -150,15 +159,61 @@ def test_train_with_rollouts_then_run_trained_agent(recorded: Path, tmp_path: Pa
             "robot0_gripper_qpos",
             "object",
         ]
-    cfg = tmp_path / "bc.json"
-    cfg.write_text(json.dumps(config, indent=2) if isinstance(config, dict) else config.dump())
+    cfg = runs / "bc.json"
+    cfg.write_text(config.dump())
     res = robomimic("train", "--config", str(cfg), timeout=600)
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
-    assert "Rollouts took" in res.stdout and '"Success_Rate"' in res.stdout, res.stdout[-3000:]
-    ckpts = sorted((tmp_path / "runs").rglob("*.pth"))
+    ckpts = sorted(runs.rglob("*.pth"))
     assert ckpts, res.stdout[-2000:]
+    return ckpts[-1], res.stdout
+
+
+def test_train_with_rollouts_then_run_trained_agent(trained: tuple[Path, str]) -> None:
+    ckpt, out = trained
+    assert "Rollouts took" in out and '"Success_Rate"' in out, out[-3000:]  # train.py rolled out in our env
     res = robomimic(
-        "run_trained_agent", "--agent", str(ckpts[-1]), "--n_rollouts", "2", "--horizon", "15", "--seed", "0"
+        "run_trained_agent", "--agent", str(ckpt), "--n_rollouts", "2", "--horizon", "15", "--seed", "0"
     )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    assert '"Success_Rate"' in res.stdout or "Success_Rate" in res.stdout, res.stdout[-2000:]
+    assert "Average Rollout Stats" in res.stdout and '"Success_Rate"' in res.stdout, res.stdout[-2000:]
+
+
+def test_a_policy_drives_a_slot_through_the_gateway_and_is_recorded(
+    trained: tuple[Path, str], redis_server: RedisServer, tmp_path: Path
+) -> None:
+    plat = make_platform(redis_server, COBALT_DATA_DIR=str(tmp_path), COBALT_RUN="policy")
+    try:
+        plat.start_basic(1)
+        res = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cobalt.cli",
+                "policy",
+                "serve",
+                str(trained[0]),
+                "--task",
+                "lift",
+                "--url",
+                plat.ws_url,
+                "--episodes",
+                "2",
+                "--horizon",
+                "20",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=300,
+        )
+    finally:
+        plat.stop()
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "episode 2/2" in res.stdout, res.stdout
+    with h5py.File(tmp_path / "lift-policy.hdf5", "r") as f:
+        demos = [f["data"][d] for d in f["data"]]
+        driven = [g for g in demos if g.attrs["end_reason"] == "end"]
+        assert len(driven) == 2 and all(g.attrs["device"] == "policy" for g in demos)
+        for g in driven:  # recorded like any operator's demo: actions, states, metrics
+            assert g.attrs["num_samples"] >= 15 and "metric_path_length_m" in g.attrs
+            assert np.abs(g["actions"][()]).max() <= 1.0
