@@ -28,6 +28,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -184,11 +185,13 @@ def bc_rnn_config(
     return json.loads(config.dump())
 
 
-def robomimic(args: list[str], log_path: Path, threads: int = 1) -> str:
+def robomimic(args: list[str], log_path: Path, threads: int = 1, budget_s: float | None = None) -> str:
     """One of robomimic's scripts with our envs registered; output teed to `log_path`.
 
     torch gets `threads` intra-op threads: on a small shared machine one thread per process is
     several times faster than torch's default of one per core (its threads spin against the load).
+    With `budget_s`, the script is stopped (SIGTERM) when that much time has passed: for train.py,
+    the last checkpoint it saved is the result.
     """
     cmd = [sys.executable, "-u", "-m", "worker.robomimic_env", *args]
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
@@ -197,6 +200,9 @@ def robomimic(args: list[str], log_path: Path, threads: int = 1) -> str:
         cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     ) as p:
         assert p.stdout is not None
+        timer = threading.Timer(budget_s, p.terminate) if budget_s else None
+        if timer is not None:
+            timer.start()
         with log_path.open("w") as f:
             for line in p.stdout:
                 f.write(line)
@@ -207,7 +213,12 @@ def robomimic(args: list[str], log_path: Path, threads: int = 1) -> str:
                 ):
                     print("   " + line.rstrip(), flush=True)
     out = "".join(lines)
-    if p.returncode != 0:
+    stopped = timer is not None and not timer.is_alive()
+    if timer is not None:
+        timer.cancel()
+    if stopped:
+        print(f"   (stopped after the {budget_s:.0f} s budget)", flush=True)
+    elif p.returncode != 0:
         raise RuntimeError(
             f"{' '.join(args[:1])} failed (exit {p.returncode}); see {log_path}\n{out[-3000:]}"
         )
@@ -264,6 +275,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rnn-hidden", type=int, default=400, help="LSTM width (the paper: 400)")
     ap.add_argument("--lr", type=float, default=1e-4, help="learning rate (the paper: 1e-4)")
     ap.add_argument("--save-every", type=int, help="also checkpoint every n epochs")
+    ap.add_argument(
+        "--train-minutes", type=float, help="stop train.py after this long and use its last checkpoint"
+    )
     args = ap.parse_args(argv)
 
     work = Path(args.work or tempfile.mkdtemp(prefix="cobalt-policy-"))
@@ -298,11 +312,14 @@ def main(argv: list[str] | None = None) -> None:
         f"3/4 robomimic train.py: BC-RNN low-dim (LSTM 2x{args.rnn_hidden}), "
         f"{args.epochs} epochs x {args.steps_per_epoch} steps"
     )
-    out = robomimic(["train", "--config", str(work / "bc_rnn.json")], work / "train.log", args.torch_threads)
+    budget = args.train_minutes * 60 if args.train_minutes else None
+    out = robomimic(
+        ["train", "--config", str(work / "bc_rnn.json")], work / "train.log", args.torch_threads, budget
+    )
     losses = [e["Loss"] for e in json_after(out, "Train Epoch")]
     train_rollouts = json_after(out, "Env: ")
     walls["train"] = time.monotonic() - t
-    ckpts = sorted((work / "runs").rglob("model_epoch_*.pth"), key=lambda p: p.stat().st_mtime)
+    ckpts = sorted((work / "runs").rglob("model_epoch_*.pth"), key=lambda p: int(p.stem.split("_")[-1]))
     if not ckpts:
         raise RuntimeError(f"no checkpoint written; see {work / 'train.log'}")
 
@@ -340,6 +357,7 @@ def main(argv: list[str] | None = None) -> None:
         "steps_per_epoch": args.steps_per_epoch,
         "batch_size": 100,
         "rnn_hidden": args.rnn_hidden,
+        "epochs_trained": len(losses),
         "lr": args.lr,
         "final_loss": losses[-1] if losses else None,
         "train_rollouts": train_rollouts[-1] if train_rollouts else None,
@@ -357,7 +375,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|---|")
     print(
         f"| {args.task} | BC-RNN low-dim, LSTM 2x{args.rnn_hidden} | {len(infos)} ({ok} / {len(kept)}) | "
-        f"{args.epochs} x {args.steps_per_epoch} steps, batch 100, lr {args.lr:g} | "
+        f"{len(losses)} x {args.steps_per_epoch} steps, batch 100, lr {args.lr:g} | "
         f"{int(stats['Num_Success'])}/{args.rollouts} | "
         f"**{sr:.2f}** | {paper if paper is not None else '-'} |"
     )
