@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 pytest.importorskip("robomimic", reason="robomimic is an optional extra: pip install -e .[robomimic]")
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # robomimic scripts start torch: slow here
-
 from tests.conftest import RedisServer
 from tests.integration.conftest import ROOT, Client, make_platform
 from tests.integration.test_gym_replay import drive_grasp
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # robomimic scripts start torch: slow here
 
 
 def robomimic(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
