@@ -305,11 +305,22 @@ def main(argv: list[str] | None = None) -> None:
 
     t = time.monotonic()
     cfg = bc_rnn_config(
-        data, work / "runs", args.epochs, args.steps_per_epoch, args.train_rollouts, args.horizon
+        data,
+        work / "runs",
+        args.epochs,
+        args.steps_per_epoch,
+        args.train_rollouts,
+        args.horizon,
+        hidden=args.rnn_hidden,
+        lr=args.lr,
+        save_every=args.save_every,
     )
+    # what robomimic will be told (the table reports these, not the flags)
+    hidden = cfg["algo"]["rnn"]["hidden_dim"]
+    lr = cfg["algo"]["optim_params"]["policy"]["learning_rate"]["initial"]
     (work / "bc_rnn.json").write_text(json.dumps(cfg, indent=2))
     log(
-        f"3/4 robomimic train.py: BC-RNN low-dim (LSTM 2x{args.rnn_hidden}), "
+        f"3/4 robomimic train.py: BC-RNN low-dim (LSTM 2x{hidden}), "
         f"{args.epochs} epochs x {args.steps_per_epoch} steps"
     )
     budget = args.train_minutes * 60 if args.train_minutes else None
@@ -356,9 +367,9 @@ def main(argv: list[str] | None = None) -> None:
         "epochs": args.epochs,
         "steps_per_epoch": args.steps_per_epoch,
         "batch_size": 100,
-        "rnn_hidden": args.rnn_hidden,
+        "rnn_hidden": hidden,
         "epochs_trained": len(losses),
-        "lr": args.lr,
+        "lr": lr,
         "final_loss": losses[-1] if losses else None,
         "train_rollouts": train_rollouts[-1] if train_rollouts else None,
         "eval": stats,
@@ -374,8 +385,8 @@ def main(argv: list[str] | None = None) -> None:
     print("| task | policy | demos (successful / kept) | training | rollouts | success (Cobalt) | paper |")
     print("|---|---|---|---|---|---|---|")
     print(
-        f"| {args.task} | BC-RNN low-dim, LSTM 2x{args.rnn_hidden} | {len(infos)} ({ok} / {len(kept)}) | "
-        f"{len(losses)} x {args.steps_per_epoch} steps, batch 100, lr {args.lr:g} | "
+        f"| {args.task} | BC-RNN low-dim, LSTM 2x{hidden} | {len(infos)} ({ok} / {len(kept)}) | "
+        f"{len(losses)} x {args.steps_per_epoch} steps, batch 100, lr {lr:g} | "
         f"{int(stats['Num_Success'])}/{args.rollouts} | "
         f"**{sr:.2f}** | {paper if paper is not None else '-'} |"
     )
