@@ -164,7 +164,8 @@ def bc_rnn_config(
         config.experiment.rollout.enabled = True
         config.experiment.rollout.n = rollouts
         config.experiment.rollout.horizon = horizon
-        config.experiment.rollout.rate = epochs  # once, after the last epoch's training
+        # once after the last epoch; robomimic also rolls out whenever it saves a recurring checkpoint
+        config.experiment.rollout.rate = epochs
         config.experiment.rollout.warmstart = 0
         config.train.data = str(data)
         config.train.output_dir = str(out)
