@@ -145,6 +145,7 @@ def bc_rnn_config(
     hidden: int = 400,
     lr: float = 1e-4,
     save_every: int | None = None,
+    gmm: bool = True,
 ) -> dict:
     """robomimic's BC config with the paper's BC-RNN low-dim settings (generate_paper_configs.py);
     `hidden` (the paper: 400) sizes the LSTM, whose cost grows with its square; `lr` (the paper:
@@ -176,7 +177,7 @@ def bc_rnn_config(
         config.train.seed = 1
         config.algo.optim_params.policy.learning_rate.initial = lr
         config.algo.actor_layer_dims = []
-        config.algo.gmm.enabled = True
+        config.algo.gmm.enabled = gmm  # the paper: on; off gives an L2 BC-RNN
         config.algo.rnn.enabled = True
         config.algo.rnn.horizon = 10
         config.algo.rnn.hidden_dim = hidden
@@ -247,7 +248,7 @@ def plot_curve(losses: list[float], path: Path, title: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(range(1, len(losses) + 1), losses)
     ax.set_xlabel("epoch")
-    ax.set_ylabel("training loss (GMM negative log-likelihood)")
+    ax.set_ylabel("training loss")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -274,6 +275,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data", help="skip collecting: use this recorded file (a previous run's)")
     ap.add_argument("--torch-threads", type=int, default=1)
     ap.add_argument("--rnn-hidden", type=int, default=400, help="LSTM width (the paper: 400)")
+    ap.add_argument("--no-gmm", action="store_true", help="L2 action head instead of the paper's GMM")
     ap.add_argument("--lr", type=float, default=1e-4, help="learning rate (the paper: 1e-4)")
     ap.add_argument("--save-every", type=int, help="also checkpoint every n epochs")
     ap.add_argument(
@@ -315,10 +317,12 @@ def main(argv: list[str] | None = None) -> None:
         hidden=args.rnn_hidden,
         lr=args.lr,
         save_every=args.save_every,
+        gmm=not args.no_gmm,
     )
     # what robomimic will be told (the table reports these, not the flags)
     hidden = cfg["algo"]["rnn"]["hidden_dim"]
     lr = cfg["algo"]["optim_params"]["policy"]["learning_rate"]["initial"]
+    head = "GMM" if cfg["algo"]["gmm"]["enabled"] else "L2"
     (work / "bc_rnn.json").write_text(json.dumps(cfg, indent=2))
     log(
         f"3/4 robomimic train.py: BC-RNN low-dim (LSTM 2x{hidden}), "
@@ -357,7 +361,8 @@ def main(argv: list[str] | None = None) -> None:
     walls["total"] = time.monotonic() - t0
 
     out_dir = Path(args.out)
-    png = out_dir / f"policy_{args.task}_bc_rnn.png"
+    tag = "" if head == "GMM" else "_l2"
+    png = out_dir / f"policy_{args.task}_bc_rnn{tag}.png"
     plot_curve(losses, png, f"{args.task}: BC-RNN on {len(kept)} filtered expert demos")
     paper = PAPER.get((args.task, "BC-RNN"))
     summary = {
@@ -371,6 +376,7 @@ def main(argv: list[str] | None = None) -> None:
         "rnn_hidden": hidden,
         "epochs_trained": len(losses),
         "lr": lr,
+        "head": head,
         "final_loss": losses[-1] if losses else None,
         "train_rollouts": train_rollouts[-1] if train_rollouts else None,
         "eval": stats,
@@ -379,14 +385,14 @@ def main(argv: list[str] | None = None) -> None:
         "checkpoint": str(ckpts[-1]),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
-    (out_dir / f"policy_{args.task}_bc_rnn.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / f"policy_{args.task}_bc_rnn{tag}.json").write_text(json.dumps(summary, indent=2))
 
     sr = float(stats["Success_Rate"])
     print()
     print("| task | policy | demos (successful / kept) | training | rollouts | success (Cobalt) | paper |")
     print("|---|---|---|---|---|---|---|")
     print(
-        f"| {args.task} | BC-RNN low-dim, LSTM 2x{hidden} | {len(infos)} ({ok} / {len(kept)}) | "
+        f"| {args.task} | BC-RNN low-dim, LSTM 2x{hidden}, {head} | {len(infos)} ({ok} / {len(kept)}) | "
         f"{len(losses)} x {args.steps_per_epoch} steps, batch 100, lr {lr:g} | "
         f"{int(stats['Num_Success'])}/{args.rollouts} | "
         f"**{sr:.2f}** | {paper if paper is not None else '-'} |"
