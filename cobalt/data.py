@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -22,20 +23,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     st.add_argument(
         "--by",
         action="append",
-        choices=["task", "device", "operator", "region"],
-        help="group by (repeatable; default: task, device, operator)",
+        choices=["task", "device", "operator", "region", "end_reason"],
+        help="group by (repeatable; default: task, device, operator, end_reason)",
     )
     st.add_argument("--plot", type=Path, help="write metric distributions to this PNG")
     st.add_argument("--json", action="store_true", help="print JSON instead of tables")
 
-    flt = cmds.add_parser("filter", help="write mask/<key> with the demos that pass every rule")
+    flt = cmds.add_parser(
+        "filter",
+        help="write mask/<key> with the demos that pass every rule",
+        description="Write mask/<key>: the demos that pass every --rule (repeated rules are ANDed, "
+        "each applied to what the previous ones passed), or delete a mask with --delete KEY.",
+    )
     flt.add_argument("file", type=Path)
-    flt.add_argument("--key", required=True, help="mask name, e.g. better")
+    which = flt.add_mutually_exclusive_group(required=True)
+    which.add_argument("--key", help="mask name to write, e.g. better")
+    which.add_argument("--delete", metavar="KEY", help="remove mask/KEY (demos are never touched)")
     flt.add_argument(
         "--rule",
         action="append",
-        required=True,
-        help='e.g. success, not_interrupted, "path_length_m<=p50", "operator==ada"',
+        help='repeatable, ANDed: e.g. success, not_interrupted, "path_length_m<=p50", "operator==ada", '
+        '"end_reason!=reset"',
     )
     flt.add_argument("--base-mask", help="filter only the demos of this mask")
 
@@ -64,9 +72,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _stats(args: argparse.Namespace) -> int:
     demos = [d for f in args.files for d in robomimic.read_demo_infos(f, progress=None)]
-    groups = {by: stats.summary_rows(demos, by=by) for by in (args.by or ["task", "device", "operator"])}
+    by_default = ["task", "device", "operator", "end_reason"]
+    groups = {by: stats.summary_rows(demos, by=by) for by in (args.by or by_default)}
     if args.json:
-        print(json.dumps(groups, indent=1, default=float))
+        print(json.dumps(_json_safe(groups), indent=1, allow_nan=False))
     else:
         for by, rows in groups.items():
             print(f"\n## per {by}\n{stats.format_table(rows)}")
@@ -78,8 +87,40 @@ def _stats(args: argparse.Namespace) -> int:
     return 0
 
 
+def _json_safe(value: object) -> object:
+    """Strict JSON: NaN and infinities (undefined metrics) become null, numpy scalars plain numbers."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if hasattr(value, "item"):  # numpy scalar
+        value = value.item()  # type: ignore[union-attr]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def _filter(args: argparse.Namespace) -> int:
-    names = filtering.apply_filter(args.file, args.key, args.rule, base_mask=args.base_mask, progress=None)
+    if args.delete:
+        if not robomimic.delete_mask(args.file, args.delete):
+            masks = ", ".join(robomimic.list_masks(args.file)) or "none"
+            print(
+                f"cobalt data filter: {args.file} has no mask {args.delete!r} (masks: {masks})",
+                file=sys.stderr,
+            )
+            return 2
+        print(f"mask/{args.delete} deleted")
+        return 0
+    if not args.rule:
+        print("cobalt data filter: --key needs at least one --rule", file=sys.stderr)
+        return 2
+    try:
+        names = filtering.apply_filter(
+            args.file, args.key, args.rule, base_mask=args.base_mask, progress=None
+        )
+    except filtering.RuleError as exc:
+        print(f"cobalt data filter: {exc}", file=sys.stderr)
+        return 2
     total = len(robomimic.read_demo_infos(args.file))
     print(f"mask/{args.key}: {len(names)} of {total} demos ({', '.join(args.rule)})")
     return 0

@@ -8,7 +8,13 @@ A rule never passes a NaN (unmeasured) value. Text form, for the CLI (`parse_rul
     not_interrupted              drop crash-recovered demos
     path_length_m<=p50           metric at or below its 50th percentile over the candidate demos
     jitter_trans_mps2<=3.5       absolute threshold (also >=)
-    operator==alice              attribute equality (also !=)
+    operator==alice              attribute equality (also !=); numbers compare as numbers,
+                                 so `success==1` and `success==1.0` are the same rule
+    end_reason!=reset            drop the demos an operator abandoned with reset
+
+Several rules are ANDed (each narrows what the previous ones passed). A rule that does not parse,
+or that names neither an attribute nor a metric of the demos, is a `RuleError` whose message lists
+the valid names (`check_rules`).
 """
 
 from __future__ import annotations
@@ -80,7 +86,21 @@ class Equals:
     negate: bool = False
 
     def select(self, demos: Sequence[DemoInfo]) -> list[bool]:
-        return [(str(d.get(self.key, "")) == self.value) != self.negate for d in demos]
+        return [_equal(d.get(self.key, ""), self.value) != self.negate for d in demos]
+
+
+def _equal(attr: object, value: str) -> bool:
+    """Numbers as numbers (1 == 1.0 == True), everything else as text."""
+    a, v = _num(attr), _num(value)
+    if not math.isnan(a) and not math.isnan(v):
+        return a == v
+    if isinstance(attr, bytes):
+        attr = attr.decode("utf-8", "replace")
+    return str(attr) == value
+
+
+class RuleError(ValueError):
+    """A filter rule that does not parse or names nothing the demos have; the message says what would."""
 
 
 @dataclass(frozen=True)
@@ -112,14 +132,41 @@ def parse_rule(text: str) -> Rule:
         return Flag("interrupted", False)
     m = _RULE_RE.match(t)
     if not m:
-        raise ValueError(f"cannot parse filter rule {text!r}")
+        raise RuleError(
+            f"cannot parse filter rule {text!r}: expected success, not_interrupted or NAME OP VALUE "
+            "with OP one of <= >= == != (e.g. path_length_m<=p50, operator==ada)"
+        )
     key, op, val = m.groups()
     if op in ("==", "!="):
         return Equals(key, val, negate=op == "!=")
     pm = re.fullmatch(r"p(\d+(?:\.\d+)?)", val)
     if pm:
         return Percentile(key, float(pm.group(1)), op)
-    return Threshold(key, op, float(val))
+    threshold = _num(val)
+    if math.isnan(threshold):
+        raise RuleError(f"filter rule {text!r}: {val!r} is neither a number nor a percentile like p50")
+    return Threshold(key, op, threshold)
+
+
+def rule_names(demos: Sequence[DemoInfo]) -> list[str]:
+    """Every name a rule may use over these demos: attributes, and metrics by their bare name."""
+    names = {"success", "not_interrupted"}
+    for d in demos:
+        names.update(k for k in d.attrs if k not in ("model_file",))
+        names.update(d.metrics)
+    return sorted(names)
+
+
+def check_rules(rules: Sequence[Rule], demos: Sequence[DemoInfo]) -> None:
+    """Refuse a rule naming something no demo has (a typo would otherwise select nothing silently)."""
+    if not demos:
+        return
+    valid = set(rule_names(demos))
+    for rule in rules:
+        if rule.key not in valid and not (isinstance(rule, Flag) and rule.key == "interrupted"):
+            raise RuleError(
+                f"no attribute or metric {rule.key!r} in these demos; valid: {', '.join(sorted(valid))}"
+            )
 
 
 def select_demos(demos: Sequence[DemoInfo], rules: Iterable[Rule]) -> list[str]:
@@ -145,6 +192,7 @@ def apply_filter(
     if base_mask is not None:
         allowed = set(read_mask(path, base_mask))
         demos = [d for d in demos if d.name in allowed]
+    check_rules(parsed, demos)
     names = select_demos(demos, parsed)
     write_mask(path, key, names)
     return names

@@ -249,6 +249,15 @@ def list_masks(path: str | os.PathLike) -> list[str]:
         return sorted(f["mask"]) if "mask" in f else []
 
 
+def delete_mask(path: str | os.PathLike, key: str) -> bool:
+    """Remove `mask/<key>` (demos untouched); False if there was no such mask."""
+    with open_dataset(path, "a") as f:
+        if "mask" not in f or key not in f["mask"]:
+            return False
+        del f["mask"][key]
+        return True
+
+
 def write_mask(path: str | os.PathLike, key: str, names: Sequence[str]) -> None:
     """Write (or replace) `mask/<key>` as np.array(names, dtype='S'), touching no demo data."""
     with open_dataset(path, "a") as f:

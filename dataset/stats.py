@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from dataset.keep import NEVER_KEPT
 from dataset.metrics import reset_rate
 from dataset.robomimic import DemoInfo
 
@@ -30,13 +31,23 @@ DEFAULT_PLOT_METRICS = (
 )
 
 
+def counted(demos: Iterable[DemoInfo]) -> list[DemoInfo]:
+    """The demos statistics count: a discarded episode is never one (older files may hold some)."""
+    return [d for d in demos if d.attrs.get("end_reason", "") not in NEVER_KEPT]
+
+
+SUCCESS_ONLY = frozenset({"completion_time_s"})  # defined by the first success: failures have none
+
+
 def summary_rows(demos: Iterable[DemoInfo], by: str = "task", progress: bool | None = False) -> list[dict]:
-    """One row per value of attribute `by` ("task", "device", "operator", "region"), sorted by
-    value, plus a final "ALL" row: demos, successes, success_rate, interrupted, frames, hours
-    (Σ end − start), mean_completion_s (successful demos), reset_rate (end_reason == "reset")."""
+    """One row per value of attribute `by` ("task", "device", "operator", "region", "end_reason"),
+    sorted by value, plus a final "ALL" row: demos, successes (the simulator's success check),
+    operator_verdicts / operator_successes (episodes the operator ended with a verdict / with
+    "success"), success_rate, interrupted, frames, hours (Σ end − start), mean_completion_s
+    (successful demos), reset_rate (end_reason == "reset"). Discarded demos are left out."""
     groups: dict[str, list[DemoInfo]] = defaultdict(list)
     everything = []
-    for d in tqdm(demos, desc=f"stats by {by}", disable=not progress):
+    for d in tqdm(counted(demos), desc=f"stats by {by}", disable=not progress):
         groups[str(d.attrs.get(by, ""))].append(d)
         everything.append(d)
     rows = [_row(by, k, groups[k]) for k in sorted(groups)]
@@ -50,10 +61,13 @@ def _row(by: str, key: str, ds: Sequence[DemoInfo]) -> dict[str, Any]:
     dur = [d.duration_s for d in ds]
     comp = [d.metrics.get("completion_time_s", math.nan) for d in ds if d.attrs.get("success", False)]
     comp = [c for c in comp if math.isfinite(c)]
+    verdicts = [v for d in ds if math.isfinite(v := d.metrics.get("operator_success", math.nan))]
     return {
         by: key,
         "demos": n,
         "successes": succ,
+        "operator_verdicts": len(verdicts),
+        "operator_successes": sum(v == 1.0 for v in verdicts),
         "success_rate": succ / n if n else math.nan,
         "interrupted": sum(bool(d.attrs.get("interrupted", False)) for d in ds),
         "frames": sum(d.num_samples for d in ds),
@@ -66,11 +80,14 @@ def _row(by: str, key: str, ds: Sequence[DemoInfo]) -> dict[str, Any]:
 def metric_distributions(
     demos: Iterable[DemoInfo], metrics: Sequence[str] = DEFAULT_PLOT_METRICS
 ) -> dict[str, np.ndarray]:
-    """metric -> finite values over the demos (NaN = unmeasured is left out)."""
-    demos = list(demos)
+    """metric -> finite values over the demos (NaN = unmeasured is left out). Completion time is
+    taken over successful demos only, as in `summary_rows` (a failed demo's "completion time" is its
+    duration), so the plot's mean is the table's `mean_completion_s`."""
+    demos = counted(demos)
     out = {}
     for m in metrics:
-        v = np.array([d.metrics.get(m, math.nan) for d in demos], dtype=float)
+        chosen = [d for d in demos if d.attrs.get("success", False)] if m in SUCCESS_ONLY else demos
+        v = np.array([d.metrics.get(m, math.nan) for d in chosen], dtype=float)
         out[m] = v[np.isfinite(v)]
     return out
 
@@ -95,7 +112,7 @@ def format_table(rows: Sequence[dict]) -> str:
 def render_metric_histograms(
     distributions: dict[str, np.ndarray], out_png: str | os.PathLike, bins: int = 30, title: str = ""
 ) -> None:
-    """Write one histogram panel per metric to a PNG."""
+    """Write one histogram panel per metric to a PNG (the dashed line and the title give the mean)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -107,10 +124,13 @@ def render_metric_histograms(
     fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3 * nrow), squeeze=False)
     for ax, k in zip(axes.flat, keys, strict=False):
         v = distributions[k]
+        mean = ""
         if len(v):
             ax.hist(v, bins=bins)
-        ax.set_title(f"{k} (n={len(v)})", fontsize=9)
-    for ax in list(axes.flat)[len(keys):]:
+            ax.axvline(float(np.mean(v)), color="k", linestyle="--", linewidth=1)
+            mean = f", mean {float(np.mean(v)):.3g}"
+        ax.set_title(f"{k} (n={len(v)}{mean})", fontsize=9)
+    for ax in list(axes.flat)[len(keys) :]:
         ax.axis("off")
     if title:
         fig.suptitle(title)

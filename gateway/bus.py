@@ -276,7 +276,16 @@ class RedisSessions:
             if status.free == 0 and not refresh_positions:
                 continue
             for conn in conns:
-                claim = await self.registry.claim(pool, conn.session.id, placement=self.settings.placement)
+                # The attach this claim may append carries who drives with what: without them a
+                # promoted session (or a join racing this loop) recorded demos with no operator/device.
+                session = conn.session
+                claim = await self.registry.claim(
+                    pool,
+                    session.id,
+                    user=session.identity.user if session.identity else "",
+                    device=session.device,
+                    placement=self.settings.placement,
+                )
                 await self.on_claim(conn, claim)
 
     async def _check_assignments(self) -> None:

@@ -62,7 +62,7 @@ class StoreCommand:
 
 @dataclass(frozen=True)
 class Control:
-    op: str  # reset | end | keyframe
+    op: str  # reset | discard | end | keyframe
     fields: tuple[tuple[str, str], ...] = ()
 
 

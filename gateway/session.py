@@ -41,6 +41,7 @@ from protocol.messages import (
     Assigned,
     ClientLimits,
     Cmd,
+    Discard,
     End,
     ErrorCode,
     FrameClock,
@@ -144,6 +145,8 @@ class Session:
             return [StoreCommand(self._with_gripper(now_ms))]
         if isinstance(msg, Reset):
             return [Control("reset")]
+        if isinstance(msg, Discard):
+            return [Control("discard")]
         if isinstance(msg, RtcOffer):
             return self._rtc_offer(msg)
         if isinstance(msg, RtcClose):

@@ -108,6 +108,10 @@ class Reset(Struct, frozen=True, tag="reset", omit_defaults=True):
     pass
 
 
+class Discard(Struct, frozen=True, tag="discard"):
+    """Abandon the episode without saving it (the operator's "throw this away"); a new one starts."""
+
+
 class End(Struct, frozen=True, tag="end", omit_defaults=True):
     success: bool | None = None  # the operator's own verdict, recorded beside the task's check
 
@@ -140,10 +144,12 @@ class Latency(Struct, frozen=True, tag="latency", omit_defaults=True):
     frame_ms: LatencyMs | None = None  # command sent -> first frame showing its seq displayed
 
 
-ClientMessage = Hello | Join | Cmd | Gripper | Reset | End | Leave | Ping | RtcOffer | RtcClose | Latency
+ClientMessage = (
+    Hello | Join | Cmd | Gripper | Reset | Discard | End | Leave | Ping | RtcOffer | RtcClose | Latency
+)
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
-    for cls in (Hello, Join, Cmd, Gripper, Reset, End, Leave, Ping, RtcOffer, RtcClose, Latency)
+    for cls in (Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency)
 }
 _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
 
@@ -355,13 +361,16 @@ class State(Struct, frozen=True, tag="state", tag_field="type"):
 
 
 class EpisodeEnd(Struct, frozen=True, tag="episode_end", tag_field="type"):
-    """How an episode scored, appended to the state stream once its demo is stored."""
+    """How an episode scored, appended to the state stream once its demo is stored, or dropped
+    (`kept` false, `demo` null: discarded, or ended idle; dataset/keep.py)."""
 
     session: str
     episode: int
-    demo: str
+    demo: str | None
     reason: str
-    success: bool
+    success: bool  # the simulator's check
+    kept: bool = True
+    operator_success: bool | None = None  # the operator's verdict, when the episode ended with one
     metrics: dict[str, float] = {}
 
 

@@ -29,7 +29,7 @@ def _get(fields: Mapping[Any, Any], name: str, default: str = "") -> str:
 class ControlMessage(Struct, frozen=True):
     """One entry of a worker's control stream.
 
-    attach/detach: the registry (a claim or a release); reset/end: the gateway for its session
+    attach/detach: the registry (a claim or a release); reset/discard/end: the gateway for its session
     (`operator_success` "1"/"0": the operator's own verdict on an `end`); keyframe: the media
     service (`why`, for the logs).
     """

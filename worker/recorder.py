@@ -20,6 +20,7 @@ import numpy as np
 
 from dataset.episode import compute_metrics
 from dataset.journal import Journal, finalize_journals, finish_episode
+from dataset.keep import keep_episode, step_moves
 from dataset.robomimic import DemoFileWriter, make_env_args
 
 log = logging.getLogger("cobalt.worker.recorder")
@@ -35,6 +36,8 @@ class Open:
     session: str
     episode: int
     succeeded: bool = False
+    moved: bool = False  # the operator commanded motion (dataset.keep decides what is kept)
+    gripper0: float | None = None  # the gripper command of the first step
 
 
 EpisodeDone = Callable[[str, int, dict[str, Any]], None]
@@ -108,6 +111,10 @@ class Recorder:
         if rec is None:
             return
         rec.succeeded |= success
+        if not rec.moved:
+            if rec.gripper0 is None:
+                rec.gripper0 = float(action[6])
+            rec.moved = step_moves(action, rec.gripper0)
         rec.journal.append_step(
             action=action,
             raw_action=raw,
@@ -121,12 +128,25 @@ class Recorder:
         )
 
     def finish(self, slot: int, reason: str, operator_success: str = "") -> Future[str | None] | None:
-        """Close the slot's episode; the demo is written in the background."""
+        """Close the slot's episode; the demo is written (or the episode dropped) in the background."""
         rec, self.open[slot] = self.open[slot], None
         if rec is None:
             return None
+        if not keep_episode(reason, rec.moved):
+            return self._pool.submit(self._drop, rec, reason)
         extra = {"operator_success": float(operator_success == "1")} if operator_success else {}
         return self._pool.submit(self._commit, rec, reason, time.time(), extra)
+
+    def _drop(self, rec: Open, reason: str) -> None:
+        """A discarded or idle episode: its journal goes (unlinked while still locked, so a sweep in
+        another process never turns it into a demo), and the operator is told it was not kept."""
+        try:
+            rec.journal.path.unlink(missing_ok=True)
+        finally:
+            rec.journal.close()
+        if self.on_episode is not None:
+            summary = {"demo": None, "kept": False, "reason": reason, "success": rec.succeeded, "metrics": {}}
+            self.on_episode(rec.session, rec.episode, summary)
 
     def _commit(self, rec: Open, reason: str, end_time: float, extra: dict[str, float]) -> str | None:
         metrics: dict[str, float] = {}
@@ -151,7 +171,14 @@ class Recorder:
             )
             return None
         if name is not None and self.on_episode is not None:
-            summary = {"demo": name, "reason": reason, "success": rec.succeeded, "metrics": metrics}
+            summary = {
+                "demo": name,
+                "kept": True,
+                "reason": reason,
+                "success": rec.succeeded,
+                "operator_success": None if not extra else bool(extra["operator_success"]),
+                "metrics": metrics,
+            }
             self.on_episode(rec.session, rec.episode, summary)
         return name
 

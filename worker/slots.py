@@ -43,7 +43,7 @@ class SlotTable:
         if op == "detach":
             self.slots[slot] = SlotState()
             return "detach"
-        if op in ("reset", "end"):  # reset abandons the episode, end finishes it; both start the next
+        if op in ("reset", "discard", "end"):  # each ends the episode and starts the next one
             state.episode += 1
             state.step = 0
             return op

@@ -126,7 +126,7 @@ class TickCore:
 
     # ------------------------------------------------------------ control ops
     def control(self, msg: ControlMessage) -> list[SlotEffect]:
-        """One control-stream message (attach, detach, reset, end, keyframe) -> what to do to slots."""
+        """One control-stream message (attach, detach, reset, discard, end, keyframe) -> slot effects."""
         slot = msg.slot
         if msg.op == "keyframe":  # media service: a viewer attached or lost its reference
             held = 0 <= slot < self.n and self.table.slots[slot].session == msg.session
@@ -137,7 +137,7 @@ class TickCore:
         effects: list[SlotEffect] = [
             EndEpisode(slot, END_REASONS.get(why, why), msg.operator_success),
             ResetSlot(slot),
-            Keyframe(slot),  # attach, reset, end: the picture jumps
+            Keyframe(slot),  # attach, reset, discard, end: the picture jumps
         ]
         state = self.table.slots[slot]
         if state.active:

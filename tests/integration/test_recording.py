@@ -30,6 +30,7 @@ async def scripted_episode(c: Client, offset: list[float], steps: int, finish: d
             await c.send({"type": "gripper", "closed": True})
         await asyncio.sleep(0.05)
     await c.state_after(c.seq)
+    await c.pose([x * (steps - 1) / steps for x in offset], engaged=False)  # release the clutch
     await c.send(finish)
     return await c.expect("episode_end", timeout=15)
 
@@ -47,6 +48,7 @@ async def test_three_episodes_become_robomimic_demos_that_replay_exactly(
             await scripted_episode(c, [-0.05, -0.03, 0.04], 40, {"type": "end"}),
         ]
         assert [e["reason"] for e in ends] == ["end", "reset", "end"]
+        assert all(e["kept"] for e in ends), ends  # each moved the arm
         assert ends[0]["metrics"]["path_length_m"] > 0.03  # live metrics shown to the operator
         await c.send({"type": "leave"})
         await c.close()
@@ -59,8 +61,8 @@ async def test_three_episodes_become_robomimic_demos_that_replay_exactly(
         env_args = json.loads(data.attrs["env_args"])
         assert env_args["env_name"] == "lift" and "env_kwargs" in env_args and "env_type" in env_args
         demos = sorted(data.keys())
-        # The three driven episodes plus the one that `leave` closed (a short idle tail).
-        assert demos[:3] == ["demo_0", "demo_1", "demo_2"]
+        # The three driven episodes; the idle one that `leave` closed is no demo (dataset/keep.py).
+        assert demos == ["demo_0", "demo_1", "demo_2"]
         total = 0
         for name in demos:
             g = data[name]

@@ -115,3 +115,45 @@ def test_histogram_png(tmp_path: Path) -> None:
     out = tmp_path / "metrics.png"
     render_metric_histograms(dist, out, title="test")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_equality_compares_numbers_as_numbers_and_text_as_text() -> None:
+    demos = [info("demo_0", 1.0), info("demo_1", 2.0, success=False), info("demo_2", 3.0, end_reason="reset")]
+    for text in ("success==1", "success==1.0", "success==True"):
+        assert select_demos(demos, [parse_rule(text)]) == ["demo_0", "demo_2"], text
+    assert select_demos(demos, [parse_rule("path_length_m==2")]) == ["demo_1"]
+    assert select_demos(demos, [parse_rule("end_reason!=reset")]) == ["demo_0", "demo_1"]
+
+
+def test_bad_rules_are_rule_errors_that_list_the_valid_names() -> None:
+    from dataset.filtering import RuleError, check_rules
+
+    with pytest.raises(RuleError, match="expected success, not_interrupted"):
+        parse_rule("path_length_m < 3")
+    with pytest.raises(RuleError, match="neither a number"):
+        parse_rule("path_length_m<=short")
+    with pytest.raises(RuleError, match=r"no attribute or metric 'path_lenght_m'.*valid: .*path_length_m"):
+        check_rules([parse_rule("path_lenght_m<=p50")], DEMOS)
+    check_rules([parse_rule(r) for r in ("success", "not_interrupted", "operator==bob", "path_length_m<=1")], DEMOS)
+
+
+def test_discarded_demos_are_not_counted_and_end_reasons_and_verdicts_are() -> None:
+    demos = [
+        info("demo_0", 1.0, end_reason="end"),
+        info("demo_1", 2.0, end_reason="reset"),
+        info("demo_2", 3.0, end_reason="discard"),
+        DemoInfo("demo_3", 10, {**info("x", 1.0, success=False, end_reason="end").attrs,
+                                "metric_operator_success": 1.0}),
+    ]
+    rows = {r["end_reason"]: r for r in summary_rows(demos, by="end_reason")}
+    assert set(rows) == {"end", "reset", "ALL"} and rows["ALL"]["demos"] == 3
+    assert (rows["end"]["successes"], rows["end"]["operator_successes"], rows["end"]["operator_verdicts"]) == (
+        1, 1, 1)
+
+
+def test_the_plotted_completion_time_is_the_tables() -> None:
+    demos = [info("demo_0", 1.0, dur=10.0), info("demo_1", 1.0, dur=40.0, success=False),
+             info("demo_2", 1.0, dur=20.0)]
+    (everything,) = [r for r in summary_rows(demos) if r["task"] == "ALL"]
+    plotted = metric_distributions(demos, ["completion_time_s"])["completion_time_s"]
+    assert list(plotted) == [5.0, 10.0] and everything["mean_completion_s"] == pytest.approx(plotted.mean())

@@ -59,6 +59,7 @@ def test_happy_path_hello_join_assigned_cmd_leave() -> None:
     (store,) = s.receive(cmd(1), T0 + 50)
     assert isinstance(store, StoreCommand) and store.command.t_recv == T0 + 50 and store.command.seq == 1
     assert s.receive(msg(type="reset"), T0) == [Control("reset")]
+    assert s.receive(msg(type="discard"), T0) == [Control("discard")]
     assert s.receive(msg(type="end", success=True), T0) == [Control("end", (("operator_success", "1"),))]
     out = s.receive(msg(type="leave"), T0)
     assert isinstance(out[0], Release) and sent(out)[0]["type"] == "left"

@@ -9,6 +9,7 @@ def test_attach_reset_detach_and_stale_messages() -> None:
     assert t.active == [2] and t.slots[2].user == "ada"
     assert t.apply("reset", 2, "s1", {}) == "reset" and t.slots[2].episode == 1
     assert t.apply("end", 2, "s1", {}) == "end" and t.slots[2].episode == 2
+    assert t.apply("discard", 2, "s1", {}) == "discard" and t.slots[2].episode == 3
     assert t.apply("reset", 2, "someone-else", {}) is None  # not theirs
     assert t.apply("detach", 2, "s0", {}) is None
     assert t.apply("detach", 2, "s1", {}) == "detach" and t.active == []
