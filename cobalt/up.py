@@ -16,14 +16,22 @@ import urllib.request
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import quote
 
 import redis
 
 from cobalt.monitor import UpMonitor
+from cobalt.state import UpState, publish, withdraw
 from cobalt_operator.local import LocalWorkerPool
 from protocol import local
 from protocol.keys import PoolKeys
 from protocol.local import Processes, gateway_argv, worker_argv
+
+
+def join_link(base: str, token: str) -> str:
+    """The web client's URL that connects with this token. It rides in the fragment (`#token=`), which
+    browsers never send to a server, so it stays out of access logs and proxies."""
+    return f"{base.rstrip('/')}/#token={quote(token)}"
 
 
 def port_in_use(host: str, port: int) -> bool:
@@ -39,11 +47,15 @@ class Platform:
     pools: list[LocalWorkerPool] = field(default_factory=list)
     tmpdir: str = ""
     closers: list[Callable[[], None]] = field(default_factory=list)  # e.g. the local Prometheus
+    on_stop: list[Callable[[], None]] = field(default_factory=list)  # before anything stops (state file)
 
     def spawn(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
         return self.processes.spawn(name, argv, env)
 
     def stop(self, timeout: float = 10.0) -> None:
+        for hook in self.on_stop:  # first: no command may find a platform that is going away
+            hook()
+        self.on_stop.clear()
         self.processes.stop_gateways(timeout)  # first: they release their sessions while Redis is up
         for pool in self.pools:
             pool.stop_all()
@@ -129,10 +141,13 @@ def up(
     try:
         url = redis_url or start_redis(platform)
         env = dict(os.environ, COBALT_REDIS_URL=url, PYTHONUNBUFFERED="1")
+        generated = not env.get("COBALT_SECRET")
         secret = env.get("COBALT_SECRET") or secrets.token_urlsafe(32)
         env["COBALT_SECRET"] = secret
-        if data_dir:
-            env["COBALT_DATA_DIR"] = str(Path(data_dir).resolve())
+        # Absolute, so what is printed is where the workers write, whatever their working directory.
+        demos_dir = Path(data_dir or env.get("COBALT_DATA_DIR") or "cobalt-data").resolve()
+        env["COBALT_DATA_DIR"] = str(demos_dir)
+        env.setdefault("COBALT_RUN", time.strftime("%Y%m%d", time.gmtime()))
         argv = worker_argv(task, "local", slots, video=video)
         monitor = UpMonitor() if prometheus else None
         pool = LocalWorkerPool(
@@ -151,16 +166,25 @@ def up(
         pool.tick(time.monotonic())
         platform.spawn("gateway", gateway_argv(host, port, open_mode=not secure), env)
         wait_healthy(f"http://{host}:{port}/healthz", platform, task)
-        print(f"\nCobalt is up: open http://{host}:{port}/ in a browser", flush=True)
+        base = f"http://{host}:{port}/"
+        state_files = publish(
+            UpState(os.getpid(), url, base, str(demos_dir), secure, secret if secure and generated else "")
+        )
+        platform.on_stop.append(lambda: withdraw(state_files))
+        print(f"\nCobalt is up: open {base} in a browser", flush=True)
         print(
             f"  task '{task}': {scaling.min_workers}..{scaling.max_workers} worker(s) x {slots} slots "
             f"(local autoscaling, scale-down after {scaling.scale_down_delay_s:.0f} s idle); Redis at {url}"
         )
+        print(f"  demos go to {demos_dir / (task + '-' + env['COBALT_RUN'] + '.hdf5')}")
+        print(f"  other commands find this platform by themselves ({state_files[0]}), or with")
+        print(f"    export COBALT_REDIS_URL={url}")
         if secure:
             from gateway.auth import create_token
 
             token = create_token(secret, "demo", [task], 24 * 3600, time.time())
-            print(f"  tokens required; a 24 h demo token:\n  {token}")
+            print(f"  tokens required; join as 'demo' for 24 h with this link:\n  {join_link(base, token)}")
+            print("  more: cobalt token create --user NAME --tasks " + task + f" --url {base}")
         else:
             print("  OPEN MODE: anyone who can reach this port can drive without a token (local demo).")
         if monitor is not None:
