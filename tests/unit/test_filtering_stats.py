@@ -134,7 +134,8 @@ def test_bad_rules_are_rule_errors_that_list_the_valid_names() -> None:
         parse_rule("path_length_m<=short")
     with pytest.raises(RuleError, match=r"no attribute or metric 'path_lenght_m'.*valid: .*path_length_m"):
         check_rules([parse_rule("path_lenght_m<=p50")], DEMOS)
-    check_rules([parse_rule(r) for r in ("success", "not_interrupted", "operator==bob", "path_length_m<=1")], DEMOS)
+    good = ("success", "not_interrupted", "operator==bob", "path_length_m<=1")
+    check_rules([parse_rule(r) for r in good], DEMOS)
 
 
 def test_discarded_demos_are_not_counted_and_end_reasons_and_verdicts_are() -> None:
@@ -147,8 +148,8 @@ def test_discarded_demos_are_not_counted_and_end_reasons_and_verdicts_are() -> N
     ]
     rows = {r["end_reason"]: r for r in summary_rows(demos, by="end_reason")}
     assert set(rows) == {"end", "reset", "ALL"} and rows["ALL"]["demos"] == 3
-    assert (rows["end"]["successes"], rows["end"]["operator_successes"], rows["end"]["operator_verdicts"]) == (
-        1, 1, 1)
+    end = rows["end"]
+    assert (end["successes"], end["operator_successes"], end["operator_verdicts"]) == (1, 1, 1)
 
 
 def test_the_plotted_completion_time_is_the_tables() -> None:
