@@ -25,10 +25,10 @@ from gateway import metrics
 from gateway.auth import Revocations
 from gateway.conn import Conn, pool_keys
 from gateway.effects import ClaimSlot
-from gateway.session import Phase
+from gateway.session import Phase, served_regions
 from protocol.backoff import Backoff
 from protocol.bus import connect_async
-from protocol.keys import REVOKED, REVOKED_USERS, TASKS, PoolKeys, user_sessions
+from protocol.keys import POOLS, REVOKED, REVOKED_USERS, TASKS, PoolKeys, user_sessions
 from protocol.messages import ErrorCode, SessionCommand, session_command_encoder
 from protocol.registry import Claim
 
@@ -52,6 +52,7 @@ class RedisSessions:
         self.relays: dict[PoolKeys, asyncio.Task[None]] = {}
         self.unreleased: set[tuple[PoolKeys, str, str]] = set()  # releases to retry once Redis is back
         self.queue_pools: set[PoolKeys] = set()  # pools whose queue gauge this gateway keeps fresh
+        self._catalog_read = -1.0  # monotonic time of the last catalog read
 
     # ------------------------------------------------------------ commands
     def store(self, conn: Conn, command: SessionCommand) -> None:
@@ -190,6 +191,7 @@ class RedisSessions:
     async def refresh_catalog(self) -> None:
         try:
             raw = await self.redis.hgetall(TASKS)
+            pools = await self.redis.smembers(POOLS)
             self.gw.redis_ok = True
         except Exception as exc:  # Redis down: keep serving what we know, report degraded health
             if self.gw.redis_ok:
@@ -197,6 +199,14 @@ class RedisSessions:
             self.gw.redis_ok = False
             return
         self.gw.catalog = {k.decode(): msgspec.json.decode(v) for k, v in raw.items()}
+        self.gw.pools = served_regions(p.decode() for p in pools)
+        self._catalog_read = time.monotonic()
+
+    async def refresh_for(self, conn: Conn) -> None:
+        """A join missed the catalog: re-read it (at most every 100 ms, however many joins miss)."""
+        if time.monotonic() - self._catalog_read > 0.1:
+            await self.refresh_catalog()
+        await self.gw.apply_all(conn, conn.session.catalog_refreshed())
 
     async def housekeeping(self) -> None:
         tick = 0

@@ -31,7 +31,8 @@ SEND_BUFFER_BYTES = 16 * 1024  # per connection, kernel and websockets each: ~2 
 
 
 async def serve_connection(gw: Gateway, ws: ServerConnection) -> None:
-    conn = Conn(ws, Session(secrets.token_urlsafe(12), gw.verifier.verify, lambda: gw.catalog))
+    session = Session(secrets.token_urlsafe(12), gw.verifier.verify, lambda: gw.catalog, lambda: gw.pools)
+    conn = Conn(ws, session)
     gw.conns[conn.session.id] = conn
     sock = ws.transport.get_extra_info("socket")
     if sock is not None:  # bound what the kernel holds for a slow client: fresh state beats stale

@@ -67,6 +67,11 @@ class Control:
 
 
 @dataclass(frozen=True)
+class RefreshCatalog:
+    """Re-read the task catalog and pools now, then call `Session.catalog_refreshed()`."""
+
+
+@dataclass(frozen=True)
 class Release:
     pass
 
@@ -121,6 +126,7 @@ Effect = (
     | StoreCommand
     | Control
     | Release
+    | RefreshCatalog
     | UndoClaim
     | Assignment
     | StartVideo

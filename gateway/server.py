@@ -31,6 +31,7 @@ from gateway.effects import (
     Close,
     Control,
     Effect,
+    RefreshCatalog,
     Release,
     ReportLatency,
     Send,
@@ -64,6 +65,7 @@ class Gateway:
         self.registry = AsyncRegistry(self.redis)
         self.verifier = TokenVerifier(settings.secret, settings.open_mode)
         self.catalog: dict[str, dict[str, Any]] = {}
+        self.pools: dict[str, frozenset[str]] = {}  # task -> regions a worker serves it in
         self.conns: dict[str, Conn] = {}
         self.redis_ok = False
         metrics.REDIS_UP.set_function(lambda: float(self.redis_ok))  # read on each scrape
@@ -150,6 +152,8 @@ class Gateway:
             )
         elif isinstance(effect, Release):
             await self.bus.release(conn)
+        elif isinstance(effect, RefreshCatalog):
+            await self.bus.refresh_for(conn)
         elif isinstance(effect, StartVideo):
             await self._start_video(conn, effect)
         elif isinstance(effect, StopVideo):

@@ -12,7 +12,7 @@ typed struct of protocol/messages.py; every bad message becomes a typed error; o
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from enum import StrEnum
 from typing import Any
 
@@ -25,6 +25,7 @@ from gateway.effects import (
     Close,
     Control,
     Effect,
+    RefreshCatalog,
     Release,
     ReportLatency,
     Send,
@@ -79,6 +80,16 @@ class Phase(StrEnum):
     CLOSED = "closed"
 
 
+def served_regions(pool_names: Iterable[str]) -> dict[str, frozenset[str]]:
+    """task -> regions, from the `task:region` names of `cobalt:pools`."""
+    out: dict[str, set[str]] = {}
+    for name in pool_names:
+        task, _, region = name.partition(":")
+        if region:
+            out.setdefault(task, set()).add(region)
+    return {t: frozenset(r) for t, r in out.items()}
+
+
 class Session:
     """One client's session: hello -> join -> (queued ->) assigned -> cmd... -> leave."""
 
@@ -87,10 +98,15 @@ class Session:
         session_id: str,
         authenticate: Callable[[str | None, float], Identity],
         catalog: Callable[[], Mapping[str, Mapping[str, Any]]],
+        pools: Callable[[], Mapping[str, frozenset[str]]] | None = None,
     ) -> None:
+        """`catalog`: task -> task_info; `pools`: task -> the regions a worker serves it in (None:
+        regions are not checked). Both are the shell's latest copy from Redis."""
         self.id = session_id
         self._authenticate = authenticate
         self._catalog = catalog
+        self._pools = pools
+        self._pending_join: Join | None = None  # a join that missed the catalog, waiting for a refresh
         self.phase = Phase.NEW
         self.identity: Identity | None = None
         self.task = self.region = self.device = ""
@@ -165,18 +181,38 @@ class Session:
         self.phase = Phase.READY
         tasks = sorted(t for t in self._catalog() if self.identity.may_drive(t))
         limits = ClientLimits(MAX_MESSAGE_BYTES, COMMAND_RATE_HZ)
-        return [Send(Welcome(self.identity.user, self.id, tasks, PROTOCOL_VERSION, list(DEVICES), limits))]
+        regions = {t: sorted(self._regions_of(t) or ()) for t in tasks} if self._pools is not None else {}
+        welcome = Welcome(
+            self.identity.user, self.id, tasks, PROTOCOL_VERSION, list(DEVICES), limits, regions
+        )
+        return [Send(welcome)]
 
-    def _join(self, msg: Join) -> list[Effect]:
+    def _regions_of(self, task: str) -> frozenset[str] | None:
+        return None if self._pools is None else self._pools().get(task, frozenset())
+
+    def _join(self, msg: Join, refreshed: bool = False) -> list[Effect]:
         if self.phase in (Phase.QUEUED, Phase.ASSIGNED):
             raise ProtocolError(ErrorCode.ALREADY_JOINED, f"already joined {self.task}; leave first")
         catalog = self._catalog()
+        regions = self._regions_of(msg.task)
+        missed = msg.task not in catalog or (regions is not None and msg.region not in regions)
+        if missed and not refreshed:
+            # A worker may have registered since the shell's last read (the first seconds of a
+            # platform): ask for a fresh catalog before answering unknown_task / unknown_region.
+            self._pending_join = msg
+            return [RefreshCatalog()]
         if msg.task not in catalog:
             known = ", ".join(sorted(catalog)) or "none yet"
             raise ProtocolError(ErrorCode.UNKNOWN_TASK, f"unknown task {msg.task!r}; known: {known}")
         assert self.identity is not None
         if not self.identity.may_drive(msg.task):
             raise ProtocolError(ErrorCode.FORBIDDEN_TASK, f"your token does not allow task {msg.task!r}")
+        if regions is not None and msg.region not in regions:
+            served = ", ".join(sorted(regions)) or "none"
+            raise ProtocolError(
+                ErrorCode.UNKNOWN_REGION,
+                f"no worker serves {msg.task!r} in region {msg.region!r}; regions with workers: {served}",
+            )
         self.task, self.region, self.device = msg.task, msg.region, msg.device
         self.phase = Phase.QUEUED
         return [ClaimSlot(msg.task, msg.region, msg.device)]
@@ -231,6 +267,16 @@ class Session:
         return self.last_command
 
     # ------------------------------------------------------------ input from the shell
+    def catalog_refreshed(self) -> list[Effect]:
+        """The shell re-read the catalog after a `RefreshCatalog`: answer the join that waited."""
+        msg, self._pending_join = self._pending_join, None
+        if msg is None or self.phase is not Phase.READY:
+            return []
+        try:
+            return self._join(msg, refreshed=True)
+        except ProtocolError as err:
+            return self._error(err.code, err.reason)
+
     def claimed(
         self, status: str, *, worker: str = "", slot: int = -1, position: int = 0, length: int = 0
     ) -> list[Effect]:

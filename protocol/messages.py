@@ -44,6 +44,7 @@ class ErrorCode:
     AUTH_EXPIRED = "auth_expired"
     FORBIDDEN_TASK = "forbidden_task"
     UNKNOWN_TASK = "unknown_task"
+    UNKNOWN_REGION = "unknown_region"
     NOT_JOINED = "not_joined"
     ALREADY_JOINED = "already_joined"
     NOT_ASSIGNED = "not_assigned"
@@ -243,6 +244,7 @@ class Welcome(Struct, frozen=True, tag="welcome"):
     protocol: int
     devices: list[str]
     limits: ClientLimits
+    regions: dict[str, list[str]] = {}  # task -> the regions a worker serves it in (cobalt:pools)
 
 
 class Pong(Struct, frozen=True, tag="pong"):

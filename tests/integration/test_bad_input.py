@@ -46,6 +46,12 @@ BAD = [
         '{"type": "cmd", "seq": 9, "t": 1, "mode": "twist", "twist": {"v": [0, 0], "w": [0, 0, 0]}}',
         "invalid_message",
     ),
+    (
+        '{"type": "cmd", "seq": 9, "t": 1, "mode": "twist", "twist": {"v": [Infinity, 0, 0], "w": [0,0,0]}}',
+        "bad_json",  # NaN and Infinity are not JSON literals (docs/protocol.md, error codes)
+    ),
+    ('[{"type": "ping", "t": 1}]', "invalid_message"),  # not an object, so no `type` to look at
+    ('{"t": 1}', "unknown_type"),  # an object without `type`
     (json.dumps({"type": "ping", "t": 1, "pad": "x" * 5000}), "too_large"),
     ('{"type": "join", "task": "lift"}', "already_joined"),
 ]
@@ -163,3 +169,14 @@ async def test_a_token_without_iat_is_refused_with_a_reason(secured: tuple[Platf
     await c.send({"type": "hello", "token": token})
     err = await c.expect("error")
     assert (err["code"], err["fatal"]) == ("auth_invalid", True) and "iat" in err["reason"]
+
+
+async def test_leave_before_any_join_answers_left(secured: tuple[Platform, int]) -> None:
+    """Leave is idempotent (docs/protocol.md): a client may always send it to be sure it holds nothing."""
+    plat, _ = secured
+    c = await Client.connect(plat.ws_url)
+    await c.hello()
+    await c.send({"type": "leave"})
+    assert (await c.expect("left"))["session"]
+    assert (await c.join())["type"] == "assigned"  # and the session still joins
+    await c.close()

@@ -10,11 +10,13 @@ from gateway.session import (
     Close,
     Control,
     Phase,
+    RefreshCatalog,
     Release,
     Send,
     Session,
     StoreCommand,
     TokenBucket,
+    served_regions,
 )
 
 SECRET = "unit-test-secret-0123456789abcdef"
@@ -81,7 +83,9 @@ def test_out_of_order_and_unknown_inputs_keep_the_session() -> None:
     s = make()
     s.receive(msg(type="hello"), T0)
     assert errors(s.receive(cmd(1), T0)) == ["not_joined"]
-    assert errors(s.receive(msg(type="join", task="juggle"), T0)) == ["unknown_task"]
+    assert s.receive(msg(type="join", task="juggle"), T0) == [RefreshCatalog()]
+    assert errors(s.catalog_refreshed()) == ["unknown_task"]
+    assert s.catalog_refreshed() == []  # nothing waits any more
     assigned(s)
     assert errors(s.receive(msg(type="join", task="lift"), T0)) == ["already_joined"]
     assert errors(s.receive("{{{", T0)) == ["bad_json"]
@@ -215,3 +219,35 @@ def test_latency_reports_become_metrics_effects_with_bounds() -> None:
     assert s.receive(msg(type="latency", rtt_ms=20), T0) == [ReportLatency("lift", "local", 20.0, None)]
     assert errors(s.receive(msg(type="latency", rtt_ms=-1), T0)) == ["invalid_message"]
     assert errors(s.receive(msg(type="latency", frame_ms=1e9), T0)) == ["invalid_message"]
+
+
+def test_a_join_that_misses_the_catalog_waits_for_one_refresh() -> None:
+    """A worker registered after the gateway's last read: the join asks for a fresh catalog first."""
+    catalog: dict[str, dict] = {}
+    pools: dict[str, frozenset[str]] = {}
+    s = Session("sid", TokenVerifier(SECRET, True).verify, lambda: catalog, lambda: pools)
+    s.receive(msg(type="hello"), T0)
+    assert s.receive(msg(type="join", task="lift", device="gamepad"), T0) == [RefreshCatalog()]
+    catalog.update(CATALOG)
+    pools["lift"] = frozenset({"local"})
+    assert s.catalog_refreshed() == [ClaimSlot("lift", "local", "gamepad")]
+    assert s.phase is Phase.QUEUED
+
+
+def test_joining_a_region_no_worker_serves_is_unknown_region_naming_the_served_ones() -> None:
+    pools = {"lift": frozenset({"local", "eu"})}
+    s = Session("sid", TokenVerifier(SECRET, True).verify, lambda: CATALOG, lambda: pools)
+    welcome = sent(s.receive(msg(type="hello"), T0))[0]
+    assert welcome["regions"] == {"lift": ["eu", "local"]}
+    assert s.receive(msg(type="join", task="lift", region="mars"), T0) == [RefreshCatalog()]
+    (err,) = sent(s.catalog_refreshed())
+    assert err["code"] == "unknown_region" and "eu, local" in err["reason"] and not err["fatal"]
+    assert s.phase is Phase.READY
+    assert s.receive(msg(type="join", task="lift", region="eu"), T0) == [ClaimSlot("lift", "eu", "keyboard")]
+
+
+def test_served_regions_from_pool_names() -> None:
+    assert served_regions(["lift:local", "lift:eu", "stack:local", "junk"]) == {
+        "lift": frozenset({"local", "eu"}),
+        "stack": frozenset({"local"}),
+    }
