@@ -7,9 +7,21 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import os
 
 from gateway.server import run
 from protocol.settings import Settings
+
+# Libraries whose INFO lines (one per ICE candidate pair and check, per session) drown the
+# gateway's own; COBALT_LOG_LIBRARIES=1 shows them again.
+QUIET_LIBRARIES = ("websockets", "aioice", "aiortc")
+
+
+def configure_logging(env: dict[str, str] | None = None) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if (os.environ if env is None else env).get("COBALT_LOG_LIBRARIES", "") not in ("1", "true", "yes"):
+        for name in QUIET_LIBRARIES:
+            logging.getLogger(name).setLevel(logging.WARNING)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -19,8 +31,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--redis", help="Redis URL (default: $COBALT_REDIS_URL)")
     parser.add_argument("--open", action="store_true", help="accept clients without a token")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    logging.getLogger("websockets").setLevel(logging.WARNING)
+    configure_logging()
     settings = Settings.from_env()
     overrides = {k: v for k, v in (("redis_url", args.redis), ("open_mode", args.open or None)) if v}
     settings = dataclasses.replace(settings, **overrides)

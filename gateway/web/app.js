@@ -6,6 +6,7 @@ import { limitsFrom } from "./js/devices/common.js";
 import { snapshot } from "./js/devices/gamepad.js";
 import { HID_FILTERS } from "./js/devices/spacemouse.js";
 import { LatencyMeter, RateMeter } from "./js/latency.js";
+import { controlStatus, episodeSummary, fatalBanner, regionsFor } from "./js/session.js";
 import { Video } from "./js/rtc.js";
 
 const $ = (id) => document.getElementById(id);
@@ -18,9 +19,11 @@ const HELP = {
   vr: "Start XR · hold squeeze to move · trigger closes the gripper · A resets",
 };
 
+const JOIN_REFUSALS = new Set(["unknown_task", "unknown_region", "forbidden_task", "too_many_sessions"]);
+
 const app = {
   ws: null, session: null, assigned: null, device: null, seq: 0, gripperClosed: false,
-  lastState: null, episodeStart: null, queue: null, errors: [],
+  lastState: null, episodeStart: null, queue: null, errors: [], fatal: null, connects: 0, welcome: null,
   meter: new LatencyMeter(), rate: new RateMeter(), video: null, timers: [],
 };
 window.cobalt = app; // for tests and the curious
@@ -31,6 +34,19 @@ function send(msg) {
 
 function setStatus(text) {
   $("status").textContent = text;
+}
+
+function showBanner(text) {
+  $("banner").textContent = text || "";
+  $("banner").hidden = !text;
+}
+
+function fillRegions() {
+  const regions = regionsFor(app.welcome, $("task").value);
+  $("region").replaceChildren(...regions.map((r) => new Option(r, r)));
+  if (params.get("region") && regions.includes(params.get("region"))) $("region").value = params.get("region");
+  $("join-btn").disabled = !regions.length;
+  if (app.welcome && $("task").value && !regions.length) $("join-msg").textContent = `no worker serves ${$("task").value} yet`;
 }
 
 function supportedDevices(all) {
@@ -44,25 +60,48 @@ function connect() {
   const proto = location.protocol === "https:" ? "wss" : "ws";
   const ws = new WebSocket(`${proto}://${location.host}/ws`);
   app.ws = ws;
+  app.connects += 1;
   ws.onopen = () => {
-    const token = params.get("token") || localStorage.getItem("cobalt-token") || undefined;
+    const token = app.token || params.get("token") || localStorage.getItem("cobalt-token") || undefined;
     send(token ? { type: "hello", token, client: "web" } : { type: "hello", client: "web" });
   };
   ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
   ws.onclose = () => {
-    setStatus("disconnected — reconnecting…");
     stopDriving();
+    $("drive").hidden = true;
+    if (app.fatal) { // the same token would be refused again: stop, say why, ask for another
+      setStatus(`disconnected: ${app.fatal.code}`);
+      return;
+    }
+    setStatus("disconnected — reconnecting…");
     setTimeout(connect, 1500);
   };
+}
+
+function connectWithToken() {
+  const token = $("token").value.trim();
+  if (!token) return;
+  app.token = token;
+  localStorage.setItem("cobalt-token", token);
+  app.fatal = null;
+  showBanner("");
+  $("auth").hidden = true;
+  setStatus("connecting…");
+  connect();
 }
 
 function onMessage(m) {
   switch (m.type) {
     case "welcome": {
       app.session = m.session;
+      app.user = m.user;
+      app.welcome = m;
+      showBanner("");
+      $("auth").hidden = true;
       setStatus(`connected as ${m.user}`);
       $("task").replaceChildren(...m.tasks.map((t) => new Option(t, t)));
       loadCatalog();
+      fillRegions();
       $("device").replaceChildren(...supportedDevices(m.devices).map((d) => new Option(d, d)));
       if (params.get("device")) $("device").value = params.get("device");
       $("join").hidden = false;
@@ -92,14 +131,10 @@ function onMessage(m) {
     case "state":
       onState(m);
       break;
-    case "episode_end": {
-      $("hud-success").textContent = m.success ? "yes ✓" : "no";
-      const q = m.metrics || {};
-      const f = (x, d = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(d) : "–");
-      setStatus(`episode ${m.episode} saved as ${m.demo} (${m.reason}): path ${f(q.path_length_m)} m, ` +
-        `time ${f(q.duration_s, 1)} s, jitter ${f(q.jitter_trans_mps2, 1)} m/s², latency ${f(1000 * q.latency_mean_s, 0)} ms`);
+    case "episode_end": // the previous episode's verdict goes to the status line; the HUD is the new episode's
+      app.lastEpisode = m;
+      setStatus(episodeSummary(m));
       break;
-    }
     case "rtc_answer":
       app.video?.onAnswer(m.sdp);
       break;
@@ -114,11 +149,26 @@ function onMessage(m) {
       stopDriving();
       $("drive").hidden = true;
       $("join").hidden = false;
+      setStatus(`connected as ${app.user}`);
       break;
-    case "error":
+    case "error": {
       app.errors.push(m);
+      const banner = fatalBanner(m);
+      if (banner) {
+        app.fatal = m;
+        showBanner(banner.text);
+        $("auth").hidden = !banner.askToken;
+        $("join").hidden = true;
+        break;
+      }
+      if (!app.assigned && JOIN_REFUSALS.has(m.code)) { // back to the form, with the reason
+        $("drive").hidden = true;
+        $("join").hidden = false;
+        setStatus(`connected as ${app.user}`);
+      }
       $(app.assigned ? "help" : "join-msg").textContent = `${m.code}: ${m.reason}`;
       break;
+    }
     default:
       break;
   }
@@ -127,6 +177,7 @@ function onMessage(m) {
 function join(task) {
   const device = $("device").value || "keyboard";
   send({ type: "join", task: task || $("task").value, region: $("region").value || "local", device });
+  $("join-msg").textContent = "";
 }
 
 // ------------------------------------------------------------------ driving
@@ -216,16 +267,23 @@ function onState(st) {
   app.lastState = st;
   app.meter.onState(st, now);
   app.rate.add(st.tick, now);
-  if (app.episode !== st.episode) {
+  if (app.episode !== st.episode) { // a new episode: nothing of the previous one's verdict stays
     app.episode = st.episode;
     app.episodeStart = now;
     $("hud-success").textContent = "–";
   }
   if (st.success) $("hud-success").textContent = "yes ✓";
   showGoals(st);
-  // Safety: a jump beyond the speed limit (a dropped phone) disables control until re-engaged.
-  $("hud-control").textContent = st.cutoff ? "CUT OFF: release and re-engage" : st.clamped ? "at workspace limit" : "ok";
-  $("hud-control").className = st.cutoff ? "alert" : "";
+  showControl(st);
+}
+
+// Safety: a jump beyond the speed limit (a dropped phone) disables control until re-engaged; a
+// device that is not there is said too.
+function showControl(st) {
+  const pads = navigator.getGamepads ? [...navigator.getGamepads()].filter(Boolean) : [];
+  const c = controlStatus(app.deviceKind, { pads, hid: !!app.hidDevice }, st);
+  $("hud-control").textContent = c.text;
+  $("hud-control").className = c.alert ? "alert" : "";
 }
 
 const ms = (x) => (x == null ? "–" : `${Math.round(x)} ms`);
@@ -237,6 +295,7 @@ async function hud() {
   const r = app.rate.rate();
   $("hud-tick").textContent = r == null ? "–" : `${r.toFixed(1)} Hz`;
   const st = app.lastState;
+  showControl(st);
   if (st) {
     $("hud-episode").textContent = `${st.episode} · step ${st.step}`;
     const hz = app.assigned?.task_info?.rate_hz || 20;
@@ -326,7 +385,10 @@ function dragPad(el, plane) {
 // ------------------------------------------------------------------ buttons
 $("join-btn").onclick = () => join();
 $("reset-btn").onclick = () => send({ type: "reset" });
-$("discard-btn").onclick = () => send({ type: "reset" }); // discard = reset: the episode is abandoned
+$("discard-btn").onclick = () => send({ type: "discard" }); // abandoned and not saved
+$("token-btn").onclick = connectWithToken;
+$("token").addEventListener("keydown", (ev) => ev.key === "Enter" && connectWithToken());
+$("task").addEventListener("change", fillRegions);
 $("success-btn").onclick = () => send({ type: "end", success: true });
 $("fail-btn").onclick = () => send({ type: "end", success: false });
 $("leave-btn").onclick = () => send({ type: "leave" });

@@ -1,0 +1,36 @@
+// The page's session texts: node --test tests/web/
+import assert from "node:assert/strict";
+import { test } from "node:test";
+
+import { controlStatus, episodeSummary, fatalBanner, regionsFor } from "../../gateway/web/js/session.js";
+
+test("fatal auth errors stop the page and ask for a token; other errors do not", () => {
+  for (const code of ["not_authenticated", "auth_invalid", "auth_expired", "auth_revoked"]) {
+    const b = fatalBanner({ type: "error", code, reason: "why", fatal: true });
+    assert.ok(b.askToken && b.text.startsWith(`${code}: why`), code);
+  }
+  assert.equal(fatalBanner({ type: "error", code: "unknown_region", reason: "x", fatal: false }), null);
+});
+
+test("regions come from the welcome's pools", () => {
+  const w = { regions: { lift: ["eu", "local"] } };
+  assert.deepEqual(regionsFor(w, "lift"), ["eu", "local"]);
+  assert.deepEqual(regionsFor(w, "stack"), []);
+  assert.deepEqual(regionsFor({}, "lift"), ["local"]); // an older gateway without `regions`
+});
+
+test("a missing gamepad or 3D mouse is said instead of control ok", () => {
+  assert.match(controlStatus("gamepad", { pads: [] }, { cutoff: false }).text, /no gamepad detected/);
+  assert.equal(controlStatus("gamepad", { pads: [{ id: "Xbox" }] }, { cutoff: false }).text, "ok");
+  assert.match(controlStatus("spacemouse", { pads: [{ id: "Xbox" }] }, {}).text, /no 3D mouse connected/);
+  assert.equal(controlStatus("spacemouse", { hid: true }, { clamped: true }).text, "at workspace limit");
+  assert.equal(controlStatus("keyboard", {}, { cutoff: true }).alert, true);
+});
+
+test("an episode summary says whether it was kept and shows both verdicts", () => {
+  assert.match(episodeSummary({ episode: 2, kept: false, reason: "discard" }), /episode 2 not saved \(discard\)/);
+  assert.match(episodeSummary({ episode: 3, kept: false, reason: "reset" }), /not saved \(reset: no motion\)/);
+  const s = episodeSummary({ episode: 4, kept: true, demo: "demo_7", reason: "end", success: false,
+    operator_success: true, metrics: { path_length_m: 0.5 } });
+  assert.match(s, /saved as demo_7 \(end; simulator: no success, you said success\): path 0\.50 m/);
+});
