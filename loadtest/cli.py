@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--chaos", nargs="?", const="worker", default="", choices=("worker", "redis"),
                    help="mid-run: SIGKILL worker 0 (default) or restart Redis; report loss and recovery")
     r.add_argument("--record", action="store_true", help="workers record demonstrations (default off)")
-    r.add_argument("--plot", action="store_true", help="also write latency histograms as PNG")
+    r.add_argument("--plot", action="store_true", help="also write a PNG bar chart of latency percentiles")
     _common(r)
     s = sub.add_parser("scaling", help="one worker, growing users: the published table form")
     s.add_argument("--users", default="1,2,4,8,16")
@@ -128,7 +128,7 @@ def cmd_run(args: argparse.Namespace, out: Path) -> int:
     if args.plot:
         from loadtest import plots
 
-        files.append(plots.latency_hist(doc, out / "run-latency.png"))
+        files.append(plots.latency_percentiles(doc, out / "run-latency.png"))
     print(md)
     print("wrote " + ", ".join(str(f) for f in files))
     return 0 if doc["clients"]["served"] >= min(opts.clients, doc["config"]["capacity"]) else 1

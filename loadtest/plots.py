@@ -11,8 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 
-def latency_hist(doc: dict[str, Any], path: Path) -> Path:
-    """Bar chart of p50/p95/p99 per latency kind (the raw samples are not kept in the document)."""
+def latency_percentiles(doc: dict[str, Any], path: Path) -> Path:
+    """Bar chart of p50/p95/p99 per latency kind (not a histogram: the raw samples are not kept)."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
     kinds = [k for k, v in doc["latency_ms"].items() if v.get("n")]
     for i, q in enumerate(("p50", "p95", "p99")):
@@ -24,7 +24,7 @@ def latency_hist(doc: dict[str, Any], path: Path) -> Path:
         )
     ax.set_xticks([j + 0.27 for j in range(len(kinds))], [k.removesuffix("_ms") for k in kinds])
     ax.set_ylabel("ms")
-    ax.set_title(f"loadtest run: {doc['config']['clients']} clients")
+    ax.set_title(f"loadtest run: {doc['config']['clients']} clients, latency percentiles")
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,48 @@ LATENCY_NAMES = {
     "assign_ms": "join→assigned (queue incl.)",
     "queue_wait_ms": "queue wait (queued joins)",
 }
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """What "sustained at 20 Hz" means, for every report's verdict and the cost search."""
+
+    tick_p50_ms: float = 50.0
+    overrun_fraction: float = 0.05
+    e2e_p95_ms: float = 100.0
+
+
+def meets(doc: dict[str, Any], c: Criterion) -> tuple[bool, str]:
+    """Whether a run sustained its sessions; otherwise which criterion failed, with the values."""
+    cl, w = doc["clients"], doc.get("worker", {})
+    want = min(cl["n"], doc["config"]["capacity"])
+    if cl["served"] < want:
+        return False, f"only {cl['served']}/{want} clients served"
+    p50, ov = w.get("tick_p50_ms"), w.get("overrun_fraction")
+    if p50 is None or p50 > c.tick_p50_ms:
+        return False, f"median tick {_num(p50)} ms > {c.tick_p50_ms:g} ms"
+    if ov is None or ov >= c.overrun_fraction:
+        shown = None if ov is None else ov * 100
+        return False, f"overruns {_num(shown)} % of ticks >= {c.overrun_fraction * 100:g} %"
+    e2e = doc["latency_ms"]["e2e_ms"].get("p95")
+    if e2e is None or e2e >= c.e2e_p95_ms:
+        return False, f"e2e p95 {_num(e2e)} ms >= {c.e2e_p95_ms:g} ms"
+    return True, "ok"
+
+
+def verdict_line(doc: dict[str, Any], c: Criterion | None = None) -> str:
+    """The last line of a run report: sustained, or not sustained and which criterion failed."""
+    c = c or Criterion()
+    ok, why = meets(doc, c)
+    if not ok:
+        return f"**verdict: not sustained** ({why})"
+    cl, w = doc["clients"], doc.get("worker", {})
+    return (
+        f"**verdict: sustained** ({cl['served']}/{cl['n']} clients served, median tick "
+        f"{_num(w.get('tick_p50_ms'))} ms <= {c.tick_p50_ms:g}, overruns "
+        f"{_num((w.get('overrun_fraction') or 0) * 100)} % < {c.overrun_fraction * 100:g}, e2e p95 "
+        f"{_num(doc['latency_ms']['e2e_ms'].get('p95'))} ms < {c.e2e_p95_ms:g})"
+    )
 
 
 def run_markdown(doc: dict[str, Any]) -> str:
@@ -140,6 +183,7 @@ def run_markdown(doc: dict[str, Any]) -> str:
             "",
         ]
     lines += [f"WARNING: {x}" for x in doc.get("warnings", [])]
+    lines += ["", verdict_line(doc)]
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -179,6 +223,8 @@ def scaling_rows(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 if vram
                 else None,
                 "peak_ram_bytes": sum(workers.values()),
+                "sustained": meets(doc, Criterion())[0],
+                "why": meets(doc, Criterion())[1],
             }
         )
     return rows
@@ -219,8 +265,21 @@ def scaling_markdown(rows: list[dict[str, Any]], video: bool) -> str:
         f"Published reference points: {PUBLISHED['users_per_gpu']['value']} "
         f"({PUBLISHED['users_per_gpu']['source']}); {PUBLISHED['median_step_256']['value']} "
         f"({PUBLISHED['median_step_256']['source']}).",
+        "",
+        scaling_verdict(rows),
     ]
     return "\n".join(lines) + "\n"
+
+
+def scaling_verdict(rows: list[dict[str, Any]]) -> str:
+    """Sustained up to which user count, and the first count that was not, with its failed criterion."""
+    passed = [r["users"] for r in rows if r.get("sustained")]
+    failed = [r for r in rows if not r.get("sustained")]
+    if not failed:
+        return f"**verdict: sustained** at every point (up to {max(passed, default=0)} users)"
+    first = failed[0]
+    upto = f"sustained up to {max(passed)} users; " if passed else ""
+    return f"**verdict: {upto}not sustained** at {first['users']} users ({first.get('why', '?')})"
 
 
 # ------------------------------------------------------------ cost
@@ -256,7 +315,21 @@ def cost_markdown(doc: dict[str, Any]) -> str:
     ]
     if doc.get("capped"):
         lines.append(f"Note: {doc['capped']}")
+    lines += ["", cost_verdict(doc)]
     return "\n".join(lines) + "\n"
+
+
+def cost_verdict(doc: dict[str, Any]) -> str:
+    """Per architecture: the sessions it sustained, and the first step that was not, with why."""
+    parts = []
+    for arch in ("vectorized", "per-session"):
+        a = doc.get(arch)
+        if a is None:
+            continue
+        failed = [s for s in a.get("steps", []) if not s.get("ok")]
+        why = f"; not sustained at {failed[0]['sessions']}: {failed[0].get('why', '?')}" if failed else ""
+        parts.append(f"{arch} sustained {a['sustained']} sessions{why}")
+    return "**verdict:** " + ("; ".join(parts) if parts else "nothing measured")
 
 
 def cost_per_1000(price_per_hour: float, sessions: int, demos_per_user_hour: float) -> float | None:

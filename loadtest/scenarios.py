@@ -13,33 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from loadtest import model, report
+from loadtest.report import Criterion, meets
 from loadtest.runner import RunOptions, run_load
-
-
-@dataclass(frozen=True)
-class Criterion:
-    """What "sustained at 20 Hz" means for the cost table."""
-
-    tick_p50_ms: float = 50.0
-    overrun_fraction: float = 0.05
-    e2e_p95_ms: float = 100.0
-
-
-def meets(doc: dict[str, Any], c: Criterion) -> tuple[bool, str]:
-    """Whether a run sustained its sessions; the reason when it did not."""
-    cl, w = doc["clients"], doc.get("worker", {})
-    want = min(cl["n"], doc["config"]["capacity"])
-    if cl["served"] < want:
-        return False, f"only {cl['served']}/{want} served"
-    p50, ov = w.get("tick_p50_ms"), w.get("overrun_fraction")
-    if p50 is None or p50 > c.tick_p50_ms:
-        return False, f"median tick {p50} ms"
-    if ov is None or ov >= c.overrun_fraction:
-        return False, f"overruns {ov}"
-    e2e = doc["latency_ms"]["e2e_ms"].get("p95")
-    if e2e is None or e2e >= c.e2e_p95_ms:
-        return False, f"e2e p95 {e2e} ms"
-    return True, "ok"
 
 
 @dataclass

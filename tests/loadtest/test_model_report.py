@@ -184,6 +184,51 @@ def test_criterion() -> None:
     assert "served" in meets(run_doc(served=9), c)[1]
 
 
+@pytest.mark.parametrize(
+    ("doc", "says"),
+    [
+        (run_doc(tick=60.0), "median tick 60.0 ms > 50 ms"),
+        (run_doc(overruns=5.0), "overruns"),
+        (run_doc(e2e=120.0), "e2e p95 120.0 ms >= 100 ms"),
+        (run_doc(served=9), "clients served"),
+    ],
+)
+def test_a_run_report_ends_with_the_verdict_and_the_criterion_that_failed(doc: dict, says: str) -> None:
+    last = report.run_markdown(doc).rstrip().splitlines()[-1]
+    assert last.startswith("**verdict: not sustained**") and says in last, last
+
+
+def test_a_sustained_run_says_so_last() -> None:
+    last = report.run_markdown(run_doc()).rstrip().splitlines()[-1]
+    assert last.startswith("**verdict: sustained**") and "median tick" in last
+
+
+def test_scaling_and_cost_reports_end_with_a_verdict() -> None:
+    rows = report.scaling_rows([run_doc(1), run_doc(4), run_doc(8, tick=80.0)])
+    last = report.scaling_markdown(rows, video=False).rstrip().splitlines()[-1]
+    assert "sustained up to 4 users" in last and "not sustained** at 8 users (median tick 80.0 ms" in last
+    all_ok = report.scaling_markdown(report.scaling_rows([run_doc(1)]), video=False)
+    assert all_ok.rstrip().splitlines()[-1].startswith("**verdict: sustained** at every point")
+    doc = {
+        "criterion": Criterion().__dict__,
+        "price_per_hour": 0.92,
+        "demos_per_user_hour": 120.0,
+        "vectorized": {
+            "sustained": 48,
+            "cost_per_1000": 0.16,
+            "steps": [
+                {"sessions": 48, "ok": True},
+                {"sessions": 96, "ok": False, "why": "e2e p95 130 ms >= 100 ms"},
+            ],
+        },
+        "ratio": None,
+    }
+    last = report.cost_markdown(doc).rstrip().splitlines()[-1]
+    assert (
+        last == "**verdict:** vectorized sustained 48 sessions; not sustained at 96: e2e p95 130 ms >= 100 ms"
+    )
+
+
 @pytest.mark.parametrize("limit", [1, 2, 3, 5, 7, 12, 37, 100, 255])
 def test_step_search_finds_the_limit(limit: int) -> None:
     s = StepSearch(start=2, maximum=256)
