@@ -145,7 +145,14 @@ class Recorder:
         finally:
             rec.journal.close()
         if self.on_episode is not None:
-            summary = {"demo": None, "kept": False, "reason": reason, "success": rec.succeeded, "metrics": {}}
+            summary = {
+                "demo": None,
+                "kept": False,
+                "reason": reason,
+                "success": rec.succeeded,
+                "operator_success": None,
+                "metrics": {},
+            }
             self.on_episode(rec.session, rec.episode, summary)
 
     def _commit(self, rec: Open, reason: str, end_time: float, extra: dict[str, float]) -> str | None:
