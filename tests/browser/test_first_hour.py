@@ -30,6 +30,7 @@ from protocol.keys import REVOKED_USERS
 from tests.browser.test_web_client import CHROMIUM, FLAGS, IN_NETNS, ROOT, _chromium, _unshare_argv
 
 
+@pytest.mark.timeout(200)  # one Chromium for the whole first hour: longer than the default 120 s
 def test_secure_flow_episodes_and_the_join_form(request: pytest.FixtureRequest, tmp_path: Path) -> None:
     pytest.importorskip("playwright")
     _chromium()
@@ -45,7 +46,7 @@ def test_secure_flow_episodes_and_the_join_form(request: pytest.FixtureRequest, 
             env={**os.environ, IN_NETNS: "1"},
             capture_output=True,
             text=True,
-            timeout=170,
+            timeout=180,
         )
         print(proc.stdout[-6000:])
         assert proc.returncode == 0, f"inner run failed:\n{proc.stdout[-6000:]}\n{proc.stderr[-3000:]}"
