@@ -11,6 +11,8 @@ import { Video } from "./js/rtc.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
+// A join link carries its token in the fragment (`/#token=...`), which the browser never sends to a server.
+const fragment = new URLSearchParams(location.hash.slice(1));
 const HELP = {
   keyboard: "W/S forward/back · A/D left/right · Q/E up/down · arrows pitch/yaw · Z/X roll · Space gripper · hold Shift: clutch (freeze)",
   gamepad: "left stick move · right stick yaw/pitch · RT/LT up/down · RB/LB roll · A gripper · Y reset · hold B: clutch",
@@ -62,7 +64,8 @@ function connect() {
   app.ws = ws;
   app.connects += 1;
   ws.onopen = () => {
-    const token = app.token || params.get("token") || localStorage.getItem("cobalt-token") || undefined;
+    const token = app.token || fragment.get("token") || params.get("token") || localStorage.getItem("cobalt-token") ||
+      undefined;
     send(token ? { type: "hello", token, client: "web" } : { type: "hello", client: "web" });
   };
   ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));

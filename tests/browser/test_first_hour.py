@@ -8,7 +8,8 @@ a real worker and Redis (same namespace harness as test_web_client.py):
 - "End: success" keeps the demo and the HUD's verdict does not carry into the next episode;
   "Discard" sends `discard` and saves nothing; after Leave the header no longer says "driving";
 - a gamepad join without a gamepad says "no gamepad detected";
-- a revoked token: the banner says `auth_revoked` and the page stops reconnecting.
+- a revoked token: the banner says `auth_revoked` and the page stops reconnecting;
+- a join link (`/#token=...`) connects without the form.
 """
 
 from __future__ import annotations
@@ -177,6 +178,17 @@ def _first_hour(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                 assert page.is_visible("#token")
                 connects = page.evaluate("window.cobalt.connects")
                 _stays(page, f"window.cobalt.connects === {connects}", 4.0)
+
+                # --- a join link (what `cobalt up --secure` and `token create --url` print) connects
+                from cobalt.up import join_link
+
+                other = ctx.new_page()
+                bea = create_token(SECRET, "bea", ["lift"], 3600, time.time())
+                other.goto(join_link(plat.http_url, bea))
+                other.wait_for_function(
+                    "document.getElementById('status').textContent === 'connected as bea'", timeout=10_000
+                )
+                assert other.is_hidden("#banner") and other.is_hidden("#auth")
             finally:
                 ctx.close()
     finally:

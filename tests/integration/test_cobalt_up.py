@@ -119,11 +119,11 @@ def test_cobalt_up_help_shows_the_defaults() -> None:
 async def test_secure_up_and_token_create_print_join_links_that_work(tmp_path: Path) -> None:
     with running("--secure", "--slots", "1", "--video", "off", "--data-dir", str(tmp_path)) as up:
         base = f"http://127.0.0.1:{up.port}/"
-        link = re.search(r"(http://\S+/\?token=(\S+))", up.output)
+        link = re.search(r"(http://\S+/#token=(\S+))", up.output)
         assert link and link.group(1).startswith(base), up.output
         made = up.cli("token", "create", "--user", "bea", "--tasks", "lift", "--url", base)
         assert made.returncode == 0, made.stderr  # the running platform's key: no COBALT_SECRET needed
-        own = re.search(r"join link: (\S+\?token=(\S+))", made.stdout)
+        own = re.search(r"join link: (\S+#token=(\S+))", made.stdout)
         assert own, made.stdout
         for token, user in ((unquote(link.group(2)), "demo"), (unquote(own.group(2)), "bea")):
             c = await Client.connect(f"ws://127.0.0.1:{up.port}/ws")
