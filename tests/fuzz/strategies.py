@@ -47,6 +47,7 @@ valid_other = st.sampled_from(
         '{"type": "gripper", "closed": false}',
         '{"type": "ping", "t": 1}',
         '{"type": "reset"}',
+        '{"type": "discard"}',
         '{"type": "end"}',
         '{"type": "end", "success": true}',
     ]
