@@ -54,8 +54,16 @@ valid_other = st.sampled_from(
 )
 valid = st.one_of(valid_pose, valid_twist, valid_other).map(lambda raw: (raw, NO_ERROR))
 
+def _not_json(raw: str) -> bool:
+    try:
+        json.loads(raw)
+    except ValueError:
+        return True
+    return False
+
+
 bad_json = st.one_of(
-    st.text(max_size=200).map(lambda t: "{" + t),
+    st.text(max_size=200).map(lambda t: "{" + t).filter(_not_json),  # "{" + "}" is JSON: unknown_type
     st.sampled_from(["", "{", "}", "{'type': 'cmd'}", '{"type": "cmd",}', "nul", "\x00\x01", "[1,"]),
     st.sampled_from(["NaN", "Infinity", "-Infinity", "1e400", "-1e999"]).map(
         lambda lit: (
