@@ -1,8 +1,9 @@
 """Test hosts on one machine: network namespaces joined by veth links to a bridge (needs root).
 
-Each host gets 10.251.<n>.x on its own `eth0`; the test process (root namespace) joins the bridge
-too, so it can reach the hosts. Traffic stays between these namespaces: nothing routes outside.
-A link is cut on the bridge side, so the host's process keeps running but loses the network.
+Each host gets an address of a per-run 10.x.y.0/24 on its own `eth0`; the test process (root
+namespace) joins the bridge too, so it can reach the hosts. Traffic stays between these namespaces:
+nothing routes outside. A link is cut on the bridge side, so the host's process keeps running but
+loses the network.
 """
 
 from __future__ import annotations
@@ -37,7 +38,9 @@ def sh(*args: str) -> None:
 class Network:
     hosts: Sequence[str]
     tag: str = field(default_factory=lambda: f"{os.getpid() % 10000}")
-    subnet: str = "10.251.0"
+    # Per run, like the tag: two runs at once (other checkouts on this machine) with one subnet would
+    # each route the other's addresses from the root namespace, and their clients reach the wrong gateway.
+    subnet: str = field(default_factory=lambda: f"10.{200 + os.getpid() % 50}.{os.getpid() // 50 % 250}")
     addresses: dict[str, str] = field(default_factory=dict)
 
     def ns(self, host: str) -> str:

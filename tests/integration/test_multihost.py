@@ -77,10 +77,17 @@ def hosts() -> Iterator[tuple[netns.Network, dict[str, object]]]:
         )
         yield net, {"redis_url": redis_url, **procs}
     finally:
-        for p in reversed(procs.values()):  # gateway, workers, then Redis
-            p.terminate()
-            p.wait(15)
-        net.down()
+        try:
+            for p in reversed(procs.values()):  # gateway, workers, then Redis
+                p.terminate()
+            for p in reversed(procs.values()):
+                try:
+                    p.wait(15)
+                except subprocess.TimeoutExpired:  # never leave processes or namespaces behind
+                    p.kill()
+                    p.wait(5)
+        finally:
+            net.down()
 
 
 def _ping(url: str) -> bool:
