@@ -184,6 +184,19 @@ def test_episode_end_carries_the_operators_verdict(core: TickCore) -> None:
     assert state["episode"] == 1 and state["step"] == 1 and state["seq"] == -1
 
 
+def test_discard_ends_the_episode_as_discard_and_starts_the_next(core: TickCore) -> None:
+    """The recorder then drops it (dataset/keep.py): the tick core only says why it ended."""
+    tick(core, {1: pose([0.02, 0, 0], seq=0)})
+    effects = core.control(op("discard", 1, "s1"))
+    assert effects == [
+        EndEpisode(1, "discard"),
+        ResetSlot(1),
+        Keyframe(1),
+        StartEpisode(1, "s1", "ada", "phone", 1),
+    ]
+    assert core.control(op("discard", 1, "someone-else")) == []  # not their slot
+
+
 # ---------------------------------------------------------------- commands
 def test_stale_seq_is_ignored(core: TickCore) -> None:
     tick(core, {1: pose([0.0, 0, 0], seq=5)})
