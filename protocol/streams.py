@@ -14,7 +14,7 @@ from typing import Any
 
 from msgspec import Struct
 
-CONTROL_OPS = frozenset({"attach", "detach", "reset", "end", "keyframe"})
+CONTROL_OPS = frozenset({"attach", "detach", "reset", "discard", "end", "keyframe"})
 
 
 def _text(value: bytes | str) -> str:
