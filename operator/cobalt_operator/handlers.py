@@ -45,7 +45,7 @@ from cobalt_operator.resources import (
     set_condition,
 )
 from protocol.bus import connect_async
-from protocol.keys import PoolKeys
+from protocol.keys import POOLS, PoolKeys
 from protocol.registry import AsyncRegistry, PoolStatus
 
 INTERVAL = float(os.environ.get("COBALT_OPERATOR_INTERVAL", "5"))
@@ -167,6 +167,12 @@ async def reconcile_deployment(
         return
     await ensure_deployment(memo.kube, name, namespace, uid, dict(spec), logger,
                             lambda: _retire_busy(memo, name, namespace, spec, logger))
+    # The pool exists even before (or without) a worker: gateways offer its region and queue joins
+    # there, which is the demand that scales it up from zero. (A worker adds it too when it registers.)
+    try:
+        await memo.redis.sadd(POOLS, PoolKeys(str(spec["task"]), str(spec["region"])).name)
+    except Exception as exc:  # Redis down: the scale timer reports the outage; a worker adds it later
+        logger.warning("could not list pool %s:%s in %s: %s", spec["task"], spec["region"], POOLS, exc)
 
 
 async def _retire_busy(memo: kopf.Memo, name: str, namespace: str, spec: kopf.Spec,

@@ -26,6 +26,7 @@ from cobalt_operator.resources import (
     SAFE_TO_EVICT,
     TASK_LABEL,
 )
+from protocol.keys import POOLS as POOL_SET
 from protocol.keys import PoolKeys
 from protocol.registry import AsyncRegistry, Registry
 
@@ -82,6 +83,8 @@ def test_create_makes_owned_deployment_at_min_workers(
 ) -> None:
     pool = make_pool(cluster, "lift-a", "lift", "eu", minWorkers=2)
     eventually(lambda: replicas(cluster, "lift-a") == 2)
+    # Gateways learn the pool exists (a region to offer, joins to queue) before any worker registers.
+    eventually(lambda: redis.Redis.from_url(redis_url).sismember(POOL_SET, "lift:eu"))
     dep = cluster.get(DEP, NS, "lift-a-workers")
     assert dep is not None
     owner = dep["metadata"]["ownerReferences"][0]
