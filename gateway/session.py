@@ -45,6 +45,7 @@ from protocol.messages import (
     Discard,
     End,
     ErrorCode,
+    Estop,
     FrameClock,
     Gripper,
     Hello,
@@ -142,6 +143,10 @@ class Session:
             return self._hello(msg, now_ms)
         if self.phase is Phase.NEW:
             raise ProtocolError(ErrorCode.NOT_AUTHENTICATED, "send 'hello' with your token first")
+        if isinstance(msg, Estop):  # ahead of everything else: no expiry check, no rate limit, no queue
+            if self.phase is not Phase.ASSIGNED:
+                raise ProtocolError(ErrorCode.NOT_ASSIGNED, "no arm to stop: this session holds no slot")
+            return [Control("estop")]
         if self.identity and self.identity.expires is not None and self.identity.expires * 1000 <= now_ms:
             raise ProtocolError(ErrorCode.AUTH_EXPIRED, "token expired during the session")
         if isinstance(msg, Ping):

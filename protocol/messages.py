@@ -121,6 +121,12 @@ class Leave(Struct, frozen=True, tag="leave", omit_defaults=True):
     pass
 
 
+class Estop(Struct, frozen=True, tag="estop"):
+    """Stop the arm now: handled ahead of every other message; `reset` is the way back."""
+
+    pass
+
+
 class Ping(Struct, frozen=True, tag="ping", omit_defaults=True):
     t: Timestamp
 
@@ -147,10 +153,13 @@ class Latency(Struct, frozen=True, tag="latency", omit_defaults=True):
 
 ClientMessage = (
     Hello | Join | Cmd | Gripper | Reset | Discard | End | Leave | Ping | RtcOffer | RtcClose | Latency
+    | Estop
 )
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
-    for cls in (Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency)
+    for cls in (
+        Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency, Estop
+    )
 }
 _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
 

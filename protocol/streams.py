@@ -14,7 +14,7 @@ from typing import Any
 
 from msgspec import Struct
 
-CONTROL_OPS = frozenset({"attach", "detach", "reset", "discard", "end", "keyframe"})
+CONTROL_OPS = frozenset({"attach", "detach", "reset", "discard", "end", "keyframe", "estop"})  # estop: robots
 
 
 def _text(value: bytes | str) -> str:

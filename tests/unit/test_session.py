@@ -251,3 +251,17 @@ def test_served_regions_from_pool_names() -> None:
         "lift": frozenset({"local", "eu"}),
         "stack": frozenset({"local"}),
     }
+
+
+def test_estop_goes_to_the_worker_at_once_even_when_rate_limited() -> None:
+    s = assigned(make())
+    for i in range(1, 200):  # far beyond the rate limit: commands are being dropped
+        s.receive(cmd(i), T0 + 100)
+    assert s.receive(msg(type="estop"), T0 + 100) == [Control("estop")]
+
+
+def test_estop_needs_a_slot() -> None:
+    s = make()
+    assert errors(s.receive(msg(type="estop"), T0)) == ["not_authenticated"]
+    s.receive(msg(type="hello"), T0)
+    assert errors(s.receive(msg(type="estop"), T0)) == ["not_assigned"]
