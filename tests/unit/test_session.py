@@ -263,5 +263,6 @@ def test_estop_goes_to_the_worker_at_once_even_when_rate_limited() -> None:
 def test_estop_needs_a_slot() -> None:
     s = make()
     assert errors(s.receive(msg(type="estop"), T0)) == ["not_authenticated"]
+    s = make()
     s.receive(msg(type="hello"), T0)
     assert errors(s.receive(msg(type="estop"), T0)) == ["not_assigned"]
