@@ -1,0 +1,395 @@
+"""The robot worker's pure core and tracker: every safety gate, without a driver, Redis or clock."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis.strategies import floats as st_floats
+from hypothesis.strategies import integers as st_integers
+from hypothesis.strategies import lists as st_lists
+from hypothesis.strategies import tuples as st_tuples
+
+from protocol.messages import Pose, SessionCommand, Twist
+from worker.robot.core import (
+    FinishEpisode,
+    Keyframe,
+    MoveTo,
+    Publish,
+    RecordStep,
+    Recover,
+    RobotCore,
+    SetGripper,
+    StartEpisode,
+    Stop,
+    TickInput,
+)
+from worker.robot.driver import RobotReading
+from worker.robot.limits import RobotLimits, Tracker
+
+LIM = RobotLimits()
+T0 = 1_800_000_000_000.0
+DT_MS = 1000.0 / LIM.hz
+HOME = np.array([0.5, 0.0, 0.4])
+DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # gripper pointing down (w, x, y, z)
+
+
+def reading(pos: np.ndarray = HOME, mode: str = "move", errors: tuple[str, ...] = ()) -> RobotReading:
+    return RobotReading(
+        q=(0.0,) * 7,
+        dq=(0.0,) * 7,
+        ee_pos=np.asarray(pos, dtype=float),
+        ee_quat=DOWN,
+        gripper_width=0.08,
+        mode=mode,
+        robot_time_s=12.5,
+        errors=errors,
+    )
+
+
+def pose(
+    seq: int, p: list[float], t_recv: float, engaged: bool = True, closed: bool = False
+) -> SessionCommand:
+    return SessionCommand(
+        seq=seq,
+        t_sent=t_recv - 5,
+        t_recv=t_recv,
+        mode="pose",
+        pose=Pose(p=p, q=[1.0, 0.0, 0.0, 0.0]),
+        engaged=engaged,
+        gripper_closed=closed,
+    )
+
+
+def of(effects: list, kind: type) -> list:
+    return [e for e in effects if isinstance(e, kind)]
+
+
+def state(effects: list) -> dict:
+    (pub,) = of(effects, Publish)
+    return pub.message
+
+
+class Station:
+    """A core with an attached session, driven tick by tick with a simple arm that reaches its target."""
+
+    def __init__(self, limits: RobotLimits = LIM) -> None:
+        self.core = RobotCore(limits, "robot-1")
+        self.now = T0
+        self.arm = HOME.copy()
+        self.seq = 0
+        out = self.tick(
+            control=[{"op": "attach", "slot": "0", "session": "s1", "user": "u", "device": "phone"}]
+        )
+        assert of(out, StartEpisode) == [StartEpisode("s1", "u", "phone", 0)]
+
+    def tick(self, command: SessionCommand | None = None, **kw: object) -> list:
+        inp = TickInput(
+            now_ms=self.now, reading=kw.pop("reading", None) or reading(self.arm), command=command
+        )
+        out = self.core.step(replace(inp, **kw))  # type: ignore[arg-type]
+        for move in of(out, MoveTo):
+            self.arm = move.pos.copy()
+        self.now += DT_MS
+        return out
+
+    def pose(self, p: list[float], **kw: object) -> list:
+        self.seq += 1
+        return self.tick(pose(self.seq, p, self.now), **kw)
+
+
+def test_no_command_yet_holds_and_publishes_why() -> None:
+    st = Station()
+    out = st.tick()
+    assert not of(out, MoveTo)
+    assert state(out)["hold"] == "no_command" and state(out)["seq"] == -1
+
+
+def test_pose_commands_move_the_arm_by_the_device_motion() -> None:
+    st = Station()
+    for i in range(60):
+        out = st.pose([min(0.1, 0.005 * i), 0.0, 0.0])
+        assert of(out, MoveTo), f"tick {i} moved nothing: {state(out)['hold']}"
+    assert np.allclose(st.arm, HOME + np.array([0.1, 0.0, 0.0]), atol=1e-3)
+    assert state(out)["hold"] is None and state(out)["seq"] == st.seq
+    assert state(out)["robot"]["time"] == 12.5  # the arm's own clock goes to the operator
+
+
+def test_speed_and_acceleration_stay_within_the_limits() -> None:
+    st = Station()
+    positions = [st.arm.copy()]
+    for _ in range(40):
+        st.pose([0.3, 0.0, 0.0])  # far away: the arm accelerates, cruises, brakes
+        positions.append(st.arm.copy())
+    v = np.diff(np.array(positions), axis=0) / LIM.dt
+    a = np.diff(v, axis=0) / LIM.dt
+    assert np.linalg.norm(v, axis=1).max() <= LIM.max_lin_speed + 1e-9
+    assert np.linalg.norm(a, axis=1).max() <= LIM.max_lin_accel + 1e-9
+    assert np.linalg.norm(v[0]) < LIM.max_lin_speed  # it did not jump to full speed
+
+
+def test_the_workspace_box_holds_in_the_robot_frame() -> None:
+    st = Station()
+    for i in range(120):
+        out = st.pose([0.0, 0.0, min(0.5, 0.01 * i)])  # 0.9 m up: far above the box
+    assert st.arm[2] == pytest.approx(LIM.workspace_max[2])
+    assert state(out)["clamped"] is True
+
+
+def test_a_three_times_jump_trips_the_cut_off_and_reengaging_clears_it() -> None:
+    st = Station()
+    st.pose([0.0, 0.0, 0.0])
+    st.pose([0.001, 0.0, 0.0])
+    jump = 3.5 * LIM.max_lin_speed * LIM.dt
+    out = st.pose([0.001 + jump, 0.0, 0.0])
+    assert state(out)["cutoff"] is True and state(out)["hold"] == "cutoff"
+    held = st.arm.copy()
+    for _ in range(10):
+        out = st.pose([0.001 + jump + 0.01, 0.0, 0.0])
+    assert np.allclose(st.arm, held, atol=1e-3), "a cut-off arm must not follow the device"
+    st.seq += 1
+    out = st.tick(pose(st.seq, [0.0, 0.0, 0.0], st.now, engaged=False))  # clutch released
+    assert state(out)["cutoff"] is False
+
+
+def test_a_jump_just_below_three_times_does_not_trip() -> None:
+    st = Station()
+    st.pose([0.0, 0.0, 0.0])
+    out = st.pose([2.9 * LIM.max_lin_speed * LIM.dt, 0.0, 0.0])
+    assert state(out)["cutoff"] is False
+
+
+def test_silence_holds_the_arm_after_the_stale_window() -> None:
+    st = Station()
+    cmd = None
+    for i in range(10):
+        st.seq += 1
+        cmd = pose(st.seq, [0.01 * i, 0.0, 0.0], st.now)
+        st.tick(cmd)
+    # The same command again (nothing new from the gateway) for longer than the window: hold.
+    ticks_to_stale = math.ceil(LIM.stale_command_ms / DT_MS)
+    for _ in range(ticks_to_stale):
+        st.tick(cmd)
+    out = st.tick(cmd)
+    assert state(out)["hold"] == "stale_command" and not of(out, MoveTo)
+    held = st.arm.copy()
+    for _ in range(20):
+        out = st.tick(cmd)
+    assert np.array_equal(st.arm, held)
+    out = st.pose([0.09, 0.0, 0.0])  # a new command resumes control
+    assert state(out)["hold"] is None and of(out, MoveTo)
+
+
+def test_staleness_is_measured_on_the_workers_clock_not_the_gateways() -> None:
+    st = Station()
+    for _ in range(5):  # the gateway's clock is 10 s behind: every command is still new to us
+        st.seq += 1
+        out = st.tick(pose(st.seq, [0.0, 0.0, 0.0], st.now - 10_000))
+    assert state(out)["hold"] is None
+
+
+def test_stale_video_locks_control_out_until_frames_resume() -> None:
+    st = Station()
+    out = st.pose([0.0, 0.0, 0.0], video_ms=st.now - 10)
+    assert state(out)["hold"] is None
+    frozen = st.now - LIM.stale_video_ms - 1
+    out = st.pose([0.02, 0.0, 0.0], video_ms=frozen)
+    assert state(out)["hold"] == "stale_video" and not of(out, MoveTo)
+    out = st.pose([0.02, 0.0, 0.0], video_ms=st.now)
+    assert state(out)["hold"] is None and of(out, MoveTo)
+
+
+def test_estop_is_applied_first_and_stops_the_arm_in_the_same_cycle() -> None:
+    st = Station()
+    for i in range(5):
+        st.pose([0.01 * i, 0.0, 0.0])
+    st.seq += 1
+    out = st.tick(
+        pose(st.seq, [0.1, 0, 0], st.now),
+        control=[{"op": "end", "slot": "0", "session": "s1"}, {"op": "estop", "slot": "0", "session": "s1"}],
+    )
+    assert isinstance(out[0], Stop) and out[0].reason == "estop"
+    assert not of(out, MoveTo)
+    assert state(out)["estop"] is True and state(out)["recover"] == "send reset"
+    for _ in range(10):  # commands are ignored while stopped
+        out = st.pose([0.2, 0.0, 0.0])
+        assert not of(out, MoveTo) and not of(out, Stop)  # one stop, then it stays stopped
+        assert state(out)["hold"] == "estop"
+
+
+def test_a_reset_sent_before_the_estop_in_the_same_cycle_does_not_clear_it() -> None:
+    st = Station()
+    st.pose([0.0, 0.0, 0.0])
+    out = st.tick(control=[{"op": "reset", "slot": "0", "session": "s1"}, {"op": "estop"}])
+    assert of(out, Stop) and st.core.estop
+    out = st.tick(control=[{"op": "reset", "slot": "0", "session": "s1"}])
+    assert not st.core.estop and of(out, FinishEpisode) == [FinishEpisode("reset")]
+    assert of(out, StartEpisode)[0].episode == 2
+    out = st.pose([0.0, 0.0, 0.0])
+    assert of(out, MoveTo) and state(out)["hold"] is None
+
+
+def test_estop_without_a_session_still_stops_the_arm() -> None:
+    core = RobotCore(LIM)
+    out = core.step(TickInput(now_ms=T0, reading=reading(), control=[{"op": "estop"}]))
+    assert of(out, Stop) and not of(out, Publish)
+
+
+def test_a_reflex_is_reported_with_its_recovery_and_recovered_by_reset() -> None:
+    st = Station()
+    st.pose([0.0, 0.0, 0.0])
+    reflex = reading(st.arm, mode="reflex", errors=("cartesian_reflex",))
+    out = st.pose([0.01, 0.0, 0.0], reading=reflex)
+    s = state(out)
+    assert s["hold"] == "fault" and s["fault"]["errors"] == ["cartesian_reflex"]
+    assert s["fault"]["recover"] == "send reset" and s["robot"]["mode"] == "reflex"
+    assert not of(out, MoveTo)
+    out = st.tick(reading=reflex, control=[{"op": "reset", "slot": "0", "session": "s1"}])
+    assert of(out, Recover)
+    out = st.pose([0.0, 0.0, 0.0], reading=reflex)  # the recovery did not take
+    assert state(out)["fault"]["recovery_failed"] is True and not of(out, MoveTo)
+    out = st.pose([0.0, 0.0, 0.0], reading=reading(st.arm))  # clean again, but no reset since
+    assert state(out)["hold"] == "fault"
+    out = st.tick(control=[{"op": "reset", "slot": "0", "session": "s1"}])
+    assert of(out, Recover)
+    out = st.pose([0.0, 0.0, 0.0])
+    assert state(out)["fault"] is None and state(out)["hold"] is None and of(out, MoveTo)
+
+
+def test_a_lost_driver_connection_is_a_fault() -> None:
+    st = Station()
+    st.pose([0.0, 0.0, 0.0])
+    out = st.pose([0.0, 0.0, 0.0], reading=reading(st.arm, mode="disconnected"))
+    assert state(out)["hold"] == "fault"
+
+
+def test_redis_lost_holds_records_and_publishes_nothing() -> None:
+    st = Station()
+    st.pose([0.0, 0.0, 0.0])
+    st.seq += 1
+    out = st.tick(pose(st.seq, [0.05, 0.0, 0.0], st.now), link_ok=False)
+    assert not of(out, MoveTo) and not of(out, Publish)
+    (rec,) = of(out, RecordStep)
+    assert rec.obs["hold"][0] != 0  # the hold is in the data
+
+
+def test_every_attached_cycle_is_recorded_with_the_robots_time() -> None:
+    st = Station()
+    out = st.pose([0.0, 0.0, 0.0])
+    (rec,) = of(out, RecordStep)
+    assert rec.obs["robot_time"][0] == 12.5
+    assert rec.action.shape == (8,) and rec.state.shape == (7 + 7 + 3 + 4 + 1,)
+    assert rec.times[1] == pytest.approx((st.now - DT_MS) / 1000.0)
+
+
+def test_gripper_commands_are_sent_once_per_change_and_rebase_never_opens_it() -> None:
+    st = Station()
+    st.seq += 1
+    out = st.tick(pose(st.seq, [0, 0, 0], st.now, closed=True))
+    assert of(out, SetGripper) == [SetGripper(True)]
+    st.seq += 1
+    out = st.tick(pose(st.seq, [0, 0, 0], st.now, closed=True))
+    assert not of(out, SetGripper)
+    st.tick(control=[{"op": "end", "slot": "0", "session": "s1"}])
+    assert st.core.controller.gripper == 1.0
+
+
+def test_detach_finishes_the_episode_and_stops_publishing() -> None:
+    st = Station()
+    st.pose([0.0, 0.0, 0.0])
+    out = st.tick(control=[{"op": "detach", "slot": "0", "session": "s1"}])
+    assert of(out, FinishEpisode) == [FinishEpisode("leave")]
+    assert not of(out, Publish) and not of(out, MoveTo)
+
+
+def test_messages_for_another_session_or_slot_are_ignored() -> None:
+    st = Station()
+    out = st.tick(control=[{"op": "reset", "slot": "0", "session": "other"}, {"op": "end", "slot": "x"}])
+    assert not of(out, FinishEpisode)
+    out = st.tick(control=[{"op": "keyframe", "slot": "0", "session": "s1"}])
+    assert of(out, Keyframe)
+
+
+# ---------------------------------------------------------------- tracker and limits
+
+
+@pytest.mark.parametrize("distance", [0.001, 0.02, 0.0137, 0.25])
+def test_the_tracker_stops_on_its_target_without_overshoot(distance: float) -> None:
+    tr = Tracker(LIM)
+    tr.reset(HOME, DOWN)
+    goal = HOME + np.array([0.0, distance, 0.0])
+    xs = [tr.step(goal, DOWN)[0][1] for _ in range(200)]
+    assert xs[-1] == pytest.approx(goal[1], abs=1e-9)
+    assert max(xs) <= goal[1] + 1e-9
+
+
+def test_the_tracker_bounds_rotation_speed() -> None:
+    tr = Tracker(LIM)
+    tr.reset(HOME, [1.0, 0.0, 0.0, 0.0])
+    target = np.array([math.cos(1.0), 0.0, 0.0, math.sin(1.0)])  # 2 rad about z
+    prev = tr.quat.copy()
+    for _ in range(100):
+        _, q = tr.step(HOME, target)
+        angle = 2 * math.acos(min(1.0, abs(float(np.dot(q, prev)))))
+        assert angle <= LIM.max_ang_speed * LIM.dt + 1e-9
+        prev = q
+    assert abs(float(np.dot(prev, target))) == pytest.approx(1.0, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"workspace_min": (1.0, 0.0, 0.0), "workspace_max": (0.5, 1.0, 1.0)},
+        {"max_lin_speed": 0.0},
+        {"max_lin_accel": float("nan")},
+        {"hz": -1.0},
+    ],
+)
+def test_invalid_limits_are_refused(bad: dict) -> None:
+    with pytest.raises(ValueError):
+        RobotLimits(**bad)
+
+
+def test_twist_commands_integrate_in_the_robot_frame() -> None:
+    st = Station()
+    for _ in range(40):
+        st.seq += 1
+        cmd = SessionCommand(
+            seq=st.seq,
+            t_sent=st.now,
+            t_recv=st.now,
+            mode="twist",
+            twist=Twist(v=[0.0, 0.1, 0.0], w=[0, 0, 0]),
+        )
+        out = st.tick(cmd)
+    assert state(out)["hold"] is None
+    assert st.arm[1] > 0.1 and abs(st.arm[0] - HOME[0]) < 1e-6
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st_lists(
+        st_tuples(st_floats(-1.0, 1.0), st_floats(-1.0, 1.0), st_floats(-1.0, 1.0), st_integers(1, 15)),
+        min_size=1,
+        max_size=8,
+    )
+)
+def test_the_tracker_keeps_every_limit_whatever_the_targets(targets: list) -> None:
+    tr = Tracker(LIM)
+    tr.reset(HOME, DOWN)
+    lo, hi = np.array(LIM.workspace_min), np.array(LIM.workspace_max)
+    prev_p, prev_v, prev_inside = tr.pos.copy(), np.zeros(3), True
+    for x, y, z, ticks in targets:
+        for _ in range(ticks):
+            p, _ = tr.step(HOME + np.array([x, y, z]), DOWN)
+            v = (p - prev_p) / LIM.dt
+            assert np.all(p >= lo - 1e-12) and np.all(p <= hi + 1e-12)
+            assert np.linalg.norm(v) <= LIM.max_lin_speed + 1e-9
+            # A wall stops an axis at once (that is the box winning over the acceleration bound).
+            inside = bool(np.all((p > lo + 1e-9) & (p < hi - 1e-9)))
+            if inside and prev_inside:
+                assert np.linalg.norm(v - prev_v) <= LIM.max_lin_accel * LIM.dt + 1e-9
+            prev_p, prev_v, prev_inside = p, v, inside

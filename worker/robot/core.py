@@ -1,0 +1,353 @@
+"""The robot worker's pure core: one slot bound to one arm, one control cycle per `step`.
+
+`RobotCore.step` takes everything the cycle depends on as values (the control-stream entries, the
+session's latest command, the driver's reading, the camera's last frame time, whether Redis answered,
+the time) and returns effects for the shell to carry out in order: stop, recover, move, gripper,
+episode start/finish, record, publish. No driver, Redis or clock is touched here.
+
+Safety, stricter than in simulation, in this order of precedence each cycle:
+
+1. `estop` (a control op) is applied before anything else in the cycle, whatever else arrived with
+   it: the arm is stopped in this very cycle and stays stopped until the operator sends `reset`.
+2. A driver fault (a reflex, a user stop, a lost connection: the reading's mode or errors) is shown
+   to the operator with the recovery action; `reset` runs the arm's error recovery, and control
+   resumes only once a reading is clean again.
+3. Redis lost (`link_ok` false): hold.
+4. Stale video (no camera frame within `stale_video_ms`): control locked out until frames resume.
+5. Stale command (no new command within `stale_command_ms`, measured on the worker's own clock,
+   so clock skew between gateway and worker does not matter): hold. A gateway that dies therefore
+   holds the arm within ~100 ms.
+6. The simulation's controller (`worker.control.SlotController`: clutch, workspace box, speed per
+   cycle, the 3× velocity cut-off), then `Tracker`: bounded speed and acceleration in the robot frame.
+
+Holding means no new target: the arm settles on the last one, which is at most one cycle of bounded
+motion ahead of it. Every cycle while a session is attached is recorded, holds included.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from math import nan
+from typing import Any
+
+import numpy as np
+
+from protocol.messages import SessionCommand
+from worker.control import SlotController
+from worker.recorder import raw_command
+from worker.robot.driver import RobotReading
+from worker.robot.limits import RobotLimits, Tracker
+from worker.slots import SlotTable
+
+RECOVER_ACTION = "send reset"
+
+
+class Hold(StrEnum):
+    ESTOP = "estop"
+    FAULT = "fault"
+    LINK = "link_lost"
+    VIDEO = "stale_video"
+    COMMAND = "stale_command"
+    NO_COMMAND = "no_command"
+    CUTOFF = "cutoff"
+
+
+HOLD_CODES = {None: 0, **{h: i + 1 for i, h in enumerate(Hold)}}  # recorded per step (obs "hold")
+
+
+@dataclass(frozen=True)
+class TickInput:
+    now_ms: float  # worker clock, ms since the Unix epoch
+    reading: RobotReading
+    control: Sequence[Mapping[str, str]] = ()
+    command: SessionCommand | None = None
+    link_ok: bool = True
+    video_ms: float | None = None  # capture time of the camera's newest frame; None: no camera
+
+
+# ---------------------------------------------------------------- effects
+@dataclass(frozen=True)
+class Stop:
+    reason: str
+
+
+@dataclass(frozen=True)
+class Recover:
+    pass
+
+
+@dataclass(frozen=True)
+class MoveTo:
+    pos: np.ndarray
+    quat: np.ndarray  # w, x, y, z
+
+
+@dataclass(frozen=True)
+class SetGripper:
+    closed: bool
+
+
+@dataclass(frozen=True)
+class StartEpisode:
+    session: str
+    user: str
+    device: str
+    episode: int
+
+
+@dataclass(frozen=True)
+class FinishEpisode:
+    reason: str
+    operator_success: str = ""
+
+
+@dataclass(frozen=True)
+class RecordStep:
+    action: np.ndarray
+    raw: np.ndarray
+    state: np.ndarray
+    obs: dict[str, np.ndarray]
+    times: tuple[float, float, float]  # client sent, gateway received, worker applied (s)
+
+
+@dataclass(frozen=True)
+class Publish:
+    session: str
+    message: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    pass
+
+
+@dataclass(frozen=True)
+class Faulted:
+    """A new driver fault was latched (for the metrics and the log)."""
+
+    description: str
+
+
+Effect = (
+    Stop
+    | Recover
+    | MoveTo
+    | SetGripper
+    | StartEpisode
+    | FinishEpisode
+    | RecordStep
+    | Publish
+    | Keyframe
+    | Faulted
+)
+
+
+def _fault_of(reading: RobotReading) -> dict[str, Any]:
+    return {
+        "mode": reading.mode,
+        "errors": list(reading.errors),
+        "message": reading.message[:300],
+        "recover": RECOVER_ACTION,
+    }
+
+
+class RobotCore:
+    """One arm's control cycle: control ops, safety gates, controller, tracker, record, publish."""
+
+    def __init__(self, limits: RobotLimits, worker_id: str = "") -> None:
+        self.limits = limits
+        self.worker_id = worker_id
+        # The twist dead-man of the simulation (250 ms) is kept; the stale gate above it is stricter.
+        self.controller = SlotController(limits, limits.dt, cutoff_factor=limits.cutoff_factor)
+        self.tracker = Tracker(limits)
+        self.table = SlotTable(1)
+        self.tick = 0
+        self.estop = False
+        self.fault: dict[str, Any] | None = None
+        self.recovering = False
+        self.hold: Hold | None = None
+        self._seen: tuple[int, float, bool] | None = None  # (seq, t_recv, gripper) of the last new command
+        self._seen_ms = nan  # worker time it was first seen
+        self._gripper_sent: bool | None = None
+        self._seq = -1
+        self._times = (nan, nan)
+        self._target = (self.tracker.pos.copy(), self.tracker.quat.copy())
+
+    # ------------------------------------------------------------ the cycle
+    def step(self, inp: TickInput) -> list[Effect]:
+        effects: list[Effect] = []
+        reading = inp.reading
+        # 1. estop first, whatever else came with it in this cycle's control entries.
+        stops = [i for i, f in enumerate(inp.control) if f.get("op") == "estop"]
+        if stops and not self.estop:
+            self.tracker.halt()
+            effects.append(Stop("estop"))
+        self.estop = self.estop or bool(stops)
+        last_stop = stops[-1] if stops else -1
+        for i, fields in enumerate(inp.control):
+            # A reset clears the estop only if the operator sent it after the estop.
+            effects += self._on_control(fields, reading, clears_estop=i > last_stop)
+        # 2. driver faults: latched until the operator's reset recovers the arm.
+        if reading.faulted:
+            if self.fault is None:
+                self.fault = _fault_of(reading)
+                effects.append(Faulted(f"{reading.mode}: {', '.join(reading.errors) or reading.message}"))
+            elif self.recovering:  # the recovery did not take: say so, and wait for another reset
+                self.fault = {**_fault_of(reading), "recovery_failed": True}
+                self.recovering = False
+        elif self.fault is not None and self.recovering:
+            self.fault, self.recovering = None, False
+            self._rebase(reading)
+        slot = self.table.slots[0]
+        if not slot.active:
+            self._rebase(reading)  # the next operator starts from where the arm really is
+            self.tick += 1
+            return effects
+        cmd = inp.command
+        if cmd is not None:
+            key = (cmd.seq, cmd.t_recv, cmd.gripper_closed)
+            if key != self._seen:
+                self._seen, self._seen_ms = key, inp.now_ms
+                self._seq, self._times = cmd.seq, (cmd.t_sent, cmd.t_recv)
+        self.hold = self._gate(inp)
+        if self.hold is None:
+            # The controller's clock is the gateway's receive time plus the age we measured ourselves.
+            ctl_now = (cmd.t_recv + (inp.now_ms - self._seen_ms)) if cmd is not None else inp.now_ms
+            out = self.controller.update(cmd, ctl_now)
+            if out.cutoff:
+                self.hold = Hold.CUTOFF
+            pos, q = self.tracker.step(out.target_pos, out.target_quat)
+            self._target = (pos, q)
+            effects.append(MoveTo(pos, q))
+            closed = out.gripper >= 0.5
+            if closed != self._gripper_sent:
+                self._gripper_sent = closed
+                effects.append(SetGripper(closed))
+        elif self.hold not in (Hold.ESTOP, Hold.FAULT):
+            self.tracker.halt()  # the arm settles on the last target, at rest
+        effects.append(self._record(inp, cmd))
+        slot.step += 1
+        if inp.link_ok:
+            effects.append(Publish(slot.session, self._state(inp, slot.episode, slot.step)))
+        self.tick += 1
+        return effects
+
+    def _gate(self, inp: TickInput) -> Hold | None:
+        lim = self.limits
+        if self.estop:
+            return Hold.ESTOP
+        if self.fault is not None:
+            return Hold.FAULT
+        if not inp.link_ok:
+            return Hold.LINK
+        if inp.video_ms is not None and not inp.now_ms - inp.video_ms <= lim.stale_video_ms:
+            return Hold.VIDEO
+        if self._seen is None:
+            return Hold.NO_COMMAND
+        if not inp.now_ms - self._seen_ms <= lim.stale_command_ms:
+            return Hold.COMMAND
+        return None
+
+    # ------------------------------------------------------------ control ops
+    def _on_control(
+        self, fields: Mapping[str, str], reading: RobotReading, clears_estop: bool
+    ) -> list[Effect]:
+        op = fields.get("op", "")
+        if op == "estop":
+            return []  # applied above
+        if op == "keyframe":
+            held = self.table.slots[0].active and self.table.slots[0].session == fields.get("session")
+            return [Keyframe()] if held else []
+        try:
+            slot = int(fields.get("slot", -1))
+        except ValueError:
+            return []
+        was_active = self.table.slots[0].active
+        why = self.table.apply(op, slot, fields.get("session", ""), dict(fields))
+        if why is None:
+            return []
+        effects: list[Effect] = []
+        if was_active:
+            reason = {"attach": "preempted", "detach": "leave"}.get(why, why)
+            effects.append(FinishEpisode(reason, fields.get("operator_success", "")))
+        if why == "reset":  # the operator's recovery action: clear the estop, recover a fault
+            self.estop = self.estop and not clears_estop
+            if self.fault is not None:
+                self.recovering = True
+                effects.append(Recover())
+        self._rebase(reading)
+        self._seen, self._seen_ms, self._seq, self._times = None, nan, -1, (nan, nan)
+        state = self.table.slots[0]
+        if state.active:
+            effects.append(StartEpisode(state.session, state.user, state.device, state.episode))
+            effects.append(Keyframe())
+        return effects
+
+    def _rebase(self, reading: RobotReading) -> None:
+        """Controller and tracker start again from the arm's measured pose, at rest."""
+        gripper = self.controller.gripper
+        self.controller.reset(reading.ee_pos, reading.ee_quat)
+        self.controller.gripper = gripper  # never open the gripper on its own: it may hold something
+        self.tracker.reset(reading.ee_pos, reading.ee_quat)
+        self._target = (self.tracker.pos.copy(), self.tracker.quat.copy())
+
+    # ------------------------------------------------------------ outputs
+    def _record(self, inp: TickInput, cmd: SessionCommand | None) -> RecordStep:
+        r = inp.reading
+        pos, q = self._target
+        grip = float(bool(self._gripper_sent))
+        state = np.concatenate([r.q, r.dq, r.ee_pos, r.ee_quat, [r.gripper_width]]).astype(float)
+        obs = {
+            "robot0_eef_pos": np.asarray(r.ee_pos, dtype=float),
+            "robot0_eef_quat": np.asarray(r.ee_quat, dtype=float),
+            "robot0_joint_pos": np.asarray(r.q, dtype=float),
+            "robot0_joint_vel": np.asarray(r.dq, dtype=float),
+            "robot0_gripper_width": np.array([r.gripper_width]),
+            "robot_time": np.array([r.robot_time_s]),  # the arm's own clock, s
+            "hold": np.array([HOLD_CODES[self.hold]], dtype=np.int8),
+        }
+        t_sent, t_recv = self._times
+        return RecordStep(
+            action=np.concatenate([pos, q, [grip]]),
+            raw=raw_command(cmd),
+            state=state,
+            obs=obs,
+            times=(t_sent / 1000.0, t_recv / 1000.0, inp.now_ms / 1000.0),
+        )
+
+    def _state(self, inp: TickInput, episode: int, step: int) -> dict[str, Any]:
+        r = inp.reading
+        t_sent, t_recv = self._times
+        opening = min(1.0, max(0.0, float(r.gripper_width) / self.limits.gripper_max_width))
+        return {
+            "type": "state",
+            "session": self.table.slots[0].session,
+            "worker": self.worker_id,
+            "tick": self.tick,
+            "seq": self._seq,
+            "t_sent": 0.0 if t_sent != t_sent else t_sent,  # NaN (no command yet) is not JSON
+            "t_recv": 0.0 if t_recv != t_recv else t_recv,
+            "t_applied": inp.now_ms,
+            "ee": {"p": np.round(r.ee_pos, 5).tolist(), "q": np.round(r.ee_quat, 5).tolist()},
+            "gripper": round(opening, 4),
+            "success": False,
+            "cutoff": bool(self.controller.cutoff),
+            "clamped": bool(self.controller.clamped),
+            "episode": episode,
+            "step": step,
+            "hold": None if self.hold is None else str(self.hold),
+            "estop": self.estop,
+            "fault": self.fault,
+            "recover": RECOVER_ACTION if (self.estop or self.fault is not None) else None,
+            "robot": {
+                "mode": r.mode,
+                "time": r.robot_time_s,
+                "q": np.round(np.asarray(r.q, dtype=float), 5).tolist(),
+                "target": {
+                    "p": np.round(self._target[0], 5).tolist(),
+                    "q": np.round(self._target[1], 5).tolist(),
+                },
+            },
+        }
