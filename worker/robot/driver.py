@@ -32,7 +32,7 @@ class RobotReading:
 
     @property
     def faulted(self) -> bool:
-        return bool(self.errors) or self.mode in FAULT_MODES
+        return bool(self.errors or self.message) or self.mode in FAULT_MODES
 
 
 class Driver(Protocol):

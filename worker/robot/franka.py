@@ -1,0 +1,212 @@
+"""The Franka driver: franky (libfranka underneath) as a thin shell under the robot core.
+
+Each control cycle the core hands over one absolute Cartesian target; it becomes an asynchronous
+`CartesianMotion` that replaces the running one, so franky's Ruckig planner takes over from the
+arm's current velocity and bounds velocity, acceleration and jerk (scaled by `dynamics`, the
+relative dynamics factor) on top of the core's own limits. The robot's reflexes surface in two ways,
+both reported as plain values: the state's robot mode and error flags, and the `ControlException`
+that aborts a motion (caught here, kept as the reading's `message` until a recovery succeeds).
+
+franky is an optional dependency (`pip install cobalt-teleop[robot]`), imported on `connect`.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from typing import Any
+
+import numpy as np
+
+from worker.robot.driver import RobotReading
+
+log = logging.getLogger("cobalt.robot.franka")
+_CAMEL = re.compile(r"(?<!^)(?=[A-Z])")
+
+
+def _mode_name(mode: Any) -> str:
+    """franky.RobotMode.UserStopped -> "user_stopped"."""
+    name = getattr(mode, "name", str(mode)).split(".")[-1]
+    return _CAMEL.sub("_", name).lower()
+
+
+class FrankaDriver:
+    """One Franka arm and its hand, by FCI host name or address."""
+
+    name = "franka"
+
+    def __init__(
+        self,
+        host: str,
+        dynamics: float = 0.15,
+        realtime: bool = False,
+        gripper: bool = True,
+        grasp_force: float = 20.0,
+        gripper_speed: float = 0.05,
+    ) -> None:
+        if not 0.0 < dynamics <= 1.0:
+            raise ValueError(
+                f"dynamics (franky's relative dynamics factor) must be in (0, 1], got {dynamics}"
+            )
+        self.host = host
+        self.dynamics = dynamics
+        self.realtime = realtime
+        self.use_gripper = gripper
+        self.grasp_force = grasp_force
+        self.gripper_speed = gripper_speed
+        self.max_gripper_width = 0.08
+        self._franky: Any = None
+        self._robot: Any = None
+        self._gripper: Any = None
+        self._error_names: list[str] = []
+        self._message = ""
+        self._last: RobotReading | None = None
+        self._width = 0.0
+        self._gripper_future: Any = None
+
+    def connect(self) -> None:
+        import franky  # the optional extra: only a robot worker needs it
+
+        self._franky = franky
+        config = franky.RealtimeConfig.Enforce if self.realtime else franky.RealtimeConfig.Ignore
+        self._robot = franky.Robot(self.host, realtime_config=config)
+        factor = franky.RelativeDynamicsFactor(self.dynamics, self.dynamics, self.dynamics)
+        self._robot.relative_dynamics_factor = factor
+        self._error_names = [n for n in dir(franky.Errors) if not n.startswith("_")]
+        if self._robot.has_errors:
+            log.warning("the arm reports errors at connect; running its automatic recovery")
+            self._robot.recover_from_errors()
+        if self.use_gripper:
+            self._gripper = franky.Gripper(self.host)
+            self.max_gripper_width = float(self._gripper.max_width) or self.max_gripper_width
+            self._width = float(self._gripper.width)
+        log.info("connected to the Franka at %s (dynamics factor %.2f)", self.host, self.dynamics)
+
+    # ------------------------------------------------------------ reading
+    def read(self) -> RobotReading:
+        franky = self._franky
+        try:
+            self._robot.poll_motion()  # raises what aborted the last motion (e.g. a reflex)
+        except franky.Exception as exc:
+            self._aborted(exc)
+        try:
+            s = self._robot.state
+        except franky.Exception as exc:  # e.g. NetworkException: the arm's network is gone
+            self._aborted(exc)
+            return self._disconnected()
+        ee = s.O_T_EE
+        x, y, z, w = np.asarray(ee.quaternion, dtype=float)
+        errors = tuple(n for n in self._error_names if getattr(s.current_errors, n, False))
+        if self._gripper is not None:
+            try:
+                self._width = float(self._gripper.width)
+            except franky.Exception as exc:
+                self._aborted(exc)
+        reading = RobotReading(
+            q=tuple(float(v) for v in s.q),
+            dq=tuple(float(v) for v in s.dq),
+            ee_pos=np.asarray(ee.translation, dtype=float).copy(),
+            ee_quat=np.array([w, x, y, z]) if w >= 0 else -np.array([w, x, y, z]),
+            gripper_width=self._width,
+            mode=_mode_name(s.robot_mode),
+            robot_time_s=float(s.time.to_sec()),
+            errors=errors,
+            message=self._message,
+        )
+        self._last = reading
+        return reading
+
+    def _disconnected(self) -> RobotReading:
+        last = self._last
+        if last is None:
+            zeros = (0.0,) * 7
+            return RobotReading(
+                zeros,
+                zeros,
+                np.zeros(3),
+                np.array([1.0, 0, 0, 0]),
+                0.0,
+                "disconnected",
+                0.0,
+                message=self._message,
+            )
+        return RobotReading(
+            last.q,
+            (0.0,) * 7,
+            last.ee_pos,
+            last.ee_quat,
+            last.gripper_width,
+            "disconnected",
+            last.robot_time_s,
+            last.errors,
+            self._message,
+        )
+
+    def _aborted(self, exc: BaseException) -> None:
+        text = f"{type(exc).__name__}: {exc}"
+        if text != self._message:
+            log.warning("the arm stopped: %s", text)
+        self._message = text
+
+    # ------------------------------------------------------------ commands
+    def move_to(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        franky = self._franky
+        if self._message:
+            return  # a faulted arm takes no motion until it is recovered
+        w, x, y, z = (float(v) for v in quat)
+        target = franky.Affine(np.asarray(pos, dtype=float), np.array([x, y, z, w]))
+        try:
+            self._robot.move(franky.CartesianMotion(target), asynchronous=True)
+        except franky.Exception as exc:
+            self._aborted(exc)
+
+    def stop(self) -> None:
+        franky = self._franky
+        try:
+            self._robot.move(franky.CartesianStopMotion(), asynchronous=True)
+        except franky.Exception as exc:
+            log.warning("stop motion refused (%s); stopping every motion", exc)
+            try:
+                self._robot.stop()
+            except franky.Exception as exc2:
+                self._aborted(exc2)
+
+    def set_gripper(self, closed: bool) -> None:
+        if self._gripper is None:
+            return
+        franky = self._franky
+        try:
+            if closed:  # grasp whatever is between the fingers: wide tolerances, a bounded force
+                width = self.max_gripper_width
+                self._gripper_future = self._gripper.grasp_async(
+                    0.0, self.gripper_speed, self.grasp_force, epsilon_inner=width, epsilon_outer=width
+                )
+            else:
+                self._gripper_future = self._gripper.move_async(self.max_gripper_width, self.gripper_speed)
+        except franky.Exception as exc:
+            log.warning("gripper command failed: %s", exc)
+
+    def recover(self) -> bool:
+        franky = self._franky
+        try:  # collect what the aborted motion raises, so it is not reported again after recovery
+            self._robot.join_motion(0.5)
+        except franky.Exception as exc:
+            log.info("the aborted motion ended with: %s", exc)
+        try:
+            ok = bool(self._robot.recover_from_errors())
+        except franky.Exception as exc:
+            log.warning("error recovery failed: %s", exc)
+            return False
+        if ok:
+            self._message = ""
+            log.info("the arm recovered from its errors")
+        return ok
+
+    def close(self) -> None:
+        if self._robot is None:
+            return
+        try:
+            self._robot.stop()
+        except Exception as exc:  # closing: nothing left to do about it
+            log.debug("stop at close: %s", exc)
+        self._robot = self._gripper = None
