@@ -393,3 +393,10 @@ def test_the_tracker_keeps_every_limit_whatever_the_targets(targets: list) -> No
             if inside and prev_inside:
                 assert np.linalg.norm(v - prev_v) <= LIM.max_lin_accel * LIM.dt + 1e-9
             prev_p, prev_v, prev_inside = p, v, inside
+
+
+def test_a_reaped_worker_finishes_the_episode_and_drops_the_session() -> None:
+    st = Station()
+    st.pose([0.0, 0.0, 0.0])
+    assert of(st.core.detach_all(reading()), FinishEpisode) == [FinishEpisode("worker_reaped")]
+    assert st.core.session == "" and not of(st.pose([0.0, 0.0, 0.0]), Publish)

@@ -285,6 +285,27 @@ class RobotCore:
             effects.append(Keyframe())
         return effects
 
+    def detach_all(self, reading: RobotReading) -> list[Effect]:
+        """Our registration lapsed (Redis was cut off) and the registry gave the slot away."""
+        effects: list[Effect] = [FinishEpisode("worker_reaped")] if self.table.detach_all() else []
+        self._rebase(reading)
+        self._seen, self._seen_ms, self._seq, self._times = None, nan, -1, (nan, nan)
+        return effects
+
+    @property
+    def session(self) -> str:
+        return self.table.slots[0].session
+
+    @property
+    def seq(self) -> int:
+        """The last command seq seen (-1: none since the episode began)."""
+        return self._seq
+
+    @property
+    def t_recv(self) -> float:
+        """Gateway receive time (ms) of that command; NaN if none."""
+        return self._times[1]
+
     def _rebase(self, reading: RobotReading) -> None:
         """Controller and tracker start again from the arm's measured pose, at rest."""
         gripper = self.controller.gripper
