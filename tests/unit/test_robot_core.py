@@ -15,6 +15,7 @@ from hypothesis.strategies import tuples as st_tuples
 
 from protocol.messages import Pose, SessionCommand, Twist
 from worker.robot.core import (
+    RECOVER_GRACE_MS,
     FinishEpisode,
     Keyframe,
     MoveTo,
@@ -249,6 +250,9 @@ def test_a_reflex_is_reported_with_its_recovery_and_recovered_by_reset() -> None
     assert not of(out, MoveTo)
     out = st.tick(reading=reflex, control=[{"op": "reset", "slot": "0", "session": "s1"}])
     assert of(out, Recover)
+    out = st.pose([0.0, 0.0, 0.0], reading=reflex)  # the arm's state may lag the recovery a little
+    assert "recovery_failed" not in state(out)["fault"] and not of(out, MoveTo)
+    st.now += RECOVER_GRACE_MS
     out = st.pose([0.0, 0.0, 0.0], reading=reflex)  # the recovery did not take
     assert state(out)["fault"]["recovery_failed"] is True and not of(out, MoveTo)
     out = st.pose([0.0, 0.0, 0.0], reading=reading(st.arm))  # clean again, but no reset since

@@ -42,6 +42,7 @@ from worker.robot.limits import RobotLimits, Tracker
 from worker.slots import SlotTable
 
 RECOVER_ACTION = "send reset"
+RECOVER_GRACE_MS = 1000.0  # after a recovery, how long the arm's state may still show the fault
 
 
 class Hold(StrEnum):
@@ -167,6 +168,7 @@ class RobotCore:
         self.estop = False
         self.fault: dict[str, Any] | None = None
         self.recovering = False
+        self._recover_by_ms = 0.0
         self.hold: Hold | None = None
         self._seen: tuple[int, float, bool] | None = None  # (seq, t_recv, gripper) of the last new command
         self._seen_ms = nan  # worker time it was first seen
@@ -188,13 +190,15 @@ class RobotCore:
         last_stop = stops[-1] if stops else -1
         for i, fields in enumerate(inp.control):
             # A reset clears the estop only if the operator sent it after the estop.
-            effects += self._on_control(fields, reading, clears_estop=i > last_stop)
+            effects += self._on_control(fields, reading, inp.now_ms, clears_estop=i > last_stop)
         # 2. driver faults: latched until the operator's reset recovers the arm.
         if reading.faulted:
             if self.fault is None:
                 self.fault = _fault_of(reading)
                 effects.append(Faulted(f"{reading.mode}: {', '.join(reading.errors) or reading.message}"))
-            elif self.recovering:  # the recovery did not take: say so, and wait for another reset
+            elif self.recovering and inp.now_ms > self._recover_by_ms:
+                # The recovery did not take (the arm's state lags it by a few cycles at most): say
+                # so, and wait for another reset.
                 self.fault = {**_fault_of(reading), "recovery_failed": True}
                 self.recovering = False
         elif self.fault is not None and self.recovering:
@@ -252,7 +256,7 @@ class RobotCore:
 
     # ------------------------------------------------------------ control ops
     def _on_control(
-        self, fields: Mapping[str, str], reading: RobotReading, clears_estop: bool
+        self, fields: Mapping[str, str], reading: RobotReading, now_ms: float, clears_estop: bool
     ) -> list[Effect]:
         op = fields.get("op", "")
         if op == "estop":
@@ -276,6 +280,7 @@ class RobotCore:
             self.estop = self.estop and not clears_estop
             if self.fault is not None:
                 self.recovering = True
+                self._recover_by_ms = now_ms + RECOVER_GRACE_MS
                 effects.append(Recover())
         self._rebase(reading)
         self._seen, self._seen_ms, self._seq, self._times = None, nan, -1, (nan, nan)

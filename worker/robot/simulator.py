@@ -16,7 +16,9 @@ this module reaches into franky-sim's internals (its command table and state enc
 from __future__ import annotations
 
 import argparse
+import random
 import signal
+import subprocess
 import sys
 import threading
 from typing import Any
@@ -79,6 +81,32 @@ class ReflexInjector:
             base.send_response(srv._tcp_socket, command.kMove, motion, status.kReflexAborted)
             srv.stop_motion(send_preemption_signal=False)
             srv.reset_current_motion_id()
+
+
+def random_loopback() -> str:
+    """A loopback address of its own (franky-sim binds the fixed ports 1337/1338 on it)."""
+    return f"127.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
+
+
+def start_simulator(
+    hostname: str | None = None, timeout: float = 120.0
+) -> tuple[subprocess.Popen[bytes], str]:
+    """Start `python -m worker.robot.simulator` and wait for its address; the caller stops it."""
+    host = hostname or random_loopback()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "worker.robot.simulator", "--hostname", host], stdout=subprocess.PIPE
+    )
+    assert proc.stdout is not None
+    timer = threading.Timer(timeout, proc.kill)  # a simulator that never says ready is killed
+    timer.start()
+    try:
+        line = proc.stdout.readline().decode()
+    finally:
+        timer.cancel()
+    if not line.startswith("ready "):
+        proc.kill()
+        raise RuntimeError(f"franky-sim did not start (exit {proc.wait()}): {line!r}")
+    return proc, line.split()[1]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,329 @@
+"""The robot worker against franky-sim on loopback, through the real gateway and a real Redis.
+
+franky-sim speaks the libfranka network protocol, so the worker runs the real franky client exactly
+as against an arm; only the reflex is injected (franky-sim raises none of its own). The machine is
+shared and franky-sim's 1 kHz loop is Python: every assertion is on positions and states, with
+generous deadlines, never on timing. The stale-command window is 250 ms here instead of 100 ms
+(docs/robot.md): on a loaded 2-core machine a 20 Hz client misses 100 ms often enough to make the
+motion tests flicker between holds; the silence and gateway-death tests hold seconds longer.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Awaitable, Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import pytest
+import redis
+
+from protocol.keys import PoolKeys
+from tests.conftest import RedisServer
+from tests.integration.conftest import ROOT, Client, Platform, make_platform, wait_for
+from worker.robot.simulator import start_simulator
+
+STATION = "franka"
+LIMITS = {"stale_command_ms": 250.0, "stale_video_ms": 1500.0}
+MAX_STEP = 0.25 / 20.0  # RobotLimits' default speed per 20 Hz cycle
+
+pytestmark = pytest.mark.timeout(240)
+COUNTS: dict[int, int] = {}  # commands sent per client (drive's i)
+
+
+class Station:
+    def __init__(self, plat: Platform, sim: subprocess.Popen[bytes], host: str) -> None:
+        self.plat, self.sim, self.host = plat, sim, host
+
+    def start_worker(self) -> None:
+        argv = [
+            sys.executable,
+            "-m",
+            "worker.robot",
+            "--station",
+            STATION,
+            "--robot-host",
+            self.host,
+            "--dynamics",
+            "0.3",
+            "--camera",
+            "synthetic",
+            "--camera-size",
+            "64x64",
+        ]
+        env = {**self.plat.env, "COBALT_ROBOT_LIMITS": json.dumps(LIMITS)}
+        self.plat.procs["robot"] = subprocess.Popen(argv, env=env, cwd=ROOT)
+        self.plat.wait_workers(1, task=STATION, timeout=90)
+
+    def reflex(self) -> None:
+        os.kill(self.sim.pid, signal.SIGUSR1)
+
+    def latest_state(self) -> dict[str, Any]:
+        """The newest state the worker wrote for any session (read from Redis, no gateway needed)."""
+        r = redis.Redis.from_url(self.plat.redis_url)
+        pool = PoolKeys(STATION, "local")
+        sessions = r.hkeys(pool.sessions)
+        assert sessions, "no session is assigned"
+        ((_, fields),) = r.xrevrange(pool.state(sessions[0].decode()), count=1)
+        return json.loads(fields[b"m"])
+
+
+@pytest.fixture(scope="module")
+def station(redis_server: RedisServer) -> Iterator[Station]:
+    sim, host = start_simulator()
+    plat = make_platform(redis_server)
+    st = Station(plat, sim, host)
+    try:
+        st.start_worker()
+        plat.start_gateway()
+        yield st
+    finally:
+        plat.stop()
+        sim.terminate()
+        sim.wait(20)
+
+
+async def join(station: Station) -> Client:
+    client = await Client.connect(station.plat.ws_url)
+    await client.hello()
+    msg = await client.join(task=STATION, device="phone")
+    if msg["type"] == "queued":  # the previous test's session is still being released
+        msg = await client.expect("assigned", timeout=30)
+    assert msg["type"] == "assigned", msg
+    assert msg["task_info"]["robot"] == "franka"
+    return client
+
+
+async def leave(client: Client) -> None:
+    await client.send({"type": "leave"})
+    await client.expect("left")
+    await client.close()
+
+
+async def drive(
+    client: Client, seconds: float, command: Callable[[int], Awaitable[None]] | None
+) -> list[dict]:
+    """Send `command(i)` at 20 Hz (or nothing) for `seconds`; returns the states received meanwhile.
+
+    i counts the commands sent on this client so far, so a trajectory continues across calls."""
+    start = len(client.states)
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if command is not None:
+            await command(COUNTS.get(id(client), 0))
+            COUNTS[id(client)] = COUNTS.get(id(client), 0) + 1
+        with contextlib.suppress(TimeoutError):
+            await client.expect("__none__", timeout=0.05)  # collects states for 50 ms
+    return client.states[start:]
+
+
+async def wait_state(
+    client: Client,
+    cond: Callable[[dict], bool],
+    what: str,
+    timeout: float = 20.0,
+    command: Callable[[int], Awaitable[None]] | None = None,
+) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for s in await drive(client, 0.25, command):
+            if cond(s):
+                return s
+    raise AssertionError(f"no state with {what} within {timeout} s; last: {client.states[-1:]}")
+
+
+def ee(state: dict) -> np.ndarray:
+    return np.array(state["ee"]["p"])
+
+
+async def twist(client: Client, v: list[float]) -> None:
+    client.seq += 1
+    await client.send(
+        {
+            "type": "cmd",
+            "seq": client.seq,
+            "t": time.time() * 1000,
+            "mode": "twist",
+            "twist": {"v": v, "w": [0.0, 0.0, 0.0]},
+        }
+    )
+
+
+async def settle(client: Client) -> dict:
+    """Wait until the arm stops moving (two states 0.5 s apart within 1 mm); returns the last."""
+    prev = await wait_state(client, lambda s: True, "any state")
+    for _ in range(40):
+        states = await drive(client, 0.5, None)
+        if states and np.linalg.norm(ee(states[-1]) - ee(prev)) < 1e-3:
+            return states[-1]
+        prev = states[-1] if states else prev
+    raise AssertionError("the arm never came to rest")
+
+
+async def test_pose_commands_move_the_arm_as_in_simulation(station: Station) -> None:
+    client = await join(station)
+    start = await settle(client)
+    assert start["hold"] == "no_command"
+
+    async def ramp(i: int) -> None:
+        await client.pose([min(0.05, 0.002 * i), 0.0, -min(0.03, 0.001 * i)])
+
+    await drive(client, 3.0, ramp)
+    end = await wait_state(
+        client,
+        lambda s: np.linalg.norm(ee(s) - ee(start) - [0.05, 0.0, -0.03]) < 0.01,
+        "the arm 5 cm forward and 3 cm down",
+        command=ramp,
+    )
+    assert end["hold"] is None and not end["cutoff"]
+    assert end["robot"]["mode"] in ("move", "idle") and end["robot"]["time"] > start["robot"]["time"]
+    await leave(client)
+
+
+async def test_twist_commands_move_the_arm(station: Station) -> None:
+    client = await join(station)
+    start = await settle(client)
+    await drive(client, 1.0, lambda i: twist(client, [0.0, 0.04, 0.0]))
+    await drive(client, 0.5, lambda i: twist(client, [0.0, 0.0, 0.0]))
+    end = await settle(client)
+    dy = ee(end)[1] - ee(start)[1]
+    assert 0.015 < dy < 0.08, f"moved {dy:.3f} m in y for 0.04 m/s over ~1 s"
+    assert abs(ee(end)[0] - ee(start)[0]) < 0.01
+    await leave(client)
+
+
+async def test_a_three_times_jump_trips_the_cut_off(station: Station) -> None:
+    client = await join(station)
+    await settle(client)
+    await drive(client, 0.5, lambda i: client.pose([0.0, 0.0, 0.0]))
+    await client.pose([3.5 * MAX_STEP, 0.0, 0.0])  # one command, 3.5x the per-cycle limit away
+    tripped = await wait_state(
+        client,
+        lambda s: s["cutoff"],
+        "the cut-off tripped",
+        command=lambda i: client.pose([3.5 * MAX_STEP + 0.0005 * i, 0.0, 0.0]),
+    )
+    assert tripped["hold"] == "cutoff"
+    held = await settle(client)
+    await drive(client, 1.0, lambda i: client.pose([3.5 * MAX_STEP + 0.001 * i, 0.0, 0.0]))
+    assert np.linalg.norm(ee(client.states[-1]) - ee(held)) < 0.005, "a cut-off arm followed the device"
+    released = await wait_state(
+        client,
+        lambda s: not s["cutoff"],
+        "the cut-off released",
+        command=lambda i: client.pose([0.0, 0.0, 0.0], engaged=False),
+    )
+    assert released["hold"] is None
+    await leave(client)
+
+
+async def test_silence_holds_the_arm(station: Station) -> None:
+    client = await join(station)
+    await settle(client)
+    await drive(client, 1.0, lambda i: client.pose([0.002 * i, 0.0, 0.0]))
+    held = await wait_state(client, lambda s: s["hold"] == "stale_command", "a stale-command hold")
+    rest = await settle(client)
+    later = await drive(client, 1.5, None)
+    assert all(s["hold"] == "stale_command" for s in later)
+    assert np.linalg.norm(ee(later[-1]) - ee(rest)) < 0.002
+    assert held["seq"] == client.seq
+    await leave(client)
+
+
+async def test_estop_stops_the_arm_until_reset(station: Station) -> None:
+    client = await join(station)
+    start = await settle(client)
+
+    async def away(i: int) -> None:
+        await client.pose([0.0, 0.002 * i, 0.0])
+
+    await drive(client, 0.8, away)
+    await client.send({"type": "estop"})
+    stopped = await wait_state(client, lambda s: s["estop"], "estop applied", command=away)
+    assert stopped["hold"] == "estop" and stopped["recover"] == "send reset"
+    rest = await settle(client)
+    states = await drive(client, 1.5, away)  # the operator keeps pushing
+    assert all(s["estop"] for s in states)
+    assert np.linalg.norm(ee(states[-1]) - ee(rest)) < 0.002, "the arm moved while stopped"
+    assert np.linalg.norm(ee(rest) - ee(start)) < 0.06  # it stopped on its way, not at the far end
+    await client.send({"type": "reset"})
+    resumed = await wait_state(
+        client, lambda s: not s["estop"] and s["episode"] == stopped["episode"] + 1, "estop cleared by reset"
+    )
+    assert resumed["recover"] is None
+    base = ee(await settle(client))
+    # Re-centre the device (clutch released), as an operator does: the pose it was pushing to during
+    # the stop is far from where it now starts, and engaging straight from there is a jump (cut-off).
+    await drive(client, 0.3, lambda i: client.pose([0.0, 0.0, 0.0], engaged=False))
+    k0 = COUNTS.get(id(client), 0)
+    await drive(client, 1.5, lambda i: client.pose([0.0, -min(0.02, 0.001 * (i - k0)), 0.0]))
+    moved = await settle(client)
+    assert ee(moved)[1] < base[1] - 0.01, "control did not resume after reset"
+    await leave(client)
+
+
+async def test_a_driver_reflex_is_reported_and_recovered(station: Station) -> None:
+    client = await join(station)
+    await settle(client)
+
+    async def wiggle(i: int) -> None:
+        await client.pose([0.0, 0.0, 0.01 * np.sin(i / 5.0)])
+
+    await drive(client, 0.6, wiggle)
+    station.reflex()
+    faulted = await wait_state(
+        client, lambda s: s["fault"] is not None, "the reflex reported", command=wiggle
+    )
+    assert "cartesian_reflex" in faulted["fault"]["errors"] or "reflex" in faulted["fault"]["message"]
+    assert faulted["hold"] == "fault" and faulted["recover"] == "send reset"
+    await client.send({"type": "reset"})
+    recovered = await wait_state(
+        client, lambda s: s["fault"] is None and s["hold"] != "fault", "recovery", command=wiggle
+    )
+    assert recovered["robot"]["mode"] != "reflex"
+    base = ee(await settle(client))
+    k0 = COUNTS.get(id(client), 0)
+    await drive(client, 1.5, lambda i: client.pose([min(0.02, 0.001 * (i - k0)), 0.0, 0.0]))
+    assert ee(await settle(client))[0] > base[0] + 0.01, "control did not resume after recovery"
+    await leave(client)
+
+
+async def test_the_episodes_are_recorded_with_the_robots_state_and_clock(station: Station) -> None:
+    client = await join(station)
+    await drive(client, 1.0, lambda i: client.pose([0.0, 0.0, 0.0]))
+    await client.send({"type": "end", "success": True})
+    await client.expect("episode_end", timeout=30)
+    await leave(client)
+    files = list(Path(station.plat.env["COBALT_DATA_DIR"]).glob(f"{STATION}-*.hdf5"))
+    assert files, "no dataset written"
+    with h5py.File(files[0], "r") as f:
+        demos = list(f["data"])
+        demo = f["data"][demos[-1]]
+        robot_time = demo["obs"]["robot_time"][:, 0]
+        assert demo["obs"]["robot0_joint_pos"].shape[1] == 7
+        assert np.all(np.diff(robot_time) >= 0) and robot_time[-1] > robot_time[0]
+
+
+async def test_the_gateway_dying_holds_the_arm(station: Station) -> None:
+    client = await join(station)
+    await settle(client)
+    await drive(client, 1.0, lambda i: client.pose([0.0, 0.0, 0.002 * i]))  # moving when it dies
+    station.plat.procs["gateway"].kill()
+
+    def held() -> bool:
+        return station.latest_state()["hold"] == "stale_command"
+
+    wait_for(held, 20, "the arm held after the gateway died")
+    first = station.latest_state()
+    time.sleep(1.5)
+    last = station.latest_state()
+    assert last["tick"] > first["tick"] and last["hold"] == "stale_command"
+    assert np.linalg.norm(ee(last) - ee(first)) < 0.003, "the arm moved after the gateway died"
