@@ -67,11 +67,12 @@ def main(argv: list[str] | None = None) -> int:
         "--url", metavar="BASE", help="also print the web client's join link, e.g. http://host:8765/"
     )
 
-    from cobalt import catalog, data, policy
+    from cobalt import catalog, data, policy, robot
 
     data.add_parser(sub)
     catalog.add_parser(sub)
     policy.add_parser(sub)
+    robot.add_parser(sub)
 
     revoke = token_sub.add_parser("revoke", help="revoke a token, or every token a user holds now")
     which = revoke.add_mutually_exclusive_group(required=True)
@@ -91,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         return catalog.run(args)
     if args.command == "policy":
         return policy.run(args)
+    if args.command == "robot":
+        return robot.run(args)
     if args.command == "up":
         from cobalt.up import Scaling
         from cobalt.up import up as run_up
