@@ -209,4 +209,16 @@ class FrankaDriver:
             self._robot.stop()
         except Exception as exc:  # closing: nothing left to do about it
             log.debug("stop at close: %s", exc)
+        if self._gripper_future is not None:
+            # A pending gripper operation uses the Gripper: destroying it first crashes the process.
+            try:
+                self._gripper_future.wait(5.0)
+            except Exception as exc:
+                log.debug("gripper operation at close: %s", exc)
+            if self._gripper is not None:
+                try:
+                    self._gripper.stop()
+                except Exception as exc:
+                    log.debug("gripper stop at close: %s", exc)
+        self._gripper_future = None
         self._robot = self._gripper = None
