@@ -12,6 +12,8 @@ Measured, from the state messages the client receives:
   command -> state     client receive time of that state − client send time (the round trip)
   tracking error       |commanded TCP position − measured TCP position| at each state; also at the
                        best time shift, which separates the arm's lag from its path error
+  estop                client send -> the worker's stop (first state saying estop), then how far
+                       the TCP still travelled (braking)
 Also reported: holds per reason (a stale-command hold is a 100 ms gap between commands) and
 franky-sim's real-time factor (robot clock over wall clock): its 1 kHz loop is Python, and on a
 loaded machine it runs slower than real time, so the simulated arm lags in wall time.
@@ -97,7 +99,9 @@ async def drive(port: int, seconds: float, period: float) -> tuple[list[dict], d
         await ws.send(json.dumps(command))
         next_send += 0.05
         await asyncio.sleep(max(0.0, next_send - time.monotonic()))
-    await asyncio.sleep(1.0)
+    sent[-1] = time.time() * 1000.0  # the estop, while the arm still moves on the circle
+    await ws.send(json.dumps({"type": "estop"}))
+    await asyncio.sleep(1.5)
     reader.cancel()
     await ws.close()
     return states, sent, start
@@ -111,7 +115,9 @@ def analyse(states: list[dict], sent: dict[int, float], start: np.ndarray, perio
     applied = np.array([s["t_applied"] - sent[q] for q, s in first.items() if q in sent])
     rtt = np.array([s["t_client_recv"] - sent[q] for q, s in first.items() if q in sent])
     t0 = sent[1]
-    live = [s for s in states if s["seq"] > 0]
+    last = max(q for q in sent if q > 0)
+    # Tracking is measured while the circle is commanded (not the hold after it, not the estop).
+    live = [s for s in states if s["seq"] > 0 and not s.get("estop") and s["t_applied"] <= sent[last] + 50]
     times = np.array([(s["t_applied"] - t0) / 1000.0 for s in live])
     measured = np.array([s["ee"]["p"] for s in live])
 
@@ -130,6 +136,13 @@ def analyse(states: list[dict], sent: dict[int, float], start: np.ndarray, perio
         for lag in lags
     ]
     best = int(np.argmin(rms))
+    stop = next((s for s in states if s.get("estop")), None)
+    estop_ms = (stop["t_applied"] - sent[-1]) if stop is not None and -1 in sent else float("nan")
+    travel_mm = (
+        float(np.linalg.norm(np.array(states[-1]["ee"]["p"]) - np.array(stop["ee"]["p"])) * 1000)
+        if stop
+        else float("nan")
+    )
     holds: dict[str, int] = {}
     for s in live:
         holds[str(s["hold"])] = holds.get(str(s["hold"]), 0) + 1
@@ -144,6 +157,8 @@ def analyse(states: list[dict], sent: dict[int, float], start: np.ndarray, perio
         "lag_s": float(lags[best]),
         "err_lagged_rms_mm": rms[best] * 1000.0,
         "holds": holds,
+        "estop_ms": estop_ms,
+        "estop_travel_mm": travel_mm,
         "times": times,
         "measured": measured,
         "commanded": commanded(times),
@@ -255,6 +270,10 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"tracking err    mm  rms {r['err_lagged_rms_mm']:.1f} at the best shift of "
         f"{r['lag_s'] * 1000:.0f} ms (the arm's lag behind the command)"
+    )
+    print(
+        f"estop sent -> arm stopped by the worker: {r['estop_ms']:.1f} ms; "
+        f"TCP travel after that: {r['estop_travel_mm']:.1f} mm"
     )
     if args.plot:
         plot(r, args.plot)
