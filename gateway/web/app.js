@@ -197,6 +197,7 @@ function startDriving(assigned) {
   $("xr-btn").hidden = !(kind === "phone" || kind === "vr") || !("xr" in navigator);
   $("hid-btn").hidden = !(kind === "spacemouse" && "hid" in navigator);
   $("touch").hidden = kind !== "phone";
+  $("estop-btn").hidden = !assigned.task_info?.robot; // a real arm: a stop button, always in reach
   setStatus(`driving ${assigned.task} (worker ${assigned.worker}, slot ${assigned.slot})`);
   app.video = new Video($("video"), send, app.meter, app.iceServers || []);
   app.video.start().catch((e) => ($("help").textContent = `video: ${e}`));
@@ -388,6 +389,7 @@ function dragPad(el, plane) {
 // ------------------------------------------------------------------ buttons
 $("join-btn").onclick = () => join();
 $("reset-btn").onclick = () => send({ type: "reset" });
+$("estop-btn").onclick = () => send({ type: "estop" });
 $("discard-btn").onclick = () => send({ type: "discard" }); // abandoned and not saved
 $("token-btn").onclick = connectWithToken;
 $("token").addEventListener("keydown", (ev) => ev.key === "Enter" && connectWithToken());
