@@ -50,6 +50,7 @@ valid_other = st.sampled_from(
         '{"type": "discard"}',
         '{"type": "end"}',
         '{"type": "end", "success": true}',
+        '{"type": "estop"}',
     ]
 )
 valid = st.one_of(valid_pose, valid_twist, valid_other).map(lambda raw: (raw, NO_ERROR))
