@@ -298,7 +298,7 @@ def test_gripper_commands_are_sent_once_per_change_and_rebase_never_opens_it() -
     out = st.tick(pose(st.seq, [0, 0, 0], st.now, closed=True))
     assert not of(out, SetGripper)
     st.tick(control=[{"op": "end", "slot": "0", "session": "s1"}])
-    assert st.core.controller.gripper == 1.0
+    assert st.core.controller.gripper[0] == 1.0
 
 
 def test_detach_finishes_the_episode_and_stops_publishing() -> None:

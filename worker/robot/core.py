@@ -17,8 +17,9 @@ Safety, stricter than in simulation, in this order of precedence each cycle:
 5. Stale command (no new command within `stale_command_ms`, measured on the worker's own clock,
    so clock skew between gateway and worker does not matter): hold. A gateway that dies therefore
    holds the arm within ~100 ms.
-6. The simulation's controller (`worker.control.SlotController`: clutch, workspace box, speed per
-   cycle, the 3× velocity cut-off), then `Tracker`: bounded speed and acceleration in the robot frame.
+6. The simulation's controller (`worker.control.BatchController`, one slot: clutch, workspace box,
+   speed per cycle, the 3× velocity cut-off), then `Tracker`: bounded speed and acceleration in the
+   robot frame.
 
 Holding means no new target: the arm settles on the last one, which is at most one cycle of bounded
 motion ahead of it. Every cycle while a session is attached is recorded, holds included.
@@ -35,13 +36,14 @@ from typing import Any
 import numpy as np
 
 from protocol.messages import SessionCommand
-from worker.control import SlotController
+from worker.control import BatchController
 from worker.recorder import raw_command
 from worker.robot.driver import RobotReading
 from worker.robot.limits import RobotLimits, Tracker
 from worker.slots import SlotTable
 
 RECOVER_ACTION = "send reset"
+_ONE = np.ones(1, dtype=bool)  # the controller's one slot is always active
 RECOVER_GRACE_MS = 1000.0  # after a recovery, how long the arm's state may still show the fault
 
 
@@ -161,7 +163,7 @@ class RobotCore:
         self.limits = limits
         self.worker_id = worker_id
         # The twist dead-man of the simulation (250 ms) is kept; the stale gate above it is stricter.
-        self.controller = SlotController(limits, limits.dt, cutoff_factor=limits.cutoff_factor)
+        self.controller = BatchController(limits, 1, limits.dt, cutoff_factor=limits.cutoff_factor)
         self.tracker = Tracker(limits)
         self.table = SlotTable(1)
         self.tick = 0
@@ -219,13 +221,13 @@ class RobotCore:
         if self.hold is None:
             # The controller's clock is the gateway's receive time plus the age we measured ourselves.
             ctl_now = (cmd.t_recv + (inp.now_ms - self._seen_ms)) if cmd is not None else inp.now_ms
-            out = self.controller.update(cmd, ctl_now)
-            if out.cutoff:
+            tpos, tquat, tgrip = self.controller.update([cmd], _ONE, ctl_now)
+            if self.controller.cutoff[0]:
                 self.hold = Hold.CUTOFF
-            pos, q = self.tracker.step(out.target_pos, out.target_quat)
+            pos, q = self.tracker.step(tpos[0], tquat[0])
             self._target = (pos, q)
             effects.append(MoveTo(pos, q))
-            closed = out.gripper >= 0.5
+            closed = bool(tgrip[0] >= 0.5)
             if closed != self._gripper_sent:
                 self._gripper_sent = closed
                 effects.append(SetGripper(closed))
@@ -313,9 +315,9 @@ class RobotCore:
 
     def _rebase(self, reading: RobotReading) -> None:
         """Controller and tracker start again from the arm's measured pose, at rest."""
-        gripper = self.controller.gripper
-        self.controller.reset(reading.ee_pos, reading.ee_quat)
-        self.controller.gripper = gripper  # never open the gripper on its own: it may hold something
+        gripper = float(self.controller.gripper[0])
+        self.controller.reset(0, reading.ee_pos, reading.ee_quat)
+        self.controller.gripper[0] = gripper  # never open the gripper on its own: it may hold something
         self.tracker.reset(reading.ee_pos, reading.ee_quat)
         self._target = (self.tracker.pos.copy(), self.tracker.quat.copy())
 
@@ -359,8 +361,8 @@ class RobotCore:
             "ee": {"p": np.round(r.ee_pos, 5).tolist(), "q": np.round(r.ee_quat, 5).tolist()},
             "gripper": round(opening, 4),
             "success": False,
-            "cutoff": bool(self.controller.cutoff),
-            "clamped": bool(self.controller.clamped),
+            "cutoff": bool(self.controller.cutoff[0]),
+            "clamped": bool(self.controller.clamped[0]),
             "episode": episode,
             "step": step,
             "hold": None if self.hold is None else str(self.hold),

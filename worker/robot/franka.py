@@ -21,6 +21,9 @@ import numpy as np
 from worker.robot.driver import RobotReading
 
 log = logging.getLogger("cobalt.robot.franka")
+# Every franky call is guarded with `except Exception`: besides franky.Exception it raises plain
+# RuntimeErrors (e.g. "Motion planner failed with error code -111" from Ruckig after a stop). Any of
+# them is an aborted motion to report and recover, never a reason for the worker to die.
 _CAMEL = re.compile(r"(?<!^)(?=[A-Z])")
 
 
@@ -84,14 +87,13 @@ class FrankaDriver:
 
     # ------------------------------------------------------------ reading
     def read(self) -> RobotReading:
-        franky = self._franky
         try:
             self._robot.poll_motion()  # raises what aborted the last motion (e.g. a reflex)
-        except franky.Exception as exc:
+        except Exception as exc:
             self._aborted(exc)
         try:
             s = self._robot.state
-        except franky.Exception as exc:  # e.g. NetworkException: the arm's network is gone
+        except Exception as exc:  # e.g. NetworkException: the arm's network is gone
             self._aborted(exc)
             return self._disconnected()
         ee = s.O_T_EE
@@ -100,7 +102,7 @@ class FrankaDriver:
         if self._gripper is not None:
             try:
                 self._width = float(self._gripper.width)
-            except franky.Exception as exc:
+            except Exception as exc:
                 self._aborted(exc)
         reading = RobotReading(
             q=tuple(float(v) for v in s.q),
@@ -157,24 +159,23 @@ class FrankaDriver:
         target = franky.Affine(np.asarray(pos, dtype=float), np.array([x, y, z, w]))
         try:
             self._robot.move(franky.CartesianMotion(target), asynchronous=True)
-        except franky.Exception as exc:
+        except Exception as exc:
             self._aborted(exc)
 
     def stop(self) -> None:
         franky = self._franky
         try:
             self._robot.move(franky.CartesianStopMotion(), asynchronous=True)
-        except franky.Exception as exc:
+        except Exception as exc:
             log.warning("stop motion refused (%s); stopping every motion", exc)
             try:
                 self._robot.stop()
-            except franky.Exception as exc2:
+            except Exception as exc2:
                 self._aborted(exc2)
 
     def set_gripper(self, closed: bool) -> None:
         if self._gripper is None:
             return
-        franky = self._franky
         try:
             if closed:  # grasp whatever is between the fingers: wide tolerances, a bounded force
                 width = self.max_gripper_width
@@ -183,18 +184,17 @@ class FrankaDriver:
                 )
             else:
                 self._gripper_future = self._gripper.move_async(self.max_gripper_width, self.gripper_speed)
-        except franky.Exception as exc:
+        except Exception as exc:
             log.warning("gripper command failed: %s", exc)
 
     def recover(self) -> bool:
-        franky = self._franky
         try:  # collect what the aborted motion raises, so it is not reported again after recovery
             self._robot.join_motion(0.5)
-        except franky.Exception as exc:
+        except Exception as exc:
             log.info("the aborted motion ended with: %s", exc)
         try:
             ok = bool(self._robot.recover_from_errors())
-        except franky.Exception as exc:
+        except Exception as exc:
             log.warning("error recovery failed: %s", exc)
             return False
         if ok:

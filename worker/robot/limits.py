@@ -1,7 +1,7 @@
 """A robot station's limits and the bounded-acceleration tracker between the controller and the arm.
 
 Pure: numbers in, numbers out, no driver and no clock. All quantities are in the robot's base frame
-(metres, radians, seconds). The controller (`worker.control.SlotController`) already bounds the
+(metres, radians, seconds). The controller (`worker.control.BatchController`) already bounds the
 target to the workspace box and the speed per tick; a physical arm also needs bounded acceleration,
 so `Tracker` follows the controller's target with both speed and acceleration capped and brakes in
 time to stop on it (the discrete form of v ≤ sqrt(2·a·d)). The driver's own trajectory generator
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from worker import quat
+from protocol import quat
 
 
 @dataclass(frozen=True)
