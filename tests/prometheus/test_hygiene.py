@@ -11,10 +11,11 @@ from prometheus_client import REGISTRY, Histogram
 import cobalt_operator.metrics
 import gateway.metrics
 import worker.metrics
+import worker.robot.metrics
 from dataset.journal import SUFFIX as JOURNAL_SUFFIX
 from dataset.journal import Journal
 
-MODULES = (gateway.metrics, worker.metrics, cobalt_operator.metrics)
+MODULES = (gateway.metrics, worker.metrics, worker.robot.metrics, cobalt_operator.metrics)
 BOUNDED_LABELS = {"task", "region", "kind", "code", "reason"}
 TICK_S = 1 / 20
 
