@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import re
+import time
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,7 @@ log = logging.getLogger("cobalt.robot.franka")
 # RuntimeErrors (e.g. "Motion planner failed with error code -111" from Ruckig after a stop). Any of
 # them is an aborted motion to report and recover, never a reason for the worker to die.
 _CAMEL = re.compile(r"(?<!^)(?=[A-Z])")
+RERAISE_WINDOW_S = 3.0  # after a recovery, the same exception raised again is the old one
 
 
 def _mode_name(mode: Any) -> str:
@@ -63,6 +65,7 @@ class FrankaDriver:
         self._gripper: Any = None
         self._error_names: list[str] = []
         self._message = ""
+        self._recovered, self._recovered_until = "", 0.0
         self._last: RobotReading | None = None
         self._width = 0.0
         self._gripper_future: Any = None
@@ -146,6 +149,10 @@ class FrankaDriver:
 
     def _aborted(self, exc: BaseException) -> None:
         text = f"{type(exc).__name__}: {exc}"
+        if text == self._recovered and time.monotonic() < self._recovered_until:
+            # franky may hand the aborted motion's exception over once more after the recovery.
+            log.debug("ignoring the recovered error raised again: %s", text)
+            return
         if text != self._message:
             log.warning("the arm stopped: %s", text)
         self._message = text
@@ -194,10 +201,16 @@ class FrankaDriver:
             log.info("the aborted motion ended with: %s", exc)
         try:
             ok = bool(self._robot.recover_from_errors())
+            deadline = time.monotonic() + 1.0
+            while not ok and time.monotonic() < deadline:
+                # franky answers from the state it had before the arm's next one came in: look again.
+                time.sleep(0.02)
+                ok = not self._robot.has_errors
         except Exception as exc:
             log.warning("error recovery failed: %s", exc)
             return False
         if ok:
+            self._recovered, self._recovered_until = self._message, time.monotonic() + RERAISE_WINDOW_S
             self._message = ""
             log.info("the arm recovered from its errors")
         return ok
