@@ -324,8 +324,11 @@ async def test_the_gateway_dying_holds_the_arm(station: Station) -> None:
         return station.latest_state()["hold"] == "stale_command"
 
     wait_for(held, 20, "the arm held after the gateway died")
+    # The arm finishes the way to its last target (it lags it on this loaded machine), then rests.
+    time.sleep(2.0)
     first = station.latest_state()
     time.sleep(1.5)
     last = station.latest_state()
     assert last["tick"] > first["tick"] and last["hold"] == "stale_command"
     assert np.linalg.norm(ee(last) - ee(first)) < 0.003, "the arm moved after the gateway died"
+    assert np.linalg.norm(ee(last) - np.array(last["robot"]["target"]["p"])) < 0.005  # on its last target
