@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
@@ -46,12 +46,21 @@ BUILTIN_MODULES = (
     "worker.tasks.pour",
     "worker.tasks.assembly",
     "worker.tasks.kitchen",
+    "worker.tasks.calib_position",
+    "worker.tasks.calib_rotation",
+    "worker.tasks.calib_pose",
+    "worker.tasks.eval_position",
+    "worker.tasks.eval_rotation",
+    "worker.tasks.eval_pose",
 )
 
 BuildSpec = Callable[[], mujoco.MjSpec]
 SuccessFn = Callable[[mujoco.MjModel, mujoco.MjData], bool]
 ResetFn = Callable[[mujoco.MjModel, mujoco.MjData, np.random.Generator], None]
 ExpertFactory = Callable[..., "Expert"]
+# A scored task's per-attempt metrics from its recorded observations (by key, (T, ...)) and step
+# times (s): must include `score` (0..100). Stored with the demo and in the operator's profile.
+ScoreFn = Callable[[Mapping[str, np.ndarray], np.ndarray], dict[str, float]]
 
 
 def _no_reset(model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
@@ -123,6 +132,10 @@ class TaskSpec:
     # A sequential task (e.g. kitchen: the switch goes on, then off) whose end state alone cannot
     # tell whether the sequence happened: success also needs every sub-goal reached, in order.
     success_needs_all_subgoals: bool = False
+    # Curriculum tasks (worker/tasks/curriculum.py) score each attempt instead of a binary success;
+    # `curriculum` says which kind and stage (calibration / evaluation) they are, for clients.
+    score: ScoreFn | None = None
+    curriculum: Mapping[str, Any] | None = None
 
     @property
     def dt(self) -> float:
@@ -156,6 +169,8 @@ class TaskSpec:
             "objects": list(self.objects),
             "subgoals": [g.name for g in self.subgoals],
             "physics_timestep": timestep_of(self),
+            "scored": self.score is not None,
+            "curriculum": dict(self.curriculum) if self.curriculum is not None else None,
         }
 
 

@@ -1,0 +1,12 @@
+"""Calibration task `calib_position` (position targets): see worker/tasks/curriculum.py."""
+
+from __future__ import annotations
+
+from worker.tasks.curriculum import marker_task
+
+TASK = marker_task(
+    "calib_position",
+    "position",
+    5,
+    "Calibration: move the gripper to each glowing target sphere in turn.",
+)

@@ -1,0 +1,301 @@
+"""Curriculum tasks: calibration (familiarise) and evaluation (measure) with sim-only target markers.
+
+Every curriculum task is a Panda over an empty table with N target markers: free bodies with
+visual-only geoms (no collision: contype = conaffinity = 0) held still by gravity compensation, so
+the physics costs the arm alone and the targets are part of the recorded state (replay puts them
+back). Three kinds of target:
+
+- `position`: a sphere; reached when the TCP is within `POS_TOL` of its centre.
+- `rotation`: a circle (flat disc); a beam (visual capsule) sticks out of the gripper along the TCP
+  axis, and the target is reached when the beam passes through the circle (its perpendicular
+  distance from the centre is under the circle's radius, the centre in front of the TCP).
+- `pose`: a sphere with a stick showing the wanted gripper axis and a tab showing the finger
+  direction; reached when the TCP is within `POS_TOL` and its orientation within `ANG_TOL`.
+
+The targets are taken in order: sub-goal k is "target k+1 reached" (latched, so the HUD shows the
+progress and each attempt records its stage per step). Calibration tasks succeed when all are
+reached. Evaluation tasks also succeed that way, but what matters is their *score*
+(`score_episode`): computed from the recorded observations when the episode ends, stored in the
+demo's metrics and in the operator's profile (protocol/profile.py), and used by gating.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from protocol import quat as quatlib
+from worker import scene
+from worker.tasks import SubGoal, TaskSpec
+from worker.tasks.common import free_qpos_adr, set_free_pose
+
+Kind = Literal["position", "rotation", "pose"]
+KINDS: tuple[Kind, ...] = ("position", "rotation", "pose")
+
+POS_TOL = 0.02  # m: a position target is reached within 2 cm
+ANG_TOL = 0.15  # rad (~8.6°): a pose target's orientation tolerance
+CIRCLE_RADIUS = 0.025  # m: a rotation target's circle; the beam must pass through it
+BEAM_LENGTH = 0.6  # m, from the TCP along its axis
+# Where targets spawn (world m): inside the operator workspace, above the table.
+SPAWN_LO = (-0.15, -0.22, scene.TABLE_TOP_Z + 0.08)
+SPAWN_HI = (0.22, 0.22, scene.TABLE_TOP_Z + 0.35)
+MIN_APART = 0.12  # m between consecutive targets: each one is a real move
+HOME_TCP = np.array([0.0, 0.0, scene.TABLE_TOP_Z + 0.25])  # about where the TCP stands at home
+DOWN = np.array(scene.HOME_TCP_QUAT, dtype=float)
+
+
+def target_name(i: int) -> str:
+    return f"target{i}"
+
+
+# ---------------------------------------------------------------- errors (pure, shared by check and score)
+def tcp_axis(q: np.ndarray) -> np.ndarray:
+    """The TCP's approach axis (its local +z, down at home) in world coordinates, from wxyz quats (..., 4)."""
+    w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)
+
+
+def beam_miss(ee_pos: np.ndarray, ee_quat: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """How far the beam passes from `centre` (m; inf when the centre is behind the TCP), batched."""
+    axis = tcp_axis(ee_quat)
+    rel = np.asarray(centre, float) - np.asarray(ee_pos, float)
+    along = np.sum(rel * axis, axis=-1)
+    perp = np.linalg.norm(rel - along[..., None] * axis, axis=-1)
+    return np.where(along > 0, perp, np.inf)
+
+
+def angle_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad) between wxyz quaternions, batched (sign-invariant)."""
+    dot = np.abs(
+        np.sum(quatlib.normalize_batch(np.atleast_2d(a)) * quatlib.normalize_batch(np.atleast_2d(b)), -1)
+    )
+    out = 2 * np.arccos(np.clip(dot, 0.0, 1.0))
+    return out if np.ndim(a) > 1 else out[0]
+
+
+def target_error(
+    kind: Kind, ee_pos: np.ndarray, ee_quat: np.ndarray, t_pos: np.ndarray, t_quat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(position error m, orientation error rad) of the TCP to a target, batched over leading axes.
+
+    `rotation`: the beam's miss distance and 0; `position`: the distance and 0; `pose`: both."""
+    if kind == "rotation":
+        miss = beam_miss(ee_pos, ee_quat, t_pos)
+        return miss, np.zeros_like(miss)
+    dist = np.linalg.norm(np.asarray(ee_pos, float) - np.asarray(t_pos, float), axis=-1)
+    if kind == "position":
+        return dist, np.zeros_like(dist)
+    return dist, np.asarray(angle_error(ee_quat, t_quat))
+
+
+def reached(kind: Kind, pos_err: np.ndarray, ang_err: np.ndarray) -> np.ndarray:
+    tol = CIRCLE_RADIUS if kind == "rotation" else POS_TOL
+    return (pos_err < tol) & (ang_err < ANG_TOL)
+
+
+# ---------------------------------------------------------------- scene and reset
+def _marker(spec: mujoco.MjSpec, kind: Kind, i: int) -> None:
+    """One target: a free body, held by gravity compensation, with geoms that collide with nothing."""
+    body = spec.worldbody.add_body(name=target_name(i), pos=[0.0, 0.0, scene.TABLE_TOP_Z + 0.2 + 0.01 * i])
+    body.add_freejoint(name=f"{target_name(i)}_joint")
+    body.gravcomp = 1.0
+    hue = 0.15 + 0.7 * i / 8
+    rgba = [0.1 + hue * 0.5, 0.8 - hue * 0.5, 0.2 + hue, 0.6]
+
+    def geom(**kw: object) -> None:
+        body.add_geom(contype=0, conaffinity=0, mass=0.001, rgba=rgba, **kw)  # type: ignore[arg-type]
+
+    if kind == "rotation":  # a circle facing up
+        geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[CIRCLE_RADIUS, 0.002, 0])
+    else:
+        geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[POS_TOL * 0.6, 0, 0])
+    if kind == "pose":  # the wanted TCP axis (local +z, like the TCP's) and the finger direction (local y)
+        geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.003, 0.04, 0], pos=[0, 0, -0.04])
+        geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.004, 0.025, 0.004], pos=[0, 0, 0])
+
+
+def build_spec(kind: Kind, n: int) -> mujoco.MjSpec:
+    spec = scene.panda_table_spec()
+    if kind in ("rotation", "pose"):  # the beam: a thin visual capsule along the TCP axis
+        spec.body("panda0_link7").add_geom(
+            name="beam",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[0.002, BEAM_LENGTH / 2, 0],
+            pos=[0, 0, scene.TCP_OFFSET + BEAM_LENGTH / 2],
+            contype=0,
+            conaffinity=0,
+            mass=0.0001,
+            rgba=[1.0, 0.1, 0.1, 0.5],
+        )
+    for i in range(n):
+        _marker(spec, kind, i)
+    scene.add_home_key(spec)
+    return spec
+
+
+def sample_targets(kind: Kind, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n target positions (n, 3), consecutive ones MIN_APART apart, and orientations (n, 4) wxyz."""
+    lo, hi = np.asarray(SPAWN_LO), np.asarray(SPAWN_HI)
+    pos = np.zeros((n, 3))
+    prev = HOME_TCP
+    for i in range(n):
+        for _ in range(1000):
+            p = rng.uniform(lo, hi)
+            if kind == "rotation":  # circles lie low: the beam reaches them from above
+                p[2] = scene.TABLE_TOP_Z + rng.uniform(0.02, 0.08)
+            if np.linalg.norm(p[:2] - prev[:2]) >= MIN_APART:
+                break
+        pos[i], prev = p, p
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    if kind == "pose":  # DOWN turned about z by up to 60°, then tilted by up to 25° about a random axis
+        for i in range(n):
+            yaw = rng.uniform(-np.pi / 3, np.pi / 3)
+            tilt_axis = rng.normal(size=3)
+            tilt_axis[2] = 0.0
+            tilt = quatlib.from_rotvec(tilt_axis / np.linalg.norm(tilt_axis) * rng.uniform(0.1, 0.45))
+            turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+            quats[i] = quatlib.normalize(quatlib.mul(tilt, quatlib.mul(turn, DOWN)))
+    return pos, quats
+
+
+def _set_pose(model: mujoco.MjModel, data: mujoco.MjData, i: int, p: np.ndarray, q: np.ndarray) -> None:
+    joint = f"{target_name(i)}_joint"
+    set_free_pose(model, data, joint, p)
+    adr = free_qpos_adr(model, joint)
+    data.qpos[adr + 3 : adr + 7] = q
+
+
+# ---------------------------------------------------------------- scoring
+@dataclass(frozen=True)
+class Scoring:
+    """How an evaluation attempt scores (0..100), from what was recorded.
+
+    score = 100 x completion x (0.5 + 0.3 x speed + 0.2 x accuracy), where completion is the share of
+    targets reached within the time limit, speed = 1 - time used / limit, accuracy = 1 - mean
+    closest position error / tolerance. A calibration task has no limit: speed counts as 1."""
+
+    time_limit_s: float | None = None
+
+
+def score_episode(
+    kind: Kind, n: int, scoring: Scoring, obs: Mapping[str, np.ndarray], t: np.ndarray
+) -> dict[str, float]:
+    """Per-attempt metrics of a curriculum episode from its recorded observations and step times (s).
+
+    Returns: `score` (0..100), `targets_reached` (within the limit), `completion` (0..1), `time_s`
+    (to the last target, or the attempt's length when not all were reached), `accuracy_mm` (mean
+    closest position error to each target while it was current), `orientation_error_deg` (pose:
+    the same for orientation), `precision_mm` (mean deviation of the TCP path from the straight line
+    between where each move started and its target: how directly the operator moves; position and
+    pose only),
+    `time_limit_s`."""
+    ee_p = np.asarray(obs["robot0_eef_pos"], float)
+    ee_q = np.asarray(obs["robot0_eef_quat"], float)
+    objects = np.asarray(obs["object"], float).reshape(len(ee_p), n, 7)
+    stage = np.asarray(obs["subgoal_stage"], int).reshape(-1)
+    t = np.asarray(t, float) - float(t[0]) if len(t) else np.zeros(0)
+    limit = scoring.time_limit_s
+    tol = CIRCLE_RADIUS if kind == "rotation" else POS_TOL
+    pos_errs, ang_errs, steadiness, reach_times = [], [], [], []
+    for k in range(n):
+        window = np.flatnonzero(stage == k)
+        after = np.flatnonzero(stage > k)
+        if len(after):  # the state that latched target k is the first recorded with a higher stage
+            window = np.append(window, after[0])
+        if not len(window):
+            continue
+        pe, ae = target_error(
+            kind, ee_p[window], ee_q[window], objects[window, k, :3], objects[window, k, 3:]
+        )
+        best = int(np.argmin(np.where(np.isfinite(pe), pe, 1e9) + ae * tol / ANG_TOL))
+        pos_errs.append(min(float(pe[best]), tol * 2))
+        ang_errs.append(float(ae[best]))
+        path = ee_p[window]
+        if kind != "rotation":  # a beam is aimed, not moved along a line
+            steadiness.append(float(np.mean(_line_distance(path, path[0], objects[window[-1], k, :3]))))
+        if len(after):
+            reach_times.append(float(t[after[0]]))
+    in_time = [rt for rt in reach_times if limit is None or rt <= limit]
+    completion = len(in_time) / n if n else 0.0
+    duration = float(t[-1]) if len(t) else 0.0
+    time_s = reach_times[-1] if len(reach_times) == n else duration
+    speed = 1.0 if limit is None else max(0.0, 1.0 - min(time_s, limit) / limit)
+    accuracy = max(0.0, 1.0 - float(np.mean(pos_errs)) / tol) if pos_errs else 0.0
+    score = 100.0 * completion * (0.5 + 0.3 * speed + 0.2 * accuracy)
+    return {
+        "score": round(score, 2),
+        "targets_reached": float(len(in_time)),
+        "completion": completion,
+        "time_s": time_s,
+        "time_limit_s": float(limit) if limit is not None else float("nan"),
+        "accuracy_mm": 1000.0 * float(np.mean(pos_errs)) if pos_errs else float("nan"),
+        "orientation_error_deg": float(np.degrees(np.mean(ang_errs))) if ang_errs else float("nan"),
+        "precision_mm": 1000.0 * float(np.mean(steadiness)) if steadiness else float("nan"),
+    }
+
+
+def _line_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of each point from the segment a..b."""
+    ab = b - a
+    denom = float(ab @ ab)
+    s = np.clip((points - a) @ ab / denom, 0.0, 1.0) if denom > 0 else np.zeros(len(points))
+    return np.linalg.norm(points - (a + s[:, None] * ab), axis=1)
+
+
+# ---------------------------------------------------------------- the task factory
+def marker_task(
+    name: str, kind: Kind, n: int, description: str, time_limit_s: float | None = None
+) -> TaskSpec:
+    """A curriculum task: `n` targets of `kind` in order; evaluation when it has a time limit."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown curriculum kind {kind!r}; expected one of {KINDS}")
+    scoring = Scoring(time_limit_s)
+
+    def reset(model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        pos, quats = sample_targets(kind, n, rng)
+        for i in range(n):
+            _set_pose(model, data, i, pos[i], quats[i])
+
+    def check(i: int) -> SubGoal:
+        def at_target(model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+            site = model.site("ee").id
+            ee_p = data.site_xpos[site]
+            ee_q = np.zeros(4)
+            mujoco.mju_mat2Quat(ee_q, data.site_xmat[site])
+            b = model.body(target_name(i)).id
+            pe, ae = target_error(kind, ee_p, ee_q, data.xpos[b], data.xquat[b])
+            return bool(reached(kind, pe, ae))
+
+        return SubGoal(f"target {i + 1} reached", at_target)
+
+    subgoals = tuple(check(i) for i in range(n))
+
+    def expert(**params: object):  # imported lazily: the worker needs no expert to serve the task
+        from worker.experts.curriculum import CurriculumExpert
+
+        return CurriculumExpert(kind, n, **params)  # type: ignore[arg-type]
+
+    def score(obs: Mapping[str, np.ndarray], t: np.ndarray) -> dict[str, float]:
+        return score_episode(kind, n, scoring, obs, t)
+
+    return TaskSpec(
+        name=name,
+        description=description,
+        build_spec=lambda: build_spec(kind, n),
+        success=subgoals[-1].check,
+        success_needs_all_subgoals=True,
+        reset=reset,
+        objects=tuple(target_name(i) for i in range(n)),
+        subgoals=subgoals,
+        expert=expert,
+        score=score,
+        curriculum={
+            "kind": kind,
+            "stage": "evaluation" if time_limit_s is not None else "calibration",
+            "time_limit_s": time_limit_s,
+        },
+    )
