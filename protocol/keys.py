@@ -22,6 +22,13 @@ def user_sessions(user: str) -> str:
     return f"{PREFIX}:user:{user}:sessions"
 
 
+def user_profile(user: str) -> str:
+    """hash "task|device" -> JSON curriculum entry (best/last score, attempts, resets, last metrics):
+    the user's proficiency, written by workers when a scored episode ends, read by the gateway's
+    gating (protocol/profile.py). No TTL: it outlives sessions and gateway restarts."""
+    return f"{PREFIX}:user:{user}:profile"
+
+
 TASKS = f"{PREFIX}:tasks"  # hash task name -> JSON task info, written by workers (the catalog)
 
 

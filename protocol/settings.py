@@ -24,6 +24,7 @@ class Settings:
     data_dir: str = "cobalt-data"  # demonstrations: <data_dir>/<task>-<run>.hdf5
     record: bool = True
     run: str = ""  # collection run name; default: today's UTC date
+    gating_file: str = ""  # TOML task-gating policy (docs/curriculum.md); empty: no gating
     physics_timestep: float = 0.0  # 0: the task's own (2 ms x 25 substeps for lift)
 
     @classmethod
@@ -48,4 +49,5 @@ class Settings:
             record=env.get("COBALT_RECORD", "1") not in ("0", "false", "no"),
             run=env.get("COBALT_RUN", d.run),
             physics_timestep=float(env.get("COBALT_PHYSICS_TIMESTEP", d.physics_timestep)),
+            gating_file=env.get("COBALT_GATING_FILE", d.gating_file),
         )

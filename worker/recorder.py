@@ -41,6 +41,14 @@ class Open:
 
 
 EpisodeDone = Callable[[str, int, dict[str, Any]], None]
+ScoreFn = Callable[[Any, np.ndarray], dict[str, float]]  # worker.tasks.ScoreFn: (obs by key, times s)
+
+
+def _step_times(ep: Any) -> np.ndarray:
+    """Seconds of each recorded step (the worker's apply times; the tick index x 50 ms without them)."""
+    if ep.worker_applied is not None and np.all(np.isfinite(ep.worker_applied)):
+        return np.asarray(ep.worker_applied, dtype=float)
+    return np.arange(ep.num_samples, dtype=float) * 0.05
 
 
 class Recorder:
@@ -54,6 +62,7 @@ class Recorder:
         env_kwargs: dict[str, Any],
         n_slots: int,
         on_episode: EpisodeDone | None = None,
+        score_fn: ScoreFn | None = None,
     ) -> None:
         self.dir = Path(data_dir)
         self.journal_dir = self.dir / "journal"
@@ -63,6 +72,7 @@ class Recorder:
         self.task, self.region, self.model_xml = task, region, model_xml
         self.open: list[Open | None] = [None] * n_slots
         self.on_episode = on_episode
+        self.score_fn = score_fn  # a curriculum task's scoring: its metrics join the demo's
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="recorder")
         self._sweep()
 
@@ -160,6 +170,8 @@ class Recorder:
 
         def measure(ep: Any) -> dict[str, float]:  # keeps what it computed for the summary
             metrics.update(metrics_fn(ep), **extra)
+            if self.score_fn is not None:
+                metrics.update(self.score_fn(ep.obs, _step_times(ep)))
             return metrics
 
         try:

@@ -25,9 +25,10 @@ from typing import Any
 import msgspec
 import redis
 
+from protocol import profile
 from protocol.backoff import Backoff
 from protocol.bus import connect
-from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys
+from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys, user_profile
 from protocol.messages import EpisodeEnd, SessionCommand, session_command_decoder, state_encoder
 from protocol.registry import Registry
 from protocol.settings import Settings
@@ -98,6 +99,7 @@ class WorkerService:
         seed = os.environ.get("COBALT_RESET_SEED", "")
         self._reset_seed = int(seed) if seed else None
         self._resets = [0] * self.n
+        self._operators: dict[tuple[str, int], tuple[str, str]] = {}  # open episode -> (user, device)
 
     @classmethod
     def build(
@@ -126,7 +128,9 @@ class WorkerService:
         if settings.record:
             run = settings.run or time.strftime("%Y%m%d", time.gmtime())
             env_kwargs = {"substeps": spec.substeps, "timestep": timestep_of(spec)}
-            recorder = Recorder(settings.data_dir, task, region, run, env.model_xml(), env_kwargs, slots)
+            recorder = Recorder(
+                settings.data_dir, task, region, run, env.model_xml(), env_kwargs, slots, score_fn=spec.score
+            )
         return cls(settings, spec, pool, client, env, worker_id=worker_id, recorder=recorder, video=pipeline)
 
     @property
@@ -190,6 +194,7 @@ class WorkerService:
             elif isinstance(effect, EndEpisode):
                 self.recorder.finish(effect.slot, effect.reason, effect.operator_success)
             elif isinstance(effect, StartEpisode):
+                self._operators[(effect.session, effect.episode)] = (effect.user, effect.device)
                 self.recorder.start(effect.slot, effect.session, effect.user, effect.device, effect.episode)
 
     def _seed_for(self, slot: int) -> int | None:
@@ -224,6 +229,9 @@ class WorkerService:
     def _episode_done(self, session: str, episode: int, summary: dict[str, Any]) -> None:
         """Tell the operator how the episode scored (runs on the recorder's thread)."""
         message = EpisodeEnd(session=session, episode=episode, **summary)
+        user, device = self._operators.pop((session, episode), ("", ""))
+        if self.task.score is not None and user:
+            self._record_score(user, device, summary)
         try:
             self.redis.xadd(
                 self.pool.state(session),
@@ -233,6 +241,30 @@ class WorkerService:
             )
         except redis.RedisError as exc:
             log.warning("could not publish the episode summary: %s", exc)
+
+    def _record_score(self, user: str, device: str, summary: dict[str, Any]) -> None:
+        """A curriculum attempt ended: merge its score into the user's profile (gating reads it)."""
+        key, name = user_profile(user), profile.field(self.task.name, device or "unknown")
+        try:
+            with self.redis.pipeline() as pipe:
+                for _ in range(10):
+                    try:
+                        pipe.watch(key)
+                        raw = pipe.hget(key, name)
+                        entry = profile.record_attempt(
+                            profile.decode(raw) if raw else None,
+                            summary["metrics"],
+                            summary["reason"],
+                            time.time(),
+                        )
+                        pipe.multi()
+                        pipe.hset(key, name, profile.encode(entry))
+                        pipe.execute()
+                        return
+                    except redis.WatchError:
+                        continue
+        except redis.RedisError as exc:  # the demo keeps the score; only the profile misses it
+            log.warning("could not record %s's %s score in the profile: %s", user, self.task.name, exc)
 
     def step_once(self) -> float:
         """Run one tick; returns its duration in seconds."""

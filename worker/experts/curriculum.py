@@ -2,9 +2,9 @@
 
 Each phase is "target k": the goal comes from the target's observed pose, and the phase is over once
 the worker reports stage > k (the target latched). Beam pointing keeps the TCP at the height it has at
-home, moves it partway over the circle and turns it so its axis runs through the circle's centre. With `skill` < 1 a participant is
-slower (speed scales) and noisier (goal noise scales by 1/skill), the knob a synthetic participant
-turns (tests, the study's simulations).
+home, moves it partway over the circle and turns it so its axis runs through the circle's centre.
+With `skill` < 1 a participant is slower (speed scales) and noisier (goal noise scales by 1/skill),
+the knob a synthetic participant turns (tests, the study's simulations).
 """
 
 from __future__ import annotations
