@@ -31,7 +31,9 @@ SEND_BUFFER_BYTES = 16 * 1024  # per connection, kernel and websockets each: ~2 
 
 
 async def serve_connection(gw: Gateway, ws: ServerConnection) -> None:
-    session = Session(secrets.token_urlsafe(12), gw.verifier.verify, lambda: gw.catalog, lambda: gw.pools)
+    session = Session(
+        secrets.token_urlsafe(12), gw.verifier.verify, lambda: gw.catalog, lambda: gw.pools, gw.gating
+    )
     conn = Conn(ws, session)
     gw.conns[conn.session.id] = conn
     sock = ws.transport.get_extra_info("socket")

@@ -115,6 +115,13 @@ class ReportLatency:
 
 
 @dataclass(frozen=True)
+class LoadProfile:
+    """Read the user's curriculum profile and hand it to `Session.profile_loaded` (a gated join)."""
+
+    user: str
+
+
+@dataclass(frozen=True)
 class Close:
     code: int
     reason: str
@@ -132,6 +139,7 @@ Effect = (
     | StartVideo
     | StopVideo
     | ReportLatency
+    | LoadProfile
     | Close
 )
 

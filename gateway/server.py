@@ -31,6 +31,7 @@ from gateway.effects import (
     Close,
     Control,
     Effect,
+    LoadProfile,
     RefreshCatalog,
     Release,
     ReportLatency,
@@ -40,10 +41,12 @@ from gateway.effects import (
     StoreCommand,
     UndoClaim,
 )
+from gateway.gating import load_policy
 from gateway.routes import Health, Routes
 from protocol.bus import connect_async
-from protocol.keys import CONTROL_MAXLEN
+from protocol.keys import CONTROL_MAXLEN, user_profile
 from protocol.messages import server_message_encoder
+from protocol.profile import decode_profile
 from protocol.registry import AsyncRegistry, Claim
 from protocol.settings import Settings
 from protocol.streams import ControlMessage
@@ -66,6 +69,7 @@ class Gateway:
         self.verifier = TokenVerifier(settings.secret, settings.open_mode)
         self.catalog: dict[str, dict[str, Any]] = {}
         self.pools: dict[str, frozenset[str]] = {}  # task -> regions a worker serves it in
+        self.gating = load_policy(settings.gating_file)  # a malformed policy stops the gateway here
         self.conns: dict[str, Conn] = {}
         self.redis_ok = False
         metrics.REDIS_UP.set_function(lambda: float(self.redis_ok))  # read on each scrape
@@ -163,6 +167,9 @@ class Gateway:
             for kind, value in (("command_rtt", effect.rtt_ms), ("frame", effect.frame_ms)):
                 if value is not None:
                     metrics.LATENCY.labels(effect.task, effect.region, kind).observe(value / 1000.0)
+        elif isinstance(effect, LoadProfile):
+            raw = await self.redis.hgetall(user_profile(effect.user))
+            await self.apply_all(conn, session.profile_loaded(decode_profile(raw)))
         elif isinstance(effect, Close):
             await asyncio.sleep(0.05)  # let the writer flush the error that explains the close
             await conn.ws.close(effect.code, effect.reason[:120])

@@ -25,6 +25,7 @@ from gateway.effects import (
     Close,
     Control,
     Effect,
+    LoadProfile,
     RefreshCatalog,
     Release,
     ReportLatency,
@@ -35,6 +36,7 @@ from gateway.effects import (
     TokenBucket,
     UndoClaim,
 )
+from gateway.gating import Policy, Profile
 from protocol.messages import (
     DEVICES,
     MAX_MESSAGE_BYTES,
@@ -100,6 +102,7 @@ class Session:
         authenticate: Callable[[str | None, float], Identity],
         catalog: Callable[[], Mapping[str, Mapping[str, Any]]],
         pools: Callable[[], Mapping[str, frozenset[str]]] | None = None,
+        gating: Policy | None = None,
     ) -> None:
         """`catalog`: task -> task_info; `pools`: task -> the regions a worker serves it in (None:
         regions are not checked). Both are the shell's latest copy from Redis."""
@@ -108,6 +111,8 @@ class Session:
         self._catalog = catalog
         self._pools = pools
         self._pending_join: Join | None = None  # a join that missed the catalog, waiting for a refresh
+        self._gating = gating or Policy()
+        self._gated_join: Join | None = None  # a join waiting for the user's profile (`profile_loaded`)
         self.phase = Phase.NEW
         self.identity: Identity | None = None
         self.task = self.region = self.device = ""
@@ -218,9 +223,25 @@ class Session:
                 ErrorCode.UNKNOWN_REGION,
                 f"no worker serves {msg.task!r} in region {msg.region!r}; regions with workers: {served}",
             )
+        if self._gating.requirements(msg.task):  # decided once the shell has read the profile
+            self._gated_join = msg
+            return [LoadProfile(self.identity.user)]
+        return self._queue(msg)
+
+    def _queue(self, msg: Join) -> list[Effect]:
         self.task, self.region, self.device = msg.task, msg.region, msg.device
         self.phase = Phase.QUEUED
         return [ClaimSlot(msg.task, msg.region, msg.device)]
+
+    def profile_loaded(self, profile: Profile) -> list[Effect]:
+        """The user's curriculum profile for the gated join: queue it, or refuse with what to do next."""
+        msg, self._gated_join = self._gated_join, None
+        if msg is None or self.phase is not Phase.READY:
+            return []  # the join was superseded (left, closed) while the profile was read
+        why = self._gating.check(msg.task, msg.device, profile)
+        if why is not None:
+            return self._error(ErrorCode.NOT_QUALIFIED, why)
+        return self._queue(msg)
 
     def _command(self, msg: Cmd, now_ms: float) -> list[Effect]:
         if not self._bucket.allow(now_ms / 1000.0):
@@ -360,6 +381,7 @@ class Session:
         return [Send(FrameClock(rtp, tick, rtp_per_tick))]
 
     def leave(self) -> list[Effect]:
+        self._gated_join = None
         if self.phase not in (Phase.QUEUED, Phase.ASSIGNED):
             return []
         self.phase, self.worker, self.slot = Phase.READY, "", -1

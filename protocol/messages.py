@@ -52,6 +52,7 @@ class ErrorCode:
     UNAVAILABLE = "unavailable"
     AUTH_REVOKED = "auth_revoked"
     TOO_MANY_SESSIONS = "too_many_sessions"
+    NOT_QUALIFIED = "not_qualified"  # the task is gated on curriculum scores the user lacks
 
     FATAL = frozenset({NOT_AUTHENTICATED, AUTH_INVALID, AUTH_EXPIRED, AUTH_REVOKED})
 
