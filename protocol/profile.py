@@ -38,6 +38,17 @@ def split_field(name: str) -> tuple[str, str]:
     return task, device
 
 
+# Episode ends that are not the operator's own verdict on the attempt (docs/protocol.md end reasons).
+ABANDONED = frozenset({"leave", "preempted", "worker_reaped", "shutdown"})
+
+
+def counts_as_attempt(metrics: Mapping[str, float], reason: str) -> bool:
+    """Whether an ended scored episode is an attempt: not when it was left (or cut off) before any
+    target was reached — the episode a worker opens after `end` and the user then leaves, or a lost
+    worker, measure nothing about the operator."""
+    return not (reason in ABANDONED and not float(metrics.get("targets_reached", 0.0) or 0.0) > 0)
+
+
 def record_attempt(entry: Entry | None, metrics: Mapping[str, float], reason: str, now_s: float) -> Entry:
     """`entry` with one more attempt. A reset counts as an attempt and a reset but never raises `best`
     (a restarted attempt is not a result); any other end counts its score."""

@@ -230,7 +230,11 @@ class WorkerService:
         """Tell the operator how the episode scored (runs on the recorder's thread)."""
         message = EpisodeEnd(session=session, episode=episode, **summary)
         user, device = self._operators.pop((session, episode), ("", ""))
-        if self.task.score is not None and user:
+        if (
+            self.task.score is not None
+            and user
+            and profile.counts_as_attempt(summary["metrics"], summary["reason"])
+        ):
             self._record_score(user, device, summary)
         try:
             self.redis.xadd(

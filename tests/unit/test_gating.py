@@ -101,6 +101,14 @@ def test_record_attempt_keeps_the_best_and_counts_attempts_and_resets() -> None:
     assert profile.decode(profile.encode(e)) == e
 
 
+def test_an_episode_left_before_any_target_is_no_attempt() -> None:
+    assert not profile.counts_as_attempt({"score": 0.0, "targets_reached": 0.0}, "leave")
+    assert not profile.counts_as_attempt({"score": 0.0, "targets_reached": 0.0}, "worker_reaped")
+    assert profile.counts_as_attempt({"score": 12.0, "targets_reached": 1.0}, "leave")
+    assert profile.counts_as_attempt({"score": 0.0, "targets_reached": 0.0}, "end")
+    assert profile.counts_as_attempt({"score": 0.0, "targets_reached": 0.0}, "reset")
+
+
 def test_profile_hash_decodes_and_skips_garbage() -> None:
     raw = {b"eval_pose|vr": profile.encode(entry(70)), b"eval_pose|kb": b"{not json"}
     assert profile.decode_profile(raw) == {("eval_pose", "vr"): entry(70)}

@@ -27,6 +27,7 @@ class EpisodeResult:
     stages: list[int] = field(default_factory=list)  # `stage` of every state received
     demo: str = ""
     reason: str = ""
+    metrics: dict[str, Any] = field(default_factory=dict)  # `episode_end.metrics` (a scored task's score)
 
 
 class GatewayClient:
@@ -141,6 +142,7 @@ class GatewayClient:
             end.get("demo", ""),
             end.get("reason", ""),
         )
+        result.metrics = dict(end.get("metrics") or {})
         return result
 
     async def close(self) -> None:
