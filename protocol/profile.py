@@ -42,10 +42,13 @@ def split_field(name: str) -> tuple[str, str]:
 ABANDONED = frozenset({"leave", "preempted", "worker_reaped", "shutdown"})
 
 
-def counts_as_attempt(metrics: Mapping[str, float], reason: str) -> bool:
-    """Whether an ended scored episode is an attempt: not when it was left (or cut off) before any
-    target was reached — the episode a worker opens after `end` and the user then leaves, or a lost
-    worker, measure nothing about the operator."""
+def counts_as_attempt(metrics: Mapping[str, float], reason: str, kept: bool = True) -> bool:
+    """Whether an ended scored episode is an attempt. Not when it became no demo (discarded by the
+    operator, or idle: dataset/keep.py), nor when it was left (or cut off) before any target was
+    reached — the episode a worker opens after `end` that the user then leaves, or a lost worker,
+    measure nothing about the operator. Attempts are exactly the scored demos."""
+    if not kept:
+        return False
     return not (reason in ABANDONED and not float(metrics.get("targets_reached", 0.0) or 0.0) > 0)
 
 

@@ -233,7 +233,9 @@ class WorkerService:
         if (
             self.task.score is not None
             and user
-            and profile.counts_as_attempt(summary["metrics"], summary["reason"])
+            and profile.counts_as_attempt(
+                summary["metrics"], summary["reason"], bool(summary.get("kept", True))
+            )
         ):
             self._record_score(user, device, summary)
         try:

@@ -107,6 +107,7 @@ def test_an_episode_left_before_any_target_is_no_attempt() -> None:
     assert profile.counts_as_attempt({"score": 12.0, "targets_reached": 1.0}, "leave")
     assert profile.counts_as_attempt({"score": 0.0, "targets_reached": 0.0}, "end")
     assert profile.counts_as_attempt({"score": 0.0, "targets_reached": 0.0}, "reset")
+    assert not profile.counts_as_attempt({}, "discard", kept=False)  # no demo, no attempt
 
 
 def test_profile_hash_decodes_and_skips_garbage() -> None:
