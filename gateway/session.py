@@ -5,7 +5,8 @@
 command to store, a control message for the worker, a release, a close. What the shell learns comes
 back in the same way and the session decides what follows: claim results (`claimed()`, including a
 claim that raced a leave and must be undone), worker loss (`lost()`), the video answer or its failure
-(`video_answered()`, `video_failed()`), Redis being unavailable (`redis_unavailable()`), the gateway
+(`video_answered()`, `video_failed()`), the user's curriculum profile for a gated join
+(`profile_loaded()`, gateway/gating.py), Redis being unavailable (`redis_unavailable()`), the gateway
 draining (`draining()`) or ending the session (`terminate()`). Every message the client gets is a
 typed struct of protocol/messages.py; every bad message becomes a typed error; only auth errors close.
 """

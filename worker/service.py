@@ -194,7 +194,8 @@ class WorkerService:
             elif isinstance(effect, EndEpisode):
                 self.recorder.finish(effect.slot, effect.reason, effect.operator_success)
             elif isinstance(effect, StartEpisode):
-                self._operators[(effect.session, effect.episode)] = (effect.user, effect.device)
+                if self.task.score is not None:  # whose profile the attempt's score goes to
+                    self._operators[(effect.session, effect.episode)] = (effect.user, effect.device)
                 self.recorder.start(effect.slot, effect.session, effect.user, effect.device, effect.episode)
 
     def _seed_for(self, slot: int) -> int | None:
