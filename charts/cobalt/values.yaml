@@ -18,6 +18,9 @@ gateway:
   port: 8765
   # -- Secret holding the token signing key (key `secret`). Empty: the chart creates one and keeps it across upgrades.
   existingSecret: ""
+  # -- Task gating policy (TOML, docs/curriculum.md), e.g. '[tasks.lift]\nrequires = [{ task = "eval_pose", min_score = 60 }]'.
+  # Empty: no task is gated. Mounted into the gateway as COBALT_GATING_FILE.
+  gating: ""
   resources:
     requests: {cpu: 250m, memory: 256Mi}
     limits: {cpu: "2", memory: 1Gi}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -394,3 +395,29 @@ def test_rendered_chart_on_the_emulator_with_the_operator(
             # The chart's own Deployments are all there too (nothing runs them: the emulator has no kubelet).
             names = {d["metadata"]["name"] for d in cluster.items("apps/v1/deployments")}
             assert {"r-cobalt-gateway", "r-cobalt-operator"} <= names
+
+
+def test_gating_policy_reaches_the_gateway_as_a_mounted_file(helm: str, tmp_path: Path) -> None:
+    values = tmp_path / "gating.yaml"
+    values.write_text(
+        'gateway:\n  gating: |\n    [tasks.lift]\n    requires = [{ task = "eval_pose", min_score = 60 }]\n'
+    )
+    docs = render(helm, values=(values,))
+    from gateway.gating import parse_policy
+
+    (cm,) = [d for d in by_kind(docs, "ConfigMap") if d["metadata"]["name"] == "r-cobalt-gateway-gating"]
+
+
+    assert parse_policy(tomllib.loads(cm["data"]["gating.toml"])).requirements("lift")[0].min_score == 60
+    gw = next(d for d in by_kind(docs, "Deployment") if d["metadata"]["name"] == "r-cobalt-gateway")
+    pod = gw["spec"]["template"]["spec"]
+    env = {e["name"]: e.get("value") for e in pod["containers"][0]["env"]}
+    (mount,) = pod["containers"][0]["volumeMounts"]
+    assert env["COBALT_GATING_FILE"] == f"{mount['mountPath']}/gating.toml"
+    assert pod["volumes"][0]["configMap"]["name"] == cm["metadata"]["name"]
+    for doc in (cm, gw):
+        kubernetes_validate.validate(doc, K8S_VERSION, strict=True)
+    plain = render(helm)  # no policy: nothing gated, nothing mounted
+    gw = next(d for d in by_kind(plain, "Deployment") if d["metadata"]["name"] == "r-cobalt-gateway")
+    names = {e["name"] for e in gw["spec"]["template"]["spec"]["containers"][0]["env"]}
+    assert "COBALT_GATING_FILE" not in names

@@ -15,6 +15,17 @@ data:
   secret: {{ if $old }}{{ index $old.data "secret" }}{{ else }}{{ randAlphaNum 48 | b64enc }}{{ end }}
 ---
 {{- end }}
+{{- if .Values.gateway.gating }}
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: {{ $name }}-gating
+  labels:
+    {{- include "cobalt.labels" . | nindent 4 }}
+data:
+  gating.toml: {{ .Values.gateway.gating | quote }}
+---
+{{- end }}
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -57,6 +68,14 @@ spec:
                 secretKeyRef:
                   name: {{ include "cobalt.gatewaySecret" . }}
                   key: secret
+            {{- if .Values.gateway.gating }}
+            - name: COBALT_GATING_FILE
+              value: /etc/cobalt/gating/gating.toml
+            {{- end }}
+          {{- if .Values.gateway.gating }}
+          volumeMounts:
+            - {name: gating, mountPath: /etc/cobalt/gating, readOnly: true}
+          {{- end }}
           ports:
             - {name: http, containerPort: {{ .Values.gateway.port }}, protocol: TCP}
           readinessProbe:
@@ -70,6 +89,12 @@ spec:
             {{- toYaml .Values.gateway.resources | nindent 12 }}
           securityContext:
             {{- include "cobalt.containerSecurityContext" . | nindent 12 }}
+      {{- if .Values.gateway.gating }}
+      volumes:
+        - name: gating
+          configMap:
+            name: {{ $name }}-gating
+      {{- end }}
       {{- with .Values.gateway.nodeSelector }}
       nodeSelector:
         {{- toYaml . | nindent 8 }}
