@@ -20,7 +20,15 @@ from worker.tasks.curriculum import (
     target_name,
 )
 
-CURRICULUM = ["calib_position", "calib_rotation", "calib_pose", "eval_position", "eval_rotation", "eval_pose"]
+CURRICULUM = [
+    "calib_position",
+    "calib_rotation",
+    "calib_pose",
+    "eval_position",
+    "eval_rotation",
+    "eval_pose",
+    "eval_trace",
+]
 
 
 def rollout(name: str, seed: int, **expert: float) -> tuple[object, dict[str, np.ndarray], np.ndarray]:
@@ -48,7 +56,7 @@ def test_the_curriculum_tasks_are_registered_and_say_what_they_are() -> None:
     assert get_task("lift").info()["scored"] is False
 
 
-@pytest.mark.parametrize("name", ["eval_position", "eval_rotation", "eval_pose"])
+@pytest.mark.parametrize("name", ["eval_position", "eval_rotation", "eval_pose", "eval_trace"])
 def test_markers_collide_with_nothing_and_stay_where_the_reset_put_them(name: str) -> None:
     task = get_task(name)
     model = task.build_model()
@@ -81,7 +89,7 @@ def test_the_expert_reaches_every_target_in_order_and_scores_well(name: str) -> 
     m = task.score(obs, t)
     assert m["targets_reached"] == len(task.subgoals) and m["completion"] == 1.0
     assert 60.0 < m["score"] <= 100.0
-    tol = CIRCLE_RADIUS if "rotation" in name else POS_TOL
+    tol = CIRCLE_RADIUS if "rotation" in name or "trace" in name else POS_TOL
     assert 0.0 <= m["accuracy_mm"] < 1000 * tol
 
 
@@ -137,3 +145,12 @@ def test_beam_geometry() -> None:
     assert beam_miss(np.array([0, 0, 1.0]), down, np.array([0, 0, 1.5])) == np.inf  # behind the TCP
     q = pointing_quat(np.zeros(3), np.array([0.3, -0.2, -0.4]))
     assert beam_miss(np.zeros(3), q, np.array([0.3, -0.2, -0.4])) < 1e-9
+
+
+def test_trace_scores_the_beams_deviation_from_the_path() -> None:
+    task = get_task("eval_trace")
+    _, obs, t = rollout("eval_trace", 0)
+    m = task.score(obs, t)
+    assert 0.0 <= m["path_deviation_mm"] < 1000 * CIRCLE_RADIUS
+    wobbly = {**obs, "robot0_eef_pos": obs["robot0_eef_pos"] + np.array([0.03, 0.0, 0.0])}  # 3 cm off
+    assert task.score(wobbly, t)["path_deviation_mm"] > m["path_deviation_mm"] + 10.0

@@ -1,4 +1,4 @@
-"""Curriculum expert: visits the targets in order (position, beam pointing or full pose).
+"""Curriculum expert: visits the targets in order (position, beam pointing, full pose or tracing).
 
 Each phase is "target k": the goal comes from the target's observed pose, and the phase is over once
 the worker reports stage > k (the target latched). Beam pointing keeps the TCP at the height it has at
@@ -54,13 +54,17 @@ class CurriculumExpert(ScriptedExpert):
             if self.kind == "rotation":  # from partway over the circle: a moderate tilt
                 src = 0.5 * HOME_TCP + 0.5 * np.array([p[0], p[1], HOME_TCP[2]])
                 return src, pointing_quat(src, p)
+            if self.kind == "trace":  # from above the path's middle: only the wrist turns
+                mid = np.mean([o.objects[target_name(i)][0] for i in range(self.n)], axis=0)
+                src = np.array([mid[0], mid[1], HOME_TCP[2]])
+                return src, pointing_quat(src, p)
             return p, q
 
         return Phase(
             f"target {k + 1}",
             goal,
             closed=False,
-            tol=0.012 if self.kind != "rotation" else 0.03,
+            tol=0.012 if self.kind in ("position", "pose") else 0.03,
             until=lambda o: o.stage > k,
             max_ticks=300,
         )

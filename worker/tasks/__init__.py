@@ -52,6 +52,7 @@ BUILTIN_MODULES = (
     "worker.tasks.eval_position",
     "worker.tasks.eval_rotation",
     "worker.tasks.eval_pose",
+    "worker.tasks.eval_trace",
 )
 
 BuildSpec = Callable[[], mujoco.MjSpec]

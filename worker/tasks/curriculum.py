@@ -11,6 +11,8 @@ back). Three kinds of target:
   distance from the centre is under the circle's radius, the centre in front of the TCP).
 - `pose`: a sphere with a stick showing the wanted gripper axis and a tab showing the finger
   direction; reached when the TCP is within `POS_TOL` and its orientation within `ANG_TOL`.
+- `trace`: circles close together along a quarter-circle path; the beam passes through each in
+  turn, tracing the path, and the attempt is also scored by how far the beam strays from the path.
 
 The targets are taken in order: sub-goal k is "target k+1 reached" (latched, so the HUD shows the
 progress and each attempt records its stage per step). Calibration tasks succeed when all are
@@ -33,8 +35,10 @@ from worker import scene
 from worker.tasks import SubGoal, TaskSpec
 from worker.tasks.common import free_qpos_adr, set_free_pose
 
-Kind = Literal["position", "rotation", "pose"]
-KINDS: tuple[Kind, ...] = ("position", "rotation", "pose")
+Kind = Literal["position", "rotation", "pose", "trace"]
+KINDS: tuple[Kind, ...] = ("position", "rotation", "pose", "trace")
+BEAM_KINDS = ("rotation", "trace")
+TRACE_RADIUS = 0.12  # m: a trace path is a quarter circle of this radius, low over the table
 
 POS_TOL = 0.02  # m: a position target is reached within 2 cm
 ANG_TOL = 0.15  # rad (~8.6°): a pose target's orientation tolerance
@@ -83,7 +87,7 @@ def target_error(
     """(position error m, orientation error rad) of the TCP to a target, batched over leading axes.
 
     `rotation`: the beam's miss distance and 0; `position`: the distance and 0; `pose`: both."""
-    if kind == "rotation":
+    if kind in BEAM_KINDS:
         miss = beam_miss(ee_pos, ee_quat, t_pos)
         return miss, np.zeros_like(miss)
     dist = np.linalg.norm(np.asarray(ee_pos, float) - np.asarray(t_pos, float), axis=-1)
@@ -93,7 +97,7 @@ def target_error(
 
 
 def reached(kind: Kind, pos_err: np.ndarray, ang_err: np.ndarray) -> np.ndarray:
-    tol = CIRCLE_RADIUS if kind == "rotation" else POS_TOL
+    tol = CIRCLE_RADIUS if kind in BEAM_KINDS else POS_TOL
     return (pos_err < tol) & (ang_err < ANG_TOL)
 
 
@@ -109,7 +113,7 @@ def _marker(spec: mujoco.MjSpec, kind: Kind, i: int) -> None:
     def geom(**kw: object) -> None:
         body.add_geom(contype=0, conaffinity=0, mass=0.001, rgba=rgba, **kw)  # type: ignore[arg-type]
 
-    if kind == "rotation":  # a circle facing up
+    if kind in BEAM_KINDS:  # a circle facing up
         geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[CIRCLE_RADIUS, 0.002, 0])
     else:
         geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[POS_TOL * 0.6, 0, 0])
@@ -120,7 +124,7 @@ def _marker(spec: mujoco.MjSpec, kind: Kind, i: int) -> None:
 
 def build_spec(kind: Kind, n: int) -> mujoco.MjSpec:
     spec = scene.panda_table_spec()
-    if kind in ("rotation", "pose"):  # the beam: a thin visual capsule along the TCP axis
+    if kind in ("rotation", "pose", "trace"):  # the beam: a thin visual capsule along the TCP axis
         spec.body("panda0_link7").add_geom(
             name="beam",
             type=mujoco.mjtGeom.mjGEOM_CAPSULE,
@@ -140,6 +144,12 @@ def build_spec(kind: Kind, n: int) -> mujoco.MjSpec:
 def sample_targets(kind: Kind, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """n target positions (n, 3), consecutive ones MIN_APART apart, and orientations (n, 4) wxyz."""
     lo, hi = np.asarray(SPAWN_LO), np.asarray(SPAWN_HI)
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    if kind == "trace":  # a quarter circle, turned at random, around a centre near the middle
+        centre = rng.uniform([-0.02, -0.06], [0.08, 0.06])
+        angles = rng.uniform(0, 2 * np.pi) + np.linspace(0.0, np.pi / 2, n) * rng.choice([-1.0, 1.0])
+        xy = centre + TRACE_RADIUS * np.c_[np.cos(angles), np.sin(angles)]
+        return np.c_[xy, np.full(n, scene.TABLE_TOP_Z + 0.04)], quats
     pos = np.zeros((n, 3))
     prev = HOME_TCP
     for i in range(n):
@@ -150,7 +160,6 @@ def sample_targets(kind: Kind, n: int, rng: np.random.Generator) -> tuple[np.nda
             if np.linalg.norm(p[:2] - prev[:2]) >= MIN_APART:
                 break
         pos[i], prev = p, p
-    quats = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
     if kind == "pose":  # DOWN turned about z by up to 60°, then tilted by up to 25° about a random axis
         for i in range(n):
             yaw = rng.uniform(-np.pi / 3, np.pi / 3)
@@ -199,7 +208,7 @@ def score_episode(
     stage = np.asarray(obs["subgoal_stage"], int).reshape(-1)
     t = np.asarray(t, float) - float(t[0]) if len(t) else np.zeros(0)
     limit = scoring.time_limit_s
-    tol = CIRCLE_RADIUS if kind == "rotation" else POS_TOL
+    tol = CIRCLE_RADIUS if kind in BEAM_KINDS else POS_TOL
     pos_errs, ang_errs, steadiness, reach_times = [], [], [], []
     for k in range(n):
         window = np.flatnonzero(stage == k)
@@ -215,7 +224,7 @@ def score_episode(
         pos_errs.append(min(float(pe[best]), tol * 2))
         ang_errs.append(float(ae[best]))
         path = ee_p[window]
-        if kind != "rotation":  # a beam is aimed, not moved along a line
+        if kind not in BEAM_KINDS:  # a beam is aimed, not moved along a line
             steadiness.append(float(np.mean(_line_distance(path, path[0], objects[window[-1], k, :3]))))
         if len(after):
             reach_times.append(float(t[after[0]]))
@@ -226,7 +235,11 @@ def score_episode(
     speed = 1.0 if limit is None else max(0.0, 1.0 - min(time_s, limit) / limit)
     accuracy = max(0.0, 1.0 - float(np.mean(pos_errs)) / tol) if pos_errs else 0.0
     score = 100.0 * completion * (0.5 + 0.3 * speed + 0.2 * accuracy)
+    extra: dict[str, float] = {}
+    if kind == "trace":
+        extra["path_deviation_mm"] = 1000.0 * _trace_deviation(ee_p, ee_q, objects[0, :, :3], stage, n)
     return {
+        **extra,
         "score": round(score, 2),
         "targets_reached": float(len(in_time)),
         "completion": completion,
@@ -236,6 +249,27 @@ def score_episode(
         "orientation_error_deg": float(np.degrees(np.mean(ang_errs))) if ang_errs else float("nan"),
         "precision_mm": 1000.0 * float(np.mean(steadiness)) if steadiness else float("nan"),
     }
+
+
+def _trace_deviation(
+    ee_p: np.ndarray, ee_q: np.ndarray, path: np.ndarray, stage: np.ndarray, n: int
+) -> float:
+    """Mean distance (m) of the beam's spot on the path's plane from the path (the polyline through
+    the circles), from the first circle reached to the last (or the attempt's end)."""
+    started = np.flatnonzero(stage >= 1)
+    if not len(started) or n < 2:
+        return float("nan")
+    done = np.flatnonzero(stage >= n)
+    steps = np.arange(started[0], (done[0] if len(done) else len(stage) - 1) + 1)
+    axis = tcp_axis(ee_q[steps])
+    z = path[0, 2]
+    down = -axis[:, 2]
+    ok = down > 1e-3  # the beam points down towards the plane
+    if not np.any(ok):
+        return float("nan")
+    spot = ee_p[steps][ok] + axis[ok] * ((ee_p[steps][ok, 2] - z) / down[ok])[:, None]
+    dists = np.min([_line_distance(spot, path[k], path[k + 1]) for k in range(n - 1)], axis=0)
+    return float(np.mean(dists))
 
 
 def _line_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
