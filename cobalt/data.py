@@ -1,4 +1,8 @@
-"""`cobalt data ...`: statistics, filters, replay checks and exports of recorded demonstrations."""
+"""`cobalt data ...`: pull, statistics, filters, replay checks, rendering and exports of demonstrations.
+
+Every command that reads demos takes an HDF5 file or a storage URL (`s3://bucket/prefix`, `file://…`):
+a URL is first pulled, incrementally, into a local cache file (`dataset.storage.cached_pull`).
+"""
 
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cmds = data.add_subparsers(dest="action", required=True)
 
     st = cmds.add_parser("stats", help="demos and hours per task, device, operator; metric plots")
-    st.add_argument("files", nargs="+", type=Path)
+    st.add_argument("files", nargs="+", help="HDF5 files or storage URLs")
     st.add_argument(
         "--by",
         action="append",
@@ -29,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--json", action="store_true", help="print JSON instead of tables")
 
     flt = cmds.add_parser("filter", help="write mask/<key> with the demos that pass every rule")
-    flt.add_argument("file", type=Path)
+    flt.add_argument("file", help="HDF5 file or storage URL (the mask goes into the local cache)")
     flt.add_argument("--key", required=True, help="mask name, e.g. better")
     flt.add_argument(
         "--rule",
@@ -40,15 +44,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     flt.add_argument("--base-mask", help="filter only the demos of this mask")
 
     rp = cmds.add_parser("replay", help="re-simulate every demo; report the largest state divergence")
-    rp.add_argument("file", type=Path)
+    rp.add_argument("file", help="HDF5 file or storage URL")
     rp.add_argument("--tolerance", type=float, default=1e-6)
+    rp.add_argument(
+        "--model",
+        choices=["file", "code"],
+        default="file",
+        help="file: the exact model stored with each demo (default); code: build it from today's task code",
+    )
 
     ex = cmds.add_parser("export", help="export to another framework's dataset format")
-    ex.add_argument("files", nargs="+", type=Path)
+    ex.add_argument("files", nargs="+", help="HDF5 files or storage URLs")
     ex.add_argument("--format", choices=["lerobot"], default="lerobot")
     ex.add_argument("--out", type=Path, required=True)
     ex.add_argument("--mask", help="export only the demos of this mask")
     ex.add_argument("--fps", type=int, default=20)
+
+    pl = cmds.add_parser("pull", help="merge every episode at a storage URL into one robomimic file")
+    pl.add_argument("url", help="s3://bucket/prefix, gs://…, file:///dir, or a local dir/file")
+    pl.add_argument("--out", type=Path, required=True)
 
     fin = cmds.add_parser("finalize", help="turn leftover journals (after a crash) into demos")
     fin.add_argument("journal_dir", type=Path)
@@ -57,13 +71,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return {"stats": _stats, "filter": _filter, "replay": _replay, "export": _export, "finalize": _finalize}[
-        args.action
-    ](args)
+    return {
+        "stats": _stats,
+        "filter": _filter,
+        "replay": _replay,
+        "export": _export,
+        "finalize": _finalize,
+        "pull": _pull,
+    }[args.action](args)
+
+
+def _local(target: str | Path) -> Path:
+    """A local HDF5 path for a file argument; a storage URL is pulled into the cache first."""
+    from dataset.storage import cached_pull, is_url
+
+    return cached_pull(str(target), progress=None) if is_url(target) else Path(target)
+
+
+def _pull(args: argparse.Namespace) -> int:
+    from dataset.storage import pull
+
+    got = pull(args.url, args.out, progress=None)
+    print(f"{args.out}: {got['added']} episode(s) added, {got['skipped']} already there "
+          f"({got['objects']} object(s) at {args.url})")
+    return 0
 
 
 def _stats(args: argparse.Namespace) -> int:
-    demos = [d for f in args.files for d in robomimic.read_demo_infos(f, progress=None)]
+    demos = [d for f in args.files for d in robomimic.read_demo_infos(_local(f), progress=None)]
     groups = {by: stats.summary_rows(demos, by=by) for by in (args.by or ["task", "device", "operator"])}
     if args.json:
         print(json.dumps(groups, indent=1, default=float))
@@ -79,23 +114,31 @@ def _stats(args: argparse.Namespace) -> int:
 
 
 def _filter(args: argparse.Namespace) -> int:
-    names = filtering.apply_filter(args.file, args.key, args.rule, base_mask=args.base_mask, progress=None)
-    total = len(robomimic.read_demo_infos(args.file))
-    print(f"mask/{args.key}: {len(names)} of {total} demos ({', '.join(args.rule)})")
+    path = _local(args.file)
+    names = filtering.apply_filter(path, args.key, args.rule, base_mask=args.base_mask, progress=None)
+    total = len(robomimic.read_demo_infos(path))
+    print(f"{path} mask/{args.key}: {len(names)} of {total} demos ({', '.join(args.rule)})")
     return 0
 
 
 def _replay(args: argparse.Namespace) -> int:
     from worker.replay import Replayer
 
-    timestep = robomimic.env_args(args.file).get("env_kwargs", {}).get("timestep")  # recorded physics
-    replayers: dict[str, Replayer] = {}
+    path = _local(args.file)
+    timestep = robomimic.env_args(path).get("env_kwargs", {}).get("timestep")  # recorded physics
+    replayers: dict[tuple[str, str], Replayer] = {}
     worst = 0.0
     rows = []
-    demos = list(robomimic.read_demos(args.file))
+    demos = list(robomimic.read_demos(path, with_model=args.model == "file"))
     for name, ep in tqdm(demos, desc="replay", unit="demo", disable=None, file=sys.stderr):
-        replayer = replayers.get(ep.task) or replayers.setdefault(ep.task, Replayer(ep.task, timestep))
-        div = replayer.divergence(ep.states, ep.actions)
+        if args.model == "file" and ep.model is None:
+            print(f"{name}: no stored model in {path} (recorded before models were stored); "
+                  "use --model code", file=sys.stderr)
+            return 2
+        key = (ep.task, ep.model_hash if args.model == "file" else "")
+        if key not in replayers:
+            replayers[key] = Replayer(ep.task, timestep, model=ep.model if args.model == "file" else None)
+        div = replayers[key].divergence(ep.states, ep.actions)
         worst = max(worst, div)
         rows.append(
             {
@@ -113,7 +156,7 @@ def _replay(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from dataset.lerobot import export_lerobot
 
-    info = export_lerobot([str(f) for f in args.files], args.out, fps=args.fps, mask=args.mask, progress=None)
+    info = export_lerobot([str(_local(f)) for f in args.files], args.out, fps=args.fps, mask=args.mask, progress=None)
     print(
         f"LeRobot v3 dataset at {args.out}: {info['total_episodes']} episodes, {info['total_frames']} frames"
     )

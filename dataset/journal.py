@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dataset.episode import Episode, MetricsFn, compute_metrics, with_metrics
+from dataset.model import StoredModel
 from dataset.robomimic import DemoFileWriter
 
 SUFFIX = ".journal"
@@ -42,7 +43,8 @@ _HDR = struct.Struct("<II")
 _MAX_FRAME = 1 << 30
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]")
 _META_FIELDS = ("task", "operator", "device", "region", "session", "episode_id", "model_file",
-                "start_time", "extra_attrs")
+                "model_hash", "start_time", "extra_attrs")
+MODELS_DIR = "models"  # <journal dir>/models/<sha256>.mjb (+ .json): the models journals refer to
 
 _enc = msgspec.msgpack.Encoder()
 _dec = msgspec.msgpack.Decoder()
@@ -56,6 +58,37 @@ def _pack_array(a: ArrayLike) -> list:
 def _unpack_array(v: list) -> np.ndarray:
     dt, shape, buf = v
     return np.frombuffer(buf, dtype=np.dtype(dt)).reshape(shape)
+
+
+def save_model(directory: str | os.PathLike, model: StoredModel) -> str:
+    """Write `model` once to `<dir>/models/<sha256>.mjb` (+ `.json` meta), atomically (write a
+    temporary file, fsync, rename): a journal names its model by hash, and recovery in another
+    process reads it from here. Returns the hash."""
+    key = model.sha256
+    folder = Path(directory) / MODELS_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    for suffix, payload in ((".json", model.meta_json().encode()), (".mjb", model.mjb)):
+        final = folder / f"{key}{suffix}"
+        if final.exists():
+            continue
+        tmp = folder / f".{key}{suffix}.{uuid.uuid4().hex}.tmp"
+        with open(tmp, "wb") as fh:
+            fh.write(payload)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, final)
+    return key
+
+
+def load_model(directory: str | os.PathLike, key: str) -> StoredModel | None:
+    """The model `key` saved by `save_model` in `directory`, or None."""
+    folder = Path(directory) / MODELS_DIR
+    try:
+        mjb = (folder / f"{key}.mjb").read_bytes()
+        meta = (folder / f"{key}.json").read_text()
+    except (FileNotFoundError, OSError):
+        return None
+    return StoredModel.from_parts(mjb, meta)
 
 
 def journal_path(directory: str | os.PathLike, session: str, episode_id: str) -> Path:
@@ -123,8 +156,10 @@ class Journal:
         gateway_received: float = float("nan"),
         worker_applied: float = float("nan"),
         raw_action: ArrayLike | None = None,
+        target: Mapping[str, ArrayLike] | None = None,
     ) -> None:
-        """Record one applied step; on disk (page cache) when this returns."""
+        """Record one applied step; on disk (page cache) when this returns. `target`: the commanded
+        target `action` set (Episode.targets, one row)."""
         rec: dict[str, Any] = {
             "kind": "step",
             "a": _pack_array(np.asarray(action, dtype=np.float64)),
@@ -136,6 +171,8 @@ class Journal:
         }
         if raw_action is not None:
             rec["raw"] = _pack_array(raw_action)
+        if target:
+            rec["tg"] = {k: _pack_array(np.asarray(v, dtype=np.float64)) for k, v in target.items()}
         self._write(rec)
         self.steps += 1
 
@@ -204,6 +241,7 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
     end = next((f for f in frames[1:] if f.get("kind") == "end"), None)
     n = len(steps)
     obs_keys = list(steps[0]["o"]) if steps else []
+    target_keys = list(steps[0].get("tg", {})) if steps else []
 
     def stack(get: Any, empty_width: int = 1) -> np.ndarray:
         return np.stack([get(s) for s in steps]) if steps else np.zeros((0, empty_width))
@@ -220,6 +258,8 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
         worker_applied=ts[:, 2],
         raw_actions=np.stack([_unpack_array(s["raw"]) for s in steps]) if steps and "raw" in steps[0]
         else None,
+        targets={k: np.stack([_unpack_array(s["tg"][k]) for s in steps]) for k in target_keys},
+        model=load_model(Path(path).parent, header["model_hash"]) if header.get("model_hash") else None,
         **header,
     )
     if end is not None:

@@ -231,13 +231,19 @@ def episode_metrics(
     start_time: float | None = None,
     end_time: float | None = None,
     window: int = DEFAULT_WINDOW,
+    motion_t: ArrayLike | None = None,
 ) -> dict[str, float]:
     """All per-episode metrics as a flat dict of floats (NaN = undefined); keys in docs/metrics.md.
 
     `t` is the worker's per-step tick time (seconds, the server loop); `client_sent` and
-    `gateway_received` the per-step command times (seconds, one synchronized clock).
+    `gateway_received` the per-step command times (seconds, one synchronized clock). `motion_t` is
+    the time base of the motion derivatives (jitter): the simulation time of each step, which advances
+    exactly one control period per step while wall-clock ticks wander; default `t`.
     """
     t = np.asarray(t, dtype=np.float64)
+    mt = t if motion_t is None else np.asarray(motion_t, dtype=np.float64)
+    if len(mt) != len(t):
+        raise ValueError(f"motion_t has {len(mt)} samples, t {len(t)}")
     ct, done = completion_time(t, success, start_time, end_time)
     out: dict[str, float] = {
         "num_samples": float(len(t)),
@@ -256,10 +262,10 @@ def episode_metrics(
     }
     if positions is not None:
         out["path_length_m"] = path_length(positions)
-        out["jitter_trans_mps2"] = translational_jitter(t, positions, window)
+        out["jitter_trans_mps2"] = translational_jitter(mt, positions, window)
     if quats_wxyz is not None:
         out["rotation_length_rad"] = rotation_length(quats_wxyz)
-        out["jitter_rot_radps2"] = rotational_jitter(t, quats_wxyz, window)
+        out["jitter_rot_radps2"] = rotational_jitter(mt, quats_wxyz, window)
     if client_sent is not None and gateway_received is not None:
         out.update(latency_stats(client_sent, gateway_received))
     else:

@@ -2,15 +2,20 @@
 
 Layout (robomimic docs/datasets/overview.md, plus Cobalt's extras, which robomimic ignores):
 
-    data                      attrs: total (Σ num_samples), env_args (JSON {env_name, env_type, env_kwargs})
+    data                      attrs: total (Σ num_samples), env_args (JSON {env_name, type, env_kwargs})
     data/demo_N               N = 0, 1, 2 … in finish order
-        attrs: num_samples, model_file (MJCF XML), operator, device, task, region, session,
-               episode_id, start_time, end_time, success, interrupted, end_reason, metric_<name>
+        attrs: num_samples, model_file (MJCF XML), model_hash, operator, device, task, region,
+               session, episode_id, start_time, end_time, success, interrupted, end_reason,
+               metric_<name>
         actions (T,A) float64 · states (T,D) float64 · rewards (T,) · dones (T,) (last step 1)
         obs/<key> (T,…) · next_obs/<key> (obs shifted by one, last row repeated)
         timestamps/{client_sent, gateway_received, worker_applied} (T,) float64 seconds
-        raw_actions (T,K) · successes (T,) bool        (optional)
+        targets/{pos, quat, gripper} · raw_actions (T,K) · successes (T,) bool   (optional)
     mask/<filter_key>         array of demo names, dtype 'S' (as robomimic writes them)
+    models/<sha256>           uint8: the exact compiled model (MJB), attrs meta (JSON: mjcf, assets,
+                              versions); demos name theirs by `model_hash` (dataset.model)
+
+docs/data.md describes every key and convention.
 
 Several worker processes append to one file: every open of the file goes through an advisory
 `fcntl.flock` on `<file>.lock` (exclusive to write, shared to read), held across open-append-close,
@@ -23,7 +28,7 @@ import contextlib
 import fcntl
 import json
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,17 +38,20 @@ import numpy as np
 from tqdm import tqdm
 
 from dataset.episode import Episode
+from dataset.model import ModelMissingError, StoredModel, read_model, write_model
 
 METRIC_PREFIX = "metric_"
-_META_ATTRS = ("operator", "device", "task", "region", "session", "episode_id", "end_reason")
+_META_ATTRS = ("operator", "device", "task", "region", "session", "episode_id", "end_reason", "model_hash")
 _TS_KEYS = ("client_sent", "gateway_received", "worker_applied")
 
 
-def make_env_args(env_name: str, env_type: int | str = 2, env_kwargs: Mapping | None = None) -> dict:
-    """The `data.attrs['env_args']` dict. robomimic's EnvType is an int (1 robosuite, 2 gym, 3 ig);
-    the default 2 (gym) is what Isaac Lab writes too. robomimic reads it only to build an env for
-    rollouts, which needs an env of that name registered on the training side."""
-    return {"env_name": env_name, "env_type": env_type, "env_kwargs": dict(env_kwargs or {})}
+def make_env_args(env_name: str, env_type: int = 2, env_kwargs: Mapping | None = None) -> dict:
+    """The `data.attrs['env_args']` dict under the keys robomimic's code reads (`env_utils.get_env_type`
+    reads `type`; its `EnvGym.serialize()` writes the same three keys; only its overview doc says
+    `env_type`). EnvType is an int (1 robosuite, 2 gym, 3 ig); the default 2 (gym) is what Isaac Lab
+    writes too. robomimic builds an env from it only for rollouts, which need an env of that name
+    registered on the training side."""
+    return {"env_name": env_name, "type": int(env_type), "env_kwargs": dict(env_kwargs or {})}
 
 
 @contextlib.contextmanager
@@ -77,6 +85,8 @@ def _attr_value(v: Any) -> Any:
 
 
 def _write_demo(data: h5py.Group, name: str, ep: Episode, compression: str | None) -> None:
+    if ep.model is not None:
+        write_model(data.file, ep.model)
     g = data.create_group(name)
     n = ep.num_samples
     g.attrs["num_samples"] = n
@@ -112,6 +122,10 @@ def _write_demo(data: h5py.Group, name: str, ep: Episode, compression: str | Non
     for k in _TS_KEYS:
         v = getattr(ep, k)
         ds(ts, k, np.full(n, np.nan) if v is None else np.asarray(v, dtype=np.float64))
+    if ep.targets:
+        tg = g.create_group("targets")
+        for k, v in ep.targets.items():
+            ds(tg, k, v)
     if ep.raw_actions is not None:
         ds(g, "raw_actions", np.asarray(ep.raw_actions))
     if ep.successes is not None:
@@ -154,6 +168,28 @@ class DemoFileWriter:
             data.attrs["total"] = int(data.attrs.get("total", 0)) + episode.num_samples
             f.flush()
             return name
+
+    def append_new(self, episodes: Iterable[Episode]) -> list[str]:
+        """Append, in order, the episodes whose `episode_id` the file does not hold yet, in one open
+        of the file (the ids are read once); returns the new demo names. Idempotent: a second call
+        with the same episodes appends nothing, and existing demos keep their names."""
+        out: list[str] = []
+        with file_lock(self.path, exclusive=True), self._open() as f:
+            data = f["data"]
+            names = sorted_demo_names(data)
+            seen = {_attr_value(data[nm].attrs.get("episode_id", "")) for nm in names}
+            nxt = _demo_index(names[-1]) + 1 if names else 0
+            for ep in episodes:
+                if ep.episode_id in seen:
+                    continue
+                name = f"demo_{nxt}"
+                _write_demo(data, name, ep, self.compression)
+                data.attrs["total"] = int(data.attrs.get("total", 0)) + ep.num_samples
+                seen.add(ep.episode_id)
+                nxt += 1
+                out.append(name)
+                f.flush()
+        return out
 
 
 @dataclass
@@ -206,8 +242,16 @@ def read_demo_infos(path: str | os.PathLike, progress: bool | None = False) -> l
     return out
 
 
-def _read_demo(g: h5py.Group) -> Episode:
+def _read_demo(g: h5py.Group, models: dict[str, StoredModel] | None = None) -> Episode:
+    """The demo as an Episode; with `models` (a cache by hash), its stored model is attached too."""
     a = {k: _attr_value(v) for k, v in g.attrs.items()}
+    model = None
+    key = str(a.get("model_hash", ""))
+    if models is not None and key:
+        if key not in models:
+            with contextlib.suppress(ModelMissingError):
+                models[key] = read_model(g.file, key)
+        model = models.get(key)
     p = len(METRIC_PREFIX)
     known = {"num_samples", "model_file", "start_time", "end_time", "success", "interrupted", *_META_ATTRS}
     ts = g.get("timestamps", {})
@@ -218,6 +262,8 @@ def _read_demo(g: h5py.Group) -> Episode:
         rewards=g["rewards"][()],
         successes=g["successes"][()] if "successes" in g else None,
         raw_actions=g["raw_actions"][()] if "raw_actions" in g else None,
+        targets={k: g["targets"][k][()] for k in g.get("targets", {})},
+        model=model,
         **{k: ts[k][()] for k in _TS_KEYS if k in ts},
         **{k: str(a.get(k, "")) for k in _META_ATTRS},
         model_file=str(a.get("model_file", "")),
@@ -230,13 +276,17 @@ def _read_demo(g: h5py.Group) -> Episode:
     )
 
 
-def read_demos(path: str | os.PathLike, names: Sequence[str] | None = None) -> Iterator[tuple[str, Episode]]:
-    """Yield (demo name, Episode) in finish order (or for `names`). The lock is held while iterating,
-    so consume promptly; writers wait meanwhile."""
+def read_demos(
+    path: str | os.PathLike, names: Sequence[str] | None = None, *, with_model: bool = False
+) -> Iterator[tuple[str, Episode]]:
+    """Yield (demo name, Episode) in finish order (or for `names`); `with_model` attaches each demo's
+    stored model (`Episode.model`, None if the file lacks it). The lock is held while iterating, so
+    consume promptly; writers wait meanwhile."""
+    models: dict[str, StoredModel] | None = {} if with_model else None
     with open_dataset(path) as f:
         data = f["data"]
         for nm in names if names is not None else sorted_demo_names(data):
-            yield nm, _read_demo(data[nm])
+            yield nm, _read_demo(data[nm], models)
 
 
 def read_mask(path: str | os.PathLike, key: str) -> list[str]:

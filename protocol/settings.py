@@ -21,7 +21,8 @@ class Settings:
     allowed_origins: str = ""  # comma-separated; empty: same origin as the gateway only; "*": any
     ice_servers: str = "[]"  # JSON list of {urls, username, credential}; empty: host candidates only
     ice_loopback: bool = False  # tests only: offer 127.0.0.1 as the ICE host candidate
-    data_dir: str = "cobalt-data"  # demonstrations: <data_dir>/<task>-<run>.hdf5
+    data_dir: str = "cobalt-data"  # demonstrations: <data_dir>/<task>-<run>.hdf5; journals in <data_dir>/journal
+    storage_url: str = ""  # fsspec URL (s3://bucket/prefix, gs://, file://): one object per episode there
     record: bool = True
     run: str = ""  # collection run name; default: today's UTC date
     physics_timestep: float = 0.0  # 0: the task's own (2 ms x 25 substeps for lift)
@@ -45,6 +46,7 @@ class Settings:
             max_sessions_per_user=int(env.get("COBALT_MAX_SESSIONS_PER_USER", d.max_sessions_per_user)),
             allowed_origins=env.get("COBALT_ALLOWED_ORIGINS", d.allowed_origins),
             data_dir=env.get("COBALT_DATA_DIR", d.data_dir),
+            storage_url=env.get("COBALT_STORAGE_URL", d.storage_url),
             record=env.get("COBALT_RECORD", "1") not in ("0", "false", "no"),
             run=env.get("COBALT_RUN", d.run),
             physics_timestep=float(env.get("COBALT_PHYSICS_TIMESTEP", d.physics_timestep)),

@@ -23,12 +23,14 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from dataset.model import StoredModel, store_model
 from dataset.replay import get_sim_state, set_sim_state, state_spec
 from protocol import quat as quatlib
 from worker import scene
 from worker.tasks import TaskSpec
 
 STATE_SPEC = state_spec()  # the recorded state, defined once in dataset.replay
+XYZW = np.array([1, 2, 3, 0])  # MuJoCo's wxyz -> robosuite's xyzw
 IkMode = Literal["batch", "per_slot"]
 
 
@@ -52,11 +54,17 @@ class VectorEnv:
         ik_damping: float = 0.05,
         nullspace_gain: float = 0.05,
         ik: IkMode = "batch",
+        model: mujoco.MjModel | None = None,
     ) -> None:
+        """`model`: run this compiled model (e.g. the exact one a recording stored) instead of
+        building the task's; the task still supplies reset, success and limits."""
         self.task = task
-        self.spec = task.build_spec()
-        self.model = self.spec.compile()
-        self._xml = self.spec.to_xml()
+        if model is None:
+            spec = task.build_spec()
+            self.model = spec.compile()
+            self._xml = spec.to_xml()
+        else:
+            self.model, self._xml = model, ""
         self.n_slots = n_slots
         self.data = [mujoco.MjData(self.model) for _ in range(n_slots)]
         self.threads = max(1, threads)
@@ -319,13 +327,14 @@ class VectorEnv:
         return self.task.succeeded(self.model, self.data[slot], int(self.stages[slot]))
 
     def observation(self, slot: int) -> dict[str, np.ndarray]:
-        """Low-dimensional observations under robomimic's names (quaternions are wxyz)."""
+        """Low-dimensional observations under robosuite's names and conventions: quaternions in
+        `robot0_eef_quat` and `object` (pos + quat per object) are xyzw, as robosuite writes them."""
         d = self.data[slot]
         pos, quat = self.ee_pose(slot)
-        objects = [np.concatenate([d.xpos[b], d.xquat[b]]) for b in self.object_bodies]
+        objects = [np.concatenate([d.xpos[b], d.xquat[b][XYZW]]) for b in self.object_bodies]
         return {
             "robot0_eef_pos": pos,
-            "robot0_eef_quat": quat,
+            "robot0_eef_quat": quat[XYZW],
             "robot0_gripper_qpos": d.qpos[self.finger_qadr].copy(),
             "robot0_gripper_qvel": d.qvel[self.finger_dadr].copy(),
             "robot0_joint_pos": d.qpos[self.arm_qadr].copy(),
@@ -343,13 +352,14 @@ class VectorEnv:
         bodies = self.object_bodies
         if bodies:
             xpos = np.array([d.xpos for d in datas])[:, bodies]
-            xquat = np.array([d.xquat for d in datas])[:, bodies]
+            xquat = np.array([d.xquat for d in datas])[:, bodies][..., XYZW]
             objects = np.concatenate([xpos, xquat], axis=2).reshape(len(datas), -1)
         else:
             objects = np.zeros((len(datas), 0))
         stages = self.stages[np.asarray(slots, dtype=int)].copy()
         fq, fd, aq, ad = self.finger_qadr, self.finger_dadr, self._arm_q, self._arm_d
         grip_q, grip_v, arm_q, arm_v = qpos[:, fq], qvel[:, fd], qpos[:, aq], qvel[:, ad]
+        quat = quat[:, XYZW]
         return [
             {
                 "robot0_eef_pos": pos[j],
@@ -387,6 +397,11 @@ class VectorEnv:
         """Sub-goals the slot has reached this episode (latched, in order)."""
         return int(self.stages[slot])
 
+    def stored_model(self) -> StoredModel:
+        """The exact compiled model (MJB bytes) plus its MJCF, asset hashes and package versions."""
+        return store_model(self.model, self._xml)
+
     def model_xml(self) -> str:
-        """MJCF of the compiled model, for the recording's `model_file` (meshes by absolute path)."""
+        """MJCF of the compiled model, for the recording's `model_file` (meshes by absolute path;
+        informational: the exact model is `stored_model()`); empty for a model given as compiled."""
         return self._xml

@@ -60,9 +60,10 @@ class TaskSlots:
     action is decoded from it, not from the measured pose, as the worker does.
     """
 
-    def __init__(self, task: TaskSpec, n: int, threads: int = 1) -> None:
+    def __init__(self, task: TaskSpec, n: int, threads: int = 1, model: Any = None) -> None:
+        """`model`: a compiled MjModel to run instead of the task's (replay from a stored model)."""
         self.task = task
-        self.engine = VectorEnv(task, n, threads=threads)
+        self.engine = VectorEnv(task, n, threads=threads, model=model)
         self.n = n
         self.max_step = task.max_lin_speed * task.dt
         self.max_turn = task.max_ang_speed * task.dt

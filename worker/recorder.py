@@ -1,8 +1,11 @@
-"""Records every slot's episodes: a crash-safe journal per episode, a robomimic demo when it ends.
+"""Records every slot's episodes: a crash-safe journal per episode, a stored demo when it ends.
 
 Each applied step is appended to the slot's journal before the tick publishes its state, so a state
 the client has seen is never lost to a worker crash (the journal write is in the page cache). Ending
-an episode (metrics, HDF5 append under a file lock) runs on a background thread, off the 20 Hz tick.
+an episode (metrics, then the sink) runs on a background thread, off the 20 Hz tick. The sink is the
+local robomimic file `<data_dir>/<task>-<run>.hdf5` (`cobalt up`), or, with a storage URL, one object
+per episode in durable storage (`dataset.storage`); either way the journal is deleted only once the
+sink confirmed the episode, and a failed upload leaves it for the next sweep.
 """
 
 from __future__ import annotations
@@ -19,11 +22,16 @@ from typing import Any
 import numpy as np
 
 from dataset.episode import compute_metrics
-from dataset.journal import Journal, finalize_journals, finish_episode
+from dataset.journal import Journal, finalize_journals, finish_episode, save_model
+from dataset.model import StoredModel
 from dataset.robomimic import DemoFileWriter, make_env_args
+from dataset.storage import EpisodeStore
 
 log = logging.getLogger("cobalt.worker.recorder")
-metrics_fn = functools.partial(compute_metrics, pos_key="robot0_eef_pos", quat_key="robot0_eef_quat")
+# robot0_eef_quat is xyzw (robosuite); jitter on simulation time (docs/metrics.md).
+metrics_fn = functools.partial(
+    compute_metrics, pos_key="robot0_eef_pos", quat_key="robot0_eef_quat", quat_order="xyzw", sim_time=True
+)
 
 # Raw command layout, per step: pose p(3) q(4) engaged(1), twist v(3) w(3), gripper_closed(1), mode(1)
 RAW_ACTION_DIM = 16
@@ -51,12 +59,25 @@ class Recorder:
         env_kwargs: dict[str, Any],
         n_slots: int,
         on_episode: EpisodeDone | None = None,
+        *,
+        model: StoredModel | None = None,
+        storage_url: str = "",
+        description: str = "",
     ) -> None:
         self.dir = Path(data_dir)
         self.journal_dir = self.dir / "journal"
         self.journal_dir.mkdir(parents=True, exist_ok=True)
-        self.path = self.dir / f"{task}-{run}.hdf5"
-        self.writer = DemoFileWriter(self.path, make_env_args(task, env_kwargs=env_kwargs))
+        env_args = make_env_args(task, env_kwargs=env_kwargs)
+        self.writer: DemoFileWriter | EpisodeStore
+        if storage_url:
+            self.path: Path | str = storage_url
+            self.writer = EpisodeStore(storage_url, env_args)
+        else:
+            self.path = self.dir / f"{task}-{run}.hdf5"
+            self.writer = DemoFileWriter(self.path, env_args)
+        # The exact model, once per worker: journals name it by hash, recovery reads it back.
+        self.model_hash = save_model(self.journal_dir, model) if model is not None else ""
+        self.description = description
         self.task, self.region, self.model_xml = task, region, model_xml
         self.open: list[Open | None] = [None] * n_slots
         self.on_episode = on_episode
@@ -86,8 +107,9 @@ class Recorder:
                 region=self.region,
                 session=session,
                 model_file=self.model_xml,
+                model_hash=self.model_hash,
                 start_time=time.time(),
-                extra_attrs={"episode_index": episode},
+                extra_attrs={"episode_index": episode, "task_description": self.description},
             ),
             session,
             episode,
@@ -103,6 +125,7 @@ class Recorder:
         obs: dict[str, np.ndarray],
         success: bool,
         times: tuple[float, float, float],
+        target: dict[str, np.ndarray] | None = None,
     ) -> None:
         rec = self.open[slot]
         if rec is None:
@@ -118,6 +141,7 @@ class Recorder:
             client_sent=times[0],
             gateway_received=times[1],
             worker_applied=times[2],
+            target=target,
         )
 
     def finish(self, slot: int, reason: str, operator_success: str = "") -> Future[str | None] | None:

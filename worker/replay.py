@@ -2,13 +2,17 @@
 
 The worker applies `actions.decode` of the recorded action from the previous applied target, and
 so does this replay (through `gym_env.TaskSlots`, the same stepping the gymnasium envs use), so a
-faithful recording reproduces every recorded state (divergence ~0).
+faithful recording reproduces every recorded state (divergence 0). The
+model is the exact one stored in the demo file (`model=`, MJB bytes), so a replay needs neither the
+recording machine's mesh paths nor today's scene code; without it the task's current code builds
+the model (`cobalt data replay --model code`: did the code change the physics?).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from dataset.model import StoredModel, load_model
 from dataset.replay import replay_divergence
 from worker.gym_env import TaskSlots
 from worker.tasks import get_task, with_timestep
@@ -17,9 +21,10 @@ from worker.tasks import get_task, with_timestep
 class Replayer:
     """One single-slot engine per task, reused across demos."""
 
-    def __init__(self, task: str, timestep: float | None = None) -> None:
+    def __init__(self, task: str, timestep: float | None = None, model: StoredModel | None = None) -> None:
         self.task = get_task(task) if not timestep else with_timestep(get_task(task), timestep)
-        self.slots = TaskSlots(self.task, 1)
+        compiled = load_model(model.mjb) if model is not None else None
+        self.slots = TaskSlots(self.task, 1, model=compiled)
         self.env = self.slots.engine
         self._one = np.array([True])
 

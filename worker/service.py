@@ -126,7 +126,18 @@ class WorkerService:
         if settings.record:
             run = settings.run or time.strftime("%Y%m%d", time.gmtime())
             env_kwargs = {"substeps": spec.substeps, "timestep": timestep_of(spec)}
-            recorder = Recorder(settings.data_dir, task, region, run, env.model_xml(), env_kwargs, slots)
+            recorder = Recorder(
+                settings.data_dir,
+                task,
+                region,
+                run,
+                env.model_xml(),
+                env_kwargs,
+                slots,
+                model=env.stored_model(),
+                storage_url=settings.storage_url,
+                description=spec.description,
+            )
         return cls(settings, spec, pool, client, env, worker_id=worker_id, recorder=recorder, video=pipeline)
 
     @property
@@ -280,6 +291,7 @@ class WorkerService:
                     obs=obs[j],
                     success=rec.success,
                     times=rec.times,
+                    target=rec.target,
                 )
         fenced = self.registry.publish(self.pool, self.id, out.states, STATE_MAXLEN)
         if fenced:  # the registry gave these slots away (we were cut off): check our lease now

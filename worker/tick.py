@@ -33,6 +33,8 @@ from worker.control import BatchController, Limits
 from worker.slots import SlotTable
 
 SWEEP_TICKS = 100  # every ~5 s at 20 Hz, finalize journals that a crashed worker left behind
+_XYZW = np.array([1, 2, 3, 0])  # wxyz -> xyzw: recorded targets follow robosuite's order
+
 # Why a slot's episode ends, as the recording stores it, per control op.
 END_REASONS = {"attach": "preempted", "detach": "leave"}
 
@@ -99,6 +101,8 @@ class Record:
     command: SessionCommand | None
     success: bool
     times: tuple[float, float, float]  # client sent, gateway received, worker applied (s)
+    # the commanded target `action` set: pos (3,), quat (4,) xyzw (robosuite order), gripper (1,)
+    target: dict[str, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -220,6 +224,11 @@ class TickCore:
         if self.recording:
             for j, slot in enumerate(plan.slots):
                 t_sent, t_recv = self.cmd_times[slot] if self.seqs[slot] >= 0 else (nan, nan)
+                target = {
+                    "pos": plan.pos[slot].copy(),
+                    "quat": plan.quat[slot][_XYZW],
+                    "gripper": plan.gripper[slot : slot + 1].copy(),
+                }
                 records.append(
                     Record(
                         slot,
@@ -227,6 +236,7 @@ class TickCore:
                         plan.commands[j],
                         bool(success[j]),
                         (t_sent / 1000.0, t_recv / 1000.0, t_applied_ms / 1000.0),
+                        target,
                     )
                 )
         ps, qs = np.round(ee_pos, 5).tolist(), np.round(ee_quat, 5).tolist()

@@ -57,7 +57,7 @@ async def test_three_episodes_become_robomimic_demos_that_replay_exactly(
     with h5py.File(path, "r") as f:
         data = f["data"]
         env_args = json.loads(data.attrs["env_args"])
-        assert env_args["env_name"] == "lift" and "env_kwargs" in env_args and "env_type" in env_args
+        assert env_args["env_name"] == "lift" and "env_kwargs" in env_args and env_args["type"] == 2
         demos = sorted(data.keys())
         # The three driven episodes plus the one that `leave` closed (a short idle tail).
         assert demos[:3] == ["demo_0", "demo_1", "demo_2"]

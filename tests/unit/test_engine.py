@@ -142,7 +142,7 @@ def scripted_pick(env: VectorEnv, slot: int) -> None:
     """Move above the cube (turned to its yaw), descend, close, lift: 0.5 s per phase."""
     pos, q, g = hold_targets(env)
     cube = env.observation(slot)["object"]
-    yaw = 2 * np.arctan2(cube[6], cube[3])
+    yaw = 2 * np.arctan2(cube[5], cube[6])  # `object` quaternions are xyzw (robosuite)
     yaw = (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4  # a cube face is never more than 45° away
     q[slot] = quat.mul(quat.from_rotvec([0, 0, yaw]), q[slot])
     start = pos[slot].copy()

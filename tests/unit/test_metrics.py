@@ -144,3 +144,30 @@ def test_episode_metrics_all_keys() -> None:
     assert all(isinstance(v, float) for v in out.values())
     bare = m.episode_metrics(T_IRR)
     assert math.isnan(bare["path_length_m"]) and math.isnan(bare["latency_p95_s"])
+
+
+def test_jitter_uses_simulation_time_while_loop_jitter_keeps_wall_clock() -> None:
+    # Uniform motion at 0.1 m per 50 ms of simulation time, applied at wandering wall-clock ticks.
+    sim = np.arange(12) * 0.05
+    wall = 1000.0 + sim + np.array([0, 0.02, -0.015, 0.01, 0.021, -0.02, 0, 0.012, -0.01, 0.02, 0, 0.01])
+    pos = np.stack([np.arange(12) * 0.1, np.zeros(12), np.zeros(12)], axis=1)
+    on_sim = m.episode_metrics(wall, pos, motion_t=sim)
+    on_wall = m.episode_metrics(wall, pos)
+    assert on_sim["jitter_trans_mps2"] == pytest.approx(0.0, abs=1e-9)  # constant velocity: no jitter
+    assert on_wall["jitter_trans_mps2"] > 10.0  # the same motion differentiated on tick times
+    assert on_sim["server_loop_jitter_s"] == on_wall["server_loop_jitter_s"] == pytest.approx(
+        float(np.std(np.diff(wall))))
+
+
+def test_compute_metrics_reads_xyzw_quaternions() -> None:
+    from dataset.episode import Episode, compute_metrics
+
+    n = 5
+    angles = np.arange(n) * 0.1  # about z
+    xyzw = np.stack([np.zeros(n), np.zeros(n), np.sin(angles / 2), np.cos(angles / 2)], axis=1)
+    states = np.zeros((n, 3))
+    states[:, 0] = np.arange(n) * 0.05
+    ep = Episode(actions=np.zeros((n, 7)), states=states, obs={"q": xyzw, "p": np.zeros((n, 3))},
+                 worker_applied=1000 + states[:, 0])
+    got = compute_metrics(ep, pos_key="p", quat_key="q", quat_order="xyzw", sim_time=True)
+    assert got["rotation_length_rad"] == pytest.approx(0.4)

@@ -21,7 +21,7 @@ from dataset.robomimic import (
     write_mask,
 )
 
-ENV = make_env_args("cobalt-lift", "mujoco", {"slots": 4})
+ENV = make_env_args("cobalt-lift", 2, {"slots": 4})
 XML = "<mujoco><worldbody/></mujoco>"
 
 
@@ -56,7 +56,7 @@ def test_layout_matches_robomimic(tmp_path: Path) -> None:
         data = f["data"]
         assert data.attrs["total"] == 12
         assert json.loads(data.attrs["env_args"]) == ENV
-        assert set(json.loads(data.attrs["env_args"])) == {"env_name", "env_type", "env_kwargs"}
+        assert set(json.loads(data.attrs["env_args"])) == {"env_name", "type", "env_kwargs"}  # robomimic reads "type"
         g = data["demo_1"]
         assert g.attrs["num_samples"] == 7
         assert g.attrs["model_file"] == XML
