@@ -92,8 +92,10 @@ def _pull(args: argparse.Namespace) -> int:
     from dataset.storage import pull
 
     got = pull(args.url, args.out, progress=None)
-    print(f"{args.out}: {got['added']} episode(s) added, {got['skipped']} already there "
-          f"({got['objects']} object(s) at {args.url})")
+    print(
+        f"{args.out}: {got['added']} episode(s) added, {got['skipped']} already there "
+        f"({got['objects']} object(s) at {args.url})"
+    )
     return 0
 
 
@@ -132,8 +134,10 @@ def _replay(args: argparse.Namespace) -> int:
     demos = list(robomimic.read_demos(path, with_model=args.model == "file"))
     for name, ep in tqdm(demos, desc="replay", unit="demo", disable=None, file=sys.stderr):
         if args.model == "file" and ep.model is None:
-            print(f"{name}: no stored model in {path} (recorded before models were stored); "
-                  "use --model code", file=sys.stderr)
+            print(
+                f"{name}: no stored model in {path} (recorded before models were stored); use --model code",
+                file=sys.stderr,
+            )
             return 2
         key = (ep.task, ep.model_hash if args.model == "file" else "")
         if key not in replayers:
@@ -156,7 +160,9 @@ def _replay(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from dataset.lerobot import export_lerobot
 
-    info = export_lerobot([str(_local(f)) for f in args.files], args.out, fps=args.fps, mask=args.mask, progress=None)
+    info = export_lerobot(
+        [str(_local(f)) for f in args.files], args.out, fps=args.fps, mask=args.mask, progress=None
+    )
     print(
         f"LeRobot v3 dataset at {args.out}: {info['total_episodes']} episodes, {info['total_frames']} frames"
     )

@@ -261,8 +261,9 @@ def pull(
         if key not in models:
             base = f"{_store_root(fs, path)}/{MODELS}/{key}"
             try:
-                models[key] = StoredModel.from_parts(fs.cat_file(f"{base}.mjb"),
-                                                     fs.cat_file(f"{base}.json").decode())
+                models[key] = StoredModel.from_parts(
+                    fs.cat_file(f"{base}.mjb"), fs.cat_file(f"{base}.json").decode()
+                )
             except FileNotFoundError:
                 log.warning("model %s of %s is not in the store; the demo keeps only its hash", key, path)
                 models[key] = None

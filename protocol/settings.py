@@ -21,7 +21,9 @@ class Settings:
     allowed_origins: str = ""  # comma-separated; empty: same origin as the gateway only; "*": any
     ice_servers: str = "[]"  # JSON list of {urls, username, credential}; empty: host candidates only
     ice_loopback: bool = False  # tests only: offer 127.0.0.1 as the ICE host candidate
-    data_dir: str = "cobalt-data"  # demonstrations: <data_dir>/<task>-<run>.hdf5; journals in <data_dir>/journal
+    data_dir: str = (
+        "cobalt-data"  # <data_dir>/<task>-<run>.hdf5 (no storage_url); journals: <data_dir>/journal
+    )
     storage_url: str = ""  # fsspec URL (s3://bucket/prefix, gs://, file://): one object per episode there
     record: bool = True
     run: str = ""  # collection run name; default: today's UTC date

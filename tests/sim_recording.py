@@ -31,8 +31,16 @@ def make_recorder(data_dir: Path, env: VectorEnv, storage_url: str = "", run: st
     )
 
 
-def drive(env: VectorEnv, rec: Recorder, slot: int, steps: int, offset=(0.06, 0.02, -0.08), seed: int = 0,
-          session: str = "s1", episode: int = 0) -> None:
+def drive(
+    env: VectorEnv,
+    rec: Recorder,
+    slot: int,
+    steps: int,
+    offset=(0.06, 0.02, -0.08),
+    seed: int = 0,
+    session: str = "s1",
+    episode: int = 0,
+) -> None:
     """One episode on `slot`: move the target along `offset`, close the gripper half way."""
     task = env.task
     max_step, max_turn = task.max_lin_speed * task.dt, task.max_ang_speed * task.dt
@@ -47,7 +55,9 @@ def drive(env: VectorEnv, rec: Recorder, slot: int, steps: int, offset=(0.06, 0.
     for k in range(steps):
         tp = pos0 + np.asarray(offset) * min(1.0, (k + 1) / steps)
         grip = 1.0 if k >= steps // 2 else 0.0
-        acts = actions.encode_batch(prev_p, prev_q, tp[None], quat0[None], np.array([grip]), max_step, max_turn)
+        acts = actions.encode_batch(
+            prev_p, prev_q, tp[None], quat0[None], np.array([grip]), max_step, max_turn
+        )
         p, q, g = actions.decode_batch(prev_p, prev_q, acts, max_step, max_turn)
         prev_p, prev_q = p, q
         state, obs = env.states([slot])[0], env.observations([slot])[0]
@@ -56,9 +66,16 @@ def drive(env: VectorEnv, rec: Recorder, slot: int, steps: int, offset=(0.06, 0.
         grips[slot] = g[0]
         env.step(all_p, all_q, grips, active)
         now = time.time()
-        rec.record(slot, action=acts[0], raw=raw_command(None), state=state, obs=obs,
-                   success=bool(env.successes([slot])[0]), times=(now - 0.03, now - 0.02, now),
-                   target={"pos": p[0], "quat": q[0][XYZW], "gripper": g[0]})
+        rec.record(
+            slot,
+            action=acts[0],
+            raw=raw_command(None),
+            state=state,
+            obs=obs,
+            success=bool(env.successes([slot])[0]),
+            times=(now - 0.03, now - 0.02, now),
+            target={"pos": p[0], "quat": q[0][XYZW], "gripper": g[0]},
+        )
 
 
 def record_episodes(data_dir: Path, n: int = 2, steps: int = 25, storage_url: str = "") -> Recorder:

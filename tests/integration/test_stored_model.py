@@ -70,7 +70,10 @@ def test_copy_in_another_directory_replays_with_zero_divergence_without_asset_fi
     shutil.rmtree(recorded.parent / "journal")  # nothing of the recording side is left to read
     out = subprocess.run(
         [sys.executable, "-c", HIDDEN_ASSETS, "data", "replay", str(copy), "--tolerance", "0"],
-        capture_output=True, text=True, cwd=elsewhere, timeout=180,
+        capture_output=True,
+        text=True,
+        cwd=elsewhere,
+        timeout=180,
         env={"PYTHONPATH": str(ROOT), "MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
     )
     assert out.returncode == 0, out.stdout + out.stderr
@@ -80,7 +83,10 @@ def test_copy_in_another_directory_replays_with_zero_divergence_without_asset_fi
 def test_replay_against_current_code_is_selectable(recorded: Path) -> None:
     out = subprocess.run(
         [sys.executable, "-m", "cobalt.cli", "data", "replay", str(recorded), "--model", "code"],
-        capture_output=True, text=True, cwd=ROOT, timeout=180,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=180,
     )
     assert out.returncode == 0, out.stdout + out.stderr  # today's code builds the same physics
 
@@ -99,8 +105,15 @@ def test_targets_and_conventions_are_recorded(recorded: Path) -> None:
         assert abs(ep.obs["robot0_eef_quat"][0][0]) > 0.9 and abs(ep.obs["robot0_eef_quat"][0][3]) < 0.1
         # target-relative action: actions[t] is exactly the delta between consecutive commanded targets
         wxyz = ep.targets["quat"][:, [3, 0, 1, 2]]
-        again = actions.encode_batch(ep.targets["pos"][:-1], wxyz[:-1], ep.targets["pos"][1:], wxyz[1:],
-                                     ep.targets["gripper"][1:, 0], max_step, max_turn)
+        again = actions.encode_batch(
+            ep.targets["pos"][:-1],
+            wxyz[:-1],
+            ep.targets["pos"][1:],
+            wxyz[1:],
+            ep.targets["gripper"][1:, 0],
+            max_step,
+            max_turn,
+        )
         assert np.allclose(again, ep.actions[1:], atol=1e-9)
         # jitter on simulation time: the states' clock advances exactly one tick per step
         assert np.allclose(np.diff(ep.states[:, 0]), task.dt, atol=1e-9)

@@ -56,7 +56,8 @@ def test_layout_matches_robomimic(tmp_path: Path) -> None:
         data = f["data"]
         assert data.attrs["total"] == 12
         assert json.loads(data.attrs["env_args"]) == ENV
-        assert set(json.loads(data.attrs["env_args"])) == {"env_name", "type", "env_kwargs"}  # robomimic reads "type"
+        # robomimic reads "type" (env_utils.get_env_type), not "env_type"
+        assert set(json.loads(data.attrs["env_args"])) == {"env_name", "type", "env_kwargs"}
         g = data["demo_1"]
         assert g.attrs["num_samples"] == 7
         assert g.attrs["model_file"] == XML

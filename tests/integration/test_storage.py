@@ -1,0 +1,241 @@
+"""Durable episode storage against a real S3-protocol server on loopback.
+
+moto's server mode (`ThreadedMotoServer`) speaks the S3 HTTP API; here it stands in for AWS S3, MinIO
+or GCS's S3 interface, with s3fs/fsspec as the client exactly as a worker in a cluster uses them.
+What must hold: every finished episode reaches the store before its journal goes; killing the worker
+(even with SIGKILL in the middle of an upload) or restarting the server loses nothing; pull is
+idempotent and the pulled file replays exactly from its stored model.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from moto.server import ThreadedMotoServer
+
+from dataset.journal import read_journal
+from dataset.robomimic import read_demos
+from dataset.storage import EpisodeStore, list_objects, pull
+from protocol.local import free_port
+from tests.sim_recording import drive, make_recorder, record_episodes
+from worker.engine import VectorEnv
+from worker.tasks import get_task
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+class S3Server:
+    """moto's S3 server on a free loopback port; stop/start keeps its objects (an outage, not a wipe)."""
+
+    def __init__(self) -> None:
+        self.port = free_port()
+        self.server: ThreadedMotoServer | None = None
+        self.start()
+
+    def start(self) -> None:
+        self.server = ThreadedMotoServer(ip_address="127.0.0.1", port=self.port, verbose=False)
+        self.server.start()
+
+    def stop(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+    def options(self, port: int | None = None) -> dict:
+        """s3fs storage options; botocore's and s3fs's own retries off so our backoff is what retries."""
+        return {
+            "endpoint_url": f"http://127.0.0.1:{port or self.port}",
+            "key": "testing",
+            "secret": "testing",
+            "config_kwargs": {"retries": {"max_attempts": 1}, "connect_timeout": 2, "read_timeout": 30},
+        }
+
+
+@pytest.fixture(scope="module")
+def s3() -> Iterator[S3Server]:
+    server = S3Server()
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def bucket(s3: S3Server, monkeypatch: pytest.MonkeyPatch) -> str:
+    import s3fs
+
+    name = f"cobalt-{uuid.uuid4().hex[:8]}"
+    s3fs.S3FileSystem(skip_instance_cache=True, **s3.options()).mkdir(name)
+    monkeypatch.setenv("COBALT_STORAGE_OPTIONS", json.dumps(s3.options()))
+    return f"s3://{name}/runs/test"
+
+
+def episode_objects(url: str) -> list[str]:
+    return [p for p in list_objects(url)[1] if "/episodes/" in p]
+
+
+def test_episodes_outlive_the_worker_and_pull_is_idempotent(bucket: str, tmp_path: Path) -> None:
+    worker_disk = tmp_path / "worker"
+    record_episodes(worker_disk, n=3, steps=20, storage_url=bucket)
+    assert not list((worker_disk / "journal").glob("*.journal"))  # deleted only once stored
+    assert len(episode_objects(bucket)) == 3
+    import shutil
+
+    shutil.rmtree(worker_disk)  # the pod and its disk are gone
+
+    out = tmp_path / "pulled.hdf5"
+    first = pull(bucket, out, progress=False)
+    assert (first["added"], first["skipped"]) == (3, 0)
+    with h5py.File(out, "r") as f:
+        names = {d: f["data"][d].attrs["episode_id"] for d in f["data"]}
+        assert len(f["models"]) == 1  # the model, stored once in the bucket, travelled along
+    again = pull(bucket, out, progress=False)
+    assert (again["added"], again["skipped"]) == (0, 3)
+    with h5py.File(out, "r") as f:
+        assert {d: f["data"][d].attrs["episode_id"] for d in f["data"]} == names  # names are stable
+        assert int(f["data"].attrs["total"]) == 60
+
+    replay = subprocess.run(
+        [sys.executable, "-m", "cobalt.cli", "data", "replay", bucket, "--tolerance", "0"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=180,
+        env={**os.environ, "COBALT_CACHE": str(tmp_path / "cache")},
+    )
+    assert replay.returncode == 0, replay.stdout + replay.stderr  # the CLI takes the URL itself
+    assert "largest divergence 0 over 3 demos" in replay.stdout
+
+
+def test_server_restart_mid_run_loses_nothing(s3: S3Server, bucket: str, tmp_path: Path) -> None:
+    env = VectorEnv(get_task("lift"), 1, threads=1)
+    rec = make_recorder(tmp_path, env, bucket)
+    rec.writer = EpisodeStore(bucket, rec.writer.env_args, attempts=2)  # give up fast while it is down
+    try:
+        drive(env, rec, 0, 15, seed=1, session="a")
+        assert rec.finish(0, "end").result(60) is not None  # stored
+        s3.stop()
+        for i, session in enumerate(("b", "c")):
+            drive(env, rec, 0, 15 + i, seed=2 + i, session=session, episode=1 + i)
+            assert rec.finish(0, "end").result(60) is None  # not confirmed: the journal stays
+        assert len(list((tmp_path / "journal").glob("*.journal"))) == 2
+        s3.start()
+        rec.sweep()  # the worker's periodic sweep (every ~5 s) retries them
+    finally:
+        rec.close()
+        env.close()
+    assert not list((tmp_path / "journal").glob("*.journal"))
+    out = tmp_path / "all.hdf5"
+    assert pull(bucket, out, progress=False)["added"] == 3
+    lengths = sorted(ep.num_samples for _, ep in read_demos(out))
+    assert lengths == [15, 15, 16]
+
+
+class StallingProxy:
+    """A TCP forwarder to the S3 server that forwards only the first half of the first request chunk
+    whose bytes contain `marker` and then holds the connection: the client is mid-upload forever."""
+
+    def __init__(self, upstream: int, marker: bytes) -> None:
+        self.upstream, self.marker = upstream, marker
+        self.stalled = threading.Event()
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self._conns: list[socket.socket] = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                client, _ = self.sock.accept()
+            except OSError:
+                return
+            up = socket.create_connection(("127.0.0.1", self.upstream))
+            self._conns += [client, up]
+            threading.Thread(target=self._pump, args=(up, client, False), daemon=True).start()
+            threading.Thread(target=self._pump, args=(client, up, True), daemon=True).start()
+
+    def _pump(self, src: socket.socket, dst: socket.socket, watch: bool) -> None:
+        try:
+            while data := src.recv(65536):
+                if watch and (self.stalled.is_set() or self.marker in data):
+                    if not self.stalled.is_set():
+                        dst.sendall(data[: len(data) // 2])
+                        self.stalled.set()
+                    continue  # swallow the rest: the upload never completes
+                dst.sendall(data)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self.sock.close()
+        for c in self._conns:
+            c.close()
+
+
+CHILD = textwrap.dedent(
+    """
+    import sys
+    from pathlib import Path
+    from tests.sim_recording import record_episodes
+    record_episodes(Path(sys.argv[1]), n=1, steps=20, storage_url=sys.argv[2])
+    """
+)
+
+
+def test_sigkill_mid_upload_then_a_restarted_worker_stores_the_episode(
+    s3: S3Server, bucket: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    proxy = StallingProxy(s3.port, marker=b"/episodes/")
+    try:
+        env = {
+            **os.environ,
+            "PYTHONPATH": str(ROOT),
+            "COBALT_STORAGE_OPTIONS": json.dumps(s3.options(proxy.port)),
+        }
+        child = subprocess.Popen(
+            [sys.executable, "-c", CHILD, str(tmp_path), bucket],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            if not proxy.stalled.wait(120):
+                out = child.communicate(timeout=5)[0] if child.poll() is not None else b""
+                pytest.fail(f"the worker never started uploading its episode: {out.decode()[-2000:]}")
+            child.send_signal(signal.SIGKILL)  # in the middle of the episode's PUT
+            child.wait(10)
+        finally:
+            if child.poll() is None:
+                child.kill()
+    finally:
+        proxy.close()
+    journals = list((tmp_path / "journal").glob("*.journal"))
+    assert len(journals) == 1, "an unconfirmed upload must leave the journal"
+    recorded, ended = read_journal(journals[0])
+    assert ended and recorded.num_samples == 20
+    assert episode_objects(bucket) == []  # the half-sent object never appeared
+
+    # The restarted worker (same data dir: the pod's volume) finalizes the journal on start-up.
+    env2 = VectorEnv(get_task("lift"), 1, threads=1)
+    rec = make_recorder(tmp_path, env2, bucket)
+    rec.close()
+    env2.close()
+    assert not list((tmp_path / "journal").glob("*.journal"))
+    assert len(episode_objects(bucket)) == 1
+    out = tmp_path / "pulled.hdf5"
+    pull(bucket, out, progress=False)
+    ((_, got),) = list(read_demos(out))
+    assert got.episode_id == recorded.episode_id
+    assert np.array_equal(got.actions, recorded.actions) and np.array_equal(got.states, recorded.states)
