@@ -88,6 +88,20 @@ redis:
     # -- The external Redis is a Redis Cluster: every service connects with the cluster client.
     cluster: false
 
+# -- Where finished episodes go (docs/data.md, docs/operations.md). Without url or pvc, a worker's
+# demos stay on its pod's disk and die with the pod: set one of them in any real cluster.
+storage:
+  # -- fsspec URL: s3://bucket/prefix (S3, MinIO), gs://bucket/prefix, az://container/prefix.
+  url: ""
+  # -- Secret whose keys become the workers' environment (AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY,
+  # AWS_ENDPOINT_URL for MinIO, COBALT_STORAGE_OPTIONS, ...). Leave empty with IRSA/workload identity.
+  credentialsSecret: ""
+  # -- ServiceAccount for the worker pods (annotated for IRSA / GKE workload identity).
+  serviceAccountName: ""
+  # -- Existing PersistentVolumeClaim (ReadWriteMany) to store episodes on when there is no object
+  # store; mounted at /var/lib/cobalt/store and used as file:///var/lib/cobalt/store unless url is set.
+  pvc: ""
+
 # -- One TeleopPool per entry (task x region). Fields as in the TeleopPool CRD.
 pools:
   - name: lift-local

@@ -91,6 +91,31 @@ def worker_env(spec: Mapping[str, Any], redis_url: str, redis_secret: str = "") 
     return base + extra
 
 
+JOURNAL_DIR = "/var/lib/cobalt/data"  # emptyDir: outlives a crashed container; its restart finishes journals
+STORE_DIR = "/var/lib/cobalt/store"  # storage.pvc mount
+
+
+def storage_volumes(container: dict[str, Any], storage: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Mount the journal emptyDir (and the storage PVC) into `container`, point its env at them, and
+    return the pod's volumes. Storage settings in the template's env win over these defaults."""
+    volumes: list[dict[str, Any]] = [{"name": "journal", "emptyDir": {}}]
+    mounts = [{"name": "journal", "mountPath": JOURNAL_DIR}]
+    env = [{"name": "COBALT_DATA_DIR", "value": JOURNAL_DIR}]
+    url = str(storage.get("url", ""))
+    if storage.get("pvc"):
+        volumes.append({"name": "store", "persistentVolumeClaim": {"claimName": str(storage["pvc"])}})
+        mounts.append({"name": "store", "mountPath": STORE_DIR})
+        url = url or f"file://{STORE_DIR}"
+    if url:
+        env.append({"name": "COBALT_STORAGE_URL", "value": url})
+    if storage.get("credentialsSecret"):
+        container["envFrom"] = [{"secretRef": {"name": str(storage["credentialsSecret"])}}]
+    have = {e["name"] for e in container["env"]}
+    container["env"] = container["env"] + [e for e in env if e["name"] not in have]
+    container["volumeMounts"] = mounts
+    return volumes
+
+
 def pod_template(
     pool: str, spec: Mapping[str, Any], redis_url: str, redis_secret: str = "", release: str = ""
 ) -> dict[str, Any]:
@@ -111,8 +136,10 @@ def pod_template(
         },
     }
     container["resources"] = tpl.get("resources") or DEFAULT_RESOURCES
+    volumes = storage_volumes(container, tpl.get("storage", {}))
     pod_spec: dict[str, Any] = {
         "containers": [container],
+        "volumes": volumes,
         "automountServiceAccountToken": False,  # workers never call the Kubernetes API
         # a draining worker exits once its last session leaves; give sessions time to finish.
         "terminationGracePeriodSeconds": int(tpl.get("terminationGracePeriodSeconds", 300)),

@@ -136,6 +136,13 @@ spec:
                             type: object
                             x-kubernetes-preserve-unknown-fields: true
                     serviceAccountName: {type: string}
+                    storage:
+                      type: object
+                      description: Durable storage of finished episodes (docs/data.md).
+                      properties:
+                        url: {type: string, description: "fsspec URL, e.g. s3://bucket/prefix"}
+                        credentialsSecret: {type: string, description: Secret whose keys become the worker env}
+                        pvc: {type: string, description: PVC mounted at /var/lib/cobalt/store (file:// store)}
                     priorityClassName: {type: string}
                     runtimeClassName: {type: string, description: "e.g. nvidia (the GPU container runtime)"}
                     affinity:

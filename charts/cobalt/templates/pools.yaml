@@ -50,4 +50,21 @@ spec:
     env:
       {{- toYaml . | nindent 6 }}
     {{- end }}
+    {{- with $.Values.storage }}
+    {{- if or .url .pvc }}
+    storage:
+      {{- with .url }}
+      url: {{ . | quote }}
+      {{- end }}
+      {{- with .credentialsSecret }}
+      credentialsSecret: {{ . | quote }}
+      {{- end }}
+      {{- with .pvc }}
+      pvc: {{ . | quote }}
+      {{- end }}
+    {{- end }}
+    {{- with .serviceAccountName }}
+    serviceAccountName: {{ . | quote }}
+    {{- end }}
+    {{- end }}
 {{- end }}
