@@ -60,6 +60,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ex.add_argument("--mask", help="export only the demos of this mask")
     ex.add_argument("--fps", type=int, default=20)
 
+    rd = cmds.add_parser("render", help="render camera images from the recorded states into obs/<cam>_image")
+    rd.add_argument("file", type=Path)
+    rd.add_argument("--cameras", help="comma-separated camera names (default: every camera of the model)")
+    rd.add_argument("--size", default="84x84", help="WIDTHxHEIGHT (default 84x84)")
+    rd.add_argument("--depth", action="store_true", help="also obs/<cam>_depth (float32 metres)")
+    rd.add_argument("--processes", type=int, default=0, help="worker processes (default: CPU count)")
+
     pl = cmds.add_parser("pull", help="merge every episode at a storage URL into one robomimic file")
     pl.add_argument("url", help="s3://bucket/prefix, gs://…, file:///dir, or a local dir/file")
     pl.add_argument("--out", type=Path, required=True)
@@ -78,7 +85,30 @@ def run(args: argparse.Namespace) -> int:
         "export": _export,
         "finalize": _finalize,
         "pull": _pull,
+        "render": _render,
     }[args.action](args)
+
+
+def _render(args: argparse.Namespace) -> int:
+    from worker.rerender import RenderError, parse_size, render_file
+
+    try:
+        cams = [c for c in args.cameras.split(",") if c] if args.cameras else None
+        got = render_file(
+            args.file,
+            cams,
+            parse_size(args.size),
+            depth=args.depth,
+            processes=args.processes or None,
+            progress=None,
+        )
+    except RenderError as exc:
+        print(f"cannot render: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"{args.file}: {got['frames']} frames over {got['demos']} demos, cameras {', '.join(got['cameras'])}"
+    )
+    return 0
 
 
 def _local(target: str | Path) -> Path:
