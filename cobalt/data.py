@@ -59,6 +59,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ex.add_argument("--out", type=Path, required=True)
     ex.add_argument("--mask", help="export only the demos of this mask")
     ex.add_argument("--fps", type=int, default=20)
+    ex.add_argument("--robot-type", default="panda", help="LeRobot info.json robot_type")
+    ex.add_argument(
+        "--environment-state",
+        default="object",
+        help="comma-separated obs keys for observation.environment_state (default: object poses; '' none)",
+    )
 
     rd = cmds.add_parser("render", help="render camera images from the recorded states into obs/<cam>_image")
     rd.add_argument("file", type=Path)
@@ -187,11 +193,39 @@ def _replay(args: argparse.Namespace) -> int:
     return 0 if worst <= args.tolerance else 1
 
 
+def _export_names(files: list[Path]) -> tuple[dict[str, list[str]], dict[str, str]]:
+    """Dimension names (action layout, object pose components) and task descriptions from the task
+    code of the tasks in `files`; tasks this code does not know keep generic names."""
+    from worker.actions import ACTION_NAMES
+    from worker.tasks import get_task
+
+    names: dict[str, list[str]] = {"action": list(ACTION_NAMES)}
+    descriptions: dict[str, str] = {}
+    for task in sorted({d.attrs.get("task", "") for f in files for d in robomimic.read_demo_infos(f)}):
+        try:
+            spec = get_task(str(task))
+        except KeyError:
+            continue
+        descriptions[spec.name] = spec.description
+        names["object"] = [f"{o}_{c}" for o in spec.objects for c in ("x", "y", "z", "qx", "qy", "qz", "qw")]
+    return names, descriptions
+
+
 def _export(args: argparse.Namespace) -> int:
     from dataset.lerobot import export_lerobot
 
+    files = [_local(f) for f in args.files]
+    names, descriptions = _export_names(files)
     info = export_lerobot(
-        [str(_local(f)) for f in args.files], args.out, fps=args.fps, mask=args.mask, progress=None
+        [str(f) for f in files],
+        args.out,
+        fps=args.fps,
+        mask=args.mask,
+        progress=None,
+        robot_type=args.robot_type,
+        task_descriptions=descriptions,
+        environment_state_keys=[k for k in args.environment_state.split(",") if k],
+        names=names,
     )
     print(
         f"LeRobot v3 dataset at {args.out}: {info['total_episodes']} episodes, {info['total_frames']} frames"

@@ -8,12 +8,20 @@
     meta/episodes/chunk-000/file-000.parquet    per-episode rows: length, data/video locations, stats/*
 
 Columns: observation.state (float32, the demo's low-dimensional obs keys concatenated in sorted key
-order unless `state_keys` says otherwise), action (float32), next.reward, next.done, next.success,
-timestamp, frame_index, episode_index, index, task_index. `timestamp` is frame_index / fps, because
-LeRobot checks that timestamps are 1/fps apart (tolerance 1e-4 s); the recorded, irregular wall
-times stay in the HDF5 file. Files roll over (and chunks after `chunks_size` files) at the size
-limits, like LeRobot. lerobot itself is not needed (it pulls torch); files are written with pyarrow
-and PyAV (AV1 through libsvtav1 by default, LeRobot's default codec).
+order unless `state_keys` says otherwise; the environment-state keys excluded),
+observation.environment_state (float32, the obs keys in `environment_state_keys`, default `object`:
+object poses), observation.images.<camera> (videos of the rendered `obs/<camera>_image`), action
+(float32), next.reward, next.done, next.success, timestamp, frame_index, episode_index, index,
+task_index. `timestamp` is frame_index / fps, because LeRobot checks that timestamps are 1/fps apart
+(tolerance 1e-4 s); the recorded, irregular wall times stay in the HDF5 file. Files roll over (and
+chunks after `chunks_size` files) at the size limits, like LeRobot. lerobot itself is not needed (it
+pulls torch); files are written with pyarrow and PyAV (AV1 through libsvtav1 by default, LeRobot's
+default codec).
+
+Every vector feature has named dimensions (`names`: known robosuite keys get x/y/z, qx..qw, j1..j7;
+callers pass the rest, e.g. the action layout and object names). Each episode row links back to its
+source: `cobalt/source` (HDF5 file), `cobalt/demo`, `cobalt/episode_id`, operator, device, success and
+every `cobalt/metric/<name>`.
 """
 
 from __future__ import annotations
@@ -42,6 +50,16 @@ DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 IMAGE_SUFFIX = "_image"
+ENVIRONMENT_STATE = "observation.environment_state"
+# Component names of robosuite-named obs keys (quaternions xyzw, as recorded).
+KNOWN_COMPONENTS: dict[str, list[str]] = {
+    "robot0_eef_pos": ["x", "y", "z"],
+    "robot0_eef_quat": ["qx", "qy", "qz", "qw"],
+    "robot0_gripper_qpos": ["finger1", "finger2"],
+    "robot0_gripper_qvel": ["finger1", "finger2"],
+    "robot0_joint_pos": [f"j{i}" for i in range(1, 8)],
+    "robot0_joint_vel": [f"j{i}" for i in range(1, 8)],
+}
 _IMAGE_STATS_MAX_FRAMES = 100  # frames sampled per episode for image statistics
 
 
@@ -211,6 +229,8 @@ def export_lerobot(
     task_descriptions: Mapping[str, str] | None = None,
     robot_type: str | None = None,
     sim_state_key: str | None = None,
+    environment_state_keys: Sequence[str] = ("object",),
+    names: Mapping[str, Sequence[str]] | None = None,
     vcodec: str = "libsvtav1",
     chunks_size: int = DEFAULT_CHUNK_SIZE,
     data_files_size_in_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB,
@@ -221,9 +241,14 @@ def export_lerobot(
     LeRobotDataset v3.0 directory `out_dir`; returns the info.json dict.
 
     `task_descriptions` maps the demo's `task` attribute to LeRobot's natural-language task string
-    (default: the task name itself). `sim_state_key` (e.g. "observation.environment_state") also
-    exports the simulator states; off by default because policies read that key as an input.
+    (default: the demo's recorded `task_description`, else the task name). `environment_state_keys`
+    (present ones) form `observation.environment_state`, which ACT and Diffusion Policy accept as
+    input in place of images. `sim_state_key` also exports the raw simulator states under that key
+    (off by default). `names` gives component names per obs key, or for "action".
     """
+    if sim_state_key == ENVIRONMENT_STATE and environment_state_keys:
+        raise ValueError(f"sim_state_key {ENVIRONMENT_STATE!r} clashes with environment_state_keys")
+    dim_names = dict(names or {})
     paths = [sources] if isinstance(sources, str | os.PathLike) else list(sources)
     root = Path(out_dir)
     if (root / "meta" / "info.json").exists():
@@ -261,13 +286,15 @@ def export_lerobot(
         for path, names in plan:
             for _name, ep in read_demos(path, names):
                 if features is None:
-                    features, image_keys, lowdim_keys = _features(ep, state_keys, sim_state_key)
+                    features, image_keys, lowdim_keys, env_keys = _features(
+                        ep, state_keys, sim_state_key, environment_state_keys, dim_names
+                    )
                     schema = _schema(features)
                     videos = {k: _VideoOut(video_key(k), _Roller(video_files_size_in_mb * 2**20, chunks_size),
                                            vcodec, fps) for k in image_keys}
                     stats = {k: _Stats() for k in features}
                 cols, ep_stats = _episode_columns(ep, ep_idx, index, features, image_keys, lowdim_keys,
-                                                  sim_state_key, fps, tasks, task_descriptions)
+                                                  env_keys, sim_state_key, fps, tasks, task_descriptions)
                 n = ep.num_samples
                 table = pa.table(cols, schema=schema)
                 if writer is not None and data_roll.bytes >= data_roll.limit_bytes:
@@ -286,6 +313,7 @@ def export_lerobot(
                     "data/file_index": data_roll.file,
                     "dataset_from_index": index,
                     "dataset_to_index": index + n,
+                    **_provenance(path, _name, ep),
                 }
                 for k in image_keys:
                     row.update(videos[k].write_episode(root, ep.obs[k]))
@@ -352,19 +380,56 @@ def _merge(total: dict[str, _Stats], ep: dict[str, _Stats]) -> None:
 
 
 def _task_text(ep: Episode, desc: Mapping[str, str] | None) -> str:
-    return (desc or {}).get(ep.task, ep.task) or "default"
+    recorded = str(ep.extra_attrs.get("task_description", "") or "")
+    return (desc or {}).get(ep.task, recorded or ep.task) or "default"
+
+
+def _provenance(path: Path, demo: str, ep: Episode) -> dict[str, Any]:
+    """Episode-row columns linking a LeRobot episode back to its HDF5 demo and its metrics."""
+    row: dict[str, Any] = {
+        "cobalt/source": str(path),
+        "cobalt/demo": demo,
+        "cobalt/episode_id": ep.episode_id,
+        "cobalt/operator": ep.operator,
+        "cobalt/device": ep.device,
+        "cobalt/success": bool(ep.success),
+    }
+    for k, v in sorted(ep.metrics.items()):
+        row[f"cobalt/metric/{k}"] = float(v)
+    return row
+
+
+def _component_names(key: str, width: int, names: Mapping[str, Sequence[str]]) -> list[str]:
+    given = names.get(key) or KNOWN_COMPONENTS.get(key)
+    if given is not None and len(given) == width:
+        return [f"{key}.{c}" for c in given]
+    return [f"{key}_{i}" for i in range(width)]
 
 
 def _features(
-    ep: Episode, state_keys: Sequence[str] | None, sim_state_key: str | None
-) -> tuple[dict[str, dict], list[str], list[str]]:
+    ep: Episode,
+    state_keys: Sequence[str] | None,
+    sim_state_key: str | None,
+    env_state_keys: Sequence[str],
+    names: Mapping[str, Sequence[str]],
+) -> tuple[dict[str, dict], list[str], list[str], list[str]]:
     image_keys = sorted(k for k, v in ep.obs.items()
                         if k.endswith(IMAGE_SUFFIX) and v.dtype == np.uint8 and v.ndim == 4)
-    lowdim = list(state_keys) if state_keys is not None else sorted(k for k in ep.obs if k not in image_keys)
-    names = [f"{k}_{i}" for k in lowdim for i in range(int(np.prod(ep.obs[k].shape[1:])))]
+    env_keys = [k for k in env_state_keys if k in ep.obs and ep.obs[k].size]
+    lowdim = (list(state_keys) if state_keys is not None
+              else sorted(k for k in ep.obs if k not in image_keys and k not in env_keys
+                          and ep.obs[k].dtype != np.uint8 and not k.endswith("_depth")))
+
+    def width(k: str) -> int:
+        return int(np.prod(ep.obs[k].shape[1:]))
+
+    state_names = [n for k in lowdim for n in _component_names(k, width(k), names)]
     feats: dict[str, dict] = {}
     if lowdim:
-        feats["observation.state"] = {"dtype": "float32", "shape": [len(names)], "names": names}
+        feats["observation.state"] = {"dtype": "float32", "shape": [len(state_names)], "names": state_names}
+    if env_keys:
+        env_names = [n for k in env_keys for n in _component_names(k, width(k), names)]
+        feats[ENVIRONMENT_STATE] = {"dtype": "float32", "shape": [len(env_names)], "names": env_names}
     if sim_state_key:
         feats[sim_state_key] = {"dtype": "float32", "shape": [ep.states.shape[1]], "names": None}
     for k in image_keys:
@@ -372,15 +437,17 @@ def _features(
         if c != 3 or h % 2 or w % 2:
             raise ValueError(f"{k}: need uint8 (T,H,W,3), even H and W (yuv420p), got {ep.obs[k].shape}")
         feats[video_key(k)] = {"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"]}
-    feats["action"] = {"dtype": "float32", "shape": [ep.actions.shape[1]],
-                       "names": [f"action_{i}" for i in range(ep.actions.shape[1])]}
+    a_given = names.get("action")
+    a_names = (list(a_given) if a_given is not None and len(a_given) == ep.actions.shape[1]
+               else [f"action_{i}" for i in range(ep.actions.shape[1])])
+    feats["action"] = {"dtype": "float32", "shape": [ep.actions.shape[1]], "names": a_names}
     feats["next.reward"] = _scalar("float32")
     feats["next.done"] = _scalar("bool")
     feats["next.success"] = _scalar("bool")
     for k, dt in (("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"),
                   ("index", "int64"), ("task_index", "int64")):
         feats[k] = _scalar(dt)
-    return feats, image_keys, lowdim
+    return feats, image_keys, lowdim, env_keys
 
 
 def _schema(features: dict[str, dict]) -> pa.Schema:
@@ -398,7 +465,7 @@ def _schema(features: dict[str, dict]) -> pa.Schema:
 
 def _episode_columns(
     ep: Episode, ep_idx: int, start: int, features: dict[str, dict], image_keys: list[str],
-    lowdim: list[str], sim_state_key: str | None, fps: int, tasks: dict[str, int],
+    lowdim: list[str], env_keys: list[str], sim_state_key: str | None, fps: int, tasks: dict[str, int],
     desc: Mapping[str, str] | None,
 ) -> tuple[dict[str, pa.Array], dict[str, _Stats]]:
     n = ep.num_samples
@@ -418,6 +485,9 @@ def _episode_columns(
         arrays["observation.state"] = np.concatenate(parts, axis=1)
         if arrays["observation.state"].shape[1] != features["observation.state"]["shape"][0]:
             raise ValueError(f"demo {ep.episode_id}: observation.state width differs from the first demo")
+    if env_keys:
+        parts = [np.asarray(ep.obs[k], dtype=np.float32).reshape(n, -1) for k in env_keys]
+        arrays[ENVIRONMENT_STATE] = np.concatenate(parts, axis=1)
     if sim_state_key:
         arrays[sim_state_key] = ep.states.astype(np.float32)
     arrays["action"] = ep.actions.astype(np.float32)

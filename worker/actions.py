@@ -17,6 +17,9 @@ import numpy as np
 from protocol import quat
 
 ACTION_DIM = 7
+# What each action dimension means (LeRobot feature names, docs/data.md): normalized deltas of the
+# commanded target from the previous commanded target, world frame; gripper -1 open .. +1 closed.
+ACTION_NAMES = ("dx", "dy", "dz", "drx", "dry", "drz", "gripper")
 
 
 def encode(

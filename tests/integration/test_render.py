@@ -92,3 +92,47 @@ def test_unknown_camera_is_a_clear_error(demo_file: Path, tmp_path: Path) -> Non
         timeout=120,
     )
     assert out.returncode == 2 and "camera(s) ['nope'] not in the model" in out.stderr, out.stderr
+
+
+def test_lerobot_export_of_a_rendered_file_has_videos_environment_state_names_and_provenance(
+    demo_file: Path, tmp_path: Path
+) -> None:
+    import json
+
+    import av
+    import pyarrow.parquet as pq
+
+    path = tmp_path / "copy.hdf5"
+    shutil.copyfile(demo_file, path)
+    run = [sys.executable, "-m", "cobalt.cli", "data"]
+    r = subprocess.run(
+        [*run, "render", str(path), "--cameras", "front,wrist", "--size", "64x64", "--processes", "1"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "lerobot"
+    e = subprocess.run(
+        [*run, "export", str(path), "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=300
+    )
+    assert e.returncode == 0, e.stdout + e.stderr
+    info = json.loads((out / "meta" / "info.json").read_text())
+    feats = info["features"]
+    assert info["robot_type"] == "panda" and info["total_frames"] == 24
+    for cam in ("front", "wrist"):
+        assert feats[f"observation.images.{cam}"]["dtype"] == "video"
+        (video,) = (out / "videos" / f"observation.images.{cam}").rglob("*.mp4")
+        with av.open(str(video)) as c:
+            assert sum(1 for _ in c.decode(video=0)) == 24  # one frame per recorded step
+    env = feats["observation.environment_state"]
+    assert env["shape"] == [7] and env["names"][:3] == ["object.cube_x", "object.cube_y", "object.cube_z"]
+    assert feats["action"]["names"] == ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
+    assert "robot0_eef_quat.qw" in feats["observation.state"]["names"]
+    assert not any(n.startswith("object") for n in feats["observation.state"]["names"])
+    tasks = pq.read_table(out / "meta" / "tasks.parquet").to_pydict()
+    assert tasks["task"] == ["Pick up the red cube and lift it at least 4 cm off the table."]
+    eps = pq.read_table(next((out / "meta" / "episodes").rglob("*.parquet"))).to_pydict()
+    assert eps["cobalt/demo"] == ["demo_0", "demo_1"] and eps["cobalt/source"] == [str(path)] * 2
+    assert all(v > 0 for v in eps["cobalt/metric/path_length_m"])
