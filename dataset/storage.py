@@ -52,6 +52,7 @@ EPISODES = "episodes"
 MODELS = "models"
 _ID_IN_NAME = re.compile(r"-([0-9A-Za-z_.]+)\.hdf5$")
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]")
+PULL_BATCH = 32  # objects fetched concurrently per round trip by pull
 
 
 class StorageError(OSError):
@@ -181,7 +182,11 @@ class EpisodeStore:
         if key in self._models_confirmed:
             return key
         mjb_path = self._path(f"{MODELS}/{key}.mjb")
-        if not self._confirmed(mjb_path, len(model.mjb)):
+        try:
+            present = self._confirmed(mjb_path, len(model.mjb))
+        except Exception:  # unreachable store: _put below retries and reports
+            present = False
+        if not present:
             self._put(self._path(f"{MODELS}/{key}.json"), model.meta_json().encode())
             self._put(mjb_path, model.mjb)  # last: its presence means both are stored
         self._models_confirmed.add(key)
@@ -270,22 +275,37 @@ def pull(
         return models[key]
 
     def episodes() -> Iterator[Episode]:
-        for path in tqdm(paths, desc="pull", unit="obj", disable=None if progress is None else not progress):
+        todo = []
+        for path in paths:
             m = _ID_IN_NAME.search(path)
             if m and m.group(1) in have:
-                stats["skipped"] += 1
-                continue
-            env_args, eps, embedded = _read_file(fs.cat_file(path))
-            state["env_args"] = state["env_args"] or env_args
-            for ep in eps:
-                if ep.episode_id in have:
-                    stats["skipped"] += 1
-                    continue
-                if ep.model_hash:
-                    ep.model = model_for(path, ep.model_hash, embedded)
-                have.add(ep.episode_id)
-                stats["added"] += 1
-                yield ep
+                stats["skipped"] += 1  # known by name: not even downloaded
+            else:
+                todo.append(path)
+        bar = tqdm(
+            total=len(todo), desc="pull", unit="obj", disable=None if progress is None else not progress
+        )
+        try:
+            for i in range(0, len(todo), PULL_BATCH):
+                batch = todo[i : i + PULL_BATCH]
+                blobs = (
+                    fs.cat(batch, on_error="raise") if len(batch) > 1 else {batch[0]: fs.cat_file(batch[0])}
+                )
+                for path in batch:  # concurrent GETs (s3fs, gcsfs), applied in name order
+                    env_args, eps, embedded = _read_file(blobs[path])
+                    state["env_args"] = state["env_args"] or env_args
+                    for ep in eps:
+                        if ep.episode_id in have:
+                            stats["skipped"] += 1
+                            continue
+                        if ep.model_hash:
+                            ep.model = model_for(path, ep.model_hash, embedded)
+                        have.add(ep.episode_id)
+                        stats["added"] += 1
+                        yield ep
+                    bar.update(1)
+        finally:
+            bar.close()
 
     state: dict[str, Any] = {"env_args": None}
     gen = episodes()
