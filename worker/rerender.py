@@ -59,9 +59,12 @@ def camera_names(model: Any) -> list[str]:
 
 
 class StateRenderer:
-    """Renders states of one model through named cameras (one GL context, reused)."""
+    """Renders states of one model through named cameras (one GL context, reused).
 
-    def __init__(self, model: Any, width: int, height: int) -> None:
+    The look is the live video's cheap one (RenderSpec defaults): no shadows, no reflections. On a CPU
+    renderer shadows alone cost ~100 ms a frame (two 4096² shadow maps); `shadows=True` turns them on."""
+
+    def __init__(self, model: Any, width: int, height: int, shadows: bool = False) -> None:
         import mujoco
 
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
@@ -69,6 +72,9 @@ class StateRenderer:
         self.model = model
         self.data = mujoco.MjData(model)
         self.renderer = mujoco.Renderer(model, height, width)
+        flags = self.renderer.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = shadows
 
     def frames(self, states: np.ndarray, camera: str, depth: bool = False) -> np.ndarray:
         """(T, H, W, 3) uint8, or (T, H, W, 1) float32 metres with `depth`."""

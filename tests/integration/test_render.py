@@ -33,6 +33,8 @@ def fresh_render(f: h5py.File, demo: str, camera: str, t: int, w: int, h: int) -
     data = mujoco.MjData(model)
     set_sim_state(model, data, g["states"][t])
     with mujoco.Renderer(model, h, w) as r:
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False  # the documented look: no shadows,
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False  # no reflections
         r.update_scene(data, camera=camera)
         return r.render().copy()
 
