@@ -15,7 +15,8 @@ see shared notes on versions), it runs:
    metadata, `TrainUtils.load_data_for_training`, seq_length 10, low-dim + rgb obs) and a DataLoader
    batch from it;
 4. `LeRobotDataset` on the export (offline, pyav decoding), iterated through a DataLoader;
-5. LeRobot's ACT policy built by `make_policy` from the export's metadata and one training forward.
+5. LeRobot's ACT and Diffusion policies built by `make_policy` from the export's metadata, and one
+   training forward (loss) on a batch through LeRobot's own pre-processor.
 
 A check whose library is missing prints SKIP; the exit status is 1 if any check that ran failed.
 """
@@ -79,28 +80,38 @@ CHECKS: dict[str, str] = {
         print("shapes", {k: tuple(batch[k].shape) for k in batch if k.startswith("observation")})
         assert n == len(ds)
     """,
-    "LeRobot ACT make_policy + forward": """
-        import os, torch
-        os.environ["HF_HUB_OFFLINE"] = "1"
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    "LeRobot ACT make_policy + training forward": """
         from lerobot.policies.act.configuration_act import ACTConfig
-        from lerobot.policies.factory import make_policy
-        meta = LeRobotDatasetMetadata("cobalt/lift", root=EXPORT)
-        cfg = ACTConfig(chunk_size=10, n_action_steps=10, device="cpu", push_to_hub=False)
-        policy = make_policy(cfg, ds_meta=meta)
-        ds = LeRobotDataset("cobalt/lift", root=EXPORT, video_backend="pyav",
-                            delta_timestamps={"action": [i / meta.fps for i in range(10)]})
-        batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4)))
-        try:
-            from lerobot.policies.factory import make_pre_post_processors
-            pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
-            batch = pre(batch)
-        except ImportError:
-            pass
-        loss, _ = policy.forward(batch)
-        print("ACT inputs", sorted(cfg.input_features), "loss", float(loss))
+        run(ACTConfig(chunk_size=10, n_action_steps=10, device="cpu", push_to_hub=False,
+                      pretrained_backbone_weights=None),  # no download: this machine is offline
+            {"action": [i / META.fps for i in range(10)]})
+    """,
+    "LeRobot Diffusion make_policy + training forward": """
+        from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+        cfg = DiffusionConfig(n_obs_steps=2, horizon=16, n_action_steps=8, device="cpu", push_to_hub=False)
+        obs = [-1 / META.fps, 0.0]
+        run(cfg, {"observation.state": obs, "observation.environment_state": obs,
+                  "observation.images.front": obs, "observation.images.wrist": obs,
+                  "action": [i / META.fps for i in range(-1, 15)]})
     """,
 }
+
+
+POLICY_PRELUDE = """
+import os, torch
+os.environ["HF_HUB_OFFLINE"] = "1"
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+META = LeRobotDatasetMetadata("cobalt/lift", root=EXPORT)
+
+def run(cfg, delta_timestamps):
+    policy = make_policy(cfg, ds_meta=META)
+    ds = LeRobotDataset("cobalt/lift", root=EXPORT, video_backend="pyav", delta_timestamps=delta_timestamps)
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True)))
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=META.stats)
+    loss, _ = policy.forward(pre(batch))
+    print(type(policy).__name__, "inputs", sorted(cfg.input_features), "loss", round(float(loss), 4))
+"""
 
 
 def make_dataset(work: Path, demos: int, steps: int) -> tuple[Path, Path]:
@@ -152,7 +163,10 @@ def main(argv: list[str] | None = None) -> int:
         if versions.get(lib, "missing") == "missing":
             print(f"SKIP {name}: {lib} not installed")
             continue
-        code = f"FILE = {str(path)!r}\nEXPORT = {str(export)!r}\n" + textwrap.dedent(body)
+        code = f"FILE = {str(path)!r}\nEXPORT = {str(export)!r}\n"
+        if "policy" in name:
+            code += POLICY_PRELUDE
+        code += textwrap.dedent(body)
         t = time.time()
         res = subprocess.run(
             [py, "-c", code],
