@@ -20,6 +20,7 @@ that interval. The writer holds an exclusive flock on the journal for its lifeti
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import re
 import struct
@@ -44,6 +45,7 @@ _MAX_FRAME = 1 << 30
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]")
 _META_FIELDS = ("task", "operator", "device", "region", "session", "episode_id", "model_file",
                 "model_hash", "start_time", "extra_attrs")
+_EXTRA_METRICS = "_cobalt_extra_metrics"  # transient: journal end frame -> metrics at commit
 MODELS_DIR = "models"  # <journal dir>/models/<sha256>.mjb (+ .json): the models journals refer to
 
 _enc = msgspec.msgpack.Encoder()
@@ -184,11 +186,15 @@ class Journal:
         end_reason: str = "",
         metrics: Mapping[str, float] | None = None,
         close: bool = True,
+        extra_metrics: Mapping[str, float] | None = None,
     ) -> Path:
-        """Write the end frame and fsync; close (releasing the lock) unless `close=False`."""
+        """Write the end frame and fsync; close (releasing the lock) unless `close=False`.
+        `extra_metrics` (e.g. the operator's own success verdict) are added to the computed metrics
+        whenever the journal becomes a demo, also after a failed upload or a crash."""
         self._write(
             {"kind": "end", "success": bool(success), "end_time": float(end_time),
-             "end_reason": end_reason, "metrics": dict(metrics or {})},
+             "end_reason": end_reason, "metrics": dict(metrics or {}),
+             "extra_metrics": {k: float(v) for k, v in (extra_metrics or {}).items()}},
             force_sync=True,
         )
         if close:
@@ -267,6 +273,9 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
         ep.end_time = float(end["end_time"])
         ep.end_reason = str(end.get("end_reason", ""))
         ep.metrics = {k: float(v) for k, v in end.get("metrics", {}).items()}
+        extra = {k: float(v) for k, v in end.get("extra_metrics", {}).items()}
+        if extra:  # kept aside until metrics are computed (an empty ep.metrics means "compute them")
+            ep.extra_attrs = {**ep.extra_attrs, _EXTRA_METRICS: json.dumps(extra)}
     else:
         ep.interrupted = True
         ep.end_reason = "crash"
@@ -303,7 +312,10 @@ def _commit(path: Path, fd: int, writer: DemoFileWriter, metrics_fn: MetricsFn |
         if ep.num_samples == 0:
             name = None  # nothing was recorded: nothing to keep
         else:
-            name = writer.append_demo(with_metrics(ep, metrics_fn), dedupe=dedupe)
+            extra = json.loads(str(ep.extra_attrs.pop(_EXTRA_METRICS, "{}")))
+            ep = with_metrics(ep, metrics_fn)
+            ep.metrics.update(extra)
+            name = writer.append_demo(ep, dedupe=dedupe)
         path.unlink()
         return name
     finally:
@@ -319,13 +331,14 @@ def finish_episode(
     end_reason: str = "",
     metrics: Mapping[str, float] | None = None,
     metrics_fn: MetricsFn | None = compute_metrics,
+    extra_metrics: Mapping[str, float] | None = None,
 ) -> str | None:
     """Normal episode end: end frame → demo (metrics computed if not given) → journal deleted.
     Returns the demo name, or None for an episode without steps."""
     # Keep the writer's lock from the end frame through the commit: a concurrent finalize_journals
     # must not take the journal in between.
     path = journal.finish(success=success, end_time=end_time, end_reason=end_reason, metrics=metrics,
-                          close=False)
+                          close=False, extra_metrics=extra_metrics)
     return _commit(path, journal._detach(), writer, metrics_fn, dedupe=False)
 
 

@@ -168,6 +168,7 @@ class Recorder:
                 end_reason=reason,
                 metrics=None,
                 metrics_fn=measure,
+                extra_metrics=extra,  # in the end frame: survives a failed upload or a crash
             )
         except Exception:
             log.exception(

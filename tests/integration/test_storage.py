@@ -128,7 +128,7 @@ def test_server_restart_mid_run_loses_nothing(s3: S3Server, bucket: str, tmp_pat
         s3.stop()
         for i, session in enumerate(("b", "c")):
             drive(env, rec, 0, 15 + i, seed=2 + i, session=session, episode=1 + i)
-            assert rec.finish(0, "end").result(60) is None  # not confirmed: the journal stays
+            assert rec.finish(0, "end", "1").result(60) is None  # not confirmed: the journal stays
         assert len(list((tmp_path / "journal").glob("*.journal"))) == 2
         s3.start()
         rec.sweep()  # the worker's periodic sweep (every ~5 s) retries them
@@ -138,8 +138,11 @@ def test_server_restart_mid_run_loses_nothing(s3: S3Server, bucket: str, tmp_pat
     assert not list((tmp_path / "journal").glob("*.journal"))
     out = tmp_path / "all.hdf5"
     assert pull(bucket, out, progress=False)["added"] == 3
-    lengths = sorted(ep.num_samples for _, ep in read_demos(out))
-    assert lengths == [15, 15, 16]
+    demos = [ep for _, ep in read_demos(out)]
+    assert sorted(ep.num_samples for ep in demos) == [15, 15, 16]
+    # the operator's verdict, given at the end, survived the failed uploads with the journal
+    assert sorted(ep.metrics.get("operator_success", -1) for ep in demos) == [-1, 1.0, 1.0]
+    assert all("_cobalt_extra_metrics" not in ep.extra_attrs for ep in demos)
 
 
 class StallingProxy:
