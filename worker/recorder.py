@@ -22,16 +22,20 @@ from typing import Any
 import numpy as np
 
 from dataset.episode import compute_metrics
+from dataset.journal import SUFFIX as JOURNAL_SUFFIX
 from dataset.journal import Journal, finalize_journals, finish_episode, save_model
 from dataset.model import StoredModel
 from dataset.robomimic import DemoFileWriter, make_env_args
 from dataset.storage import EpisodeStore
+from protocol.backoff import Backoff
 
 log = logging.getLogger("cobalt.worker.recorder")
 # robot0_eef_quat is xyzw (robosuite); jitter on simulation time (docs/metrics.md).
 metrics_fn = functools.partial(
     compute_metrics, pos_key="robot0_eef_pos", quat_key="robot0_eef_quat", quat_order="xyzw", sim_time=True
 )
+
+DRAIN_S = 120.0  # within the pod's terminationGracePeriodSeconds (300 s)
 
 # Raw command layout, per step: pose p(3) q(4) engaged(1), twist v(3) w(3), gripper_closed(1), mode(1)
 RAW_ACTION_DIM = 16
@@ -63,7 +67,10 @@ class Recorder:
         model: StoredModel | None = None,
         storage_url: str = "",
         description: str = "",
+        drain_s: float | None = None,
     ) -> None:
+        """`drain_s`: how long `close` keeps retrying unconfirmed uploads before the process may exit
+        (default 120 s with a storage URL, whose journals may sit on a pod-local disk; 0 without)."""
         self.dir = Path(data_dir)
         self.journal_dir = self.dir / "journal"
         self.journal_dir.mkdir(parents=True, exist_ok=True)
@@ -78,6 +85,7 @@ class Recorder:
         # The exact model, once per worker: journals name it by hash, recovery reads it back.
         self.model_hash = save_model(self.journal_dir, model) if model is not None else ""
         self.description = description
+        self.drain_s = (DRAIN_S if storage_url else 0.0) if drain_s is None else drain_s
         self.task, self.region, self.model_xml = task, region, model_xml
         self.open: list[Open | None] = [None] * n_slots
         self.on_episode = on_episode
@@ -181,9 +189,26 @@ class Recorder:
         return name
 
     def close(self, reason: str = "shutdown") -> None:
+        """Finish every open episode, wait for the commits, then keep retrying journals whose upload
+        failed for up to `drain_s` (a pod's disk may not outlive the pod)."""
         for slot in range(len(self.open)):
             self.finish(slot, reason)
         self._pool.shutdown(wait=True)
+        deadline = time.monotonic() + self.drain_s
+        backoff = Backoff(base=0.5, cap=10.0)
+        while self.pending_journals() and time.monotonic() < deadline:
+            time.sleep(min(backoff.next(), max(0.0, deadline - time.monotonic())))
+            self._sweep()
+        left = self.pending_journals()
+        if left:
+            log.error(
+                "%d episode(s) not yet stored; their journals stay in %s for the next worker",
+                len(left),
+                self.journal_dir,
+            )
+
+    def pending_journals(self) -> list[Path]:
+        return sorted(self.journal_dir.glob(f"*{JOURNAL_SUFFIX}"))
 
 
 def raw_command(cmd: Any) -> np.ndarray:

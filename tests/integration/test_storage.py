@@ -242,3 +242,24 @@ def test_sigkill_mid_upload_then_a_restarted_worker_stores_the_episode(
     ((_, got),) = list(read_demos(out))
     assert got.episode_id == recorded.episode_id
     assert np.array_equal(got.actions, recorded.actions) and np.array_equal(got.states, recorded.states)
+
+
+def test_shutdown_keeps_retrying_until_the_server_is_back(s3: S3Server, bucket: str, tmp_path: Path) -> None:
+    env = VectorEnv(get_task("lift"), 1, threads=1)
+    rec = make_recorder(tmp_path, env, bucket)
+    rec.drain_s = 60.0
+    rec.writer = EpisodeStore(bucket, rec.writer.env_args, attempts=1)
+    drive(env, rec, 0, 12, seed=3, session="d")
+    s3.stop()
+    try:
+        closing = threading.Thread(target=rec.close)  # SIGTERM: the worker drains and exits
+        closing.start()
+        closing.join(3)
+        assert closing.is_alive(), "close must not give up while an episode is unstored"
+        assert len(rec.pending_journals()) == 1
+    finally:
+        s3.start()
+    closing.join(60)
+    env.close()
+    assert not closing.is_alive() and rec.pending_journals() == []
+    assert len(episode_objects(bucket)) == 1
