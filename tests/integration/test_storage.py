@@ -100,8 +100,15 @@ def test_episodes_outlive_the_worker_and_pull_is_idempotent(bucket: str, tmp_pat
     with h5py.File(out, "r") as f:
         names = {d: f["data"][d].attrs["episode_id"] for d in f["data"]}
         assert len(f["models"]) == 1  # the model, stored once in the bucket, travelled along
-    again = pull(bucket, out, progress=False)
-    assert (again["added"], again["skipped"]) == (0, 3)
+    again = subprocess.run(
+        [sys.executable, "-m", "cobalt.cli", "data", "pull", bucket, "--out", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=180,
+    )
+    assert again.returncode == 0, again.stderr
+    assert "0 episode(s) added, 3 already there (3 object(s)" in again.stdout, again.stdout
     with h5py.File(out, "r") as f:
         assert {d: f["data"][d].attrs["episode_id"] for d in f["data"]} == names  # names are stable
         assert int(f["data"].attrs["total"]) == 60
