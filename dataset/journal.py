@@ -285,6 +285,10 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
     return ep, end is not None
 
 
+class JournalCommitError(OSError):
+    """Some journals could not become demos (their sink failed); they stay for the next sweep."""
+
+
 def _try_lock(path: Path) -> int | None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -351,15 +355,27 @@ def finalize_journals(
 
     Journals without an end frame become demos with `interrupted=True`; journals with one (the
     process died after `finish`) become normal demos. Journals still locked by a live writer are
-    skipped. Deduplication by `episode_id` makes a rerun after a crash mid-finalize safe."""
+    skipped. Deduplication by `episode_id` makes a rerun after a crash mid-finalize safe. A journal
+    whose sink fails stays, the others are still tried, and JournalCommitError reports the failures."""
     names = []
+    failed: list[tuple[Path, Exception]] = []
     for path in sorted(Path(directory).glob(f"*{SUFFIX}")):
         fd = _try_lock(path)
         if fd is None:
             continue
-        name = _commit(path, fd, writer, metrics_fn, dedupe=True)
+        try:
+            name = _commit(path, fd, writer, metrics_fn, dedupe=True)
+        except Exception as exc:  # e.g. the store is down: keep this journal, try the others
+            failed.append((path, exc))
+            continue
         if name is not None:
             names.append(name)
+    if failed:
+        path, exc = failed[0]
+        raise JournalCommitError(
+            f"{len(failed)} journal(s) kept for a later retry ({len(names)} committed); "
+            f"first: {path.name}: {exc}"
+        ) from exc
     return names
 
 

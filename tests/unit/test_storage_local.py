@@ -70,3 +70,23 @@ def test_a_store_that_keeps_failing_raises_after_its_attempts(tmp_path: Path) ->
     with pytest.raises(StorageError, match="after 3 attempts"):
         store.put(episode(0))
     assert len(sleeps) == 2  # backoff between attempts
+
+
+def test_sweep_tries_every_journal_and_keeps_those_it_could_not_store(tmp_path: Path) -> None:
+    from dataset.journal import Journal, JournalCommitError, finalize_journals
+
+    jdir = tmp_path / "journal"
+    for i in range(2):
+        j = Journal(jdir, session=f"s{i}", episode_id=f"ep{i}", task="lift", start_time=1.7e9 + i)
+        for k in range(3):
+            j.append_step(action=np.zeros(7), state=np.full(4, k), obs={"p": np.zeros(3)})
+        j.finish(success=False, end_time=1.7e9 + 5)
+    root = tmp_path / "store"
+    root.write_text("not a directory yet")  # the store is unusable
+    down = EpisodeStore(str(root), ENV, attempts=1)
+    with pytest.raises(JournalCommitError, match="2 journal"):
+        finalize_journals(jdir, down, metrics_fn=None)
+    assert len(list(jdir.glob("*.journal"))) == 2
+    root.unlink()  # the store is back
+    names = finalize_journals(jdir, EpisodeStore(str(root), ENV), metrics_fn=None)
+    assert len(names) == 2 and not list(jdir.glob("*.journal"))
