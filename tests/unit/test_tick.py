@@ -260,3 +260,14 @@ def test_drain_ends_when_the_last_session_leaves_or_the_grace_runs_out() -> None
     assert not d.done(20.0, used=2)
     assert d.done(20.0, used=0)
     assert d.done(70.0, used=2)
+
+
+def test_records_carry_the_commanded_target_in_xyzw(core: TickCore) -> None:
+    tick(core, {1: pose([0.5, 0, 0], seq=1)})
+    out, _ = tick(core, {1: pose([0.51, 0, 0], seq=2)})
+    rec = out.records[0]
+    assert rec.target is not None
+    assert rec.target["pos"] == pytest.approx(core.applied_pos[1])  # what the action commanded
+    wxyz = core.applied_quat[1]
+    assert rec.target["quat"] == pytest.approx([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])  # robosuite order
+    assert rec.target["gripper"].shape == (1,)
