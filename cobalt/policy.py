@@ -31,12 +31,14 @@ PolicyFn = Callable[[dict[str, np.ndarray]], np.ndarray]
 
 
 def observation_dict(obs: Observation, task: TaskSpec) -> dict[str, np.ndarray]:
-    """The dataset's observation keys, from what a client receives."""
-    objects = [np.concatenate(obs.objects[name]) for name in task.objects]
+    """The dataset's observation keys, from what a client receives. The client side is wxyz (the
+    protocol); the dataset's robosuite-named keys are xyzw (docs/data.md), so quaternions are reordered."""
+    xyzw = [1, 2, 3, 0]
+    objects = [np.concatenate([p, np.asarray(q)[xyzw]]) for p, q in (obs.objects[n] for n in task.objects)]
     finger = obs.gripper * scene.FINGER_OPEN
     return {
         "robot0_eef_pos": np.asarray(obs.ee_pos, dtype=float),
-        "robot0_eef_quat": np.asarray(obs.ee_quat, dtype=float),
+        "robot0_eef_quat": np.asarray(obs.ee_quat, dtype=float)[xyzw],
         "robot0_gripper_qpos": np.array([finger, finger]),
         "object": np.concatenate(objects) if objects else np.zeros(0),
     }

@@ -102,5 +102,6 @@ def test_the_engine_reports_object_poses_and_the_stage() -> None:
         env.reset(0, seed=1)
         poses = env.object_poses([0, 1])
         assert poses.shape == (2, 7)
-        np.testing.assert_allclose(poses[0], env.observation(0)["object"])
+        # object_poses is the protocol's wxyz; the recorded `object` obs is robosuite's xyzw
+        np.testing.assert_allclose(poses[0][[0, 1, 2, 4, 5, 6, 3]], env.observation(0)["object"])
         assert env.observation(0)["subgoal_stage"] == 0 and env.stage(0) == 0
