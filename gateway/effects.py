@@ -62,8 +62,13 @@ class StoreCommand:
 
 @dataclass(frozen=True)
 class Control:
-    op: str  # reset | end | keyframe
+    op: str  # reset | discard | end | keyframe
     fields: tuple[tuple[str, str], ...] = ()
+
+
+@dataclass(frozen=True)
+class RefreshCatalog:
+    """Re-read the task catalog and pools now, then call `Session.catalog_refreshed()`."""
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,7 @@ Effect = (
     | StoreCommand
     | Control
     | Release
+    | RefreshCatalog
     | UndoClaim
     | Assignment
     | StartVideo

@@ -44,6 +44,7 @@ class ErrorCode:
     AUTH_EXPIRED = "auth_expired"
     FORBIDDEN_TASK = "forbidden_task"
     UNKNOWN_TASK = "unknown_task"
+    UNKNOWN_REGION = "unknown_region"
     NOT_JOINED = "not_joined"
     ALREADY_JOINED = "already_joined"
     NOT_ASSIGNED = "not_assigned"
@@ -108,11 +109,21 @@ class Reset(Struct, frozen=True, tag="reset", omit_defaults=True):
     pass
 
 
+class Discard(Struct, frozen=True, tag="discard"):
+    """Abandon the episode without saving it (the operator's "throw this away"); a new one starts."""
+
+
 class End(Struct, frozen=True, tag="end", omit_defaults=True):
     success: bool | None = None  # the operator's own verdict, recorded beside the task's check
 
 
 class Leave(Struct, frozen=True, tag="leave", omit_defaults=True):
+    pass
+
+
+class Estop(Struct, frozen=True, tag="estop"):
+    """Stop the arm now: handled ahead of every other message; `reset` is the way back."""
+
     pass
 
 
@@ -140,10 +151,15 @@ class Latency(Struct, frozen=True, tag="latency", omit_defaults=True):
     frame_ms: LatencyMs | None = None  # command sent -> first frame showing its seq displayed
 
 
-ClientMessage = Hello | Join | Cmd | Gripper | Reset | End | Leave | Ping | RtcOffer | RtcClose | Latency
+ClientMessage = (
+    Hello | Join | Cmd | Gripper | Reset | Discard | End | Leave | Ping | RtcOffer | RtcClose | Latency
+    | Estop
+)
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
-    for cls in (Hello, Join, Cmd, Gripper, Reset, End, Leave, Ping, RtcOffer, RtcClose, Latency)
+    for cls in (
+        Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency, Estop
+    )
 }
 _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
 
@@ -237,6 +253,7 @@ class Welcome(Struct, frozen=True, tag="welcome"):
     protocol: int
     devices: list[str]
     limits: ClientLimits
+    regions: dict[str, list[str]] = {}  # task -> the regions a worker serves it in (cobalt:pools)
 
 
 class Pong(Struct, frozen=True, tag="pong"):
@@ -355,13 +372,16 @@ class State(Struct, frozen=True, tag="state", tag_field="type"):
 
 
 class EpisodeEnd(Struct, frozen=True, tag="episode_end", tag_field="type"):
-    """How an episode scored, appended to the state stream once its demo is stored."""
+    """How an episode scored, appended to the state stream once its demo is stored, or dropped
+    (`kept` false, `demo` null: discarded, or ended idle; dataset/keep.py)."""
 
     session: str
     episode: int
-    demo: str
+    demo: str | None
     reason: str
-    success: bool
+    success: bool  # the simulator's check
+    kept: bool = True
+    operator_success: bool | None = None  # the operator's verdict, when the episode ended with one
     metrics: dict[str, float] = {}
 
 
