@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from worker import actions
+from worker.actions import raw_command
 from worker.engine import XYZW, VectorEnv
-from worker.recorder import Recorder, raw_command
+from worker.recorder import Recorder
 from worker.tasks import get_task, timestep_of
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from protocol import quat
+from protocol.messages import SessionCommand
 
 ACTION_DIM = 7
 # What each action dimension means (LeRobot feature names, docs/data.md): normalized deltas of the
@@ -76,3 +77,22 @@ def decode_batch(
     pos = prev_pos + action[:, :3] * max_step
     q = quat.normalize_batch(quat.mul_batch(quat.from_rotvec_batch(action[:, 3:6] * max_turn), prev_quat))
     return pos, q, (action[:, 6] + 1.0) / 2.0
+
+
+# Raw command layout, per step: pose p(3) q(4) engaged(1), twist v(3) w(3), gripper_closed(1), mode(1)
+RAW_ACTION_DIM = 16
+
+
+def raw_command(cmd: SessionCommand | None) -> np.ndarray:
+    """The command as received, flattened (NaN where the mode has no such field)."""
+    out = np.full(RAW_ACTION_DIM, np.nan)
+    if cmd is None:
+        return out
+    if cmd.pose is not None:
+        out[0:3], out[3:7] = cmd.pose.p, cmd.pose.q
+    out[7] = float(cmd.engaged)
+    if cmd.twist is not None:
+        out[8:11], out[11:14] = cmd.twist.v, cmd.twist.w
+    out[14] = float(cmd.gripper_closed)
+    out[15] = 0.0 if cmd.mode == "pose" else 1.0
+    return out

@@ -38,9 +38,6 @@ metrics_fn = functools.partial(
 
 DRAIN_S = 120.0  # within the pod's terminationGracePeriodSeconds (300 s)
 
-# Raw command layout, per step: pose p(3) q(4) engaged(1), twist v(3) w(3), gripper_closed(1), mode(1)
-RAW_ACTION_DIM = 16
-
 
 @dataclass
 class Open:
@@ -243,18 +240,3 @@ class Recorder:
 
     def pending_journals(self) -> list[Path]:
         return sorted(self.journal_dir.glob(f"*{JOURNAL_SUFFIX}"))
-
-
-def raw_command(cmd: Any) -> np.ndarray:
-    """The command as received, flattened (NaN where the mode has no such field)."""
-    out = np.full(RAW_ACTION_DIM, np.nan)
-    if cmd is None:
-        return out
-    if cmd.pose is not None:
-        out[0:3], out[3:7] = cmd.pose.p, cmd.pose.q
-    out[7] = float(cmd.engaged)
-    if cmd.twist is not None:
-        out[8:11], out[11:14] = cmd.twist.v, cmd.twist.w
-    out[14] = float(cmd.gripper_closed)
-    out[15] = 0.0 if cmd.mode == "pose" else 1.0
-    return out

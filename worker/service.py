@@ -33,8 +33,9 @@ from protocol.registry import Registry
 from protocol.settings import Settings
 from protocol.streams import ControlMessage
 from worker import metrics
+from worker.actions import raw_command
 from worker.engine import VectorEnv
-from worker.recorder import Recorder, raw_command
+from worker.recorder import Recorder
 from worker.slots import SlotTable
 from worker.tasks import TaskSpec, get_task, timestep_of, with_timestep
 from worker.tick import Drain, EndEpisode, Keyframe, Plan, ResetSlot, SlotEffect, StartEpisode, TickCore

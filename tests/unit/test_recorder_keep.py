@@ -10,7 +10,8 @@ import h5py
 import numpy as np
 import pytest
 
-from worker.recorder import RAW_ACTION_DIM, Recorder
+from worker.actions import RAW_ACTION_DIM
+from worker.recorder import Recorder
 
 MODEL = "<mujoco/>"
 

@@ -36,8 +36,8 @@ from typing import Any
 import numpy as np
 
 from protocol.messages import SessionCommand
+from worker.actions import raw_command
 from worker.control import BatchController
-from worker.recorder import raw_command
 from worker.robot.driver import RobotReading
 from worker.robot.limits import RobotLimits, Tracker
 from worker.slots import SlotTable
