@@ -20,6 +20,7 @@ that interval. The writer holds an exclusive flock on the journal for its lifeti
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import re
 import struct
@@ -35,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dataset.episode import Episode, MetricsFn, compute_metrics, with_metrics
+from dataset.model import StoredModel
 from dataset.robomimic import DemoFileWriter
 
 SUFFIX = ".journal"
@@ -42,7 +44,9 @@ _HDR = struct.Struct("<II")
 _MAX_FRAME = 1 << 30
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]")
 _META_FIELDS = ("task", "operator", "device", "region", "session", "episode_id", "model_file",
-                "start_time", "extra_attrs")
+                "model_hash", "start_time", "extra_attrs")
+_EXTRA_METRICS = "_cobalt_extra_metrics"  # transient: journal end frame -> metrics at commit
+MODELS_DIR = "models"  # <journal dir>/models/<sha256>.mjb (+ .json): the models journals refer to
 
 _enc = msgspec.msgpack.Encoder()
 _dec = msgspec.msgpack.Decoder()
@@ -56,6 +60,37 @@ def _pack_array(a: ArrayLike) -> list:
 def _unpack_array(v: list) -> np.ndarray:
     dt, shape, buf = v
     return np.frombuffer(buf, dtype=np.dtype(dt)).reshape(shape)
+
+
+def save_model(directory: str | os.PathLike, model: StoredModel) -> str:
+    """Write `model` once to `<dir>/models/<sha256>.mjb` (+ `.json` meta), atomically (write a
+    temporary file, fsync, rename): a journal names its model by hash, and recovery in another
+    process reads it from here. Returns the hash."""
+    key = model.sha256
+    folder = Path(directory) / MODELS_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    for suffix, payload in ((".json", model.meta_json().encode()), (".mjb", model.mjb)):
+        final = folder / f"{key}{suffix}"
+        if final.exists():
+            continue
+        tmp = folder / f".{key}{suffix}.{uuid.uuid4().hex}.tmp"
+        with open(tmp, "wb") as fh:
+            fh.write(payload)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, final)
+    return key
+
+
+def load_model(directory: str | os.PathLike, key: str) -> StoredModel | None:
+    """The model `key` saved by `save_model` in `directory`, or None."""
+    folder = Path(directory) / MODELS_DIR
+    try:
+        mjb = (folder / f"{key}.mjb").read_bytes()
+        meta = (folder / f"{key}.json").read_text()
+    except (FileNotFoundError, OSError):
+        return None
+    return StoredModel.from_parts(mjb, meta)
 
 
 def journal_path(directory: str | os.PathLike, session: str, episode_id: str) -> Path:
@@ -123,8 +158,10 @@ class Journal:
         gateway_received: float = float("nan"),
         worker_applied: float = float("nan"),
         raw_action: ArrayLike | None = None,
+        target: Mapping[str, ArrayLike] | None = None,
     ) -> None:
-        """Record one applied step; on disk (page cache) when this returns."""
+        """Record one applied step; on disk (page cache) when this returns. `target`: the commanded
+        target `action` set (Episode.targets, one row)."""
         rec: dict[str, Any] = {
             "kind": "step",
             "a": _pack_array(np.asarray(action, dtype=np.float64)),
@@ -136,6 +173,8 @@ class Journal:
         }
         if raw_action is not None:
             rec["raw"] = _pack_array(raw_action)
+        if target:
+            rec["tg"] = {k: _pack_array(np.asarray(v, dtype=np.float64)) for k, v in target.items()}
         self._write(rec)
         self.steps += 1
 
@@ -147,11 +186,15 @@ class Journal:
         end_reason: str = "",
         metrics: Mapping[str, float] | None = None,
         close: bool = True,
+        extra_metrics: Mapping[str, float] | None = None,
     ) -> Path:
-        """Write the end frame and fsync; close (releasing the lock) unless `close=False`."""
+        """Write the end frame and fsync; close (releasing the lock) unless `close=False`.
+        `extra_metrics` (e.g. the operator's own success verdict) are added to the computed metrics
+        whenever the journal becomes a demo, also after a failed upload or a crash."""
         self._write(
             {"kind": "end", "success": bool(success), "end_time": float(end_time),
-             "end_reason": end_reason, "metrics": dict(metrics or {})},
+             "end_reason": end_reason, "metrics": dict(metrics or {}),
+             "extra_metrics": {k: float(v) for k, v in (extra_metrics or {}).items()}},
             force_sync=True,
         )
         if close:
@@ -204,6 +247,7 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
     end = next((f for f in frames[1:] if f.get("kind") == "end"), None)
     n = len(steps)
     obs_keys = list(steps[0]["o"]) if steps else []
+    target_keys = list(steps[0].get("tg", {})) if steps else []
 
     def stack(get: Any, empty_width: int = 1) -> np.ndarray:
         return np.stack([get(s) for s in steps]) if steps else np.zeros((0, empty_width))
@@ -220,6 +264,8 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
         worker_applied=ts[:, 2],
         raw_actions=np.stack([_unpack_array(s["raw"]) for s in steps]) if steps and "raw" in steps[0]
         else None,
+        targets={k: np.stack([_unpack_array(s["tg"][k]) for s in steps]) for k in target_keys},
+        model=load_model(Path(path).parent, header["model_hash"]) if header.get("model_hash") else None,
         **header,
     )
     if end is not None:
@@ -227,6 +273,9 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
         ep.end_time = float(end["end_time"])
         ep.end_reason = str(end.get("end_reason", ""))
         ep.metrics = {k: float(v) for k, v in end.get("metrics", {}).items()}
+        extra = {k: float(v) for k, v in end.get("extra_metrics", {}).items()}
+        if extra:  # kept aside until metrics are computed (an empty ep.metrics means "compute them")
+            ep.extra_attrs = {**ep.extra_attrs, _EXTRA_METRICS: json.dumps(extra)}
     else:
         ep.interrupted = True
         ep.end_reason = "crash"
@@ -234,6 +283,10 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
         if n and np.isfinite(ep.worker_applied[-1]):
             ep.end_time = float(ep.worker_applied[-1])
     return ep, end is not None
+
+
+class JournalCommitError(OSError):
+    """Some journals could not become demos (their sink failed); they stay for the next sweep."""
 
 
 def _try_lock(path: Path) -> int | None:
@@ -263,7 +316,10 @@ def _commit(path: Path, fd: int, writer: DemoFileWriter, metrics_fn: MetricsFn |
         if ep.num_samples == 0:
             name = None  # nothing was recorded: nothing to keep
         else:
-            name = writer.append_demo(with_metrics(ep, metrics_fn), dedupe=dedupe)
+            extra = json.loads(str(ep.extra_attrs.pop(_EXTRA_METRICS, "{}")))
+            ep = with_metrics(ep, metrics_fn)
+            ep.metrics.update(extra)
+            name = writer.append_demo(ep, dedupe=dedupe)
         path.unlink()
         return name
     finally:
@@ -279,13 +335,14 @@ def finish_episode(
     end_reason: str = "",
     metrics: Mapping[str, float] | None = None,
     metrics_fn: MetricsFn | None = compute_metrics,
+    extra_metrics: Mapping[str, float] | None = None,
 ) -> str | None:
     """Normal episode end: end frame → demo (metrics computed if not given) → journal deleted.
     Returns the demo name, or None for an episode without steps."""
     # Keep the writer's lock from the end frame through the commit: a concurrent finalize_journals
     # must not take the journal in between.
     path = journal.finish(success=success, end_time=end_time, end_reason=end_reason, metrics=metrics,
-                          close=False)
+                          close=False, extra_metrics=extra_metrics)
     return _commit(path, journal._detach(), writer, metrics_fn, dedupe=False)
 
 
@@ -298,15 +355,27 @@ def finalize_journals(
 
     Journals without an end frame become demos with `interrupted=True`; journals with one (the
     process died after `finish`) become normal demos. Journals still locked by a live writer are
-    skipped. Deduplication by `episode_id` makes a rerun after a crash mid-finalize safe."""
+    skipped. Deduplication by `episode_id` makes a rerun after a crash mid-finalize safe. A journal
+    whose sink fails stays, the others are still tried, and JournalCommitError reports the failures."""
     names = []
+    failed: list[tuple[Path, Exception]] = []
     for path in sorted(Path(directory).glob(f"*{SUFFIX}")):
         fd = _try_lock(path)
         if fd is None:
             continue
-        name = _commit(path, fd, writer, metrics_fn, dedupe=True)
+        try:
+            name = _commit(path, fd, writer, metrics_fn, dedupe=True)
+        except Exception as exc:  # e.g. the store is down: keep this journal, try the others
+            failed.append((path, exc))
+            continue
         if name is not None:
             names.append(name)
+    if failed:
+        path, exc = failed[0]
+        raise JournalCommitError(
+            f"{len(failed)} journal(s) kept for a later retry ({len(names)} committed); "
+            f"first: {path.name}: {exc}"
+        ) from exc
     return names
 
 

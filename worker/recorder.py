@@ -1,8 +1,11 @@
-"""Records every slot's episodes: a crash-safe journal per episode, a robomimic demo when it ends.
+"""Records every slot's episodes: a crash-safe journal per episode, a stored demo when it ends.
 
 Each applied step is appended to the slot's journal before the tick publishes its state, so a state
 the client has seen is never lost to a worker crash (the journal write is in the page cache). Ending
-an episode (metrics, HDF5 append under a file lock) runs on a background thread, off the 20 Hz tick.
+an episode (metrics, then the sink) runs on a background thread, off the 20 Hz tick. The sink is the
+local robomimic file `<data_dir>/<task>-<run>.hdf5` (`cobalt up`), or, with a storage URL, one object
+per episode in durable storage (`dataset.storage`); either way the journal is deleted only once the
+sink confirmed the episode, and a failed upload leaves it for the next sweep.
 """
 
 from __future__ import annotations
@@ -19,15 +22,21 @@ from typing import Any
 import numpy as np
 
 from dataset.episode import compute_metrics
-from dataset.journal import Journal, finalize_journals, finish_episode
+from dataset.journal import SUFFIX as JOURNAL_SUFFIX
+from dataset.journal import Journal, finalize_journals, finish_episode, save_model
 from dataset.keep import keep_episode, step_moves
+from dataset.model import StoredModel
 from dataset.robomimic import DemoFileWriter, make_env_args
+from dataset.storage import EpisodeStore
+from protocol.backoff import Backoff
 
 log = logging.getLogger("cobalt.worker.recorder")
-metrics_fn = functools.partial(compute_metrics, pos_key="robot0_eef_pos", quat_key="robot0_eef_quat")
+# robot0_eef_quat is xyzw (robosuite); jitter on simulation time (docs/metrics.md).
+metrics_fn = functools.partial(
+    compute_metrics, pos_key="robot0_eef_pos", quat_key="robot0_eef_quat", quat_order="xyzw", sim_time=True
+)
 
-# Raw command layout, per step: pose p(3) q(4) engaged(1), twist v(3) w(3), gripper_closed(1), mode(1)
-RAW_ACTION_DIM = 16
+DRAIN_S = 120.0  # within the pod's terminationGracePeriodSeconds (300 s)
 
 
 @dataclass
@@ -62,13 +71,30 @@ class Recorder:
         env_kwargs: dict[str, Any],
         n_slots: int,
         on_episode: EpisodeDone | None = None,
+        *,
+        model: StoredModel | None = None,
+        storage_url: str = "",
+        description: str = "",
+        drain_s: float | None = None,
         score_fn: ScoreFn | None = None,
     ) -> None:
+        """`drain_s`: how long `close` keeps retrying unconfirmed uploads before the process may exit
+        (default 120 s with a storage URL, whose journals may sit on a pod-local disk; 0 without)."""
         self.dir = Path(data_dir)
         self.journal_dir = self.dir / "journal"
         self.journal_dir.mkdir(parents=True, exist_ok=True)
-        self.path = self.dir / f"{task}-{run}.hdf5"
-        self.writer = DemoFileWriter(self.path, make_env_args(task, env_kwargs=env_kwargs))
+        env_args = make_env_args(task, env_kwargs=env_kwargs)
+        self.writer: DemoFileWriter | EpisodeStore
+        if storage_url:
+            self.path: Path | str = storage_url
+            self.writer = EpisodeStore(storage_url, env_args)
+        else:
+            self.path = self.dir / f"{task}-{run}.hdf5"
+            self.writer = DemoFileWriter(self.path, env_args)
+        # The exact model, once per worker: journals name it by hash, recovery reads it back.
+        self.model_hash = save_model(self.journal_dir, model) if model is not None else ""
+        self.description = description
+        self.drain_s = (DRAIN_S if storage_url else 0.0) if drain_s is None else drain_s
         self.task, self.region, self.model_xml = task, region, model_xml
         self.open: list[Open | None] = [None] * n_slots
         self.on_episode = on_episode
@@ -99,8 +125,9 @@ class Recorder:
                 region=self.region,
                 session=session,
                 model_file=self.model_xml,
+                model_hash=self.model_hash,
                 start_time=time.time(),
-                extra_attrs={"episode_index": episode},
+                extra_attrs={"episode_index": episode, "task_description": self.description},
             ),
             session,
             episode,
@@ -116,6 +143,7 @@ class Recorder:
         obs: dict[str, np.ndarray],
         success: bool,
         times: tuple[float, float, float],
+        target: dict[str, np.ndarray] | None = None,
     ) -> None:
         rec = self.open[slot]
         if rec is None:
@@ -135,6 +163,7 @@ class Recorder:
             client_sent=times[0],
             gateway_received=times[1],
             worker_applied=times[2],
+            target=target,
         )
 
     def finish(self, slot: int, reason: str, operator_success: str = "") -> Future[str | None] | None:
@@ -183,6 +212,7 @@ class Recorder:
                 end_reason=reason,
                 metrics=None,
                 metrics_fn=measure,
+                extra_metrics=extra,  # in the end frame: survives a failed upload or a crash
             )
         except Exception:
             log.exception(
@@ -202,21 +232,23 @@ class Recorder:
         return name
 
     def close(self, reason: str = "shutdown") -> None:
+        """Finish every open episode, wait for the commits, then keep retrying journals whose upload
+        failed for up to `drain_s` (a pod's disk may not outlive the pod)."""
         for slot in range(len(self.open)):
             self.finish(slot, reason)
         self._pool.shutdown(wait=True)
+        deadline = time.monotonic() + self.drain_s
+        backoff = Backoff(base=0.5, cap=10.0)
+        while self.pending_journals() and time.monotonic() < deadline:
+            time.sleep(min(backoff.next(), max(0.0, deadline - time.monotonic())))
+            self._sweep()
+        left = self.pending_journals()
+        if left:
+            log.error(
+                "%d episode(s) not yet stored; their journals stay in %s for the next worker",
+                len(left),
+                self.journal_dir,
+            )
 
-
-def raw_command(cmd: Any) -> np.ndarray:
-    """The command as received, flattened (NaN where the mode has no such field)."""
-    out = np.full(RAW_ACTION_DIM, np.nan)
-    if cmd is None:
-        return out
-    if cmd.pose is not None:
-        out[0:3], out[3:7] = cmd.pose.p, cmd.pose.q
-    out[7] = float(cmd.engaged)
-    if cmd.twist is not None:
-        out[8:11], out[11:14] = cmd.twist.v, cmd.twist.w
-    out[14] = float(cmd.gripper_closed)
-    out[15] = 0.0 if cmd.mode == "pose" else 1.0
-    return out
+    def pending_journals(self) -> list[Path]:
+        return sorted(self.journal_dir.glob(f"*{JOURNAL_SUFFIX}"))

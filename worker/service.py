@@ -34,8 +34,9 @@ from protocol.registry import Registry
 from protocol.settings import Settings
 from protocol.streams import ControlMessage
 from worker import metrics
+from worker.actions import raw_command
 from worker.engine import VectorEnv
-from worker.recorder import Recorder, raw_command
+from worker.recorder import Recorder
 from worker.slots import SlotTable
 from worker.tasks import TaskSpec, get_task, timestep_of, with_timestep
 from worker.tick import Drain, EndEpisode, Keyframe, Plan, ResetSlot, SlotEffect, StartEpisode, TickCore
@@ -129,7 +130,17 @@ class WorkerService:
             run = settings.run or time.strftime("%Y%m%d", time.gmtime())
             env_kwargs = {"substeps": spec.substeps, "timestep": timestep_of(spec)}
             recorder = Recorder(
-                settings.data_dir, task, region, run, env.model_xml(), env_kwargs, slots, score_fn=spec.score
+                settings.data_dir,
+                task,
+                region,
+                run,
+                env.model_xml(),
+                env_kwargs,
+                slots,
+                model=env.stored_model(),
+                storage_url=settings.storage_url,
+                description=spec.description,
+                score_fn=spec.score,
             )
         return cls(settings, spec, pool, client, env, worker_id=worker_id, recorder=recorder, video=pipeline)
 
@@ -319,6 +330,7 @@ class WorkerService:
                     obs=obs[j],
                     success=rec.success,
                     times=rec.times,
+                    target=rec.target,
                 )
         fenced = self.registry.publish(self.pool, self.id, out.states, STATE_MAXLEN)
         if fenced:  # the registry gave these slots away (we were cut off): check our lease now
