@@ -30,6 +30,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from dataset.episode import xyzw_to_wxyz
 from protocol import quat as quatlib
 from worker import scene
 from worker.tasks import SubGoal, TaskSpec
@@ -203,8 +204,10 @@ def score_episode(
     pose only),
     `time_limit_s`."""
     ee_p = np.asarray(obs["robot0_eef_pos"], float)
-    ee_q = np.asarray(obs["robot0_eef_quat"], float)
-    objects = np.asarray(obs["object"], float).reshape(len(ee_p), n, 7)
+    # Recorded quaternions are xyzw (robosuite's order, docs/data.md); the geometry here is wxyz.
+    ee_q = xyzw_to_wxyz(np.asarray(obs["robot0_eef_quat"], float))
+    objects = np.asarray(obs["object"], float).reshape(len(ee_p), n, 7).copy()
+    objects[..., 3:] = xyzw_to_wxyz(objects[..., 3:])
     stage = np.asarray(obs["subgoal_stage"], int).reshape(-1)
     t = np.asarray(t, float) - float(t[0]) if len(t) else np.zeros(0)
     limit = scoring.time_limit_s
