@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import secrets
-import signal
 import sys
 import time
 from pathlib import Path
@@ -37,21 +36,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 
 def run(args: argparse.Namespace) -> int:
-    from cobalt.up import Platform, port_in_use, start_redis, wait_healthy
+    from cobalt.up import Platform, port_in_use, start_redis, stop_on_signals, wait_healthy
     from protocol.local import Child, gateway_argv
 
     probe = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
     if port_in_use(probe, args.port):
         raise SystemExit(f"port {args.port} is already in use; pick another with --port")
     platform = Platform()
-    stopping = False
-
-    def on_signal(signum: int, _frame: object) -> None:
-        nonlocal stopping
-        stopping = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_on_signals()
     try:
         url = start_redis(platform)
         env = dict(os.environ, COBALT_REDIS_URL=url, PYTHONUNBUFFERED="1")
@@ -105,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
             token = create_token(secret, "operator", [args.station], 12 * 3600, time.time())
             print(f"  tokens required; a 12 h operator token:\n  {token}")
         print("  Ctrl-C stops the arm and everything else.\n", flush=True)
-        while not stopping:
+        while not stop.is_set():
             if platform.dead():
                 print(f"cobalt robot: {', '.join(platform.dead())}; stopping", file=sys.stderr)
                 return 1

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.request
 from collections.abc import Callable
@@ -115,6 +116,19 @@ class Scaling:
     scale_down_delay_s: float = 30.0
 
 
+def stop_on_signals() -> threading.Event:
+    """SIGINT and SIGTERM ask a foreground platform (`cobalt up`, `cobalt robot`) to stop cleanly:
+    the returned event is set, and the caller's loop stops its children in order."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return stop
+
+
 def up(
     host: str,
     port: int,
@@ -130,14 +144,7 @@ def up(
     if port_in_use(host, port):
         raise SystemExit(f"port {port} on {host} is already in use; pick another with --port")
     platform = Platform()
-    stopping = False
-
-    def on_signal(signum: int, _frame: object) -> None:
-        nonlocal stopping
-        stopping = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_on_signals()
     try:
         url = redis_url or start_redis(platform)
         env = dict(os.environ, COBALT_REDIS_URL=url, PYTHONUNBUFFERED="1")
@@ -194,7 +201,7 @@ def up(
             print(f"  Prometheus at {monitor.url}/ (alerts: {monitor.url}/alerts)")
         print("  Ctrl-C stops everything.\n", flush=True)
         last = pool.last
-        while not stopping:
+        while not stop.is_set():
             if platform.dead():
                 print(f"cobalt up: {', '.join(platform.dead())}; stopping", file=sys.stderr)
                 return 1
