@@ -6,6 +6,11 @@ baseline profile (x264's baseline is constrained baseline, `42e0..`, which every
 stack decodes), a keyframe every `gop` frames (2 s) and on request. The output is Annex-B with the
 SPS/PPS repeated before every IDR, so a viewer can start decoding at any keyframe without
 out-of-band parameter sets.
+
+On a GPU node the same contract comes from NVENC (`codec="h264_nvenc"`, chosen by
+`worker.backends`): preset p1 with tune ull (ultra-low latency: no B-frames, no lookahead, one
+access unit per frame), profile baseline, CBR at the same bitrate, forced IDRs, and, since the
+context has no global header, SPS/PPS repeated before every IDR in Annex-B.
 """
 
 from __future__ import annotations
@@ -29,8 +34,36 @@ class EncodedFrame:
     pts: int  # 90 kHz
 
 
+CODECS = ("libx264", "h264_nvenc")
+
+
+def codec_options(codec: str, gop: int, kbps: int) -> dict[str, str]:
+    """The encoder's private options for the stream contract above (low latency, baseline, IDRs)."""
+    if codec == "h264_nvenc":
+        return {
+            "preset": "p1",
+            "tune": "ull",
+            "profile": "baseline",
+            "rc": "cbr",
+            "zerolatency": "1",
+            "delay": "0",
+            "forced-idr": "1",
+            "bf": "0",
+        }
+    return {
+        "preset": "ultrafast",
+        "tune": "zerolatency",
+        "profile": "baseline",
+        "forced-idr": "1",  # a requested I frame is an IDR, where a decoder can start
+        "x264-params": (
+            f"keyint={gop}:min-keyint={gop}:scenecut=0:repeat-headers=1:annexb=1:"
+            f"vbv-maxrate={kbps}:vbv-bufsize={kbps}"  # 1 s of buffer: caps the bursts
+        ),
+    }
+
+
 class SessionEncoder:
-    """One libx264 encoder for one session's picture stream; not thread-safe."""
+    """One H.264 encoder (libx264 or h264_nvenc) for one session's picture stream; not thread-safe."""
 
     def __init__(
         self,
@@ -40,11 +73,15 @@ class SessionEncoder:
         fps: float = 20.0,
         gop: int = 40,
         threads: int = 1,
+        codec: str = "libx264",
     ) -> None:
+        if codec not in CODECS:
+            raise ValueError(f"codec must be one of {CODECS}, got {codec!r}")
         if width % 2 or height % 2:
             raise ValueError(f"yuv420p needs even frame sizes, got {width}x{height}")
         self.width, self.height = width, height
-        ctx = av.CodecContext.create("libx264", "w")
+        self.codec = codec
+        ctx = av.CodecContext.create(codec, "w")
         ctx.width, ctx.height = width, height
         ctx.pix_fmt = "yuv420p"
         ctx.time_base = Fraction(1, PTS_HZ)
@@ -54,16 +91,7 @@ class SessionEncoder:
         ctx.max_b_frames = 0
         ctx.thread_count = threads  # auto threads buy nothing at these sizes (and there are N encoders)
         kbps = max(1, bitrate // 1000)
-        ctx.options = {
-            "preset": "ultrafast",
-            "tune": "zerolatency",
-            "profile": "baseline",
-            "forced-idr": "1",  # a requested I frame is an IDR, where a decoder can start
-            "x264-params": (
-                f"keyint={gop}:min-keyint={gop}:scenecut=0:repeat-headers=1:annexb=1:"
-                f"vbv-maxrate={kbps}:vbv-bufsize={kbps}"  # 1 s of buffer: caps the bursts
-            ),
-        }
+        ctx.options = codec_options(codec, gop, kbps)
         ctx.open()
         self._ctx = ctx
         self._force_key = True  # the first frame is an IDR anyway; keep the flag honest

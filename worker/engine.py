@@ -42,8 +42,31 @@ def _as_index(idx: np.ndarray) -> slice | np.ndarray:
     return idx
 
 
+Engine = Literal["mujoco", "warp"]
+
+
+def make_engine(
+    engine: str,
+    task: TaskSpec,
+    n_slots: int,
+    threads: int = 2,
+    device: str | None = None,
+    model: mujoco.MjModel | None = None,
+) -> VectorEnv:
+    """The named engine (`worker.backends` picks it): this VectorEnv, or MuJoCo Warp's WarpEnv."""
+    if engine == "mujoco":
+        return VectorEnv(task, n_slots, threads=threads, model=model)
+    if engine == "warp":
+        from worker.warp_engine import WarpEnv  # imports warp: only where it is asked for
+
+        return WarpEnv(task, n_slots, device=device, model=model)
+    raise ValueError(f"engine must be mujoco or warp, got {engine!r}")
+
+
 class VectorEnv:
     """N independent copies of one task sharing one compiled model."""
+
+    engine = "mujoco"  # recorded with each demo (env_kwargs.engine): replay uses the same engine
 
     def __init__(
         self,

@@ -26,7 +26,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from worker import actions as act
-from worker.engine import VectorEnv
+from worker.engine import VectorEnv, make_engine
 from worker.tasks import TASKS, TaskSpec, get_task, timestep_of, with_timestep
 
 NAMESPACE = "cobalt"
@@ -60,10 +60,13 @@ class TaskSlots:
     action is decoded from it, not from the measured pose, as the worker does.
     """
 
-    def __init__(self, task: TaskSpec, n: int, threads: int = 1, model: Any = None) -> None:
-        """`model`: a compiled MjModel to run instead of the task's (replay from a stored model)."""
+    def __init__(
+        self, task: TaskSpec, n: int, threads: int = 1, model: Any = None, engine: str = "mujoco"
+    ) -> None:
+        """`model`: a compiled MjModel to run instead of the task's (replay from a stored model);
+        `engine`: the one that recorded the demo (mujoco or warp)."""
         self.task = task
-        self.engine = VectorEnv(task, n, threads=threads, model=model)
+        self.engine = make_engine(engine, task, n, threads=threads, model=model)
         self.n = n
         self.max_step = task.max_lin_speed * task.dt
         self.max_turn = task.max_ang_speed * task.dt

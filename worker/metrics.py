@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from prometheus_client import Counter, Gauge, Histogram
+from prometheus_client import Counter, Gauge, Histogram, Info
 
 from dataset.journal import count_waiting
 
@@ -34,6 +34,12 @@ VIDEO_KEYFRAMES = Counter("cobalt_worker_video_keyframes_total", "Keyframes publ
 JOURNALS_WAITING = Gauge(
     "cobalt_worker_journals_waiting",
     "Episode journals in the worker's journal directory that no live writer holds: demos not yet written out",
+    ["task", "region"],
+)
+# Exposed as cobalt_worker_backend_info{task,region,render,render_device,encoder,engine} 1.
+BACKEND = Info(
+    "cobalt_worker_backend",
+    "The worker's backends (worker.backends): render egl|osmesa on gpu|cpu, encoder nvenc|x264, engine",
     ["task", "region"],
 )
 

@@ -5,7 +5,9 @@ so does this replay (through `gym_env.TaskSlots`, the same stepping the gymnasiu
 faithful recording reproduces every recorded state (divergence 0). The
 model is the exact one stored in the demo file (`model=`, MJB bytes), so a replay needs neither the
 recording machine's mesh paths nor today's scene code; without it the task's current code builds
-the model (`cobalt data replay --model code`: did the code change the physics?).
+the model (`cobalt data replay --model code`: did the code change the physics?). It replays with
+the engine that recorded the demo (`env_args.env_kwargs.engine`, default mujoco): MuJoCo Warp
+computes in float32, so one engine does not replay the other's demos exactly.
 """
 
 from __future__ import annotations
@@ -21,10 +23,16 @@ from worker.tasks import get_task, with_timestep
 class Replayer:
     """One single-slot engine per task, reused across demos."""
 
-    def __init__(self, task: str, timestep: float | None = None, model: StoredModel | None = None) -> None:
+    def __init__(
+        self,
+        task: str,
+        timestep: float | None = None,
+        model: StoredModel | None = None,
+        engine: str = "mujoco",
+    ) -> None:
         self.task = get_task(task) if not timestep else with_timestep(get_task(task), timestep)
         compiled = load_model(model.mjb) if model is not None else None
-        self.slots = TaskSlots(self.task, 1, model=compiled)
+        self.slots = TaskSlots(self.task, 1, model=compiled, engine=engine)
         self.env = self.slots.engine
         self._one = np.array([True])
 

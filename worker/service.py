@@ -35,7 +35,9 @@ from protocol.settings import Settings
 from protocol.streams import ControlMessage
 from worker import metrics
 from worker.actions import raw_command
-from worker.engine import VectorEnv
+from worker.backends import render_spec
+from worker.engine import VectorEnv, make_engine
+from worker.probe import choose
 from worker.recorder import Recorder
 from worker.slots import SlotTable
 from worker.tasks import TaskSpec, get_task, timestep_of, with_timestep
@@ -120,15 +122,21 @@ class WorkerService:
         pool = PoolKeys(task, region)
         # Timeouts: a worker cut off from Redis must notice (and back off) rather than hang in a read.
         client = connect(settings.redis_url, socket_timeout=2.0, socket_connect_timeout=2.0)
-        env = VectorEnv(spec, slots, threads=threads)
-        render = parse_video(video, spec.render)  # None: video off
+        video_on = parse_video(video, spec.render) is not None
+        selection = choose(slots, video_on, spec.build_model())  # logs the choice and why
+        metrics.BACKEND.labels(task, region).info(selection.labels())
+        env = make_engine(selection.engine.name, spec, slots, threads=threads, device=selection.warp_device)
+        render = parse_video(video, render_spec(selection, spec.render))  # None: video off
         pipeline = None
         if render is not None:
-            pipeline = VideoPipeline(env.model, render, slots, spec.hz, (task, region), threads)
+            pipeline = VideoPipeline(
+                env.model, render, slots, spec.hz, (task, region), threads, codec=selection.codec
+            )
         recorder = None
         if settings.record:
             run = settings.run or time.strftime("%Y%m%d", time.gmtime())
-            env_kwargs = {"substeps": spec.substeps, "timestep": timestep_of(spec)}
+            # The engine goes with the demo: Warp (float32) does not replay a MuJoCo demo bit for bit.
+            env_kwargs = {"substeps": spec.substeps, "timestep": timestep_of(spec), "engine": env.engine}
             recorder = Recorder(
                 settings.data_dir,
                 task,

@@ -91,8 +91,10 @@ class VideoPipeline:
         labels: tuple[str, str] = ("", ""),
         threads: int = 1,
         flush_s: float = 0.01,
+        codec: str = "libx264",
     ) -> None:
         self.model = model
+        self.codec = codec  # libx264 or h264_nvenc (worker.backends decides)
         self.spec = spec
         self.hz = hz
         self.fps = hz / max(1, spec.fps_divisor)
@@ -168,7 +170,9 @@ class VideoPipeline:
     def _encoder(self, slot: int, session: str) -> SessionEncoder:
         enc = self._encoders[slot]
         if enc is None or self._sessions[slot] != session:
-            enc = SessionEncoder(self.spec.width, self.spec.height, self.spec.bitrate, self.fps, self.gop)
+            enc = SessionEncoder(
+                self.spec.width, self.spec.height, self.spec.bitrate, self.fps, self.gop, codec=self.codec
+            )
             self._encoders[slot], self._sessions[slot] = enc, session
         if self._want_key[slot]:
             enc.request_keyframe()
