@@ -178,6 +178,7 @@ def run_ticks(service: WorkerService, client: redis.Redis, n: int, ticks: int, w
     ms = 1000 * np.array(times)
     return {
         "n": n,
+        "mean": float(ms.mean()),
         "p50": float(np.percentile(ms, 50)),
         "p99": float(np.percentile(ms, 99)),
         "overruns": overruns / ticks,

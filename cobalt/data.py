@@ -202,7 +202,9 @@ def _replay(args: argparse.Namespace) -> int:
     from worker.replay import Replayer
 
     path = _local(args.file)
-    timestep = robomimic.env_args(path).get("env_kwargs", {}).get("timestep")  # recorded physics
+    recorded = robomimic.env_args(path).get("env_kwargs", {})
+    timestep = recorded.get("timestep")  # recorded physics
+    engine = recorded.get("engine", "mujoco")  # the engine that recorded the demos replays them
     replayers: dict[tuple[str, str], Replayer] = {}
     worst = 0.0
     rows = []
@@ -216,7 +218,8 @@ def _replay(args: argparse.Namespace) -> int:
             return 2
         key = (ep.task, ep.model_hash if args.model == "file" else "")
         if key not in replayers:
-            replayers[key] = Replayer(ep.task, timestep, model=ep.model if args.model == "file" else None)
+            model = ep.model if args.model == "file" else None
+            replayers[key] = Replayer(ep.task, timestep, model=model, engine=engine)
         div = replayers[key].divergence(ep.states, ep.actions)
         worst = max(worst, div)
         rows.append(

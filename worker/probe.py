@@ -64,11 +64,12 @@ def probe_codecs() -> tuple[frozenset[str], str]:
 def probe_warp() -> tuple[str | None, bool, str]:
     """(warp version, CUDA device present, error) for MuJoCo Warp."""
     try:
-        import mujoco_warp  # noqa: F401
         import warp
+
+        warp.config.quiet = True  # no banner in the worker's log (mujoco_warp initialises Warp)
+        import mujoco_warp  # noqa: F401
     except Exception as exc:
         return None, False, f"{type(exc).__name__}: {exc}"
-    warp.config.quiet = True  # no banner in the worker's log: the selection line says it
     try:
         cuda = bool(warp.get_cuda_device_count())
     except Exception:

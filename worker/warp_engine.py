@@ -33,13 +33,14 @@ class WarpUnavailable(RuntimeError):
 
 def _import_warp() -> tuple[Any, Any]:
     try:
-        import mujoco_warp
         import warp
+
+        warp.config.quiet = True
+        import mujoco_warp
     except Exception as exc:
         raise WarpUnavailable(
             f"MuJoCo Warp is not importable ({type(exc).__name__}: {exc}); pip install 'cobalt-teleop[warp]'"
         ) from exc
-    warp.config.quiet = True
     warp.init()  # compiled kernels are cached under WARP_CACHE_PATH (Warp's own variable), if set
     return warp, mujoco_warp
 

@@ -60,6 +60,7 @@ async def test_three_episodes_become_robomimic_demos_that_replay_exactly(
         data = f["data"]
         env_args = json.loads(data.attrs["env_args"])
         assert env_args["env_name"] == "lift" and "env_kwargs" in env_args and env_args["type"] == 2
+        assert env_args["env_kwargs"]["engine"] == "mujoco"  # replay uses the engine that recorded
         demos = sorted(data.keys())
         # The three driven episodes; the idle one that `leave` closed is no demo (dataset/keep.py).
         assert demos == ["demo_0", "demo_1", "demo_2"]

@@ -1,0 +1,87 @@
+"""The MuJoCo Warp engine (on Warp's CPU device) against the MuJoCo engine: same interface, same motion.
+
+Warp computes in float32, the CPU engine in float64, so the trajectories are compared within a
+stated tolerance, not bit for bit: after a 1 s rollout (20 ticks of 25 substeps: reach down, close
+the gripper) every slot's TCP and object positions agree within TOL_M. Warp compiles its kernels on
+first use (~4 min on this 2-core machine), cached under WARP_CACHE_PATH, hence `slow`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# Before Warp initialises: keep the compiled kernels between runs (Warp reads this itself).
+os.environ.setdefault("WARP_CACHE_PATH", str(Path(tempfile.gettempdir()) / "cobalt-warp-kernels"))
+pytest.importorskip("mujoco_warp", reason="pip install 'cobalt-teleop[warp]'")
+
+from worker.engine import VectorEnv, make_engine
+from worker.tasks import TASKS, get_task
+from worker.warp_engine import WarpEnv, WarpUnavailable, unsupported_reason
+
+TOL_M = 1e-4  # 0.1 mm: measured ~3e-6 m after 40 ticks of Lift
+TICKS = 20
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+
+
+def _rollout(env: VectorEnv, active: np.ndarray) -> list[np.ndarray]:
+    """Reach 8 cm down, close the gripper at tick 12; returns [TCP pos, object obs] per tick."""
+    slots = list(range(env.n_slots))
+    for s in slots:
+        env.reset(s, seed=s)
+    pos0, quat0 = env.ee_poses(slots)
+    out = []
+    for k in range(TICKS):
+        pos = pos0 + np.array([0.0, 0.0, -0.004 * min(k + 1, 20)])
+        grip = np.full(len(slots), 1.0 if k >= 12 else 0.0)
+        env.step(pos, quat0, grip, active)
+        tcp, _ = env.ee_poses(slots)
+        obj = np.array([o["object"] for o in env.observations(slots)])
+        out.append(np.concatenate([tcp, obj], axis=1))
+    return out
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_warp_matches_mujoco_for_a_short_rollout(task: str) -> None:
+    spec = get_task(task)
+    reason = unsupported_reason(spec.build_model())
+    if reason:  # the engine refuses it clearly; nothing to compare
+        with pytest.raises(WarpUnavailable, match="does not support"):
+            WarpEnv(spec, 2, device="cpu")
+        pytest.skip(f"MuJoCo Warp does not support {task}: {reason}")
+    active = np.array([True, True, False])  # slot 2 idles: it must not move
+    with VectorEnv(spec, 3, threads=1) as ref, make_engine("warp", spec, 3, device="cpu") as warp:
+        assert warp.engine == "warp" and ref.engine == "mujoco"
+        a, b = _rollout(ref, active), _rollout(warp, active)
+        assert np.abs(a[-1] - a[0]).max() > 0.05  # the arm really moved (8 cm)
+        worst = max(float(np.abs(x - y).max()) for x, y in zip(a, b, strict=True))
+        assert worst < TOL_M, f"Warp diverged from MuJoCo by {worst:.3g} m"
+        # The idle slot did not move: exactly where the CPU engine (which never steps it) left it.
+        np.testing.assert_array_equal(warp.get_state(2), ref.get_state(2))
+        np.testing.assert_allclose(warp.states([0, 1]), ref.states([0, 1]), atol=1e-3)
+
+
+def test_set_state_carries_over_to_the_device() -> None:
+    """A state restored on the host is what Warp steps from (replay starts from recorded states)."""
+    spec = get_task("lift")
+    with WarpEnv(spec, 1, device="cpu") as warp, VectorEnv(spec, 1, threads=1) as ref:
+        warp.reset(0, seed=3)
+        pos, quat = warp.ee_pose(0)
+        for _ in range(3):
+            warp.step((pos + np.array([0.05, 0.0, 0.0]))[None], quat[None], np.zeros(1), np.ones(1, bool))
+        moved = warp.get_state(0)
+        ref.set_state(0, moved)
+        warp.reset(0, seed=0)
+        warp.set_state(0, moved)
+        for env in (ref, warp):
+            env.step(pos[None], quat[None], np.zeros(1), np.ones(1, bool))
+        assert np.abs(warp.ee_pose(0)[0] - ref.ee_pose(0)[0]).max() < TOL_M
+
+
+def test_an_unknown_engine_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="engine must be mujoco or warp"):
+        make_engine("physx", get_task("lift"), 1)
