@@ -85,3 +85,27 @@ def test_set_state_carries_over_to_the_device() -> None:
 def test_an_unknown_engine_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="engine must be mujoco or warp"):
         make_engine("physx", get_task("lift"), 1)
+
+
+def test_a_warp_demo_replays_with_the_warp_engine() -> None:
+    """States recorded by the Warp engine replay exactly with it; the MuJoCo engine drifts (float32)."""
+    from worker.replay import Replayer
+
+    recorder = Replayer("lift", engine="warp")
+    actions = np.zeros((6, 7))
+    actions[:, 2] = -1.0  # full speed down
+    actions[3:, 6] = 1.0  # then close the gripper
+    states = []
+    for a in actions:
+        states.append(recorder.env.get_state(0))
+        recorder._step(None, None, a)
+    states = np.array(states)
+    recorder.close()
+    same, other = Replayer("lift", engine="warp"), Replayer("lift", engine="mujoco")
+    try:
+        assert same.env.engine == "warp" and other.env.engine == "mujoco"
+        exact, drift = same.divergence(states, actions), other.divergence(states, actions)
+        assert exact <= 1e-9 < drift, (exact, drift)
+    finally:
+        same.close()
+        other.close()
