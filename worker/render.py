@@ -3,7 +3,9 @@
 A GL context is current in one thread only, so the renderer is created in, and used from, the tick
 thread: every active slot is drawn in turn (`update_scene(data[slot])` + `render()` into one
 preallocated buffer). On a CPU node this is Mesa's llvmpipe through EGL (`MUJOCO_GL=egl`, which
-`worker/__init__.py` defaults to), on a GPU node the driver's EGL: the same code path.
+`worker/__init__.py` defaults to), on a GPU node the driver's EGL: the same code path. Which one,
+and the spec it draws (the task's CPU spec, or `backends.full_quality` on an NVIDIA device), is
+`worker.backends`'s choice; the device of a multi-GPU node is MUJOCO_EGL_DEVICE_ID.
 """
 
 from __future__ import annotations
