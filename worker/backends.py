@@ -194,13 +194,19 @@ def _engine(env: Mapping[str, str], probe: Probe, slots: int) -> tuple[Choice, s
         return Choice("warp", f"requested, warp {probe.warp_version} on {device}{note}"), device
     if wanted == "mujoco":
         return Choice("mujoco", "requested"), ""
+    if slots < WARP_AUTO_MIN_SLOTS:
+        return Choice("mujoco", f"auto: {slots} slots < {WARP_AUTO_MIN_SLOTS}, batching does not pay"), ""
     if warp_why:
         return Choice("mujoco", f"auto: Warp unavailable ({warp_why})"), ""
     if not probe.warp_cuda:
         return Choice("mujoco", "auto: Warp has no CUDA device"), ""
-    if slots < WARP_AUTO_MIN_SLOTS:
-        return Choice("mujoco", f"auto: {slots} slots < {WARP_AUTO_MIN_SLOTS}, batching does not pay"), ""
     return Choice("warp", f"auto: CUDA device {index} and {slots} slots"), f"cuda:{index}"
+
+
+def wants_warp_probe(env: Mapping[str, str], slots: int) -> bool:
+    """Whether Warp could be chosen at all: importing it costs seconds, so the shell asks first."""
+    wanted = env.get("COBALT_ENGINE", "").strip().lower()
+    return wanted == "warp" or (wanted in ("", "auto") and slots >= WARP_AUTO_MIN_SLOTS)
 
 
 def select(env: Mapping[str, str], probe: Probe, slots: int = 1, video: bool = True) -> Selection:

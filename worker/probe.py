@@ -77,10 +77,11 @@ def probe_warp() -> tuple[str | None, bool, str]:
     return str(warp.config.version), cuda, ""
 
 
-def probe(video: bool = True) -> Probe:
+def probe(video: bool = True, warp: bool = True) -> Probe:
+    """The facts `backends.select` needs; GL and codecs only with video, Warp only if asked."""
     gl, vendor, renderer, gl_error = probe_gl() if video else (None, "", "", "video off")
     codecs, nvenc_error = probe_codecs() if video else (frozenset(), "video off")
-    warp_version, cuda, warp_error = probe_warp()
+    warp_version, cuda, warp_error = probe_warp() if warp else (None, False, "not probed")
     return Probe(gl, vendor, renderer, gl_error, codecs, nvenc_error, warp_version, cuda, warp_error)
 
 
@@ -95,7 +96,7 @@ def choose(
     Whether MuJoCo Warp supports the task's `model` is checked only where Warp would be chosen.
     """
     env = os.environ if env is None else env
-    found = probe(video)
+    found = probe(video, backends.wants_warp_probe(env, slots))
     selection = backends.select(env, found, slots, video)
     if selection.engine.name == "warp" and model is not None:
         from worker.warp_engine import unsupported_reason

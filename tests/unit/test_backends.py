@@ -14,6 +14,7 @@ from worker.backends import (
     gl_env,
     render_spec,
     select,
+    wants_warp_probe,
 )
 from worker.tasks import RenderSpec
 
@@ -190,6 +191,22 @@ def test_mujoco_requested_on_a_gpu_with_many_slots_is_mujoco() -> None:
 
 
 # ------------------------------------------------------------------ outputs
+@pytest.mark.parametrize(
+    ("env", "slots", "expected"),
+    [
+        ({}, WARP_AUTO_MIN_SLOTS - 1, False),  # auto cannot pick Warp: do not pay for importing it
+        ({}, WARP_AUTO_MIN_SLOTS, True),
+        ({"COBALT_ENGINE": "auto"}, WARP_AUTO_MIN_SLOTS, True),
+        ({"COBALT_ENGINE": "mujoco"}, 4096, False),
+        ({"COBALT_ENGINE": "warp"}, 1, True),
+    ],
+)
+def test_warp_is_probed_only_where_it_could_be_chosen(
+    env: dict[str, str], slots: int, expected: bool
+) -> None:
+    assert wants_warp_probe(env, slots) is expected
+
+
 def test_labels_and_description_carry_every_choice() -> None:
     sel = select({}, GPU, slots=128)
     assert sel.labels() == {"render": "egl", "render_device": "gpu", "encoder": "nvenc", "engine": "warp"}
