@@ -80,7 +80,6 @@ class WarpEnv(VectorEnv):
         contacts_per_slot: int = 64,
         **kwargs: Any,
     ) -> None:
-        self._wd = None  # the base constructor resets every slot before the device data exists
         super().__init__(task, n_slots, threads=threads, **kwargs)
         self._wp, self._mjw = _import_warp()
         self.device = device or default_device()
