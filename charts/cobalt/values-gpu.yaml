@@ -21,6 +21,9 @@ pools:
       limits: {memory: 16Gi, nvidia.com/gpu: 1}
     tolerations:
       - {key: nvidia.com/gpu, operator: Exists, effect: NoSchedule}
+    env:                                  # the worker image sets these too (docs/operations.md, GPU nodes)
+      - {name: MUJOCO_GL, value: egl}
+      - {name: NVIDIA_DRIVER_CAPABILITIES, value: "graphics,compute,utility,video"}
     affinity:
       nodeAffinity:
         requiredDuringSchedulingIgnoredDuringExecution:

@@ -337,6 +337,8 @@ def test_gpu_values_reach_the_worker_pods(helm: str) -> None:
     assert terms[0]["matchExpressions"][0]["key"] == "topology.kubernetes.io/region"
     assert pod["topologySpreadConstraints"][0]["topologyKey"] == "topology.kubernetes.io/zone"
     assert pod["terminationGracePeriodSeconds"] == 900
+    env = {e["name"]: e.get("value") for e in pod["containers"][0]["env"]}
+    assert env["MUJOCO_GL"] == "egl" and "graphics" in env["NVIDIA_DRIVER_CAPABILITIES"].split(",")
     dockerfile = (ROOT / "docker/worker.Dockerfile").read_text()
     assert "NVIDIA_DRIVER_CAPABILITIES=graphics,compute,utility" in dockerfile
     assert "MUJOCO_GL=egl" in dockerfile
