@@ -5,7 +5,8 @@ bit for bit, so the trajectories are compared within stated tolerances over a 1 
 ticks of 25 substeps: reach down, close the gripper): the TCP within TOL_TCP_M in every task; the
 object observation (positions and quaternions of the task's objects) within TOL_OBJ, looser
 where objects settle on contact from the first tick. Measured 2026-12-15 (max over the rollout):
-TCP ≤ 4.4e-7 m in all 8 tasks; objects 3.5e-7 assembly, 7.4e-5 cleanup, 3.4e-4 coffee, 1.1e-3
+TCP ≤ 4.4e-7 m in all 8 tasks then on main (eval_rotation and eval_trace, added since, pass
+too); objects 3.5e-7 assembly, 7.4e-5 cleanup, 3.4e-4 coffee, 1.1e-3
 kitchen, 7.4e-5 lift, 1.0e-4 mug_cleanup, 6.9e-4 stack, and 2.6e-2 pour, whose objects Warp does
 not follow (asserted as a known divergence, so a fix shows up). Warp compiles its kernels on
 first use (~4 min on this 2-core machine), cached under WARP_CACHE_PATH, hence `slow`.
