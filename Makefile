@@ -12,6 +12,12 @@ $(STAMP): pyproject.toml $(wildcard */__init__.py operator/*/__init__.py)
 	$(PY) -m pip install -q -e ".[test]"
 	touch $(STAMP)
 
+# Browser-test helpers from npm (package.json: iwer, the WebXR emulator the headset test injects).
+NODE_STAMP := node_modules/.installed
+$(NODE_STAMP): package.json package-lock.json
+	npm ci --no-audit --no-fund --loglevel=error
+	touch $(NODE_STAMP)
+
 system-deps:
 	./scripts/install-system-deps.sh
 
@@ -23,7 +29,7 @@ lint: $(STAMP)
 	$(VENV)/bin/lint-imports
 	$(VENV)/bin/mypy
 
-test: system-deps $(STAMP) lint
+test: system-deps $(STAMP) $(NODE_STAMP) lint
 	$(VENV)/bin/pytest -q $(PYTEST_ARGS)
 
 clean:

@@ -6,7 +6,7 @@ import { limitsFrom } from "./js/devices/common.js";
 import { snapshot } from "./js/devices/gamepad.js";
 import { HID_FILTERS } from "./js/devices/spacemouse.js";
 import { LatencyMeter, RateMeter } from "./js/latency.js";
-import { controlStatus, episodeSummary, fatalBanner, regionsFor } from "./js/session.js";
+import { controlStatus, episodeSummary, fatalBanner, handText, regionsFor } from "./js/session.js";
 import { Video } from "./js/rtc.js";
 
 const $ = (id) => document.getElementById(id);
@@ -198,6 +198,7 @@ function startDriving(assigned) {
   $("hid-btn").hidden = !(kind === "spacemouse" && "hid" in navigator);
   $("touch").hidden = kind !== "phone";
   $("estop-btn").hidden = !assigned.task_info?.robot; // a real arm: a stop button, always in reach
+  document.body.classList.toggle("phone", kind === "phone");
   setStatus(`driving ${assigned.task} (worker ${assigned.worker}, slot ${assigned.slot})`);
   app.video = new Video($("video"), send, app.meter, app.iceServers || []);
   app.video.start().catch((e) => ($("help").textContent = `video: ${e}`));
@@ -221,6 +222,7 @@ function act(actions) {
     if (a.type === "gripper") {
       app.gripperClosed = a.closed;
       $("hud-gripper").textContent = a.closed ? "closed" : "open";
+      $("grip-btn").classList.toggle("closed", a.closed);
     }
     send(a);
   }
@@ -279,6 +281,7 @@ function onState(st) {
   if (st.success) $("hud-success").textContent = "yes ✓";
   showGoals(st);
   showControl(st);
+  $("hud-hand").textContent = handText(st);
 }
 
 // Safety: a jump beyond the speed limit (a dropped phone) disables control until re-engaged; a
@@ -331,20 +334,29 @@ for (const type of ["keydown", "keyup"]) {
 }
 window.addEventListener("blur", () => app.device?.handle?.({ type: "blur" }));
 
+// One WebHID input report into the 3D mouse's mapping (the device test page and tests replay recorded ones).
+app.onHidReport = (reportId, data) => app.device?.kind === "spacemouse" && act(app.device.handle({ reportId, data }));
+
 async function connectHid() {
   const [dev] = await navigator.hid.requestDevice({ filters: HID_FILTERS });
   if (!dev) return;
   await dev.open();
   app.hidDevice = dev;
-  dev.addEventListener("inputreport", (ev) => act(app.device.handle({ reportId: ev.reportId, data: ev.data })));
+  dev.addEventListener("inputreport", (ev) => app.onHidReport(ev.reportId, ev.data));
 }
 
 async function startXR() {
   const mode = app.deviceKind === "vr" ? "immersive-vr" : "immersive-ar";
   const xrSession = await navigator.xr.requestSession(mode, { optionalFeatures: ["local-floor"] });
+  app.xrSession = xrSession;
+  xrSession.addEventListener("end", () => (app.xrSession = null));
+  const { gl, layer } = await xrLayer(xrSession);
   const space = await xrSession.requestReferenceSpace("local").catch(() => xrSession.requestReferenceSpace("viewer"));
   const onFrame = (_t, frame) => {
     xrSession.requestAnimationFrame(onFrame);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, layer.framebuffer);
+    gl.clearColor(0.07, 0.08, 0.1, app.deviceKind === "phone" ? 0 : 1); // AR: the camera shows through
+    gl.clear(gl.COLOR_BUFFER_BIT);
     if (app.deviceKind === "phone") {
       const pose = frame.getViewerPose(space);
       if (pose) app.device.handle({ type: "xrpose", ...pick(pose.transform) });
@@ -359,6 +371,18 @@ async function startXR() {
     }
   };
   xrSession.requestAnimationFrame(onFrame);
+}
+
+// A session without a base layer gets no animation frames (WebXR spec), so no poses and no input:
+// the headset and the AR phone would sit still. Every XR session gets a WebGL layer first.
+async function xrLayer(xrSession) {
+  const canvas = document.createElement("canvas");
+  const gl = canvas.getContext("webgl2", { xrCompatible: true }) || canvas.getContext("webgl", { xrCompatible: true });
+  if (!gl) throw new Error("this browser has no WebGL, which XR needs");
+  await gl.makeXRCompatible?.();
+  const layer = new XRWebGLLayer(xrSession, gl);
+  await xrSession.updateRenderState({ baseLayer: layer });
+  return { gl, layer };
 }
 
 function pick(t) {
@@ -402,7 +426,10 @@ $("xr-btn").onclick = () => startXR().catch((e) => ($("help").textContent = `XR:
 $("grip-btn").onclick = () => act(app.device?.handle({ type: "gripper" }) || []);
 const clutch = (down) => () => {
   app.device?.handle({ type: "clutch", down });
-  if (down && app.deviceKind === "phone" && !app.orientationOn && !("xr" in navigator)) {
+  $("clutch-btn").classList.toggle("held", down);
+  // Orientation drives the phone unless an XR session gives its pose (Chrome has navigator.xr on every
+  // platform, so its presence says nothing about whether AR runs: only a started session does).
+  if (down && app.deviceKind === "phone" && !app.orientationOn && !app.xrSession) {
     app.orientationOn = true;
     enableOrientation().catch((e) => ($("help").textContent = `motion: ${e}`));
   }

@@ -2,7 +2,7 @@
 import assert from "node:assert/strict";
 import { test } from "node:test";
 
-import { controlStatus, episodeSummary, fatalBanner, regionsFor } from "../../gateway/web/js/session.js";
+import { controlStatus, episodeSummary, fatalBanner, handText, regionsFor } from "../../gateway/web/js/session.js";
 
 test("fatal auth errors stop the page and ask for a token; other errors do not", () => {
   for (const code of ["not_authenticated", "auth_invalid", "auth_expired", "auth_revoked"]) {
@@ -33,4 +33,9 @@ test("an episode summary says whether it was kept and shows both verdicts", () =
   const s = episodeSummary({ episode: 4, kept: true, demo: "demo_7", reason: "end", success: false,
     operator_success: true, metrics: { path_length_m: 0.5 } });
   assert.match(s, /saved as demo_7 \(end; simulator: no success, you said success\): path 0\.50 m/);
+});
+
+test("the HUD's hand cell shows the worker's end-effector position and gripper opening", () => {
+  assert.equal(handText(null), "–");
+  assert.equal(handText({ ee: { p: [0.5, -0.01234, 0.3] }, gripper: 0.25 }), "x 0.500 y -0.012 z 0.300 m · gripper 25% open");
 });

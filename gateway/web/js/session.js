@@ -42,3 +42,12 @@ export function episodeSummary(m) {
   return `episode ${m.episode} saved as ${m.demo} (${m.reason}; ${sim}${verdict}): path ${f(q.path_length_m)} m, ` +
     `time ${f(q.duration_s, 1)} s, jitter ${f(q.jitter_trans_mps2, 1)} m/s², latency ${f(1000 * q.latency_mean_s, 0)} ms`;
 }
+
+// The HUD's "hand" cell: where the worker says the end effector is and how open the gripper is, so
+// an operator (and a test) sees the device's effect in the robot's state, not in what was sent.
+export function handText(state) {
+  if (!state?.ee?.p) return "–";
+  const [x, y, z] = state.ee.p.map((c) => c.toFixed(3));
+  const g = typeof state.gripper === "number" ? ` · gripper ${Math.round(100 * state.gripper)}% open` : "";
+  return `x ${x} y ${y} z ${z} m${g}`;
+}
