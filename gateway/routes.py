@@ -92,8 +92,12 @@ def response(status: HTTPStatus, body: bytes, content_type: str) -> Response:
     return Response(status.value, status.phrase, headers, body)
 
 
+# Pages by their short address: the client, and the device test page operators open before joining.
+PAGES = {"": "index.html", "/": "index.html", "/devices": "devices.html"}
+
+
 def static(path: str) -> Response:
-    rel = "index.html" if path in ("", "/") else path.lstrip("/")
+    rel = PAGES.get(path, path.lstrip("/"))
     target = (WEB_ROOT / rel).resolve()
     if WEB_ROOT.resolve() not in target.parents or not target.is_file():
         return response(HTTPStatus.NOT_FOUND, b"not found\n", "text/plain")

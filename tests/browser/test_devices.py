@@ -283,3 +283,50 @@ def test_iwer_headset_controller_moves_the_arm(browser: object, platform: object
         no_errors(page)
     finally:
         ctx.close()
+
+
+FORWARD = r"/twist v 0\.(?!00)\d\d -?0\.00 -?0\.00/"  # JS: a forward (+x) twist on a card
+
+
+def test_device_page_shows_live_what_each_device_sends(browser: object, platform: object) -> None:
+    """/devices: before joining, each card says whether the device is there and what it would send."""
+    ctx = browser.new_context()  # type: ignore[attr-defined]
+    ctx.add_init_script(GAMEPAD_SHIM)
+    try:
+        page = ctx.new_page()
+        page.goto(f"{platform.http_url}/devices")  # type: ignore[attr-defined]
+        page.wait_for_selector("#card-gamepad .state.ok", timeout=5_000)
+        assert "connected: Xbox 360 Controller" in page.inner_text("#card-gamepad .state")
+        assert "not detected" in page.inner_text("#card-spacemouse .state")
+        # gamepad: stick forward -> +x twist; A -> the gripper action
+        page.evaluate("window.__pad.axes[1] = -1; window.__pad.buttons[0] = {pressed: true, value: 1}")
+        page.wait_for_function(
+            f"{FORWARD}.test(document.querySelector('#card-gamepad .cmd').textContent)",
+            timeout=3_000,
+        )
+        assert '"closed":true' in page.inner_text("#card-gamepad .cmd")
+        # keyboard: W held -> +x twist
+        page.keyboard.down("KeyW")
+        page.wait_for_function(
+            "/keydown KeyW/.test(document.querySelector('#card-keyboard .raw').textContent)"
+            f" && {FORWARD}.test(document.querySelector('#card-keyboard .cmd').textContent)",
+            timeout=3_000,
+        )
+        page.keyboard.up("KeyW")
+        # 3D mouse: replayed reports -> the raw bytes and a +x twist
+        page.evaluate(
+            "([rid, bytes]) => window.devtest.onHidReport(rid, new DataView(new Uint8Array(bytes).buffer))",
+            list(SPACEMOUSE_PUSH[0]),
+        )
+        page.wait_for_selector("#card-spacemouse .state.ok", timeout=3_000)
+        assert "report 1: 03 00 fa fe 0b 00" in page.inner_text("#card-spacemouse .raw")
+        assert re.search(r"twist v 0\.(?!00)\d\d 0\.00 0\.00", page.inner_text("#card-spacemouse .cmd"))
+        # phone: motion enabled -> the orientation and an engaged pose
+        cdp = ctx.new_cdp_session(page)
+        cdp.send("DeviceOrientation.setDeviceOrientationOverride", {"alpha": 10, "beta": 60, "gamma": 5})
+        page.click("#motion-btn")
+        page.wait_for_selector("#card-phone .state.ok", timeout=3_000)
+        assert "beta 60.0°" in page.inner_text("#card-phone .raw")
+        assert "engaged" in page.inner_text("#card-phone .cmd")
+    finally:
+        ctx.close()
