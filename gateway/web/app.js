@@ -6,7 +6,7 @@ import { limitsFrom } from "./js/devices/common.js";
 import { snapshot } from "./js/devices/gamepad.js";
 import { HID_FILTERS } from "./js/devices/spacemouse.js";
 import { LatencyMeter, RateMeter } from "./js/latency.js";
-import { controlStatus, episodeSummary, fatalBanner, handText, regionsFor } from "./js/session.js";
+import { controlStatus, episodeSummary, fatalBanner, handText, hapticFor, regionsFor } from "./js/session.js";
 import { Video } from "./js/rtc.js";
 
 const $ = (id) => document.getElementById(id);
@@ -199,6 +199,7 @@ function startDriving(assigned) {
   $("touch").hidden = kind !== "phone";
   $("estop-btn").hidden = !assigned.task_info?.robot; // a real arm: a stop button, always in reach
   document.body.classList.toggle("phone", kind === "phone");
+  if (kind === "phone") keepAwake();
   setStatus(`driving ${assigned.task} (worker ${assigned.worker}, slot ${assigned.slot})`);
   app.video = new Video($("video"), send, app.meter, app.iceServers || []);
   app.video.start().catch((e) => ($("help").textContent = `video: ${e}`));
@@ -209,7 +210,22 @@ function startDriving(assigned) {
   document.activeElement?.blur?.();
 }
 
+// The phone is held still while driving: without a wake lock its screen dims mid-episode. The lock
+// is dropped when the page is hidden, so it is taken again when the page comes back.
+async function keepAwake() {
+  try {
+    app.wakeLock = await navigator.wakeLock?.request("screen");
+  } catch {
+    app.wakeLock = null; // refused (battery saver, no user gesture yet): the phone just dims as usual
+  }
+}
+document.addEventListener("visibilitychange", () => {
+  if (document.visibilityState === "visible" && app.deviceKind === "phone" && app.timers.length) keepAwake();
+});
+
 function stopDriving(keepView = false) {
+  app.wakeLock?.release?.().catch?.(() => {});
+  app.wakeLock = null;
   app.timers.forEach(clearInterval);
   app.timers = [];
   app.video?.stop();
@@ -270,6 +286,8 @@ function showGoals(st) {
 
 function onState(st) {
   const now = Date.now();
+  const buzz = app.deviceKind === "phone" ? hapticFor(app.lastState, st) : null;
+  if (buzz) navigator.vibrate?.(buzz);
   app.lastState = st;
   app.meter.onState(st, now);
   app.rate.add(st.tick, now);

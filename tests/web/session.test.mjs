@@ -2,7 +2,7 @@
 import assert from "node:assert/strict";
 import { test } from "node:test";
 
-import { controlStatus, episodeSummary, fatalBanner, handText, regionsFor } from "../../gateway/web/js/session.js";
+import { controlStatus, episodeSummary, fatalBanner, handText, hapticFor, regionsFor } from "../../gateway/web/js/session.js";
 
 test("fatal auth errors stop the page and ask for a token; other errors do not", () => {
   for (const code of ["not_authenticated", "auth_invalid", "auth_expired", "auth_revoked"]) {
@@ -38,4 +38,15 @@ test("an episode summary says whether it was kept and shows both verdicts", () =
 test("the HUD's hand cell shows the worker's end-effector position and gripper opening", () => {
   assert.equal(handText(null), "–");
   assert.equal(handText({ ee: { p: [0.5, -0.01234, 0.3] }, gripper: 0.25 }), "x 0.500 y -0.012 z 0.300 m · gripper 25% open");
+});
+
+test("the phone buzzes once when the cut-off trips and once on success", () => {
+  const s = (o) => ({ episode: 1, cutoff: false, success: false, ...o });
+  assert.deepEqual(hapticFor(s(), s({ cutoff: true })), [80, 60, 80]);
+  assert.equal(hapticFor(s({ cutoff: true }), s({ cutoff: true })), null);
+  assert.deepEqual(hapticFor(s(), s({ success: true })), [250]);
+  assert.equal(hapticFor(s({ success: true }), s({ success: true })), null);
+  assert.deepEqual(hapticFor(s({ success: true }), s({ episode: 2, success: true })), [250]);
+  assert.equal(hapticFor(s(), s()), null);
+  assert.equal(hapticFor(null, null), null);
 });

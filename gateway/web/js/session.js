@@ -51,3 +51,13 @@ export function handText(state) {
   const g = typeof state.gripper === "number" ? ` · gripper ${Math.round(100 * state.gripper)}% open` : "";
   return `x ${x} y ${y} z ${z} m${g}`;
 }
+
+// Haptics on the phone: a double buzz when the safety cut-off trips, a long one on success; once per
+// change (prev: the previous state or null). Returns a navigator.vibrate pattern or null.
+export function hapticFor(prev, state) {
+  if (!state) return null;
+  const sameEpisode = prev && prev.episode === state.episode;
+  if (state.cutoff && !(sameEpisode && prev.cutoff)) return [80, 60, 80];
+  if (state.success && !(sameEpisode && prev.success)) return [250];
+  return null;
+}
