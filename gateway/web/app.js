@@ -199,6 +199,9 @@ function startDriving(assigned) {
   $("touch").hidden = kind !== "phone";
   $("estop-btn").hidden = !assigned.task_info?.robot; // a real arm: a stop button, always in reach
   document.body.classList.toggle("phone", kind === "phone");
+  $("scale-row").hidden = !app.device.scaler;
+  $("scale").value = localStorage.getItem("cobalt-motion-scale") || "1";
+  if (app.device.scaler) app.device.scaler.scale = Number($("scale").value);
   if (kind === "phone") keepAwake();
   setStatus(`driving ${assigned.task} (worker ${assigned.worker}, slot ${assigned.slot})`);
   app.video = new Video($("video"), send, app.meter, app.iceServers || []);
@@ -430,6 +433,11 @@ function dragPad(el, plane) {
 
 // ------------------------------------------------------------------ buttons
 $("join-btn").onclick = () => join();
+$("scale").onchange = () => { // the operator's motion scaling (phone, VR): latched at the next engage
+  localStorage.setItem("cobalt-motion-scale", $("scale").value);
+  if (app.device?.scaler) app.device.scaler.scale = Number($("scale").value);
+  document.activeElement?.blur?.();
+};
 $("reset-btn").onclick = () => send({ type: "reset" });
 $("estop-btn").onclick = () => send({ type: "estop" });
 $("discard-btn").onclick = () => send({ type: "discard" }); // abandoned and not saved

@@ -236,6 +236,11 @@ def test_phone_orientation_and_touch_move_the_arm_as_on_ios(browser: object, pla
         ctx.close()
 
 
+# the right controller 8 cm forward (-z in WebXR) over 1.6 s, as a hand moves it
+MOVE_FORWARD = """() => new Promise((done) => { let i = 0; const c = window.__iwer.controllers.right;
+               const t = setInterval(() => { c.position.z -= 0.005;
+                 if (++i === 16) { clearInterval(t); done(); } }, 100); })"""
+
 IWER_SETUP = """
 window.__iwer = new IWER.XRDevice(IWER.metaQuest3);
 window.__iwer.installRuntime({ forceInstall: true });
@@ -262,11 +267,7 @@ def test_iwer_headset_controller_moves_the_arm(browser: object, platform: object
         # squeeze held (clutch), then the controller moves 8 cm forward (-z in WebXR) over ~1.6 s
         page.evaluate("window.__iwer.controllers.right.updateButtonValue('squeeze', 1)")
         page.wait_for_function("window.cobalt.device.command().engaged === true", timeout=3_000)
-        page.evaluate(
-            """() => new Promise((done) => { let i = 0; const c = window.__iwer.controllers.right;
-               const t = setInterval(() => { c.position.z -= 0.005;
-                 if (++i === 16) { clearInterval(t); done(); } }, 100); })"""
-        )
+        page.evaluate(MOVE_FORWARD)
         moved = wait_hand(
             page, lambda p, g: p[0] - before[0] > 0.05, "the controller's motion should move the hand +x"
         )
@@ -278,6 +279,17 @@ def test_iwer_headset_controller_moves_the_arm(browser: object, platform: object
         time.sleep(0.8)
         held, _ = hand(page)
         assert abs(held[0] - moved[0]) < 0.015, f"the arm must hold with the grip released: {moved} -> {held}"
+        # motion 0.5x (the operator's setting): the same 8 cm controller motion moves the arm about 4 cm
+        page.select_option("#scale", "0.5")
+        page.evaluate("window.__iwer.controllers.right.updateButtonValue('squeeze', 1)")
+        page.wait_for_function("window.cobalt.device.command().engaged === true", timeout=3_000)
+        page.evaluate(MOVE_FORWARD)
+        time.sleep(1.0)
+        half, _ = hand(page)
+        assert 0.02 < half[0] - held[0] < 0.06, f"at 0.5x, 8 cm should move the arm ~4 cm: {held} -> {half}"
+        page.evaluate(
+            "window.cobalt.device.command(); window.__iwer.controllers.right.updateButtonValue('squeeze', 0)"
+        )
         page.evaluate("window.__iwer.controllers.right.updateButtonValue('trigger', 1)")
         wait_hand(page, lambda p, g: g < 50, "the trigger should close the gripper")
         no_errors(page)

@@ -141,3 +141,24 @@ test("every device fits the command schema's bounds", () => {
   }
   assert.throws(() => createDevice("script", L));
 });
+
+test("motion scaling multiplies the motion since the engage point, latched per engage", async () => {
+  const { motionScaler } = await import("../../gateway/web/js/devices/common.js");
+  const s = motionScaler(0.5);
+  assert.deepEqual(s.apply([1, 1, 1], false), [1, 1, 1]);
+  assert.deepEqual(s.apply([1, 1, 1], true), [1, 1, 1]); // engage: no jump
+  assert.deepEqual(s.apply([1.2, 1, 0.8], true), [1.1, 1, 0.9]);
+  s.scale = 2; // mid-motion: latched until the next engage
+  assert.deepEqual(s.apply([1.2, 1, 0.8], true), [1.1, 1, 0.9]);
+  s.apply([1.2, 1, 0.8], false);
+  assert.deepEqual(s.apply([0, 0, 0], true), [0, 0, 0]);
+  assert.deepEqual(s.apply([0.1, 0, 0], true), [0.2, 0, 0]);
+  s.scale = -1; // ignored
+  assert.equal(s.scale, 2);
+  const vr = createVR({ scale: 0.5 });
+  const btn = (grip) => [{ pressed: false, value: 0 }, { pressed: grip, value: grip ? 1 : 0 }];
+  vr.handle({ type: "xrinput", position: { x: 0, y: 0, z: 0 }, orientation: { x: 0, y: 0, z: 0, w: 1 }, buttons: btn(true) });
+  vr.command();
+  vr.handle({ type: "xrinput", position: { x: 0, y: 0, z: -0.2 }, orientation: { x: 0, y: 0, z: 0, w: 1 }, buttons: btn(true) });
+  assert.deepEqual(vr.command().pose.p, [0.1, 0, 0]); // 20 cm forward -> 10 cm
+});

@@ -77,3 +77,28 @@ export function edges() {
     return !!pressed && !was;
   };
 }
+
+// Motion scaling for the pose devices (phone, VR): while engaged the output position is the engage
+// point plus `scale` times the device's motion since then, so 0.5 makes big arm motions fine and 2
+// reaches further. The scale is latched at each engage: changing it mid-motion would be a jump (the
+// worker's cut-off). Disengaged, the device position passes through (the worker holds anyway).
+export function motionScaler(initial = 1) {
+  let scale = initial;
+  let active = null; // {anchor, scale} while engaged
+  return {
+    set scale(s) {
+      if (Number.isFinite(s) && s > 0) scale = s;
+    },
+    get scale() {
+      return scale;
+    },
+    apply(p, engaged) {
+      if (!engaged) {
+        active = null;
+        return p;
+      }
+      if (!active) active = { anchor: p.slice(), scale };
+      return p.map((c, i) => active.anchor[i] + active.scale * (c - active.anchor[i]));
+    },
+  };
+}

@@ -6,7 +6,7 @@
 //         {type: "orientation", alpha, beta, gamma}  (degrees, as in DeviceOrientationEvent)
 //         {type: "drag", dx, dy, plane: "xy" | "z"}  (pixels; screen x right, y down)
 //         {type: "clutch", down}   {type: "gripper"} (toggle)
-import { axisAngle, pose, quatMul, xrToRobot } from "./common.js";
+import { axisAngle, motionScaler, pose, quatMul, xrToRobot } from "./common.js";
 
 const DEG = Math.PI / 180;
 
@@ -20,7 +20,8 @@ export function orientationToQuat(alpha, beta, gamma) {
   return quatMul(quatMul(qz, qx), qy);
 }
 
-export function createPhone({ metresPerPx = 0.0005 } = {}) {
+export function createPhone({ metresPerPx = 0.0005, scale = 1 } = {}) {
+  const scaler = motionScaler(scale);
   let p = [0, 0, 0];
   let q = [1, 0, 0, 0];
   let havePose = false;
@@ -58,7 +59,8 @@ export function createPhone({ metresPerPx = 0.0005 } = {}) {
       }
     },
     command() {
-      return havePose ? pose(p, q, engaged) : null;
+      return havePose ? pose(scaler.apply(p, engaged), q, engaged) : null;
     },
+    scaler, // the operator's motion scaling (translation; rotation is 1:1)
   };
 }

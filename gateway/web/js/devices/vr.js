@@ -3,9 +3,10 @@
 // button, xr-standard button 1) held = engaged; the trigger (button 0) closes the gripper while
 // pulled past 0.6 and opens it below 0.4 (hysteresis); A/X (button 4) resets the episode.
 // Input: {type: "xrinput", position: {x,y,z}, orientation: {x,y,z,w}, buttons: [{pressed, value}]}
-import { edges, pose, xrToRobot } from "./common.js";
+import { edges, motionScaler, pose, xrToRobot } from "./common.js";
 
-export function createVR() {
+export function createVR({ scale = 1 } = {}) {
+  const scaler = motionScaler(scale);
   const edge = edges();
   let last = null;
   let engaged = false;
@@ -30,7 +31,8 @@ export function createVR() {
       return actions;
     },
     command() {
-      return last ? pose(last.p, last.q, engaged) : null;
+      return last ? pose(scaler.apply(last.p, engaged), last.q, engaged) : null;
     },
+    scaler, // the operator's motion scaling (translation; rotation is 1:1)
   };
 }
