@@ -200,6 +200,7 @@ function startDriving(assigned) {
   $("estop-btn").hidden = !assigned.task_info?.robot; // a real arm: a stop button, always in reach
   document.body.classList.toggle("phone", kind === "phone");
   $("scale-row").hidden = !app.device.scaler;
+  $("align-btn").hidden = kind !== "phone";
   $("scale").value = localStorage.getItem("cobalt-motion-scale") || "1";
   if (app.device.scaler) app.device.scaler.scale = Number($("scale").value);
   if (kind === "phone") keepAwake();
@@ -450,15 +451,23 @@ $("leave-btn").onclick = () => send({ type: "leave" });
 $("hid-btn").onclick = () => connectHid().catch((e) => ($("help").textContent = `3D mouse: ${e}`));
 $("xr-btn").onclick = () => startXR().catch((e) => ($("help").textContent = `XR: ${e}`));
 $("grip-btn").onclick = () => act(app.device?.handle({ type: "gripper" }) || []);
+// One tap: the way the phone points now becomes the robot's forward (the orientation path; the tap
+// also asks iOS for motion permission if the clutch has not yet).
+$("align-btn").onclick = () => {
+  startOrientation();
+  app.device?.handle({ type: "align" });
+};
+// Orientation drives the phone unless an XR session gives its pose (Chrome has navigator.xr on every
+// platform, so its presence says nothing about whether AR runs: only a started session does).
+function startOrientation() {
+  if (app.deviceKind !== "phone" || app.orientationOn || app.xrSession) return;
+  app.orientationOn = true;
+  enableOrientation().catch((e) => ($("help").textContent = `motion: ${e}`));
+}
 const clutch = (down) => () => {
   app.device?.handle({ type: "clutch", down });
   $("clutch-btn").classList.toggle("held", down);
-  // Orientation drives the phone unless an XR session gives its pose (Chrome has navigator.xr on every
-  // platform, so its presence says nothing about whether AR runs: only a started session does).
-  if (down && app.deviceKind === "phone" && !app.orientationOn && !app.xrSession) {
-    app.orientationOn = true;
-    enableOrientation().catch((e) => ($("help").textContent = `motion: ${e}`));
-  }
+  if (down) startOrientation();
 };
 $("clutch-btn").addEventListener("pointerdown", clutch(true));
 $("clutch-btn").addEventListener("pointerup", clutch(false));

@@ -188,11 +188,12 @@ def test_phone_orientation_and_touch_move_the_arm_as_on_ios(browser: object, pla
         page = join(ctx, platform, "phone")
         cdp = ctx.new_cdp_session(page)
         cdp.send("DeviceOrientation.setDeviceOrientationOverride", {"alpha": 10, "beta": 60, "gamma": 0})
+        page.tap("#align-btn")  # one-tap align: the heading now (alpha 10) is forward; enables motion
+        page.wait_for_function("window.cobalt.orientationOn", timeout=3_000)
         before = settled(page)
         cx, cy = _centre(page, "#clutch-btn")
         px, py = _centre(page, "#pad-xy")
         _touch(cdp, "touchStart", [(cx, cy, 0)])  # hold the clutch ...
-        # the first hold enables DeviceOrientation (the iOS permission prompt comes from this tap)
         page.wait_for_function(
             "window.cobalt.orientationOn && window.cobalt.device.command()?.engaged", timeout=3_000
         )
@@ -287,9 +288,7 @@ def test_iwer_headset_controller_moves_the_arm(browser: object, platform: object
         time.sleep(1.0)
         half, _ = hand(page)
         assert 0.02 < half[0] - held[0] < 0.06, f"at 0.5x, 8 cm should move the arm ~4 cm: {held} -> {half}"
-        page.evaluate(
-            "window.cobalt.device.command(); window.__iwer.controllers.right.updateButtonValue('squeeze', 0)"
-        )
+        page.evaluate("window.__iwer.controllers.right.updateButtonValue('squeeze', 0)")
         page.evaluate("window.__iwer.controllers.right.updateButtonValue('trigger', 1)")
         wait_hand(page, lambda p, g: g < 50, "the trigger should close the gripper")
         no_errors(page)

@@ -162,3 +162,21 @@ test("motion scaling multiplies the motion since the engage point, latched per e
   vr.handle({ type: "xrinput", position: { x: 0, y: 0, z: -0.2 }, orientation: { x: 0, y: 0, z: 0, w: 1 }, buttons: btn(true) });
   assert.deepEqual(vr.command().pose.p, [0.1, 0, 0]); // 20 cm forward -> 10 cm
 });
+
+test("align takes the phone's heading as forward: tilts then map to the robot's axes whatever the heading", () => {
+  const ph = createPhone();
+  ph.handle({ type: "orientation", alpha: 90, beta: 0, gamma: 0 });
+  ph.handle({ type: "align" });
+  ph.handle({ type: "orientation", alpha: 90, beta: 20, gamma: 0 });
+  const ref = createPhone();
+  ref.handle({ type: "orientation", alpha: 0, beta: 20, gamma: 0 });
+  const close = (a, b) => a.every((x, i) => Math.abs(x - b[i]) < 1e-4);
+  assert.ok(close(ph.command().pose.q, ref.command().pose.q), `${ph.command().pose.q} vs ${ref.command().pose.q}`);
+  // not while engaged: re-aligning mid-motion would be a jump
+  ph.handle({ type: "clutch", down: true });
+  ph.handle({ type: "orientation", alpha: 0, beta: 20, gamma: 0 });
+  const before = ph.command().pose.q;
+  ph.handle({ type: "align" });
+  ph.handle({ type: "orientation", alpha: 0, beta: 20, gamma: 0 });
+  assert.deepEqual(ph.command().pose.q, before);
+});

@@ -5,7 +5,7 @@
 // Inputs: {type: "xrpose", position: {x,y,z}, orientation: {x,y,z,w}}
 //         {type: "orientation", alpha, beta, gamma}  (degrees, as in DeviceOrientationEvent)
 //         {type: "drag", dx, dy, plane: "xy" | "z"}  (pixels; screen x right, y down)
-//         {type: "clutch", down}   {type: "gripper"} (toggle)
+//         {type: "clutch", down}   {type: "gripper"} (toggle)   {type: "align"} (heading now = forward)
 import { axisAngle, motionScaler, pose, quatMul, xrToRobot } from "./common.js";
 
 const DEG = Math.PI / 180;
@@ -27,6 +27,8 @@ export function createPhone({ metresPerPx = 0.0005, scale = 1 } = {}) {
   let havePose = false;
   let engaged = false;
   let gripperClosed = false;
+  let alpha = 0; // the latest compass heading (degrees) and the one "align" took as forward
+  let yaw = 0;
   return {
     kind: "phone",
     handle(ev) {
@@ -38,7 +40,8 @@ export function createPhone({ metresPerPx = 0.0005, scale = 1 } = {}) {
         }
         case "orientation":
           if (ev.alpha == null && ev.beta == null) return [];
-          q = orientationToQuat(ev.alpha, ev.beta, ev.gamma);
+          alpha = ev.alpha || 0;
+          q = quatMul(axisAngle([0, 0, 1], -yaw * DEG), orientationToQuat(ev.alpha, ev.beta, ev.gamma));
           havePose = true;
           return [];
         case "drag":
@@ -47,6 +50,9 @@ export function createPhone({ metresPerPx = 0.0005, scale = 1 } = {}) {
           else p = [p[0] - ev.dy * metresPerPx, p[1] - ev.dx * metresPerPx, p[2]];
           p = p.map((c) => Math.max(-9.9, Math.min(9.9, c)));
           havePose = true;
+          return [];
+        case "align": // one tap: the way the phone points now is the robot's forward (not while engaged: a jump)
+          if (!engaged) yaw = alpha;
           return [];
         case "clutch":
           engaged = !!ev.down;
