@@ -369,7 +369,12 @@ async function connectHid() {
 
 async function startXR() {
   const mode = app.deviceKind === "vr" ? "immersive-vr" : "immersive-ar";
-  const xrSession = await navigator.xr.requestSession(mode, { optionalFeatures: ["local-floor"] });
+  // AR on a phone: without a DOM overlay the page (clutch, gripper) is not shown over the camera.
+  const ar = mode === "immersive-ar";
+  const xrSession = await navigator.xr.requestSession(mode, {
+    optionalFeatures: ar ? ["local-floor", "dom-overlay"] : ["local-floor"],
+    ...(ar ? { domOverlay: { root: document.body } } : {}),
+  });
   app.xrSession = xrSession;
   xrSession.addEventListener("end", () => (app.xrSession = null));
   const { gl, layer } = await xrLayer(xrSession);

@@ -7,6 +7,7 @@ asserts on the HUD's "hand" cell (the end-effector position and gripper opening 
   controllers; the test scripts the right controller's pose, squeeze (clutch) and trigger (gripper).
 - Phone (iOS path): a mobile viewport with touch; CDP `DeviceOrientation.setDeviceOrientationOverride`
   gives the orientation and CDP touch events hold the clutch and drag the translation pad.
+- Phone (Android path): IWER's Quest 3 in immersive-ar (IWER has no phone profile), mobile viewport.
 - Gamepad: a SHIM of `navigator.getGamepads()` from an init script (headless Chromium has no pads).
 - SpaceMouse: recorded WebHID input report bytes replayed into the page's parser (app.device.handle)
   exactly as the `inputreport` listener passes them; there is no HID device to open here.
@@ -339,5 +340,49 @@ def test_device_page_shows_live_what_each_device_sends(browser: object, platform
         page.wait_for_selector("#card-phone .state.ok", timeout=3_000)
         assert "beta 60.0°" in page.inner_text("#card-phone .raw")
         assert "engaged" in page.inner_text("#card-phone .cmd")
+    finally:
+        ctx.close()
+
+
+def test_phone_ar_session_moves_the_arm_as_on_android(browser: object, platform: object) -> None:
+    """Android path: WebXR immersive-ar's viewer pose. IWER has no phone profile (Meta headsets only), so
+    the emulated runtime is Quest 3's AR mode, in a mobile viewport with touch, driven as the phone."""
+    if not IWER.exists():
+        pytest.skip("node_modules/iwer is missing: `make test` installs it (npm ci)")
+    ctx = browser.new_context(  # type: ignore[attr-defined]
+        viewport={"width": 390, "height": 844}, is_mobile=True, has_touch=True
+    )
+    ctx.add_init_script(path=str(IWER))
+    ctx.add_init_script(IWER_SETUP)
+    try:
+        page = join(ctx, platform, "phone")
+        before = settled(page)
+        page.tap("#xr-btn")
+        page.wait_for_function(
+            "window.cobalt.xrSession && window.cobalt.device.command() !== null", timeout=5_000
+        )
+        assert not page.evaluate("window.cobalt.orientationOn")  # AR gives the pose: no orientation path
+        cdp = ctx.new_cdp_session(page)
+        cx, cy = _centre(page, "#clutch-btn")
+        # IWER has no dom-overlay: it lays its session canvas over the page, where Chrome on Android shows
+        # the page (the client requests dom-overlay). Let touches through to the page, as Chrome would.
+        page.evaluate("window.__iwer.canvasContainer.style.pointerEvents = 'none'")
+        top = page.evaluate(
+            f"document.elementFromPoint({cx}, {cy})?.id || document.elementFromPoint({cx}, {cy})?.tagName"
+        )
+        assert top == "clutch-btn", f"in the AR session the clutch must stay on top, found {top}"
+        _touch(cdp, "touchStart", [(cx, cy, 0)])
+        page.wait_for_function("window.cobalt.device.command().engaged === true", timeout=3_000)
+        page.evaluate(  # the phone (the XR viewer) 8 cm forward over 1.6 s
+            """() => new Promise((done) => { let i = 0;
+               const t = setInterval(() => { window.__iwer.position.z -= 0.005;
+                 if (++i === 16) { clearInterval(t); done(); } }, 100); })"""
+        )
+        moved = wait_hand(
+            page, lambda p, g: p[0] - before[0] > 0.05, "moving the phone forward should move +x"
+        )
+        assert abs(moved[1] - before[1]) < 0.02 and abs(moved[2] - before[2]) < 0.02, (before, moved)
+        _touch(cdp, "touchEnd", [])
+        no_errors(page)
     finally:
         ctx.close()
