@@ -19,7 +19,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 class RedisServer:
-    """A private redis-server on a free loopback port; restartable for fault tests."""
+    """A private redis-server on a free loopback port; restartable for fault tests.
+
+    It has DATABASES logical databases: every integration platform of the session gets one of its
+    own (tests/integration/conftest.py), so workers of one module never join another's pools."""
+
+    DATABASES = 256
 
     def __init__(self) -> None:
         if shutil.which("redis-server") is None:
@@ -34,7 +39,7 @@ class RedisServer:
         return f"redis://127.0.0.1:{self.port}/0"
 
     def start(self) -> None:
-        args = redis_server_argv(self.port, self.dir)
+        args = [*redis_server_argv(self.port, self.dir), "--databases", str(self.DATABASES)]
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:

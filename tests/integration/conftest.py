@@ -112,7 +112,7 @@ def wait_for(cond: Callable[[], Any], timeout: float, what: str) -> None:
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-_databases = iter(range(1, 16))
+_databases = iter(range(1, RedisServer.DATABASES))  # 0 is the fixtures' shared one
 
 
 def make_platform(redis_server: RedisServer, **env_extra: str) -> Platform:

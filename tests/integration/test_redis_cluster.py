@@ -49,8 +49,9 @@ def spread(c: RedisCluster, n: int) -> list[PoolKeys]:
 
 
 async def drive(c: Client, steps: int) -> dict:
-    for _ in range(steps):
-        await c.pose([0.0, 0.0, 0.01])
+    """Move the device 1 mm a step (an idle episode is no demo: dataset/keep.py)."""
+    for i in range(steps):
+        await c.pose([0.0, 0.0, 0.01 + 0.001 * (i % 40)])
         await asyncio.sleep(0.05)
     return await c.state_after(c.seq, timeout=20)
 

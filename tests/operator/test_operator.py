@@ -221,9 +221,11 @@ def test_a_session_claimed_while_the_operator_decides_is_not_drained(
             claimed.append((await self.claim(pool, "late", placement="packed")).worker)
         return seen
 
+    # Patch the registry first: were replicas raised first, a tick could see 3 replicas for a demand
+    # of 1 and drain both idle workers before any claim, and the late claim would only queue.
+    monkeypatch.setattr(AsyncRegistry, "status", status_then_claim)
     cluster.api("PATCH", f"/apis/apps/v1/namespaces/{NS}/deployments/race-a-workers",
                 {"spec": {"replicas": 3}})
-    monkeypatch.setattr(AsyncRegistry, "status", status_then_claim)
     eventually(lambda: claimed and replicas(cluster, "race-a") == 2, timeout=10)
     late = claimed[0]
     assert late in ("w1", "w2")
