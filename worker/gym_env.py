@@ -176,13 +176,16 @@ class CobaltEnv(gymnasium.Env):
         height: int | None = None,
         camera: str | None = None,
         terminate_on_success: bool = True,
+        engine: str = "mujoco",
     ) -> None:
+        """`engine`: the physics engine (`mujoco` or `warp`); a file's `env_kwargs.engine` names the
+        one its demos were recorded with, and replay is exact only on that one."""
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode {render_mode!r}; supported: {self.metadata['render_modes']}")
         self.task = resolve_task(task, timestep, substeps)
         self.metadata = {**self.metadata, "render_fps": self.task.hz}
         self.render_mode = render_mode
-        self.slots = TaskSlots(self.task, 1)
+        self.slots = TaskSlots(self.task, 1, engine=engine)
         self.engine = self.slots.engine
         self.observation_space = observation_space(self.engine)
         self.action_space = ACTION_SPACE
