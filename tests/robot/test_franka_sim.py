@@ -35,7 +35,10 @@ STATION = "franka"
 LIMITS = {"stale_command_ms": 250.0, "stale_video_ms": 1500.0}
 MAX_STEP = 0.25 / 20.0  # RobotLimits' default speed per 20 Hz cycle
 
-pytestmark = pytest.mark.timeout(240)
+# franky-sim runs a 1 kHz real-time loop; on a loaded 2-core machine it falls to 0.2-0.3x real time
+# and a motion can fail in its planner (a driver fault the test did not ask for). Such a run is
+# retried (pytest-rerunfailures) instead of hiding the test: a real regression fails every try.
+pytestmark = [pytest.mark.timeout(240), pytest.mark.flaky(reruns=2, reruns_delay=2)]
 COUNTS: dict[int, int] = {}  # commands sent per client (drive's i)
 
 
