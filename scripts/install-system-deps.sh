@@ -6,7 +6,8 @@
 # the alert unit tests and `cobalt up --prometheus`.
 set -euo pipefail
 need=()
-command -v redis-server >/dev/null || need+=(redis-server redis-tools)
+command -v redis-server >/dev/null || need+=(redis-server)
+command -v redis-cli >/dev/null || need+=(redis-tools)  # redis-cli --cluster create (tests/redis_cluster.py)
 command -v chromium >/dev/null || need+=(chromium chromium-driver)
 command -v ip >/dev/null || need+=(iproute2)
 command -v node >/dev/null || need+=(nodejs)  # node --test runs the web client's device tests
