@@ -7,9 +7,9 @@ import dataclasses
 import logging
 import os
 
-from prometheus_client import start_http_server
-
 from protocol.settings import Settings
+from worker import health_server
+from worker.health import HealthLimits, HealthState
 from worker.service import WorkerService, install_signal_handlers
 
 
@@ -30,17 +30,31 @@ def main(argv: list[str] | None = None) -> None:
         "--metrics-port",
         type=int,
         default=int(env.get("COBALT_METRICS_PORT", "0")),
-        help="serve Prometheus /metrics on this port (0: off)",
+        help="serve Prometheus /metrics and the /livez and /readyz probes on this port (0: off)",
+    )
+    defaults = HealthLimits()
+    parser.add_argument(
+        "--ready-stale-s",
+        type=float,
+        default=float(env.get("COBALT_READY_STALE_S", defaults.ready_stale_s)),
+        help="/readyz fails after this long without a tick that reached Redis",
+    )
+    parser.add_argument(
+        "--live-stale-s",
+        type=float,
+        default=float(env.get("COBALT_LIVE_STALE_S", defaults.live_stale_s)),
+        help="/livez fails after the tick loop has not advanced for this long (a hung tick)",
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = Settings.from_env()
     if args.redis:
         settings = dataclasses.replace(settings, redis_url=args.redis)
-    if args.metrics_port:
-        start_http_server(args.metrics_port)
+    health = HealthState()
+    if args.metrics_port:  # up before the build: a scrape or probe during start gets an answer
+        health_server.serve(args.metrics_port, health, HealthLimits(args.ready_stale_s, args.live_stale_s))
     service = WorkerService.build(
-        settings, args.task, args.region, args.slots, args.threads, video=args.video
+        settings, args.task, args.region, args.slots, args.threads, video=args.video, health=health
     )
     install_signal_handlers(service)
     service.run()

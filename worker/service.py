@@ -37,6 +37,7 @@ from worker import metrics
 from worker.actions import raw_command
 from worker.backends import render_spec
 from worker.engine import VectorEnv, make_engine
+from worker.health import HealthState
 from worker.probe import choose
 from worker.recorder import Recorder
 from worker.slots import SlotTable
@@ -76,8 +77,10 @@ class WorkerService:
         worker_id: str | None = None,
         recorder: Recorder | None = None,
         video: VideoPipeline | None = None,
+        health: HealthState | None = None,
     ) -> None:
         self.settings, self.task, self.pool = settings, task, pool
+        self.health = health or HealthState()  # what /livez and /readyz judge (worker.health)
         self.id = worker_id or make_worker_id(task.name)
         self.redis, self.env, self.recorder, self.video = client, env, recorder, video
         self.registry = Registry(client)
@@ -114,6 +117,7 @@ class WorkerService:
         threads: int = 2,
         worker_id: str | None = None,
         video: str | None = None,
+        health: HealthState | None = None,
     ) -> WorkerService:
         """The real collaborators from settings: Redis client, engine, recorder, video pipeline."""
         spec = get_task(task)
@@ -150,7 +154,10 @@ class WorkerService:
                 description=spec.description,
                 score_fn=spec.score,
             )
-        return cls(settings, spec, pool, client, env, worker_id=worker_id, recorder=recorder, video=pipeline)
+        return cls(
+            settings, spec, pool, client, env,
+            worker_id=worker_id, recorder=recorder, video=pipeline, health=health,
+        )
 
     @property
     def tick(self) -> int:
@@ -177,6 +184,7 @@ class WorkerService:
         self._control_id = "0-0"
         self._carry_out(self.core.detach_all())
         self._last_heartbeat = time.monotonic()
+        self.health.registered = True
         log.info("worker %s registered %d slots for %s", self.id, self.n, self.pool.name)
 
     def _heartbeat(self, now: float) -> None:
@@ -185,9 +193,11 @@ class WorkerService:
         self._last_heartbeat = now
         registered, draining = self.registry.heartbeat(self.pool, self.id, self.settings.heartbeat_ttl_ms)
         if not registered:  # our lease expired (e.g. a network cut): our sessions live elsewhere now
+            self.health.registered = False
             log.warning("worker %s was reaped; re-registering with empty slots", self.id)
             self.register()
         elif draining and self.drain.start(now):
+            self.health.draining = True
             log.info(
                 "worker %s marked draining: serving its %d session(s) to the end", self.id, self.core.used
             )
@@ -195,6 +205,7 @@ class WorkerService:
     def start_drain(self) -> None:
         """Take no new sessions; `run` exits once the last one leaves or the grace period ends."""
         if self.drain.start(time.monotonic()):
+            self.health.draining = True
             log.info("worker %s draining %d session(s)", self.id, self.core.used)
             self.redis.sadd(self.pool.draining, self.id)
 
@@ -357,6 +368,7 @@ class WorkerService:
         deadline = time.monotonic()
         backoff = Backoff(base=0.1, cap=2.0)
         while not self.stop_event.is_set():
+            self.health.loop_at = time.monotonic()  # liveness: the loop goes round, Redis or not
             if self.drain.done(time.monotonic(), self.core.used):
                 log.info("worker %s drained (%d session(s) left)", self.id, self.core.used)
                 break
@@ -364,6 +376,7 @@ class WorkerService:
                 if self.drain_requested:
                     self.start_drain()
                 self.step_once()
+                self.health.tick_at = time.monotonic()  # readiness: a tick reached Redis and back
                 backoff.reset()
             except redis.RedisError as exc:
                 delay = backoff.next()
@@ -378,6 +391,7 @@ class WorkerService:
             else:
                 self._overruns.inc()
                 deadline = time.monotonic()
+        self.health.stopped = True
         self.shutdown()
 
     def shutdown(self) -> None:

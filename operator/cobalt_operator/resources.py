@@ -91,6 +91,22 @@ def worker_env(spec: Mapping[str, Any], redis_url: str, redis_secret: str = "") 
     return base + extra
 
 
+def worker_probes() -> dict[str, Any]:
+    """The worker's probes, on its metrics port (worker.health). Startup: up to 5 min for the model
+    compile, the GL context and the first registration. Liveness (the tick loop goes round, Redis or
+    not; the worker itself says no after 30 s stuck): a hung renderer is restarted within ~1 min.
+    Readiness (registered and ticking): what a rollout waits for before it retires an old worker."""
+
+    def get(path: str) -> dict[str, Any]:
+        return {"httpGet": {"path": path, "port": "metrics"}, "timeoutSeconds": 5}
+
+    return {
+        "startupProbe": {**get("/livez"), "periodSeconds": 5, "failureThreshold": 60},
+        "livenessProbe": {**get("/livez"), "periodSeconds": 10, "failureThreshold": 3},
+        "readinessProbe": {**get("/readyz"), "periodSeconds": 5, "failureThreshold": 2},
+    }
+
+
 JOURNAL_DIR = "/var/lib/cobalt/data"  # emptyDir: outlives a crashed container; its restart finishes journals
 STORE_DIR = "/var/lib/cobalt/store"  # storage.pvc mount
 
@@ -129,6 +145,7 @@ def pod_template(
                     "--slots", str(ps.slots_per_worker)],
         "env": worker_env(spec, redis_url, redis_secret),
         "ports": [{"name": "metrics", "containerPort": WORKER_METRICS_PORT}],
+        **worker_probes(),
         "securityContext": {
             "allowPrivilegeEscalation": False,
             "readOnlyRootFilesystem": False,

@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 import tomllib
+import urllib.error
+import urllib.request
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -351,6 +353,41 @@ def test_gateway_liveness_never_asks_redis_readiness_does(helm: str) -> None:
     container = gw["spec"]["template"]["spec"]["containers"][0]
     assert container["livenessProbe"]["httpGet"]["path"] == "/livez"
     assert container["readinessProbe"]["httpGet"]["path"] == "/healthz"
+
+
+def test_worker_pods_probe_the_worker_health_endpoints(helm: str) -> None:
+    """Every operator-built worker pod (chart pools, multi-pool values) probes the endpoints the worker
+    serves on its metrics port (tests/integration/test_worker_probes): liveness and the startup probe
+    on /livez (never Redis), readiness on /readyz; the named port is the one the worker listens on."""
+    from cobalt_operator.resources import WORKER_METRICS_PORT, deployment
+    from protocol.local import free_port
+    from worker import health_server
+    from worker.health import HealthState
+
+    port = free_port()
+    server = health_server.serve(port, HealthState(), addr="127.0.0.1")  # a worker not yet started
+    try:
+        for path, want in (("/livez", "starting"), ("/readyz", "not registered")):
+            with pytest.raises(urllib.error.HTTPError) as err:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=5)
+            assert err.value.code == 503 and want in err.value.read().decode()
+    finally:
+        server.shutdown()
+
+    for values in ((), (MULTI,)):
+        for pool in by_kind(render(helm, values=values), "TeleopPool"):
+            dep = deployment(pool["metadata"]["name"], "default", "uid-1", pool["spec"], "redis://r", 1)
+            (c,) = dep["spec"]["template"]["spec"]["containers"]
+            ports = {p["name"]: p["containerPort"] for p in c["ports"]}
+            env = {e["name"]: e.get("value") for e in c["env"]}
+            assert int(env["COBALT_METRICS_PORT"]) == ports["metrics"] == WORKER_METRICS_PORT
+            for probe, path in (("startupProbe", "/livez"), ("livenessProbe", "/livez"),
+                                ("readinessProbe", "/readyz")):
+                assert c[probe]["httpGet"] == {"path": path, "port": "metrics"}, probe
+            # the start (model compile, GL, first registration) gets far longer than a hung tick
+            start = c["startupProbe"]["periodSeconds"] * c["startupProbe"]["failureThreshold"]
+            hung = c["livenessProbe"]["periodSeconds"] * c["livenessProbe"]["failureThreshold"]
+            assert start >= 300 and hung <= 60
 
 
 def _path(cluster: Cluster, doc: dict[str, Any]) -> str:
