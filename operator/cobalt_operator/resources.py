@@ -109,14 +109,29 @@ def worker_probes() -> dict[str, Any]:
 
 JOURNAL_DIR = "/var/lib/cobalt/data"  # emptyDir: outlives a crashed container; its restart finishes journals
 STORE_DIR = "/var/lib/cobalt/store"  # storage.pvc mount
+# The root filesystem is read-only: scratch (tempfiles, caches) goes to an emptyDir at /tmp, bounded so
+# a runaway cache evicts its own pod rather than filling the node's disk.
+SCRATCH_DIR = "/tmp"
+SCRATCH_LIMIT = "2Gi"
 
 
 def storage_volumes(container: dict[str, Any], storage: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Mount the journal emptyDir (and the storage PVC) into `container`, point its env at them, and
-    return the pod's volumes. Storage settings in the template's env win over these defaults."""
-    volumes: list[dict[str, Any]] = [{"name": "journal", "emptyDir": {}}]
-    mounts = [{"name": "journal", "mountPath": JOURNAL_DIR}]
-    env = [{"name": "COBALT_DATA_DIR", "value": JOURNAL_DIR}]
+    """Mount the journal and scratch emptyDirs (and the storage PVC) into `container`, point its env at
+    them, and return the pod's volumes: everything the worker writes lands on one of them
+    (tests/integration/test_pod_security.py runs a worker with only these writable). Storage
+    settings in the template's env win over these defaults."""
+    volumes: list[dict[str, Any]] = [
+        {"name": "journal", "emptyDir": {}},
+        {"name": "tmp", "emptyDir": {"sizeLimit": SCRATCH_LIMIT}},
+    ]
+    mounts = [{"name": "journal", "mountPath": JOURNAL_DIR}, {"name": "tmp", "mountPath": SCRATCH_DIR}]
+    env = [
+        {"name": "COBALT_DATA_DIR", "value": JOURNAL_DIR},
+        {"name": "TMPDIR", "value": SCRATCH_DIR},
+        # Mesa's shader cache and Warp's compiled kernels (worth keeping across container restarts:
+        # an emptyDir outlives them); the home directory is on the read-only root.
+        {"name": "XDG_CACHE_HOME", "value": f"{SCRATCH_DIR}/cache"},
+    ]
     url = str(storage.get("url", ""))
     if storage.get("pvc"):
         volumes.append({"name": "store", "persistentVolumeClaim": {"claimName": str(storage["pvc"])}})
@@ -148,7 +163,7 @@ def pod_template(
         **worker_probes(),
         "securityContext": {
             "allowPrivilegeEscalation": False,
-            "readOnlyRootFilesystem": False,
+            "readOnlyRootFilesystem": True,
             "capabilities": {"drop": ["ALL"]},
         },
     }

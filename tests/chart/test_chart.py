@@ -76,6 +76,7 @@ def test_every_manifest_validates(helm: str, values: tuple[Path, ...]) -> None:
         for c in pod["containers"]:
             assert c["securityContext"]["allowPrivilegeEscalation"] is False
             assert c["securityContext"]["capabilities"]["drop"] == ["ALL"]
+            assert c["securityContext"]["readOnlyRootFilesystem"] is True, doc["metadata"]["name"]
 
 
 def test_kubernetes_validate_cli_strict(helm: str, tmp_path: Path) -> None:
@@ -346,6 +347,56 @@ def test_gpu_values_reach_the_worker_pods(helm: str) -> None:
     assert "MUJOCO_GL=egl" in dockerfile
 
 
+def _writable(container: dict[str, Any], pod: dict[str, Any]) -> list[str]:
+    """Mount paths of the container's writable emptyDirs and volumes (not ConfigMaps or Secrets)."""
+    kinds = {v["name"]: next(k for k in v if k != "name") for v in pod.get("volumes", [])}
+    return [m["mountPath"] for m in container.get("volumeMounts", [])
+            if not m.get("readOnly") and kinds[m["name"]] in ("emptyDir", "persistentVolumeClaim")]
+
+
+def test_every_pod_runs_read_only_non_root_without_capabilities(helm: str) -> None:
+    """The chart's pods and the operator-built worker pods: read-only root, non-root, no capability,
+    no escalation, seccomp; what each service writes lands on an emptyDir: the worker's journals,
+    tempfiles and caches, the gateway's /tmp, Redis' /data (tests/integration/test_pod_security runs
+    the gateway and a recording, video-encoding worker with only those writable)."""
+    from cobalt_operator.resources import deployment
+
+    docs = render(helm, values=[MULTI])
+    pods = {d["metadata"]["name"]: d["spec"]["template"]["spec"] for d in docs
+            if d["kind"] in ("Deployment", "StatefulSet", "Job")}
+    pods.update({d["metadata"]["name"]: d["spec"] for d in by_kind(docs, "Pod")})
+    for sts in by_kind(docs, "StatefulSet"):  # a claim template is a volume of its pods
+        claims = [{"name": t["metadata"]["name"], "persistentVolumeClaim": {}}
+                  for t in sts["spec"].get("volumeClaimTemplates", [])]
+        pod = pods[sts["metadata"]["name"]]
+        pod["volumes"] = [*pod.get("volumes", []), *claims]
+    for pool in by_kind(docs, "TeleopPool"):
+        dep = deployment(pool["metadata"]["name"], "default", "u", pool["spec"], "redis://r", 1, release="r")
+        pods[dep["metadata"]["name"]] = dep["spec"]["template"]["spec"]
+    assert {"r-cobalt-gateway", "r-cobalt-redis", "r-cobalt-operator", "lift-eu-workers"} <= set(pods)
+    for name, pod in pods.items():
+        assert pod["securityContext"]["runAsNonRoot"] is True, name
+        assert pod["securityContext"]["runAsUser"] != 0, name
+        assert pod["securityContext"]["seccompProfile"] == {"type": "RuntimeDefault"}, name
+        assert pod.get("automountServiceAccountToken") is False or name == "r-cobalt-operator" or (
+            "uninstall" in name), name  # only the operator and its uninstall hook call the API
+        for c in pod["containers"]:
+            sc = c["securityContext"]
+            assert (sc["readOnlyRootFilesystem"], sc["allowPrivilegeEscalation"], sc["capabilities"]) == (
+                True, False, {"drop": ["ALL"]}), (name, c["name"])
+    (worker,) = pods["lift-eu-workers"]["containers"]
+    env = {e["name"]: e.get("value") for e in worker["env"]}
+    writable = _writable(worker, pods["lift-eu-workers"])
+    for var in ("COBALT_DATA_DIR", "TMPDIR", "XDG_CACHE_HOME"):  # every directory the worker writes to
+        assert any(env[var] == w or env[var].startswith(w + "/") for w in writable), var
+    tmp = next(v for v in pods["lift-eu-workers"]["volumes"] if v["name"] == "tmp")
+    assert tmp["emptyDir"]["sizeLimit"]  # scratch is bounded; journals are not (no demo is lost to a limit)
+    (gateway,) = pods["r-cobalt-gateway"]["containers"]
+    assert _writable(gateway, pods["r-cobalt-gateway"]) == ["/tmp"]
+    (redis_c,) = pods["r-cobalt-redis"]["containers"]
+    assert _writable(redis_c, pods["r-cobalt-redis"]) == ["/data"]
+
+
 def test_gateway_liveness_never_asks_redis_readiness_does(helm: str) -> None:
     """A Redis outage must make gateways unready (no new clients), never restart them (every
     WebSocket would drop): liveness is /livez, readiness /healthz (tests/integration/test_faults)."""
@@ -451,9 +502,10 @@ def test_gating_policy_reaches_the_gateway_as_a_mounted_file(helm: str, tmp_path
     gw = next(d for d in by_kind(docs, "Deployment") if d["metadata"]["name"] == "r-cobalt-gateway")
     pod = gw["spec"]["template"]["spec"]
     env = {e["name"]: e.get("value") for e in pod["containers"][0]["env"]}
-    (mount,) = pod["containers"][0]["volumeMounts"]
+    (mount,) = [m for m in pod["containers"][0]["volumeMounts"] if m["name"] == "gating"]
     assert env["COBALT_GATING_FILE"] == f"{mount['mountPath']}/gating.toml"
-    assert pod["volumes"][0]["configMap"]["name"] == cm["metadata"]["name"]
+    (volume,) = [v for v in pod["volumes"] if v["name"] == "gating"]
+    assert volume["configMap"]["name"] == cm["metadata"]["name"]
     for doc in (cm, gw):
         kubernetes_validate.validate(doc, K8S_VERSION, strict=True)
     plain = render(helm)  # no policy: nothing gated, nothing mounted

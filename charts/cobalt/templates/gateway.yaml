@@ -72,10 +72,11 @@ spec:
             - name: COBALT_GATING_FILE
               value: /etc/cobalt/gating/gating.toml
             {{- end }}
-          {{- if .Values.gateway.gating }}
           volumeMounts:
+            - {name: tmp, mountPath: /tmp}  # the root filesystem is read-only
+            {{- if .Values.gateway.gating }}
             - {name: gating, mountPath: /etc/cobalt/gating, readOnly: true}
-          {{- end }}
+            {{- end }}
           ports:
             - {name: http, containerPort: {{ .Values.gateway.port }}, protocol: TCP}
           readinessProbe:
@@ -89,12 +90,14 @@ spec:
             {{- toYaml .Values.gateway.resources | nindent 12 }}
           securityContext:
             {{- include "cobalt.containerSecurityContext" . | nindent 12 }}
-      {{- if .Values.gateway.gating }}
       volumes:
+        - name: tmp
+          emptyDir: {sizeLimit: 256Mi}
+        {{- if .Values.gateway.gating }}
         - name: gating
           configMap:
             name: {{ $name }}-gating
-      {{- end }}
+        {{- end }}
       {{- with .Values.gateway.nodeSelector }}
       nodeSelector:
         {{- toYaml . | nindent 8 }}
