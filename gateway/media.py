@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import time
 from collections import deque
@@ -41,6 +40,7 @@ from aiortc import (
 from aiortc import rtcdtlstransport as _dtls
 from aiortc.mediastreams import MediaStreamTrack
 
+from gateway.ice import TurnConfig, servers, static_servers
 from protocol.keys import CONTROL_MAXLEN, PoolKeys
 from protocol.streams import ControlMessage, FrameEntry
 
@@ -84,15 +84,11 @@ def parse_ice_servers(raw: str) -> list[RTCIceServer]:
 
     An explicit empty list matters: given no configuration aiortc adds a public Google STUN server.
     """
-    items = json.loads(raw or "[]")
-    if not isinstance(items, list):
-        raise ValueError("COBALT_ICE_SERVERS must be a JSON list of {urls, username, credential}")
-    servers = []
-    for item in items:
-        if not isinstance(item, dict) or "urls" not in item:
-            raise ValueError(f"an ICE server needs 'urls': {item!r}")
-        servers.append(RTCIceServer(item["urls"], item.get("username"), item.get("credential")))
-    return servers
+    return _rtc(static_servers(raw))
+
+
+def _rtc(items: list[dict[str, Any]]) -> list[RTCIceServer]:
+    return [RTCIceServer(i["urls"], i.get("username"), i.get("credential")) for i in items]
 
 
 # ---------------------------------------------------------------- the track
@@ -201,9 +197,17 @@ class Viewer:
 class MediaService:
     """Peer connections of this gateway's viewers, keyed by session id (one each)."""
 
-    def __init__(self, redis: aioredis.Redis, ice_servers: str = "[]", loopback: bool = False) -> None:
+    def __init__(
+        self,
+        redis: aioredis.Redis,
+        ice_servers: str = "[]",
+        loopback: bool = False,
+        turn: TurnConfig | None = None,
+    ) -> None:
         self.redis = redis
-        self.ice_servers = parse_ice_servers(ice_servers)
+        self.static = static_servers(ice_servers)
+        self.ice_servers = _rtc(self.static)
+        self.turn = turn  # with TURN, each peer connection gets freshly minted credentials
         if loopback:
             use_loopback_host_candidates()
         self.viewers: dict[str, Viewer] = {}
@@ -229,7 +233,12 @@ class MediaService:
                 approximate=True,
             )
 
-        pc = RTCPeerConnection(RTCConfiguration(iceServers=self.ice_servers))
+        ice = (
+            self.ice_servers
+            if self.turn is None
+            else _rtc(servers(self.static, self.turn, "gateway", time.time()))
+        )
+        pc = RTCPeerConnection(RTCConfiguration(iceServers=ice))
         track = FrameTrack(self.redis, pool.frames(session), request_keyframe, on_clock)
         viewer = Viewer(pc, track)
         self.viewers[session] = viewer

@@ -8,6 +8,7 @@ the static web client. Everything else is a 404; paths never leave `gateway/web/
 from __future__ import annotations
 
 import mimetypes
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from http import HTTPStatus
@@ -19,7 +20,7 @@ from websockets.asyncio.server import ServerConnection
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
-from gateway import metrics
+from gateway import ice, metrics
 from protocol.settings import Settings
 
 WEB_ROOT = Path(__file__).parent / "web"
@@ -45,6 +46,9 @@ class Routes:
         self.health = health
         self.catalog = catalog
         self.allowed = [o.strip() for o in settings.allowed_origins.split(",") if o.strip()]
+        # parsed at start: a malformed ICE or TURN setting stops the gateway with the reason
+        self.ice_static = ice.static_servers(settings.ice_servers)
+        self.turn = ice.parse_turn(settings.turn_urls, settings.turn_secret, settings.turn_ttl_s)
 
     async def process_request(self, connection: ServerConnection, request: Request) -> Response | None:
         path = request.path.split("?", 1)[0]
@@ -74,8 +78,9 @@ class Routes:
             return response(HTTPStatus.OK, generate_latest(), CONTENT_TYPE_LATEST)
         if path == "/tasks.json":  # each task's task_info, as workers publish it
             return response(HTTPStatus.OK, _encode(self.catalog()), "application/json")
-        if path == "/ice.json":  # the browser's STUN/TURN servers: the same COBALT_ICE_SERVERS
-            return response(HTTPStatus.OK, self.settings.ice_servers.encode(), "application/json")
+        if path == "/ice.json":  # the browser's STUN/TURN servers; TURN credentials minted per request
+            body = _encode(ice.servers(self.ice_static, self.turn, "browser", time.time()))
+            return response(HTTPStatus.OK, body, "application/json")
         return static(path)
 
     def origin_allowed(self, origin: str, host: str) -> bool:

@@ -87,11 +87,14 @@ class Gateway:
     async def start(self) -> None:
         await self.bus.refresh_catalog()
         try:  # imported here: aiortc is heavy, and a gateway without it still serves commands
+            from gateway.ice import parse_turn
             from gateway.media import MediaService
         except ImportError as exc:
             log.warning("no video (WebRTC): %s", exc)
         else:
-            self.media = MediaService(self.redis, self.settings.ice_servers, self.settings.ice_loopback)
+            s = self.settings
+            turn = parse_turn(s.turn_urls, s.turn_secret, s.turn_ttl_s)
+            self.media = MediaService(self.redis, s.ice_servers, s.ice_loopback, turn=turn)
         self._tasks = [
             asyncio.create_task(self.bus.flusher(), name="flusher"),
             asyncio.create_task(self.bus.housekeeping(), name="housekeeping"),

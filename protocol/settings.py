@@ -20,6 +20,9 @@ class Settings:
     max_sessions_per_user: int = 2
     allowed_origins: str = ""  # comma-separated; empty: same origin as the gateway only; "*": any
     ice_servers: str = "[]"  # JSON list of {urls, username, credential}; empty: host candidates only
+    turn_urls: str = ""  # comma-separated turn: URLs of a TURN server checking TURN REST credentials
+    turn_secret: str = ""  # its shared secret: the gateway mints short-lived credentials (gateway/ice.py)
+    turn_ttl_s: float = 3600.0
     ice_loopback: bool = False  # tests only: offer 127.0.0.1 as the ICE host candidate
     data_dir: str = (
         "cobalt-data"  # <data_dir>/<task>-<run>.hdf5 (no storage_url); journals: <data_dir>/journal
@@ -43,6 +46,9 @@ class Settings:
             heartbeat_interval_s=float(env.get("COBALT_HEARTBEAT_INTERVAL_S", d.heartbeat_interval_s)),
             disconnect_grace_s=float(env.get("COBALT_DISCONNECT_GRACE_S", d.disconnect_grace_s)),
             ice_servers=env.get("COBALT_ICE_SERVERS", d.ice_servers),
+            turn_urls=env.get("COBALT_TURN_URLS", d.turn_urls),
+            turn_secret=env.get("COBALT_TURN_SECRET", d.turn_secret),
+            turn_ttl_s=float(env.get("COBALT_TURN_TTL_S", d.turn_ttl_s)),
             ice_loopback=env.get("COBALT_ICE_LOOPBACK", "") in ("1", "true", "yes"),
             shutdown_grace_s=float(env.get("COBALT_SHUTDOWN_GRACE_S", d.shutdown_grace_s)),
             drain_grace_s=float(env.get("COBALT_DRAIN_GRACE_S", d.drain_grace_s)),

@@ -21,6 +21,9 @@ gateway:
   # -- Task gating policy (TOML, docs/curriculum.md), e.g. '[tasks.lift]\nrequires = [{ task = "eval_pose", min_score = 60 }]'.
   # Empty: no task is gated. Mounted into the gateway as COBALT_GATING_FILE.
   gating: ""
+  # -- STUN/TURN servers for WebRTC ({urls, username?, credential?}), given to browsers (/ice.json) and
+  # used by the gateway's own media peer. turn.enabled adds the in-chart TURN server with minted credentials.
+  iceServers: []
   resources:
     requests: {cpu: 250m, memory: 256Mi}
     limits: {cpu: "2", memory: 1Gi}
@@ -141,8 +144,63 @@ metrics:
     labels:
       grafana_dashboard: "1"
 
+# -- NetworkPolicies with ingress and egress rules for every pod of the release (works under
+# default-deny in both directions). docs/operations.md "Network policies".
 networkPolicy:
   enabled: true
+  # -- Where cluster DNS runs: every pod may send it UDP/TCP 53.
+  dns:
+    namespaceSelector:
+      matchLabels: {kubernetes.io/metadata.name: kube-system}
+    podSelector:
+      matchLabels: {k8s-app: kube-dns}
+  # -- The Kubernetes API server, for the operator. Empty cidrs: any address on these ports
+  # (`kubectl get endpoints kubernetes` shows the addresses to pin).
+  apiServer:
+    cidrs: []
+    ports: [443, 6443]
+  # -- Object storage (storage.url), for workers. Empty cidrs: any address on these ports (add 9000 for MinIO).
+  storage:
+    cidrs: []
+    ports: [443]
+  # -- An external Redis or Redis Cluster (redis.enabled=false): its nodes' addresses and client ports.
+  externalRedis:
+    cidrs: []
+    ports: [6379]
+  # -- WebRTC media straight between gateways and browsers (UDP, any port), to and from these CIDRs.
+  # Empty: media only through the chart's TURN server (turn.enabled).
+  media:
+    cidrs: ["0.0.0.0/0"]
+
+# -- An in-cluster TURN server (coturn) for browsers outside the cluster: docs/operations.md "Video
+# from outside the cluster". The gateway hands each browser short-lived credentials for it.
+turn:
+  enabled: false
+  image:
+    repository: docker.io/coturn/coturn
+    tag: "4.6.3"
+  # -- The address browsers reach it at (the Service's external DNS name or IP). Required when enabled.
+  host: ""
+  # -- The public IP behind `host`, when the pod sees another one (a LoadBalancer): coturn then
+  # advertises it in relay candidates (--external-ip).
+  externalIP: ""
+  port: 3478
+  # -- UDP relay ports, one per relayed session; each is a Service port, so keep the range small.
+  relayPortMin: 49160
+  relayPortMax: 49179
+  realm: cobalt
+  # -- Secret with key `secret`: the TURN REST shared secret. Empty: the chart creates one (kept).
+  existingSecret: ""
+  # -- Lifetime of the credentials the gateway mints for each browser (/ice.json).
+  credentialTTLSeconds: 3600
+  service:
+    type: LoadBalancer
+    annotations: {}
+  resources:
+    requests: {cpu: 100m, memory: 64Mi}
+    limits: {cpu: "1", memory: 256Mi}
 
 helmTest:
   image: docker.io/curlimages/curl:8.11.1
+  # -- How long the platform check retries while workers start before it fails.
+  timeoutSeconds: 180

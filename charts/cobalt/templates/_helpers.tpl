@@ -78,3 +78,47 @@ readOnlyRootFilesystem: true
 capabilities:
   drop: ["ALL"]
 {{- end -}}
+
+{{/* NetworkPolicy `to:` of a list of CIDRs (nothing when empty: the rule's ports to any address) */}}
+{{- define "cobalt.cidrPeers" -}}
+{{- if . }}
+to:
+  {{- range . }}
+  - ipBlock: {cidr: {{ . | quote }}}
+  {{- end }}
+{{- end }}
+{{- end -}}
+
+{{/* egress rule: cluster DNS (networkPolicy.dns) */}}
+{{- define "cobalt.dnsEgress" -}}
+- to:
+    - namespaceSelector:
+        {{- toYaml .Values.networkPolicy.dns.namespaceSelector | nindent 8 }}
+      podSelector:
+        {{- toYaml .Values.networkPolicy.dns.podSelector | nindent 8 }}
+  ports:
+    - {port: 53, protocol: UDP}
+    - {port: 53, protocol: TCP}
+{{- end -}}
+
+{{/* egress rule: Redis, the chart's pod or the external one (networkPolicy.externalRedis) */}}
+{{- define "cobalt.redisEgress" -}}
+{{- if .Values.redis.enabled }}
+- to:
+    - podSelector:
+        matchLabels:
+          {{- include "cobalt.selector" (dict "ctx" . "component" "redis") | nindent 10 }}
+  ports:
+    - {port: 6379, protocol: TCP}
+{{- else }}
+- {{- include "cobalt.cidrPeers" .Values.networkPolicy.externalRedis.cidrs | nindent 2 }}
+  ports:
+    {{- range .Values.networkPolicy.externalRedis.ports }}
+    - {port: {{ . }}, protocol: TCP}
+    {{- end }}
+{{- end }}
+{{- end -}}
+
+{{- define "cobalt.turnSecret" -}}
+{{- .Values.turn.existingSecret | default (printf "%s-turn" (include "cobalt.fullname" .)) -}}
+{{- end -}}

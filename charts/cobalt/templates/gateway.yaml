@@ -68,6 +68,18 @@ spec:
                 secretKeyRef:
                   name: {{ include "cobalt.gatewaySecret" . }}
                   key: secret
+            - name: COBALT_ICE_SERVERS
+              value: {{ .Values.gateway.iceServers | toJson | quote }}
+            {{- if .Values.turn.enabled }}
+            # the in-chart TURN server: every browser (and media peer) gets credentials minted for it
+            - name: COBALT_TURN_URLS
+              value: {{ printf "turn:%s:%d?transport=udp,turn:%s:%d?transport=tcp" .Values.turn.host (int .Values.turn.port) .Values.turn.host (int .Values.turn.port) | quote }}
+            - name: COBALT_TURN_SECRET
+              valueFrom:
+                secretKeyRef: {name: {{ include "cobalt.turnSecret" . }}, key: secret}
+            - name: COBALT_TURN_TTL_S
+              value: {{ .Values.turn.credentialTTLSeconds | quote }}
+            {{- end }}
             {{- if .Values.gateway.gating }}
             - name: COBALT_GATING_FILE
               value: /etc/cobalt/gating/gating.toml

@@ -1,5 +1,12 @@
 {{- if .Values.networkPolicy.enabled }}
-# Redis is the bus: only the platform's own pods may reach it.
+{{- $np := .Values.networkPolicy }}
+{{- $release := .Release.Name }}
+# Every pod of the release gets ingress and egress rules, so the chart works under a default-deny
+# policy in both directions. Peers are chosen by component *and* release: any pod can claim
+# component=worker, not this release's instance label (the operator puts it on its workers).
+# Redis is the bus: only this release's gateway, operator, workers and `helm test` pods reach it;
+# it reaches nothing.
+{{- if .Values.redis.enabled }}
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
 metadata:
@@ -10,18 +17,21 @@ spec:
   podSelector:
     matchLabels:
       {{- include "cobalt.selector" (dict "ctx" $ "component" "redis") | nindent 6 }}
-  policyTypes: [Ingress]
+  policyTypes: [Ingress, Egress]
   ingress:
     - from:
-        - podSelector:  # this release's pods only (the operator labels its workers with the release)
+        - podSelector:
             matchLabels:
-              app.kubernetes.io/instance: {{ .Release.Name }}
+              app.kubernetes.io/instance: {{ $release }}
             matchExpressions:
-              - {key: app.kubernetes.io/component, operator: In, values: [gateway, operator, worker]}
+              - {key: app.kubernetes.io/component, operator: In, values: [gateway, operator, worker, helm-test]}
       ports:
         - {port: 6379, protocol: TCP}
+  egress: []
 ---
-# Gateway: public HTTP/WebSocket port.
+{{- end }}
+# Gateway: its HTTP/WebSocket port from anywhere; WebRTC media (UDP, any port: ICE picks them) with
+# the CIDRs of networkPolicy.media and with the in-chart TURN server. Out: DNS, Redis, media, TURN.
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
 metadata:
@@ -32,28 +42,130 @@ spec:
   podSelector:
     matchLabels:
       {{- include "cobalt.selector" (dict "ctx" $ "component" "gateway") | nindent 6 }}
-  policyTypes: [Ingress]
+  policyTypes: [Ingress, Egress]
   ingress:
     - ports:
         - {port: {{ .Values.gateway.port }}, protocol: TCP}
+    {{- with $np.media.cidrs }}
+    - from:
+        {{- range . }}
+        - ipBlock: {cidr: {{ . | quote }}}
+        {{- end }}
+      ports:
+        - {protocol: UDP}
+    {{- end }}
+    {{- if .Values.turn.enabled }}
+    - from:
+        - podSelector:
+            matchLabels:
+              {{- include "cobalt.selector" (dict "ctx" $ "component" "turn") | nindent 14 }}
+      ports:
+        - {protocol: UDP}
+    {{- end }}
+  egress:
+    {{- include "cobalt.dnsEgress" . | nindent 4 }}
+    {{- include "cobalt.redisEgress" . | nindent 4 }}
+    {{- with $np.media.cidrs }}
+    - to:
+        {{- range . }}
+        - ipBlock: {cidr: {{ . | quote }}}
+        {{- end }}
+      ports:
+        - {protocol: UDP}
+    {{- end }}
+    {{- if .Values.turn.enabled }}
+    - to:
+        - podSelector:
+            matchLabels:
+              {{- include "cobalt.selector" (dict "ctx" $ "component" "turn") | nindent 14 }}
+      ports:  # the listening port (allocations) and the relay ports (media to a browser's relay address)
+        - {protocol: UDP}
+        - {port: {{ .Values.turn.port }}, protocol: TCP}
+    {{- end }}
 ---
-# Operator and workers: metrics (and the operator's health port) only.
+# Operator: metrics and kopf's health port in; DNS, Redis and the Kubernetes API server out.
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
 metadata:
-  name: {{ include "cobalt.fullname" . }}-metrics-only
+  name: {{ include "cobalt.fullname" . }}-operator
   labels:
     {{- include "cobalt.labels" . | nindent 4 }}
 spec:
   podSelector:
-    matchExpressions:
-      - {key: app.kubernetes.io/component, operator: In, values: [operator, worker]}
-  policyTypes: [Ingress]
+    matchLabels:
+      {{- include "cobalt.selector" (dict "ctx" $ "component" "operator") | nindent 6 }}
+  policyTypes: [Ingress, Egress]
   ingress:
     - ports:
         - {port: 8080, protocol: TCP}
         - {port: 8081, protocol: TCP}
+  egress:
+    {{- include "cobalt.dnsEgress" . | nindent 4 }}
+    {{- include "cobalt.redisEgress" . | nindent 4 }}
+    - {{- include "cobalt.cidrPeers" $np.apiServer.cidrs | nindent 6 }}
+      ports:
+        {{- range $np.apiServer.ports }}
+        - {port: {{ . }}, protocol: TCP}
+        {{- end }}
+---
+# Workers (this release's, built by the operator): metrics and probes in (9100); DNS, Redis and
+# object storage out. Nothing else: a worker never talks to the gateway or the API server.
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: {{ include "cobalt.fullname" . }}-workers
+  labels:
+    {{- include "cobalt.labels" . | nindent 4 }}
+spec:
+  podSelector:
+    matchLabels:
+      app.kubernetes.io/component: worker
+      app.kubernetes.io/managed-by: cobalt-operator
+      app.kubernetes.io/instance: {{ $release }}
+  policyTypes: [Ingress, Egress]
+  ingress:
+    - ports:
         - {port: 9100, protocol: TCP}
+  egress:
+    {{- include "cobalt.dnsEgress" . | nindent 4 }}
+    {{- include "cobalt.redisEgress" . | nindent 4 }}
+    {{- if .Values.storage.url }}
+    - {{- include "cobalt.cidrPeers" $np.storage.cidrs | nindent 6 }}
+      ports:
+        {{- range $np.storage.ports }}
+        - {port: {{ . }}, protocol: TCP}
+        {{- end }}
+    {{- end }}
+{{- if .Values.turn.enabled }}
+---
+# TURN (coturn): allocations from anywhere (browsers outside the cluster), relay ports from anywhere
+# (browsers' peers) and from gateways; it relays only to this release's gateways (no open relay into
+# the cluster) and resolves names.
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: {{ include "cobalt.fullname" . }}-turn
+  labels:
+    {{- include "cobalt.labels" . | nindent 4 }}
+spec:
+  podSelector:
+    matchLabels:
+      {{- include "cobalt.selector" (dict "ctx" $ "component" "turn") | nindent 6 }}
+  policyTypes: [Ingress, Egress]
+  ingress:
+    - ports:
+        - {port: {{ .Values.turn.port }}, protocol: UDP}
+        - {port: {{ .Values.turn.port }}, protocol: TCP}
+        - {port: {{ .Values.turn.relayPortMin }}, endPort: {{ .Values.turn.relayPortMax }}, protocol: UDP}
+  egress:
+    {{- include "cobalt.dnsEgress" . | nindent 4 }}
+    - to:
+        - podSelector:
+            matchLabels:
+              {{- include "cobalt.selector" (dict "ctx" $ "component" "gateway") | nindent 14 }}
+      ports:
+        - {protocol: UDP}
+{{- end }}
 {{- end }}
 ---
 # Workers holding a live session: a node drain may evict none of them (the operator labels busy

@@ -4,9 +4,10 @@ metadata:
   name: {{ include "cobalt.fullname" . }}-test-gateway
   labels:
     {{- include "cobalt.labels" . | nindent 4 }}
+    app.kubernetes.io/component: helm-test
   annotations:
     helm.sh/hook: test
-    helm.sh/hook-delete-policy: before-hook-creation,hook-succeeded
+    helm.sh/hook-delete-policy: before-hook-creation  # kept until the next run: `helm test --logs` reads it
 spec:
   restartPolicy: Never
   automountServiceAccountToken: false
