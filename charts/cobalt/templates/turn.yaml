@@ -74,6 +74,7 @@ spec:
             - --no-dtls
             - --no-multicast-peers
             - --pidfile=/tmp/turnserver.pid
+            - --db=/tmp/turndb  # its (unused: REST credentials) SQLite file, off the read-only root
             - --log-file=stdout
             {{- with .Values.turn.externalIP }}
             - --external-ip={{ . }}/$(POD_IP)
