@@ -111,6 +111,29 @@ class RedisCluster:
         self._wait(done, "failover")
         return master, replica
 
+    def kill_master(self, key: str) -> tuple[Node, Node]:
+        """SIGKILL the master serving `key` (a crash: no handover, writes not yet replicated are lost)
+        and wait until the surviving nodes have promoted its replica (after cluster-node-timeout) and
+        agree on it; returns (dead master, new master). The dead node stays down."""
+        master = self.master_of(key)
+        replica = self.replica_of(master)
+        master.proc.kill()
+        master.proc.wait(10)
+        alive = [n for n in self.nodes if n is not master]
+
+        def promoted() -> bool:
+            try:
+                if any(n.client().cluster("info").get("cluster_state") != "ok" for n in alive):
+                    return False
+                return replica.info("replication")["role"] == "master" and all(
+                    self.master_of(key, via=n).port == replica.port for n in alive
+                )
+            except (redis.RedisError, StopIteration):
+                return False
+
+        self._wait(promoted, "the crashed master's replica promoted")
+        return master, replica
+
     def _wait(self, check: object, what: str, timeout: float = 30) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -121,7 +144,8 @@ class RedisCluster:
 
     def stop(self) -> None:
         for n in self.nodes:
-            n.proc.terminate()
+            if n.proc.poll() is None:
+                n.proc.terminate()
         for n in self.nodes:
             n.proc.wait(10)
         shutil.rmtree(self.dir, ignore_errors=True)

@@ -166,3 +166,88 @@ async def test_the_platform_runs_on_a_redis_cluster_through_a_master_failover(
         assert doc["clients"]["served"] == 2
     finally:
         plat.stop()
+
+
+async def _drive_through(c: Client, steps: int) -> dict[str, int]:
+    """Send `steps` poses 50 ms apart whatever happens, reading what comes back without blocking on
+    it; then wait for a state acknowledging the last one. Counts re-homes (a second `assigned`) and
+    typed errors: the connection itself must survive."""
+    seen = {"rehomed": 0, "errors": 0}
+
+    async def read() -> None:
+        while True:
+            msg = json.loads(await c.ws.recv())
+            if msg["type"] == "state":
+                c.states.append(msg)
+            elif msg["type"] == "assigned":
+                seen["rehomed"] += 1
+            elif msg["type"] == "error":
+                seen["errors"] += 1
+
+    reader = asyncio.create_task(read())
+    try:
+        for i in range(steps):
+            await c.pose([0.0, 0.0, 0.01 + 0.001 * (i % 40)])
+            await asyncio.sleep(0.05)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (c.states and c.states[-1]["seq"] >= c.seq):
+            await c.pose([0.0, 0.0, 0.02])  # keep the latest command fresh until it is applied
+            await asyncio.sleep(0.1)
+    finally:
+        reader.cancel()
+    assert c.states and c.states[-1]["seq"] >= c.seq, f"last command never acknowledged: {seen}"
+    return {**seen, "step": int(c.states[-1]["step"])}
+
+
+async def test_sessions_survive_a_master_killed_with_sigkill(tmp_path: Path) -> None:
+    """A crash, not a handover: the master holding a pool is SIGKILLed mid-run (writes it had not
+    replicated are lost), its replica is promoted after cluster-node-timeout. Both sessions, the one
+    on the crashed master's pool and one on another master, keep going or are re-homed, and every
+    command sent after the crash is applied and acknowledged."""
+    rcluster = RedisCluster(masters=3)
+    try:
+        seed = rcluster.nodes[0].port
+        pools = [p for p in spread(rcluster, 3) if rcluster.master_of(p.base).port != seed][:2]
+        env = {
+            **os.environ,
+            "COBALT_REDIS_URL": rcluster.url,
+            "COBALT_DATA_DIR": str(tmp_path),
+            "COBALT_RUN": "crash",
+            "COBALT_SECRET": SECRET,
+            "PYTHONPATH": ROOT,
+            "COBALT_DISCONNECT_GRACE_S": "0.5",
+            "COBALT_HEARTBEAT_TTL_MS": "3000",
+            "COBALT_HEARTBEAT_INTERVAL_S": "0.3",
+        }
+        plat = Platform(rcluster.url, free_port(), env)
+        try:
+            for i, pool in enumerate(pools):
+                plat.start_worker(f"w{i}", 2, region=pool.region)
+                plat.wait_workers(1, region=pool.region)
+            plat.start_gateway(open_mode=False)
+            clients = []
+            for pool in pools:
+                c = await Client.connect(plat.ws_url)
+                await c.hello(create_token(SECRET, f"u-{pool.region}", ["lift"], 3600, time.time()))
+                assert (await c.join(region=pool.region))["type"] == "assigned"
+                clients.append(c)
+            before = [(await drive(c, 10))["step"] for c in clients]
+
+            driving = [asyncio.create_task(_drive_through(c, 80)) for c in clients]
+            await asyncio.sleep(0.7)
+            dead, new = await asyncio.to_thread(rcluster.kill_master, pools[0].base)
+            assert dead.proc.returncode == -9 and new.info("replication")["role"] == "master"
+            results = await asyncio.gather(*driving)
+            for r, b in zip(results, before, strict=True):
+                assert r["step"] > b, r  # the session moved on after the crash
+            after = [(await drive(c, 10))["seq"] for c in clients]  # and keeps being served
+            assert after == [c.seq for c in clients]
+            reg = Registry(connect(rcluster.url))
+            assert all(reg.status(p).used == 1 for p in pools)  # one live session per pool, no leak
+            print(f"\nkill -9 of the master of {pools[0].name}: {results}")
+            for c in clients:
+                await c.close()
+        finally:
+            plat.stop()
+    finally:
+        rcluster.stop()
