@@ -24,7 +24,7 @@ def _pods(docs: list[dict[str, Any]], release: str = "r") -> dict[str, Pod]:
     """The release's pods by component, labelled as the chart (and the operator, for workers) labels them."""
     pods = {}
     for d in docs:
-        if d["kind"] in ("Deployment", "StatefulSet"):
+        if d["kind"] in ("Deployment", "StatefulSet", "Job"):
             labels = d["spec"]["template"]["metadata"]["labels"]
             pods[labels["app.kubernetes.io/component"]] = Pod(labels)
         if d["kind"] == "Pod" and d["metadata"].get("annotations", {}).get("helm.sh/hook") == "test":
@@ -65,7 +65,7 @@ def test_every_pod_of_the_release_is_isolated_both_ways() -> None:
     policies = by_kind(docs, "NetworkPolicy")
     pods = _pods(docs)
 
-    for component in ("gateway", "operator", "worker", "redis", "turn"):
+    for component in ("gateway", "operator", "worker", "redis", "turn", "uninstall", "helm-test"):
         types = set()
         for pol in policies:
             if selects(pol["spec"]["podSelector"], pods[component].labels):
@@ -168,3 +168,16 @@ def test_turn_only_media_reaches_gateways_through_the_turn_server() -> None:
     for target, port in ((pods["redis"], 6379), (pods["worker"], 9100), (pods["operator"], 8080), (API, 443)):
         assert not allowed(policies, turn, target, port, "UDP") and not allowed(policies, turn, target, port)
     assert allowed(policies, BROWSER, gw, 8765)  # the page and WebSocket still reach the gateway
+
+
+def test_hook_and_test_pods_work_under_default_deny() -> None:
+    """The uninstall Job reaches the API server (it deletes the pools); `helm test` pods reach Redis
+    and the gateway; neither reaches anything else."""
+    policies, pods = _policies()
+    hook, probe = pods["uninstall"], pods["helm-test"]
+    assert allowed(policies, hook, API, 443) and allowed(policies, hook, DNS, 53, "UDP")
+    assert not allowed(policies, hook, pods["redis"], 6379)
+    assert allowed(policies, probe, pods["redis"], 6379) and allowed(policies, probe, pods["gateway"], 8765)
+    assert allowed(policies, probe, DNS, 53, "UDP")
+    assert not allowed(policies, probe, API, 443) and not allowed(policies, probe, BROWSER, 443)
+    assert not allowed(policies, PROMETHEUS, probe, 8080)

@@ -136,6 +136,51 @@ spec:
         - {port: {{ . }}, protocol: TCP}
         {{- end }}
     {{- end }}
+---
+# The uninstall hook Job (it deletes the pools through the API): DNS and the API server out, nothing in.
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: {{ include "cobalt.fullname" . }}-uninstall
+  labels:
+    {{- include "cobalt.labels" . | nindent 4 }}
+spec:
+  podSelector:
+    matchLabels:
+      {{- include "cobalt.selector" (dict "ctx" $ "component" "uninstall") | nindent 6 }}
+  policyTypes: [Ingress, Egress]
+  ingress: []
+  egress:
+    {{- include "cobalt.dnsEgress" . | nindent 4 }}
+    - {{- include "cobalt.cidrPeers" $np.apiServer.cidrs | nindent 6 }}
+      ports:
+        {{- range $np.apiServer.ports }}
+        - {port: {{ . }}, protocol: TCP}
+        {{- end }}
+---
+# `helm test` pods: DNS, Redis and the gateway's port out, nothing in.
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: {{ include "cobalt.fullname" . }}-helm-test
+  labels:
+    {{- include "cobalt.labels" . | nindent 4 }}
+spec:
+  podSelector:
+    matchLabels:
+      app.kubernetes.io/instance: {{ $release }}
+      app.kubernetes.io/component: helm-test
+  policyTypes: [Ingress, Egress]
+  ingress: []
+  egress:
+    {{- include "cobalt.dnsEgress" . | nindent 4 }}
+    {{- include "cobalt.redisEgress" . | nindent 4 }}
+    - to:
+        - podSelector:
+            matchLabels:
+              {{- include "cobalt.selector" (dict "ctx" $ "component" "gateway") | nindent 14 }}
+      ports:
+        - {port: {{ .Values.gateway.port }}, protocol: TCP}
 {{- if .Values.turn.enabled }}
 ---
 # TURN (coturn): allocations from anywhere (browsers outside the cluster), relay ports from anywhere
