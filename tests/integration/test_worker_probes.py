@@ -5,6 +5,7 @@ tick makes it unlive (the kubelet restarts it)."""
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 import urllib.error
@@ -78,6 +79,28 @@ def test_a_worker_process_is_unready_but_live_through_a_redis_outage(own_redis: 
         wait_for(lambda: _code(base + "/readyz") == 200, 30, "the worker ready again")
         pool = PoolKeys("lift", "local")
         assert redis.Redis.from_url(plat.redis_url).hlen(pool.capacity) == 1
+    finally:
+        plat.stop()
+
+
+def test_a_draining_worker_stays_ready_until_it_exits(redis_server: RedisServer) -> None:
+    """SIGTERM: the worker drains (serving its session) and says so while ready, then exits."""
+    plat = make_platform(redis_server)
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    try:
+        argv = worker_argv("lift", "local", 2, threads=1, metrics_port=port)
+        proc = plat.processes.spawn("worker drained", argv, plat.env, cwd=ROOT)
+        wait_for(lambda: _code(base + "/readyz") == 200, 60, "the worker ready")
+        pool = PoolKeys("lift", "local")
+        registry = Registry(redis.Redis.from_url(plat.redis_url))
+        assert registry.claim(pool, "s1").status == "assigned"
+        proc.send_signal(signal.SIGTERM)
+        wait_for(lambda: "draining" in _get(base + "/readyz")[1], 30, "readiness saying draining")
+        assert _code(base + "/readyz") == 200 and _code(base + "/livez") == 200
+        registry.release(pool, "s1")
+        wait_for(lambda: proc.poll() is not None, 30, "the drained worker to exit")
+        assert proc.returncode == 0
     finally:
         plat.stop()
 
