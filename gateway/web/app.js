@@ -2,12 +2,14 @@
 // The pure parts (device mappings, latency) are ES modules under js/ with node unit tests; this
 // file only wires them to the DOM, the WebSocket and the browser's device APIs.
 import { createDevice } from "./js/devices/index.js";
-import { limitsFrom } from "./js/devices/common.js";
+import { edges, limitsFrom } from "./js/devices/common.js";
 import { snapshot } from "./js/devices/gamepad.js";
 import { HID_FILTERS } from "./js/devices/spacemouse.js";
 import { LatencyMeter, RateMeter } from "./js/latency.js";
 import { controlStatus, episodeSummary, fatalBanner, handText, hapticFor, regionsFor } from "./js/session.js";
 import { Video } from "./js/rtc.js";
+import { NO_ANCHOR, anchored, recenter } from "./js/xr/anchor.js";
+import { VideoPanel } from "./js/xr/panel.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -18,7 +20,7 @@ const HELP = {
   gamepad: "left stick move · right stick yaw/pitch · RT/LT up/down · RB/LB roll · A gripper · Y reset · hold B: clutch",
   spacemouse: "push/tilt the cap · left button gripper · hold right button: clutch",
   phone: "Start XR (Android) or allow motion (iOS) · hold “hold to move” and move the phone · drag the pads to translate",
-  vr: "Start XR · hold squeeze to move · trigger closes the gripper · A resets",
+  vr: "Start XR · hold squeeze to move · trigger closes the gripper · A resets · B (or Re-centre) re-centres: where you face becomes forward",
 };
 
 const JOIN_REFUSALS = new Set(["unknown_task", "unknown_region", "forbidden_task", "too_many_sessions"]);
@@ -201,6 +203,7 @@ function startDriving(assigned) {
   document.body.classList.toggle("phone", kind === "phone");
   $("scale-row").hidden = !app.device.scaler;
   $("align-btn").hidden = kind !== "phone";
+  $("recenter-btn").hidden = kind !== "vr";
   $("scale").value = localStorage.getItem("cobalt-motion-scale") || "1";
   if (app.device.scaler) app.device.scaler.scale = Number($("scale").value);
   if (kind === "phone") keepAwake();
@@ -379,25 +382,46 @@ async function startXR() {
   xrSession.addEventListener("end", () => (app.xrSession = null));
   const { gl, layer } = await xrLayer(xrSession);
   const space = await xrSession.requestReferenceSpace("local").catch(() => xrSession.requestReferenceSpace("viewer"));
+  // VR: the live video on a panel in front of the operator, and snap re-centre (js/xr/anchor.js)
+  const panel = app.deviceKind === "vr" ? new VideoPanel(gl, $("video")) : null;
+  app.xrPanel = panel;
+  app.xrAnchor = NO_ANCHOR;
+  const bEdge = edges();
   const onFrame = (_t, frame) => {
     xrSession.requestAnimationFrame(onFrame);
     gl.bindFramebuffer(gl.FRAMEBUFFER, layer.framebuffer);
     gl.clearColor(0.07, 0.08, 0.1, app.deviceKind === "phone" ? 0 : 1); // AR: the camera shows through
-    gl.clear(gl.COLOR_BUFFER_BIT);
+    gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
     if (app.deviceKind === "phone") {
       const pose = frame.getViewerPose(space);
       if (pose) app.device.handle({ type: "xrpose", ...pick(pose.transform) });
       return;
     }
+    const viewer = frame.getViewerPose(space);
+    if (viewer && (!panel.placement || app.recenterWanted)) recenterXR(viewer.transform);
     for (const src of xrSession.inputSources) {
       if (!src.gripSpace || src.handedness === "left") continue;
       const pose = frame.getPose(src.gripSpace, space);
       if (!pose) continue;
       const buttons = src.gamepad ? Array.from(src.gamepad.buttons, (b) => ({ pressed: b.pressed, value: b.value })) : [];
-      act(app.device.handle({ type: "xrinput", ...pick(pose.transform), buttons }));
+      if (bEdge("B", buttons[5]?.pressed)) app.recenterWanted = true; // B (xr-standard 5): re-centre
+      act(app.device.handle({ type: "xrinput", ...anchored(app.xrAnchor, pick(pose.transform)), buttons }));
     }
+    panel.draw(viewer, layer);
   };
   xrSession.requestAnimationFrame(onFrame);
+}
+
+// Snap re-centre: the heading the operator faces now becomes the robot's forward, and the video panel
+// comes in front of them; refused while the grip (clutch) is held, where it would jump the arm.
+function recenterXR(viewerTransform) {
+  const first = !app.xrPanel.placement;
+  app.recenterWanted = false;
+  if (first) return app.xrPanel.place(viewerTransform); // the session's own forward: nothing to turn
+  const before = app.xrAnchor;
+  app.xrAnchor = recenter(before, viewerTransform.orientation, !!app.device?.command()?.engaged);
+  if (app.xrAnchor === before) $("help").textContent = "release the grip to re-centre";
+  else app.xrPanel.place(viewerTransform);
 }
 
 // A session without a base layer gets no animation frames (WebXR spec), so no poses and no input:
@@ -455,6 +479,7 @@ $("fail-btn").onclick = () => send({ type: "end", success: false });
 $("leave-btn").onclick = () => send({ type: "leave" });
 $("hid-btn").onclick = () => connectHid().catch((e) => ($("help").textContent = `3D mouse: ${e}`));
 $("xr-btn").onclick = () => startXR().catch((e) => ($("help").textContent = `XR: ${e}`));
+$("recenter-btn").onclick = () => (app.recenterWanted = true); // done in the next XR frame (needs the viewer pose)
 $("grip-btn").onclick = () => act(app.device?.handle({ type: "gripper" }) || []);
 // One tap: the way the phone points now becomes the robot's forward (the orientation path; the tap
 // also asks iOS for motion permission if the clutch has not yet).
