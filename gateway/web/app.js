@@ -4,7 +4,8 @@
 import { createDevice } from "./js/devices/index.js";
 import { edges, limitsFrom } from "./js/devices/common.js";
 import { snapshot } from "./js/devices/gamepad.js";
-import { HID_FILTERS } from "./js/devices/spacemouse.js";
+import { HID_FILTERS, MODE_NAMES } from "./js/devices/spacemouse.js";
+import { envOf, guidance, phoneFeatures } from "./js/guidance.js";
 import { LatencyMeter, RateMeter } from "./js/latency.js";
 import { controlStatus, episodeSummary, fatalBanner, handText, hapticFor, regionsFor } from "./js/session.js";
 import { Video } from "./js/rtc.js";
@@ -18,7 +19,7 @@ const fragment = new URLSearchParams(location.hash.slice(1));
 const HELP = {
   keyboard: "W/S forward/back · A/D left/right · Q/E up/down · arrows pitch/yaw · Z/X roll · Space gripper · hold Shift: clutch (freeze)",
   gamepad: "left stick move · right stick yaw/pitch · RT/LT up/down · RB/LB roll · A gripper · Y reset · hold B: clutch",
-  spacemouse: "push/tilt the cap · left button gripper · hold right button: clutch",
+  spacemouse: "push/tilt the cap · left button gripper · hold right button: clutch · the mode button: both, translation only, rotation only",
   phone: "Start XR (Android) or allow motion (iOS) · hold “hold to move” and move the phone · drag the pads to translate",
   vr: "Start XR · hold squeeze to move · trigger closes the gripper · A resets · B (or Re-centre) re-centres: where you face becomes forward",
 };
@@ -109,6 +110,7 @@ function onMessage(m) {
       fillRegions();
       $("device").replaceChildren(...supportedDevices(m.devices).map((d) => new Option(d, d)));
       if (params.get("device")) $("device").value = params.get("device");
+      showGuidance();
       $("join").hidden = false;
       $("join-msg").textContent = m.tasks.length ? "" : "no tasks yet: is a worker running?";
       if (params.get("task") || app.rejoin) join(params.get("task") || app.rejoin);
@@ -198,6 +200,9 @@ function startDriving(assigned) {
   $("help").textContent = HELP[kind] || "";
   $("xr-btn").hidden = !(kind === "phone" || kind === "vr") || !("xr" in navigator);
   $("hid-btn").hidden = !(kind === "spacemouse" && "hid" in navigator);
+  $("sm-mode-btn").hidden = kind !== "spacemouse";
+  showMode();
+  $("hud-phone-row").hidden = kind !== "phone";
   $("touch").hidden = kind !== "phone";
   $("estop-btn").hidden = !assigned.task_info?.robot; // a real arm: a stop button, always in reach
   document.body.classList.toggle("phone", kind === "phone");
@@ -221,10 +226,13 @@ function startDriving(assigned) {
 // is dropped when the page is hidden, so it is taken again when the page comes back.
 async function keepAwake() {
   try {
-    app.wakeLock = await navigator.wakeLock?.request("screen");
+    app.wakeLock = (await navigator.wakeLock?.request("screen")) || null;
+    app.wakeLockState = app.wakeLock ? "held" : "absent";
   } catch {
     app.wakeLock = null; // refused (battery saver, no user gesture yet): the phone just dims as usual
+    app.wakeLockState = "refused";
   }
+  $("hud-phone").textContent = phoneFeatures({ wakeLock: app.wakeLockState, vibrate: typeof navigator.vibrate === "function" });
 }
 document.addEventListener("visibilitychange", () => {
   if (document.visibilityState === "visible" && app.deviceKind === "phone" && app.timers.length) keepAwake();
@@ -283,6 +291,19 @@ function showTask() {
 }
 
 $("task").onchange = showTask;
+
+// Under the device picker: whether and how this browser drives the chosen device (js/guidance.js).
+function showGuidance() {
+  const g = guidance($("device").value, envOf(navigator, window));
+  $("device-help").textContent = g.text;
+  $("device-help").className = g.ok ? "msg ok" : "msg";
+}
+$("device").addEventListener("change", showGuidance);
+
+// The 3D mouse's mode (6-DoF / translation only / rotation only), as on the device's driver.
+function showMode() {
+  if (app.device?.kind === "spacemouse") $("sm-mode-btn").textContent = `3D mouse: ${MODE_NAMES[app.device.mode]}`;
+}
 
 // HUD: the task's sub-goals, ticked off as the worker's `stage` reaches them (latched, in order).
 function showGoals(st) {
@@ -479,6 +500,11 @@ $("fail-btn").onclick = () => send({ type: "end", success: false });
 $("leave-btn").onclick = () => send({ type: "leave" });
 $("hid-btn").onclick = () => connectHid().catch((e) => ($("help").textContent = `3D mouse: ${e}`));
 $("xr-btn").onclick = () => startXR().catch((e) => ($("help").textContent = `XR: ${e}`));
+$("sm-mode-btn").onclick = () => {
+  app.device?.handle({ type: "mode" });
+  showMode();
+  document.activeElement?.blur?.();
+};
 $("recenter-btn").onclick = () => (app.recenterWanted = true); // done in the next XR frame (needs the viewer pose)
 $("grip-btn").onclick = () => act(app.device?.handle({ type: "gripper" }) || []);
 // One tap: the way the phone points now becomes the robot's forward (the orientation path; the tap

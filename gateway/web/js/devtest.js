@@ -3,7 +3,8 @@
 // Shell only: the mappings are js/devices/*.js; this file wires browser APIs to them and to the cards.
 import { createDevice } from "./devices/index.js";
 import { snapshot } from "./devices/gamepad.js";
-import { HID_FILTERS } from "./devices/spacemouse.js";
+import { HID_FILTERS, MODE_NAMES } from "./devices/spacemouse.js";
+import { envOf, guidance } from "./guidance.js";
 
 const devices = Object.fromEntries(["keyboard", "gamepad", "spacemouse", "phone", "vr"].map((k) => [k, createDevice(k)]));
 const seen = { keyboard: null, gamepad: null, spacemouse: null, phone: null, vr: null }; // last raw input per device
@@ -55,6 +56,18 @@ document.getElementById("hid-btn").onclick = async () => {
   page.hid = dev;
   dev.addEventListener("inputreport", (ev) => page.onHidReport(ev.reportId, ev.data));
 };
+
+document.getElementById("sm-mode-btn").onclick = (ev) => {
+  devices.spacemouse.handle({ type: "mode" });
+  ev.target.textContent = `mode: ${MODE_NAMES[devices.spacemouse.mode]}`;
+};
+
+// Per card: which browser and OS drive the device, and whether this one can (js/guidance.js).
+for (const kind of Object.keys(devices)) {
+  const g = guidance(kind, envOf(navigator, window));
+  const el = Object.assign(document.createElement("p"), { className: g.ok ? "guide msg ok" : "guide msg", textContent: g.text });
+  card(kind).querySelector("h2").after(el);
+}
 
 // phone motion (iOS asks for permission from a tap)
 document.getElementById("motion-btn").onclick = async () => {

@@ -5,11 +5,15 @@
 // The device frame is x right, y toward the operator, z down; the robot's is x forward, y left,
 // z up, so robot = (-y, -x, -z) for both translation and rotation (a proper rotation).
 // Left button toggles the gripper, holding the right button is the clutch (hold still).
+// Mode (as 3Dconnexion's driver offers it): 6-DoF, translation only or rotation only, so a push that
+// tilts the cap a little does not also turn the hand; {type: "mode"} cycles, {type: "mode", mode} sets.
 import { DEFAULT_LIMITS, clamp, deadzone, edges, twist } from "./common.js";
 
 export const VENDOR_IDS = [0x046d, 0x256f];
 export const HID_FILTERS = VENDOR_IDS.map((vendorId) => ({ vendorId, usagePage: 0x01, usage: 0x08 }));
 export const FULL_SCALE = 350;
+export const MODES = ["6dof", "translation", "rotation"];
+export const MODE_NAMES = { "6dof": "6-DoF", translation: "translation only", rotation: "rotation only" };
 
 const int16 = (view, i) => view.getInt16(i * 2, true);
 
@@ -42,6 +46,7 @@ export function createSpaceMouse(limits = DEFAULT_LIMITS, dz = 0.05) {
   const edge = edges();
   const dev = { t: [0, 0, 0], r: [0, 0, 0], buttons: 0 };
   let gripperClosed = false;
+  let mode = "6dof";
   const toRobot = ([x, y, z]) => [-y, -x, -z].map((c) => deadzone(c, dz));
   const buttonActions = () => {
     if (edge("left", dev.buttons & 1)) {
@@ -52,8 +57,12 @@ export function createSpaceMouse(limits = DEFAULT_LIMITS, dz = 0.05) {
   };
   return {
     kind: "spacemouse",
-    // {reportId, data} from a WebHID `inputreport` event
-    handle({ reportId, data }) {
+    // {reportId, data} from a WebHID `inputreport` event, or {type: "mode", mode?}
+    handle({ type, mode: next, reportId, data }) {
+      if (type === "mode") {
+        mode = MODES.includes(next) ? next : MODES[(MODES.indexOf(mode) + 1) % MODES.length];
+        return [];
+      }
       Object.assign(dev, parseReport(reportId, data));
       return buttonActions();
     },
@@ -66,8 +75,12 @@ export function createSpaceMouse(limits = DEFAULT_LIMITS, dz = 0.05) {
       return buttonActions();
     },
     command() {
-      if (dev.buttons & 2) return twist([0, 0, 0], [0, 0, 0], limits);
-      return twist(toRobot(dev.t), toRobot(dev.r), limits);
+      const zero = [0, 0, 0];
+      if (dev.buttons & 2) return twist(zero, zero, limits);
+      return twist(mode === "rotation" ? zero : toRobot(dev.t), mode === "translation" ? zero : toRobot(dev.r), limits);
+    },
+    get mode() {
+      return mode;
     },
   };
 }
