@@ -67,6 +67,7 @@ from protocol.messages import (
     RtcOffer,
     SessionCommand,
     Shutdown,
+    View,
     Welcome,
     error,
     parse_client_message,
@@ -183,7 +184,19 @@ class Session:
         if isinstance(msg, End):
             verdict = "" if msg.success is None else str(int(msg.success))
             return [Control("end", (("operator_success", verdict),))]
+        if isinstance(msg, View):
+            return self._view(msg)
         raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unhandled message {type(msg).__name__}")
+
+    def _view(self, msg: View) -> list[Effect]:
+        """Switch or tile the video's cameras: only the task's own (its catalog entry lists them)."""
+        cameras = list(self._catalog().get(self.task, {}).get("cameras") or ())
+        unknown = [c for c in msg.cameras if c not in cameras]
+        if unknown:
+            raise ProtocolError(
+                ErrorCode.INVALID, f"camera {unknown[0]!r} is not one of {self.task}'s cameras {cameras}"
+            )
+        return [Control("view", (("cameras", ",".join(msg.cameras)),))]
 
     def _hello(self, msg: Hello, now_ms: float) -> list[Effect]:
         if self.phase is not Phase.NEW:

@@ -27,6 +27,8 @@ Speed = Annotated[float, Meta(ge=-5.0, le=5.0)]
 Name = Annotated[str, Meta(pattern=NAME_PATTERN)]
 Timestamp = Annotated[float, Meta(ge=0.0, le=1e13)]  # ms since the Unix epoch
 Seq = Annotated[int, Meta(ge=0, le=2**53)]
+CameraName = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.-]{1,32}$")]
+MAX_TILED_CAMERAS = 3  # side by side in one picture: more would make each too small to drive by
 
 DEVICES = ("keyboard", "gamepad", "spacemouse", "phone", "vr", "script", "policy")
 Device = Literal["keyboard", "gamepad", "spacemouse", "phone", "vr", "script", "policy"]
@@ -142,6 +144,13 @@ class RtcClose(Struct, frozen=True, tag="rtc_close", omit_defaults=True):
     pass
 
 
+class View(Struct, frozen=True, tag="view"):
+    """Which of the task's cameras the session's video shows: one (switch) or several side by side
+    (tiled, in this order). The worker renders and encodes that layout from its next frame (an IDR)."""
+
+    cameras: Annotated[list[CameraName], Meta(min_length=1, max_length=MAX_TILED_CAMERAS)]
+
+
 LatencyMs = Annotated[float, Meta(ge=0.0, le=60_000.0)]
 
 
@@ -154,12 +163,13 @@ class Latency(Struct, frozen=True, tag="latency", omit_defaults=True):
 
 ClientMessage = (
     Hello | Join | Cmd | Gripper | Reset | Discard | End | Leave | Ping | RtcOffer | RtcClose | Latency
-    | Estop
+    | Estop | View
 )
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
     for cls in (
-        Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency, Estop
+        Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency, Estop,
+        View,
     )
 }
 _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
@@ -200,6 +210,8 @@ def parse_client_message(raw: str | bytes) -> ClientMessage:
         msg = msgspec.convert(obj, cls)
     except msgspec.ValidationError as exc:
         raise ProtocolError(ErrorCode.INVALID, f"invalid {kind!r} message: {exc}") from None
+    if isinstance(msg, View) and len(set(msg.cameras)) != len(msg.cameras):
+        raise ProtocolError(ErrorCode.INVALID, f"'view' names a camera twice: {msg.cameras}")
     if isinstance(msg, Cmd):
         if msg.mode == "pose":
             if msg.pose is None:

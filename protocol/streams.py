@@ -14,7 +14,8 @@ from typing import Any
 
 from msgspec import Struct
 
-CONTROL_OPS = frozenset({"attach", "detach", "reset", "discard", "end", "keyframe", "estop"})  # estop: robots
+# estop: robots; view: the session's cameras
+CONTROL_OPS = frozenset({"attach", "detach", "reset", "discard", "end", "keyframe", "estop", "view"})
 
 
 def _text(value: bytes | str) -> str:
@@ -31,7 +32,8 @@ class ControlMessage(Struct, frozen=True):
 
     attach/detach: the registry (a claim or a release); reset/discard/end: the gateway for its session
     (`operator_success` "1"/"0": the operator's own verdict on an `end`); keyframe: the media
-    service (`why`, for the logs).
+    service (`why`, for the logs); view: the gateway for its session (`cameras`: the camera names the
+    video shows, comma-separated, side by side in this order).
     """
 
     op: str
@@ -41,10 +43,11 @@ class ControlMessage(Struct, frozen=True):
     device: str = ""
     operator_success: str = ""
     why: str = ""
+    cameras: str = ""
 
     def fields(self) -> dict[str, str | int]:
         out: dict[str, str | int] = {"op": self.op, "slot": self.slot, "session": self.session}
-        for name in ("user", "device", "operator_success", "why"):
+        for name in ("user", "device", "operator_success", "why", "cameras"):
             value = getattr(self, name)
             if value:
                 out[name] = value
@@ -67,6 +70,7 @@ class ControlMessage(Struct, frozen=True):
             _get(fields, "device"),
             _get(fields, "operator_success"),
             _get(fields, "why"),
+            _get(fields, "cameras"),
         )
 
 

@@ -21,7 +21,10 @@ _HEADLESS = ("mujoco.egl", "mujoco.osmesa")
 
 
 class SlotRenderer:
-    """Renders any slot's MjData of one model through a fixed camera, at the task's quality."""
+    """Renders any slot's MjData of one model through a fixed camera, at the task's quality.
+
+    `render(data, camera)` draws through another of the model's cameras (the session's view: the
+    operator switched or tiled them), at the same size and quality."""
 
     def __init__(self, model: mujoco.MjModel, spec: RenderSpec) -> None:
         backend = getattr(mujoco, "GLContext", None)
@@ -45,16 +48,34 @@ class SlotRenderer:
         flags = self._renderer.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = spec.reflections
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = spec.shadows
-        self._camera = mujoco.MjvCamera()
-        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        self._camera.fixedcamid = cam
+        self._model = model
+        self._camera = self._fixed(cam)
+        self._cameras = {spec.camera: self._camera}
         self._buffer = np.empty((spec.height, spec.width, 3), dtype=np.uint8)
 
-    def render(self, data: mujoco.MjData) -> np.ndarray:
+    @staticmethod
+    def _fixed(cam_id: int) -> mujoco.MjvCamera:
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        camera.fixedcamid = cam_id
+        return camera
+
+    def camera(self, name: str) -> mujoco.MjvCamera:
+        """The model's camera `name` (ValueError if it has none of that name)."""
+        camera = self._cameras.get(name)
+        if camera is None:
+            cam = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+            if cam < 0:
+                names = [self._model.camera(i).name for i in range(self._model.ncam)]
+                raise ValueError(f"camera {name!r} not in the model; it has {names}")
+            camera = self._cameras[name] = self._fixed(cam)
+        return camera
+
+    def render(self, data: mujoco.MjData, camera: str | None = None) -> np.ndarray:
         """RGB (H, W, 3) uint8 of `data`; the buffer is reused by the next call, so consume it now."""
         if threading.get_ident() != self._thread:
             raise RuntimeError("SlotRenderer used from a thread other than the one that created it")
-        self._renderer.update_scene(data, self._camera)
+        self._renderer.update_scene(data, self._camera if camera is None else self.camera(camera))
         return self._renderer.render(out=self._buffer)
 
     def close(self) -> None:

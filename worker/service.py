@@ -42,7 +42,17 @@ from worker.probe import choose
 from worker.recorder import Recorder
 from worker.slots import SlotTable
 from worker.tasks import TaskSpec, get_task, timestep_of, with_timestep
-from worker.tick import Drain, EndEpisode, Keyframe, Plan, ResetSlot, SlotEffect, StartEpisode, TickCore
+from worker.tick import (
+    Drain,
+    EndEpisode,
+    Keyframe,
+    Plan,
+    ResetSlot,
+    SetView,
+    SlotEffect,
+    StartEpisode,
+    TickCore,
+)
 from worker.video import VideoPipeline, parse_video
 
 log = logging.getLogger("cobalt.worker")
@@ -219,6 +229,9 @@ class WorkerService:
             elif isinstance(effect, Keyframe):
                 if self.video is not None:
                     self.video.request_keyframe(effect.slot)
+            elif isinstance(effect, SetView):
+                if self.video is not None:
+                    self.video.set_view(effect.slot, effect.session, effect.cameras)
             elif self.recorder is None:
                 continue
             elif isinstance(effect, EndEpisode):

@@ -64,6 +64,15 @@ class Keyframe:
 
 
 @dataclass(frozen=True)
+class SetView:
+    """Show these cameras in the session's video (one, or several side by side), from the next frame."""
+
+    slot: int
+    session: str
+    cameras: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class StartEpisode:
     """Open a recorded episode for the session that now holds the slot."""
 
@@ -74,7 +83,7 @@ class StartEpisode:
     episode: int
 
 
-SlotEffect = EndEpisode | ResetSlot | Keyframe | StartEpisode
+SlotEffect = EndEpisode | ResetSlot | Keyframe | StartEpisode | SetView
 
 
 # ---------------------------------------------------------------- one tick's plan and outcome
@@ -135,6 +144,10 @@ class TickCore:
         if msg.op == "keyframe":  # media service: a viewer attached or lost its reference
             held = 0 <= slot < self.n and self.table.slots[slot].session == msg.session
             return [Keyframe(slot)] if held else []
+        if msg.op == "view":  # the gateway checked the names against the task's cameras
+            held = 0 <= slot < self.n and self.table.slots[slot].session == msg.session
+            cameras = tuple(c for c in msg.cameras.split(",") if c)
+            return [SetView(slot, msg.session, cameras)] if held and cameras else []
         why = self.table.apply(msg.op, slot, msg.session, {"user": msg.user, "device": msg.device})
         if why is None:
             return []

@@ -23,10 +23,16 @@ context (renderer) and its slots' encoders: `mjr_render` and x264 release the GI
 two threads render ~1.8x as many slots per tick as one (measured on 2 cores: 12 slots at 128x128
 took 40 ms sequentially, 22 ms on two threads). With `threads` = 1 everything runs in the calling
 (tick) thread.
+
+A session's view (`set_view`, from the control op `view`): the task's render camera by default, or any
+of the model's cameras, one (switched) or several side by side in one picture (tiled: N x width). A
+new view gets a fresh encoder of its size, so its first frame is an IDR and the browser's decoder
+takes the new resolution from its SPS; the media service passes it through unchanged.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Sequence
@@ -34,6 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import mujoco
+import numpy as np
 import redis
 
 from protocol.keys import FRAMES_MAXLEN, PoolKeys
@@ -44,6 +51,7 @@ from worker.render import SlotRenderer
 from worker.tasks import RenderSpec
 
 GOP_SECONDS = 2.0
+log = logging.getLogger("cobalt.worker.video")
 
 
 def parse_video(value: str | None, default: RenderSpec) -> RenderSpec | None:
@@ -115,6 +123,9 @@ class VideoPipeline:
         self._encoders: list[SessionEncoder | None] = [None] * n_slots
         self._sessions = [""] * n_slots
         self._want_key = [False] * n_slots
+        self._camera_names = {model.camera(i).name for i in range(model.ncam)}
+        self._views: list[tuple[str, tuple[str, ...]]] = [("", ())] * n_slots  # (session, cameras) asked
+        self._enc_views: list[tuple[str, ...]] = [()] * n_slots  # what each slot's encoder encodes
 
     # ------------------------------------------------------------ GL contexts
     def _renderer(self) -> SlotRenderer:
@@ -167,13 +178,31 @@ class VideoPipeline:
         if 0 <= slot < len(self._want_key):
             self._want_key[slot] = True
 
+    def set_view(self, slot: int, session: str, cameras: Sequence[str]) -> bool:
+        """Show `cameras` (side by side, in order) in this session's video from the next frame."""
+        unknown = [c for c in cameras if c not in self._camera_names]
+        if not 0 <= slot < len(self._views) or not cameras or unknown:
+            log.warning("view %s for slot %d ignored: unknown camera(s) %s", list(cameras), slot, unknown)
+            return False
+        self._views[slot] = (session, tuple(cameras))
+        return True
+
+    def view(self, slot: int, session: str) -> tuple[str, ...]:
+        """The cameras this session's video shows: what it asked for, else the task's render camera."""
+        asked_by, cameras = self._views[slot]
+        return cameras if asked_by == session and cameras else (self.spec.camera,)
+
     def _encoder(self, slot: int, session: str) -> SessionEncoder:
         enc = self._encoders[slot]
-        if enc is None or self._sessions[slot] != session:
+        view = self.view(slot, session)
+        if enc is None or self._sessions[slot] != session or self._enc_views[slot] != view:
+            if enc is not None:
+                enc.close()
+            tiled = replace(self.spec, width=self.spec.width * len(view))
             enc = SessionEncoder(
-                self.spec.width, self.spec.height, self.spec.bitrate, self.fps, self.gop, codec=self.codec
+                tiled.width, tiled.height, tiled.bitrate, self.fps, self.gop, codec=self.codec
             )
-            self._encoders[slot], self._sessions[slot] = enc, session
+            self._encoders[slot], self._sessions[slot], self._enc_views[slot] = enc, session, view
         if self._want_key[slot]:
             enc.request_keyframe()
             self._want_key[slot] = False
@@ -184,6 +213,8 @@ class VideoPipeline:
             if enc is not None and slot not in active:
                 enc.close()
                 self._encoders[slot], self._sessions[slot] = None, ""
+            if slot not in active:
+                self._views[slot], self._enc_views[slot] = ("", ()), ()
 
     # ------------------------------------------------------------ one tick
     def publish(
@@ -200,7 +231,10 @@ class VideoPipeline:
         if not slots or tick % max(1, self.spec.fps_divisor):
             return 0
         self.open()
-        jobs = [(slot, session, seq, self._encoder(slot, session)) for slot, session, seq in slots]
+        jobs = [
+            (slot, session, seq, self._encoder(slot, session), self._enc_views[slot])
+            for slot, session, seq in slots
+        ]
         pts = tick * self.pts_per_tick
         if self._pool is None:
             results = [self._run(client, pool, tick, pts, datas, jobs, applied_ms)]
@@ -222,7 +256,7 @@ class VideoPipeline:
         tick: int,
         pts: int,
         datas: Sequence[mujoco.MjData],
-        jobs: Sequence[tuple[int, str, int, SessionEncoder]],
+        jobs: Sequence[tuple[int, str, int, SessionEncoder, tuple[str, ...]]],
         applied_ms: float,
     ) -> VideoStats:
         """Render + encode + XADD a chunk of slots in this thread (its own renderer and pipeline)."""
@@ -230,9 +264,9 @@ class VideoPipeline:
         st = VideoStats()
         pipe = client.pipeline(transaction=False)
         batch_start = time.perf_counter()
-        for slot, session, seq, enc in jobs:
+        for slot, session, seq, enc, view in jobs:
             t0 = time.perf_counter()
-            rgb = renderer.render(datas[slot])
+            rgb = self._picture(renderer, datas[slot], view)
             t1 = time.perf_counter()
             frame = enc.encode(rgb, pts)
             t2 = time.perf_counter()
@@ -257,6 +291,16 @@ class VideoPipeline:
                 batch_start = time.perf_counter()
         st.publish_s += self._flush(pipe)
         return st
+
+    def _picture(self, renderer: SlotRenderer, data: mujoco.MjData, view: tuple[str, ...]) -> np.ndarray:
+        """One camera's picture, or the view's cameras side by side (one copy each into a new frame)."""
+        if len(view) == 1:
+            return renderer.render(data, view[0])
+        w = self.spec.width
+        out = np.empty((self.spec.height, w * len(view), 3), dtype=np.uint8)
+        for i, camera in enumerate(view):
+            out[:, i * w : (i + 1) * w] = renderer.render(data, camera)
+        return out
 
     @staticmethod
     def _flush(pipe: redis.client.Pipeline) -> float:
