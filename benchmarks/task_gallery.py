@@ -4,6 +4,10 @@ Rendered with MuJoCo's offscreen renderer from the states an in-process expert r
 same model and cameras the worker streams), at 256x256, plus one grid for the README.
 
     python -m benchmarks.task_gallery --out docs/tasks
+    python -m benchmarks.task_gallery --thumbs gateway/web/thumbs   # the web client's task picker
+
+The picker's thumbnails are the front camera at the task's seed-0 reset (what an operator sees first),
+160x160, for every installed task; the gateway serves them as static files (`/thumbs/<task>.png`).
 """
 
 from __future__ import annotations
@@ -38,12 +42,38 @@ def views(task, size: int, at: float) -> list[np.ndarray]:
             renderer.close()
 
 
+def thumbnail(task, size: int) -> np.ndarray:
+    """The front camera at the task's seed-0 reset (no expert needed)."""
+    from worker.engine import VectorEnv
+
+    with VectorEnv(task, 1, threads=1) as env:
+        env.reset(0, seed=0)
+        renderer = mujoco.Renderer(env.model, size, size)
+        try:
+            renderer.update_scene(env.data[0], task.render.camera)
+            return renderer.render().copy()
+        finally:
+            renderer.close()
+
+
+def thumbnails(out: Path, size: int) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    for task in all_tasks():
+        path = out / f"{task.name}.png"
+        Image.fromarray(thumbnail(task, size)).save(path, optimize=True)
+        print(path, flush=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="docs/tasks")
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--at", type=float, default=0.6, help="fraction of the episode shown")
+    ap.add_argument("--thumbs", help="write the task picker's thumbnails (front at reset) here instead")
+    ap.add_argument("--thumb-size", type=int, default=160)
     args = ap.parse_args(argv)
+    if args.thumbs:
+        return thumbnails(Path(args.thumbs), args.thumb_size)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tiles = []

@@ -6,6 +6,7 @@ import { edges, limitsFrom } from "./js/devices/common.js";
 import { snapshot } from "./js/devices/gamepad.js";
 import { HID_FILTERS, MODE_NAMES } from "./js/devices/spacemouse.js";
 import { envOf, guidance, phoneFeatures } from "./js/guidance.js";
+import { viewAspect, viewChoices, viewMessage } from "./js/cameras.js";
 import { LatencyMeter, RateMeter } from "./js/latency.js";
 import { controlStatus, episodeSummary, fatalBanner, handText, hapticFor, regionsFor } from "./js/session.js";
 import { Video } from "./js/rtc.js";
@@ -203,6 +204,7 @@ function startDriving(assigned) {
   $("sm-mode-btn").hidden = kind !== "spacemouse";
   showMode();
   $("hud-phone-row").hidden = kind !== "phone";
+  showCameras(assigned.task_info?.cameras);
   $("touch").hidden = kind !== "phone";
   $("estop-btn").hidden = !assigned.task_info?.robot; // a real arm: a stop button, always in reach
   document.body.classList.toggle("phone", kind === "phone");
@@ -287,6 +289,9 @@ async function loadCatalog() {
 function showTask() {
   const info = (app.catalog || {})[$("task").value] || {};
   $("task-desc").textContent = info.description || "";
+  // A picture of the task (gateway/web/thumbs/, rendered from its MuJoCo scene); a task without one has none.
+  $("task-thumb").hidden = !$("task").value;
+  if ($("task").value) $("task-thumb").src = `thumbs/${encodeURIComponent($("task").value)}.png`;
   $("task-goals").replaceChildren(...(info.subgoals || []).map((g) => Object.assign(document.createElement("li"), { textContent: g })));
 }
 
@@ -299,6 +304,27 @@ function showGuidance() {
   $("device-help").className = g.ok ? "msg ok" : "msg";
 }
 $("device").addEventListener("change", showGuidance);
+
+// Cameras: each of the task's cameras, or all side by side; the worker renders the layout (`view`).
+function showCameras(cameras) {
+  const choices = viewChoices(cameras);
+  app.view = null;
+  $("view").style.aspectRatio = "";
+  $("cameras").hidden = !choices.length;
+  $("cameras").replaceChildren(...choices.map((c) => {
+    const b = Object.assign(document.createElement("button"), { type: "button", textContent: c.label, title: `show ${c.label}` });
+    b.dataset.view = c.id;
+    b.classList.toggle("on", c.cameras[0] === cameras[0] && c.cameras.length === 1); // the task's render camera
+    b.onclick = () => {
+      send(viewMessage(c));
+      app.view = c;
+      $("view").style.aspectRatio = String(viewAspect(c));
+      for (const other of $("cameras").children) other.classList.toggle("on", other === b);
+      document.activeElement?.blur?.();
+    };
+    return b;
+  }));
+}
 
 // The 3D mouse's mode (6-DoF / translation only / rotation only), as on the device's driver.
 function showMode() {
