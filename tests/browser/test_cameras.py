@@ -53,7 +53,7 @@ def _in_netns(request: pytest.FixtureRequest, timeout: float) -> bool:
         return False
     inner = (
         f"ip link set lo up && exec {sys.executable} -m pytest -q -s -p no:cacheprovider "
-        f"'{__file__}::{request.node.name}'"
+        f"'{request.node.path}::{request.node.name}'"
     )
     proc = subprocess.run(
         [*launcher, "sh", "-c", inner],
@@ -69,8 +69,11 @@ def _in_netns(request: pytest.FixtureRequest, timeout: float) -> bool:
 
 
 @contextmanager
-def _client(request: pytest.FixtureRequest, tmp_path: Path, video: str) -> Iterator[tuple[object, object]]:
-    """A platform (gateway; workers started by the test) and a Chromium page on it."""
+def _client(
+    request: pytest.FixtureRequest, tmp_path: Path, video: str, **context: object
+) -> Iterator[tuple[object, object]]:
+    """A platform (gateway; workers started by the test) and a Chromium page on it (`context`: the
+    browser context's options, e.g. a mobile viewport)."""
     from playwright.sync_api import sync_playwright
 
     from tests.integration.conftest import make_platform
@@ -90,7 +93,7 @@ def _client(request: pytest.FixtureRequest, tmp_path: Path, video: str) -> Itera
                 executable_path=CHROMIUM,
                 headless=True,
                 args=FLAGS,
-                viewport={"width": 1000, "height": 640},
+                **{"viewport": {"width": 1000, "height": 640}, **context},  # type: ignore[arg-type]
             )
             try:
                 yield plat, (ctx.pages[0] if ctx.pages else ctx.new_page())
