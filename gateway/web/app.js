@@ -22,7 +22,7 @@ const HELP = {
   gamepad: "left stick move · right stick yaw/pitch · RT/LT up/down · RB/LB roll · A gripper · Y reset · hold B: clutch",
   spacemouse: "push/tilt the cap · left button gripper · hold right button: clutch · the mode button: both, translation only, rotation only",
   phone: "Start XR (Android) or allow motion (iOS) · hold “hold to move” and move the phone · drag the pads to translate",
-  vr: "Start XR · hold squeeze to move · trigger closes the gripper · A resets · B (or Re-centre) re-centres: where you face becomes forward",
+  vr: "Start XR · hold squeeze to move · trigger closes the gripper · A resets · B (or Re-centre) re-centres: where you face becomes forward · thumbstick click: next camera",
 };
 
 const JOIN_REFUSALS = new Set(["unknown_task", "unknown_region", "forbidden_task", "too_many_sessions"]);
@@ -326,6 +326,14 @@ function showCameras(cameras) {
   }));
 }
 
+// In the headset the page's buttons are out of sight: the controller steps through the same choices.
+function nextCamera() {
+  const buttons = [...$("cameras").children];
+  if (!buttons.length) return;
+  const on = buttons.findIndex((b) => b.classList.contains("on"));
+  buttons[(on + 1) % buttons.length].click();
+}
+
 // The 3D mouse's mode (6-DoF / translation only / rotation only), as on the device's driver.
 function showMode() {
   if (app.device?.kind === "spacemouse") $("sm-mode-btn").textContent = `3D mouse: ${MODE_NAMES[app.device.mode]}`;
@@ -452,6 +460,7 @@ async function startXR() {
       if (!pose) continue;
       const buttons = src.gamepad ? Array.from(src.gamepad.buttons, (b) => ({ pressed: b.pressed, value: b.value })) : [];
       if (bEdge("B", buttons[5]?.pressed)) app.recenterWanted = true; // B (xr-standard 5): re-centre
+      if (bEdge("stick", buttons[3]?.pressed)) nextCamera(); // thumbstick click: the next camera layout
       act(app.device.handle({ type: "xrinput", ...anchored(app.xrAnchor, pick(pose.transform)), buttons }));
     }
     panel.draw(viewer, layer);

@@ -6,7 +6,8 @@ immersive-vr session the client draws it as a texture on a quad in front of the 
 screenshot is the in-headset view (mono, 90° field of view). The test asserts what the operator would
 see: the video in the middle of the view, gone when they turn their head 90° left, back in front of
 them after re-centre (the controller's B button); and that after re-centring, moving the controller
-the way they now face moves the arm forward (+x), not sideways.
+the way they now face moves the arm forward (+x), not sideways; and that the thumbstick click steps
+the camera layout (the page's buttons are out of sight in the headset) up to front + wrist tiled.
 
 WebRTC needs a private network namespace here (see test_web_client.py): the test re-executes itself
 under `unshare`. Screenshot: COBALT_UPDATE_SCREENSHOT=1 writes docs/vr-panel.png.
@@ -182,7 +183,22 @@ def _headset(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                     time.sleep(0.1)
                 assert moved[0] - before[0] > 0.05, f"forward after re-centre is +x: {before} -> {moved}"
                 assert abs(moved[1] - before[1]) < 0.02, f"and not sideways: {before} -> {moved}"
+                # the thumbstick click steps the cameras: front -> wrist -> front + wrist (twice as wide)
+                page.evaluate(f"{right}.updateButtonValue('squeeze', 0)")
+                for _ in range(2):
+                    page.evaluate(f"{right}.updateButtonValue('thumbstick', 1)")
+                    time.sleep(0.2)
+                    page.evaluate(f"{right}.updateButtonValue('thumbstick', 0)")
+                    time.sleep(0.2)
+                page.wait_for_function("document.getElementById('video').videoWidth === 256", timeout=10_000)
+                assert page.get_attribute("#cameras button.on", "data-view") == "tile"
+                page.wait_for_function("window.cobalt.xrPanel.frames > 0")
+                time.sleep(0.5)
+                wide = _centre(page.screenshot())
+                assert not _is(wide, BACKGROUND) and wide.std() > 3, "the tiled video is on the panel"
                 # re-centre while the grip is held is refused (it would jump the held arm)
+                page.evaluate(f"{right}.updateButtonValue('squeeze', 1)")
+                page.wait_for_function("window.cobalt.device.command().engaged === true", timeout=3_000)
                 page.evaluate(f"{right}.updateButtonValue('b-button', 1)")
                 page.wait_for_function("/release the grip/.test(document.getElementById('help').textContent)")
                 assert page.evaluate("window.cobalt.xrAnchor.count") == 1
