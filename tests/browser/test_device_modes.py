@@ -224,3 +224,42 @@ def test_phone_without_vibration_or_wake_lock_says_so_and_keeps_driving(
         assert page_errors == []
     finally:
         ctx.close()
+
+
+def test_device_page_cards_say_which_browser_drives_them_and_offer_the_mode(
+    browser: object, platform: object
+) -> None:
+    ctx = browser.new_context()  # type: ignore[attr-defined]
+    try:
+        page = ctx.new_page()
+        page.goto(f"{platform.http_url}/devices")  # type: ignore[attr-defined]
+        page.wait_for_selector("#card-spacemouse .guide", timeout=5_000)
+        guides = {
+            k: page.inner_text(f"#card-{k} .guide")
+            for k in ("keyboard", "gamepad", "spacemouse", "phone", "vr")
+        }
+        assert all(guides.values()), guides
+        has_hid = page.evaluate("'hid' in navigator")
+        assert (
+            ("Connect 3D mouse" in guides["spacemouse"]) if has_hid else ("no WebHID" in guides["spacemouse"])
+        )
+        assert "open this page on the phone itself" in guides["phone"]
+        # the mode button restricts what the card shows the cap would send
+        page.click("#sm-mode-btn")  # translation only
+        page.click("#sm-mode-btn")  # rotation only
+        assert page.inner_text("#sm-mode-btn") == "mode: rotation only"
+        page.evaluate(
+            "([rid, bytes]) => window.devtest.onHidReport(rid, new DataView(new Uint8Array(bytes).buffer))",
+            list(PUSH_AND_TWIST[0]),
+        )
+        page.evaluate(
+            "([rid, bytes]) => window.devtest.onHidReport(rid, new DataView(new Uint8Array(bytes).buffer))",
+            list(PUSH_AND_TWIST[1]),
+        )
+        page.wait_for_function(
+            "/twist v 0.00 0.00 0.00 m\\/s · w 0.00 0.00 0\\.(?!00)\\d\\d/"
+            ".test(document.querySelector('#card-spacemouse .cmd').textContent)",
+            timeout=3_000,
+        )
+    finally:
+        ctx.close()
