@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mid-run: SIGKILL worker 0 (default) or restart Redis; report loss and recovery")
     r.add_argument("--record", action="store_true", help="workers record demonstrations (default off)")
     r.add_argument("--plot", action="store_true", help="also write a PNG bar chart of latency percentiles")
+    r.add_argument("--profile", action="store_true",
+                   help="py-spy gateway and workers over the window (bench extra); top frames in the report")
     _common(r)
     s = sub.add_parser("scaling", help="one worker, growing users: the published table form")
     s.add_argument("--users", default="1,2,4,8,16")
@@ -119,7 +121,10 @@ def cmd_run(args: argparse.Namespace, out: Path) -> int:
         chaos=args.chaos,
         record=args.record,
         progress=not args.quiet,
+        profile=str(out) if args.profile else "",
     )
+    if args.url and args.profile:
+        raise SystemExit("--profile needs the local platform (py-spy attaches to the processes it started)")
     if args.url and args.chaos:
         raise SystemExit("--chaos needs the local platform (it kills a worker process it started)")
     doc = run_load(opts)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from loadtest import profile
 from loadtest.stats import Summary, fmt_ms
 
 NOT_PUBLISHED = "not published"
@@ -161,6 +162,9 @@ def run_markdown(doc: dict[str, Any]) -> str:
             v = mib(vram.get(name)) if vram else "n/a on CPU"
             lines.append(f"| {name} | {mib(rss)} | {v} | {_num(cores.get(name), '.2f')} |")
         lines.append("")
+    per = doc.get("cpu_per_session")
+    if per:
+        lines += cpu_per_session_lines(per)
     gen = doc.get("generator", [])
     if gen:
         lines.append(
@@ -175,16 +179,45 @@ def run_markdown(doc: dict[str, Any]) -> str:
     if doc.get("chaos"):
         ch = doc["chaos"]
         lines += [
-            ("chaos: restarted Redis with " if ch.get("kind") == "redis" else
-             f"chaos: killed {ch.get('worker')} (pid {ch.get('pid')}) holding ")
+            (
+                "chaos: restarted Redis with "
+                if ch.get("kind") == "redis"
+                else f"chaos: killed {ch.get('worker')} (pid {ch.get('pid')}) holding "
+            )
             + f"{ch.get('worker_sessions')} "
             f"session(s); `released` seen by clients: {ch.get('released_messages')}; sessions lost: "
             f"{ch.get('sessions_lost', 0)}; recovery {_num(ch.get('recovery_s'), '.1f')} s",
             "",
         ]
+    if doc.get("profile"):
+        lines += profile.markdown(doc["profile"])
     lines += [f"WARNING: {x}" for x in doc.get("warnings", [])]
     lines += ["", verdict_line(doc)]
     return "\n".join(lines).rstrip() + "\n"
+
+
+def cpu_per_session_lines(per: dict[str, Any]) -> list[str]:
+    """Millicores per session by service, physics' share, and the overhead ratio in one line."""
+    keys = ("gateway", "workers", "physics", "redis", "platform", "clients")
+    head = "| mcores / session | " + " | ".join(keys) + " |"
+    row = (
+        "| "
+        + str(per["sessions"])
+        + " sessions | "
+        + " | ".join(_num(per.get(f"{k}_mcores"), ".2f") for k in keys)
+        + " |"
+    )
+    ov = per.get("overhead")
+    overhead = "n/a (no step CPU counter)" if ov is None else f"{ov * 100:.0f} % of physics"
+    return [
+        head,
+        "|---|" + "---|" * len(keys),
+        row,
+        "",
+        f"**overhead: {overhead}** (platform = gateway + workers + Redis; physics = the workers' CPU "
+        "while stepping the engine; clients are the load generator, not counted)",
+        "",
+    ]
 
 
 def _physics(p: dict[str, Any]) -> str:

@@ -21,11 +21,12 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import redis
 
-from loadtest import prom
+from loadtest import profile, prom
 from loadtest.client import ClientConfig, process_main
 from loadtest.platform import LocalPlatform
 from loadtest.stats import bucket_delta, histogram_quantile, merge_buckets, summarize
@@ -39,6 +40,7 @@ TICK = "cobalt_worker_tick_seconds"
 OVERRUNS = "cobalt_worker_tick_overruns"
 GW_MESSAGES = "cobalt_gateway_messages_received"
 VIDEO_BYTES = "cobalt_worker_video_bytes"
+STEP_CPU = "cobalt_worker_step_cpu_seconds"
 
 
 @dataclass
@@ -64,6 +66,7 @@ class RunOptions:
     seed: int = 1
     progress: bool = True
     per_session_workers: bool = False  # the non-vectorized baseline: one 1-slot worker per client
+    profile: str = ""  # a folder: py-spy samples the gateway and workers over the window (loadtest.profile)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def resolved(self) -> RunOptions:
@@ -226,6 +229,7 @@ def _drive(o: RunOptions, platform: LocalPlatform | None, disturb: Disturb | Non
     start: dict[str, Any] = {}
     end: dict[str, Any] = {}
     chaos: dict[str, Any] | None = {"state": "armed", "kind": o.chaos} if o.chaos else None
+    samplers: list[profile.Sampler] = []
     last_show = 0.0
     want = min(o.clients, capacity)
     while time.time() < deadline - 0.6:
@@ -236,6 +240,9 @@ def _drive(o: RunOptions, platform: LocalPlatform | None, disturb: Disturb | Non
             start = _window_counters(platform)
             start["t"] = now
             window.value = now * 1000.0
+            if o.profile and platform is not None:
+                targets = {s.name: s.proc.pid for s in platform.services if s.name != "redis"}
+                samplers = profile.start(targets, deadline - 1.5 - now, Path(o.profile))
         if start and disturb is not None and platform is not None:
             disturb(platform, now - start["t"])
         if chaos is not None and start and platform is not None and registry is not None:
@@ -272,9 +279,11 @@ def _drive(o: RunOptions, platform: LocalPlatform | None, disturb: Disturb | Non
     bar.done()
     time.sleep(0.3)  # let the gateway count the last leaves
     gw_end = platform.scrape_gateway() if platform else None
-    return aggregate(
-        o, results, start, end, idle, peak_rss, platform, gw_start, gw_end, chaos, registry, pool
-    )
+    doc = aggregate(o, results, start, end, idle, peak_rss, platform, gw_start, gw_end, chaos, registry, pool)
+    if samplers:
+        doc["profile"] = profile.finish(samplers)
+        doc["warnings"].append("profiled run (py-spy --native pauses each process per sample): CPU is high")
+    return doc
 
 
 def _chaos_step(
@@ -387,6 +396,11 @@ def aggregate(
     _worker_section(doc, start, end)
     rates = _rates(start, end, served)
     if rates:
+        clients_cores = sum(r.get("cpu_fraction") or 0.0 for r in results)
+        physics = doc["worker"].get("step_cpu_s")
+        doc["cpu_per_session"] = cpu_per_session(
+            rates["cores"], clients_cores, None if physics is None else physics / rates["seconds"], served
+        )
         doc["cost"] = {
             "window": rates,
             "idle": idle,
@@ -416,6 +430,32 @@ def aggregate(
     return doc
 
 
+def cpu_per_session(
+    cores: dict[str, float], clients_cores: float, physics_cores: float | None, sessions: int
+) -> dict[str, Any]:
+    """Millicores per served session of each part of the platform, and the overhead ratio.
+
+    `cores`: CPU cores per service over the window (redis, gateway, worker-<i>); `physics_cores`: the
+    workers' CPU while stepping the engine (`cobalt_worker_step_cpu_seconds`). overhead = what the
+    platform (gateway, workers, Redis) spends beyond physics, as a fraction of physics: the one number
+    the issue's goal (<= 30 %) is about. The load generator (clients) is listed, never counted."""
+    n = max(sessions, 1)
+    workers = sum(v for k, v in cores.items() if k.startswith("worker"))
+    platform = workers + cores.get("gateway", 0.0) + cores.get("redis", 0.0)
+    m = {
+        "gateway": cores.get("gateway", 0.0),
+        "workers": workers,
+        "redis": cores.get("redis", 0.0),
+        "clients": clients_cores,
+        "platform": platform,
+    }
+    out: dict[str, Any] = {f"{k}_mcores": v * 1000 / n for k, v in m.items()}
+    out["sessions"] = sessions
+    out["physics_mcores"] = None if physics_cores is None else physics_cores * 1000 / n
+    out["overhead"] = (platform - physics_cores) / physics_cores if physics_cores else None
+    return out
+
+
 def _worker_section(doc: dict[str, Any], start: dict[str, Any], end: dict[str, Any]) -> None:
     if not end.get("workers"):
         doc["worker"] = {"note": "worker /metrics not reachable (remote platform)"}
@@ -424,6 +464,7 @@ def _worker_section(doc: dict[str, Any], start: dict[str, Any], end: dict[str, A
     all_buckets = []
     ticks = overruns = 0.0
     video_bytes = 0.0
+    step_cpu: float | None = 0.0
     for name, after in end["workers"].items():
         before = (start.get("workers") or {}).get(name)
         if after is None:
@@ -443,6 +484,10 @@ def _worker_section(doc: dict[str, Any], start: dict[str, Any], end: dict[str, A
         ticks += n
         overruns += o
         video_bytes += d.counter(VIDEO_BYTES)
+        if step_cpu is not None and STEP_CPU in d.counters:  # a worker older than the counter: unknown
+            step_cpu += d.counter(STEP_CPU)
+        else:
+            step_cpu = None
     merged = merge_buckets(all_buckets)
     sums = sum(
         prom.delta(a, (start.get("workers") or {}).get(k)).sums.get(TICK, 0.0)
@@ -458,6 +503,7 @@ def _worker_section(doc: dict[str, Any], start: dict[str, Any], end: dict[str, A
         "tick_mean_ms": sums / ticks * 1e3 if ticks else None,
         "tick_buckets": merged,
         "video_bytes": video_bytes,
+        "step_cpu_s": step_cpu,
         "per_worker": per,
         "resolution_note": "tick quantiles are interpolated inside the worker histogram's buckets",
     }

@@ -15,6 +15,12 @@ TICK_SECONDS = Histogram(
 OVERRUNS = Counter(
     "cobalt_worker_tick_overruns_total", "Ticks that missed their deadline", ["task", "region"]
 )
+STEP_CPU_SECONDS = Counter(
+    "cobalt_worker_step_cpu_seconds",
+    "CPU time of the worker process while it steps the engine (physics, IK; all its threads): the "
+    "physics share of the worker's CPU (loadtest's overhead ratio)",
+    ["task", "region"],
+)
 SLOTS_USED = Gauge("cobalt_worker_slots_used", "Slots holding a session", ["task", "region"])
 _FRAME_BUCKETS = (0.0005, 0.001, 0.002, 0.004, 0.006, 0.008, 0.012, 0.016, 0.025, 0.05, 0.1)
 RENDER_SECONDS = Histogram(
@@ -47,7 +53,7 @@ BACKEND = Info(
 def prepare(labels: tuple[str, str], journal_dir: Path | None) -> None:
     """Create this worker's series at start (at 0), so rate() and alerts see them before the first event,
     and count waiting journals on each scrape (a directory listing, only when Prometheus asks)."""
-    for metric in (TICK_SECONDS, OVERRUNS, SLOTS_USED, VIDEO_BYTES, VIDEO_KEYFRAMES):
+    for metric in (TICK_SECONDS, OVERRUNS, STEP_CPU_SECONDS, SLOTS_USED, VIDEO_BYTES, VIDEO_KEYFRAMES):
         metric.labels(*labels)
     child = JOURNALS_WAITING.labels(*labels)
     if journal_dir is not None:

@@ -107,6 +107,7 @@ class WorkerService:
         self._labels = (pool.task, pool.region)
         self._tick_seconds = metrics.TICK_SECONDS.labels(*self._labels)  # looked up once, not per tick
         self._slots_used = metrics.SLOTS_USED.labels(*self._labels)
+        self._step_cpu = metrics.STEP_CPU_SECONDS.labels(*self._labels)
         self._overruns = metrics.OVERRUNS.labels(*self._labels)
         metrics.prepare(self._labels, recorder.journal_dir if recorder is not None else None)
         self._applied_ms = 0.0
@@ -338,7 +339,9 @@ class WorkerService:
         idx, env = plan.idx, self.env
         if self.recorder is not None:
             states, obs = env.states(idx), env.observations(idx)  # before the step
+        cpu0 = time.process_time()  # every thread of the process: the engine steps on a pool
         env.step(plan.pos, plan.quat, plan.gripper, plan.active)
+        self._step_cpu.inc(time.process_time() - cpu0)
         self._applied_ms = time.time() * 1000.0
         success = env.successes(idx)
         pos, quat = env.ee_poses(idx)
