@@ -8,7 +8,8 @@ run's CPU figures then come with that note. Samples are wall-clock: on a busy ma
 waiting for a core counts too.
 
 `top_frames` is the pure part: it reads py-spy's collapsed ("raw") stacks and ranks frames by self
-and inclusive share, leaving out the idle wait in epoll so shares are of busy samples.
+and inclusive share of busy samples: the event loop's wait in epoll and threads parked in native code
+under a waiting Python frame (a lock, a selector, an idle pool thread) are left out.
 """
 
 from __future__ import annotations
@@ -22,6 +23,15 @@ from pathlib import Path
 from typing import Any
 
 IDLE_FRAMES = ("epoll_wait", "epoll_pwait")  # the event loop waiting: not work
+# A thread parked in native code (futex, poll) under one of these Python frames is waiting, not working:
+# a pool thread with no job, a Condition, a selector, a socket read waiting for Redis' reply.
+WAITING_PY = (
+    "threading.py",
+    "selectors.py",
+    "concurrent/futures/thread.py:81",
+    "queue.py",
+    "read_from_socket",
+)
 # Entry frames are in every stack (interpreter start, asyncio.run, `main`) and say nothing.
 ENTRY_FRAMES = ("<frozen runpy>", "asyncio/runners.py", "<module>", "__main__.py")
 
@@ -86,7 +96,7 @@ def top_frames(collapsed: str, n: int = 15) -> dict[str, Any]:
         k = int(count)
         total += k
         frames = stack.split(";")
-        if frames[-1].startswith(IDLE_FRAMES):
+        if _idle(frames):
             continue
         busy += k
         self_n[frames[-1]] += k
@@ -98,6 +108,16 @@ def top_frames(collapsed: str, n: int = 15) -> dict[str, Any]:
         return [[f, round(k / busy, 4)] for f, k in c.most_common(n)] if busy else []
 
     return {"samples": total, "busy": busy, "self": ranked(self_n), "inclusive": ranked(python)}
+
+
+def _idle(frames: list[str]) -> bool:
+    leaf = frames[-1]
+    if leaf.startswith(IDLE_FRAMES):
+        return True
+    if ".py:" in leaf:
+        return False
+    python = next((f for f in reversed(frames) if ".py:" in f), "")
+    return any(w in python for w in WAITING_PY)
 
 
 def markdown(profile: dict[str, Any], n: int = 10) -> list[str]:

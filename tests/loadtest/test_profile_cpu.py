@@ -37,6 +37,18 @@ def test_top_frames_of_an_idle_process_is_empty_not_a_division_by_zero() -> None
     assert top == {"samples": 12, "busy": 0, "self": [], "inclusive": []}
 
 
+def test_threads_parked_in_native_code_under_a_waiting_python_frame_are_idle() -> None:
+    collapsed = (
+        "_worker (concurrent/futures/thread.py:81);0x7f00 (libc.so.6) 50\n"
+        "wait (threading.py:327);0x7f00 (libc.so.6) 20\n"
+        "step (worker/engine.py:186);mj_collision (libmujoco.so) 25\n"
+        "spin (busy.py:3) 5\n"
+    )
+    top = profile.top_frames(collapsed)
+    assert top["busy"] == 30
+    assert [f for f, _ in top["self"]] == ["mj_collision (libmujoco.so)", "spin (busy.py:3)"]
+
+
 def test_profile_markdown_names_the_service_and_its_hottest_frame() -> None:
     md = "\n".join(profile.markdown({"gateway": {"file": "p.txt", **profile.top_frames(COLLAPSED)}}))
     assert "**gateway**: 40 busy of 100 samples (40%)" in md
