@@ -6,8 +6,12 @@ Decisions stay in the session core: what a claim answer means (`Session.claimed`
 This module moves data between Redis and those calls, and hands their effects back to the gateway.
 
 Commands are coalesced: every message only updates a per-pool dict of latest commands, and one MSET
-per pool per loop turn writes them (an awaited Redis call per message saturates a core at ~380
-clients). State comes back through one blocking XREAD per pool over all of its local sessions.
+per pool writes them, at most every `FLUSH_INTERVAL_S` (an awaited Redis call per message saturates a
+core at ~380 clients; one MSET per loop turn still made the Redis socket's write(2) and read(2) the
+gateway's largest cost under load, see docs/benchmarks.md). A command that finds the last flush
+older than the interval goes out at once, so a light load waits for nothing. State comes back
+through one blocking XREAD per pool over all of its local sessions and is forwarded as the worker
+encoded it (UTF-8 JSON bytes, sent as text frames): no decode, no re-encode.
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("cobalt.gateway")
 USER_LEASE_MS = 30_000  # a user's session entry outlives a crashed gateway by at most this
+# At most one command flush per pool this often: at 20 Hz x 64 clients it cuts the MSETs ~5x; a command
+# waits at most this long (mean half of it, only under load) against a 50 ms control tick.
+FLUSH_INTERVAL_S = 0.004
 
 
 def now_ms() -> float:
@@ -60,9 +67,16 @@ class RedisSessions:
         self.flush_wanted.set()
 
     async def flusher(self) -> None:
-        """One MSET per pool per loop turn carries every command that arrived meanwhile."""
+        """One MSET per pool carries every command that arrived since the last one (at most one flush
+        per `FLUSH_INTERVAL_S`; the first command after a quiet spell goes at once)."""
+        loop = asyncio.get_running_loop()
+        last = -FLUSH_INTERVAL_S
         while not self.gw.closed:
             await self.flush_wanted.wait()
+            wait = last + FLUSH_INTERVAL_S - loop.time()
+            if wait > 0:
+                await asyncio.sleep(wait)
+            last = loop.time()
             self.flush_wanted.clear()
             batches, self.pending = self.pending, defaultdict(dict)
             for batch in batches.values():
@@ -164,7 +178,8 @@ class RedisSessions:
                 if not local:
                     await asyncio.sleep(0.05)
                     continue
-                streams = {pool.state(c.session.id): last.get(c.session.id, "0-0") for c in local}
+                sids = {pool.state(c.session.id).encode(): c.session.id for c in local}
+                streams = {key: last.get(sid, "0-0") for key, sid in sids.items()}
                 try:
                     reply = await client.xread(streams, block=100, count=32)
                     backoff.reset()
@@ -174,13 +189,13 @@ class RedisSessions:
                     await asyncio.sleep(backoff.next())
                     continue
                 for key, entries in reply:
-                    sid = key.decode().rsplit(":", 1)[1]
+                    sid = sids[key]
                     last[sid] = entries[-1][0]
                     conn = conns.get(sid)
                     if conn is None or conn.session.phase is not Phase.ASSIGNED:
                         continue
                     for _, fields in entries:
-                        conn.push(fields[b"m"].decode(), droppable=True)
+                        conn.push(fields[b"m"], droppable=True)  # the worker's bytes, as they are
                 active = {c.session.id for c in local}
                 for sid in [s for s in last if s not in active]:
                     del last[sid]

@@ -8,6 +8,9 @@ message (an error, a pong) only when no state is queued; a vital message (`assig
 only a handful per session) up to `HARD_LIMIT`: a client that reads nothing while it keeps joining
 and leaving loses the new messages beyond that, rather than growing the gateway's memory. A state
 that finds no state to evict is itself dropped.
+
+Messages are queued as the UTF-8 JSON bytes they already are (the worker's encoded state, the
+session's encoded structs) and go out as text frames as they are: no decode to `str` and re-encode.
 """
 
 from __future__ import annotations
@@ -37,13 +40,14 @@ pool_keys = functools.lru_cache(maxsize=4096)(PoolKeys)
 class Conn:
     ws: ServerConnection
     session: Session
-    outbox: deque[tuple[str | bytes, int]] = field(default_factory=deque)
+    outbox: deque[tuple[bytes, int]] = field(default_factory=deque)
     dropped: int = 0
     joined_at: float = 0.0  # seconds, for the assignment-time histogram
     _ready: asyncio.Event = field(default_factory=asyncio.Event)
 
-    def push(self, data: str | bytes, droppable: bool = False, vital: bool = False) -> None:
-        """Queue a message; when full, state is dropped oldest-first rather than buffered forever."""
+    def push(self, data: bytes, droppable: bool = False, vital: bool = False) -> None:
+        """Queue a message (UTF-8 JSON, sent as a text frame); when full, state is dropped oldest-first
+        rather than buffered forever."""
         priority = STATE if droppable else VITAL if vital else ORDINARY
         if len(self.outbox) >= HARD_LIMIT:
             self.dropped += 1
@@ -66,7 +70,7 @@ class Conn:
     def _oldest(self, priority: int) -> int | None:
         return next((i for i, (_, p) in enumerate(self.outbox) if p == priority), None)
 
-    def messages(self) -> list[str | bytes]:
+    def messages(self) -> list[bytes]:
         """What is queued, oldest first (for tests and debugging)."""
         return [data for data, _ in self.outbox]
 
@@ -77,7 +81,7 @@ class Conn:
                     self._ready.clear()
                     await self._ready.wait()
                 data, _ = self.outbox.popleft()
-                await self.ws.send(data)
+                await self.ws.send(data, text=True)
 
     @property
     def pool(self) -> PoolKeys:

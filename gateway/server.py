@@ -143,7 +143,7 @@ class Gateway:
             code = effect.error_code
             if code is not None:
                 metrics.count_error(code)
-            conn.push(_encode(effect.msg).decode(), vital=effect.vital)
+            conn.push(_encode(effect.msg), vital=effect.vital)
         elif isinstance(effect, StoreCommand):
             self.bus.store(conn, effect.command)
         elif isinstance(effect, ClaimSlot):
@@ -187,7 +187,7 @@ class Gateway:
         def on_clock(rtp: int, tick: int, rtp_per_tick: int) -> None:
             for sent in session.frame_clock(rtp, tick, rtp_per_tick):
                 if isinstance(sent, Send):
-                    conn.push(_encode(sent.msg).decode())
+                    conn.push(_encode(sent.msg))
 
         pool = pool_keys(effect.task, effect.region)
         try:

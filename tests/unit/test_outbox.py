@@ -14,8 +14,8 @@ def make() -> Conn:
     return Conn(ws=None, session=Session("sid", lambda *_: None, dict))  # type: ignore[arg-type]
 
 
-def state(i: int) -> str:
-    return json.dumps({"type": "state", "tick": i})
+def state(i: int) -> bytes:
+    return json.dumps({"type": "state", "tick": i}).encode()
 
 
 def kinds(conn: Conn) -> list[str]:
@@ -23,7 +23,7 @@ def kinds(conn: Conn) -> list[str]:
 
 
 def push(conn: Conn, send: Send) -> None:
-    conn.push(json.dumps(send.message), vital=send.vital)
+    conn.push(json.dumps(send.message).encode(), vital=send.vital)
 
 
 def test_a_full_outbox_drops_the_oldest_state_not_the_newest() -> None:
