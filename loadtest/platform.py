@@ -92,6 +92,9 @@ class LocalPlatform:
     video: str = "off"
     record: bool = False
     extra_worker_args: list[str] = field(default_factory=list)
+    # A folder holding other `gateway` and `protocol` packages (e.g. `git archive main`): the gateway
+    # runs from there (its cwd comes first on sys.path), to compare two versions on one machine.
+    gateway_source: str = ""
     services: list[Service] = field(default_factory=list)
     tmpdir: str = ""
     redis_url: str = ""
@@ -109,9 +112,11 @@ class LocalPlatform:
     def pool(self) -> PoolKeys:
         return PoolKeys(self.task, self.region)
 
-    def _spawn(self, name: str, argv: list[str], env: dict[str, str], metrics_url: str = "") -> Service:
+    def _spawn(
+        self, name: str, argv: list[str], env: dict[str, str], metrics_url: str = "", cwd: str | None = None
+    ) -> Service:
         log = Path(self.tmpdir) / f"{name}.log"
-        proc = self.processes.spawn(name, argv, env, log=log)
+        proc = self.processes.spawn(name, argv, env, log=log, cwd=cwd)
         svc = Service(name, proc, metrics_url, log)
         self.services.append(svc)
         return svc
@@ -146,6 +151,7 @@ class LocalPlatform:
             gateway_argv("127.0.0.1", self.gateway_port, open_mode=True),
             env,
             f"http://127.0.0.1:{self.gateway_port}/metrics",
+            cwd=self.gateway_source or None,
         )
         registry = Registry(r)
 

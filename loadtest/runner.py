@@ -66,6 +66,7 @@ class RunOptions:
     seed: int = 1
     progress: bool = True
     per_session_workers: bool = False  # the non-vectorized baseline: one 1-slot worker per client
+    gateway_source: str = ""  # a folder with other gateway/ and protocol/ packages (benchmarks' baseline)
     profile: str = ""  # a folder: py-spy samples the gateway and workers over the window (loadtest.profile)
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -166,6 +167,7 @@ def run_load(
             region=o.region,
             video=o.video_size if o.video else "off",
             record=o.record,
+            gateway_source=o.gateway_source,
         ).start()
     try:
         return _drive(o, platform, disturb)
