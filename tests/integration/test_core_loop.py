@@ -154,3 +154,24 @@ async def test_healthz_and_metrics(platform16: Platform) -> None:
     with urllib.request.urlopen(platform16.http_url + "/metrics") as resp:
         text = resp.read().decode()
     assert "cobalt_gateway_connections" in text
+
+
+async def test_a_command_burst_is_coalesced_and_every_client_gets_its_latest(platform16: Platform) -> None:
+    """Commands reach Redis in coalesced MSETs (gateway/bus.py): a burst of 80 commands from 8 clients
+    takes fewer writes than commands, and each client's newest command is the one applied."""
+    r = redis.Redis.from_url(platform16.redis_url)
+    clients = [await Client.connect(platform16.ws_url) for _ in range(8)]
+    for c in clients:
+        await c.hello()
+        assert (await c.join())["type"] == "assigned"
+    before = r.info("commandstats").get("cmdstat_mset", {}).get("calls", 0)
+    for k in range(10):
+        for c in clients:
+            await c.pose([0.0, 0.0, 0.002 * k])
+    states = [await c.state_after(c.seq) for c in clients]
+    msets = r.info("commandstats").get("cmdstat_mset", {}).get("calls", 0) - before
+    assert all(s["seq"] == c.seq == 10 for s, c in zip(states, clients, strict=True))
+    assert 1 <= msets < 80, f"{msets} MSETs for 80 commands"
+    for c in clients:
+        await c.close()
+    wait_for(lambda: used_slots(platform16) == 0, 10, "slots released")
