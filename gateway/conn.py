@@ -43,7 +43,9 @@ class Conn:
     outbox: deque[tuple[bytes, int]] = field(default_factory=deque)
     dropped: int = 0
     joined_at: float = 0.0  # seconds, for the assignment-time histogram
-    _ready: asyncio.Event = field(default_factory=asyncio.Event)
+    # The idle writer's wake-up: a bare future on the writer's loop, not an asyncio.Event, whose every
+    # wait looks the running loop up again (a getpid(2) per message on CPython 3.11).
+    _waiter: asyncio.Future[None] | None = None
 
     def push(self, data: bytes, droppable: bool = False, vital: bool = False) -> None:
         """Queue a message (UTF-8 JSON, sent as a text frame); when full, state is dropped oldest-first
@@ -65,7 +67,9 @@ class Conn:
             if victim is None and priority == STATE:
                 return
         self.outbox.append((data, priority))
-        self._ready.set()
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
 
     def _oldest(self, priority: int) -> int | None:
         return next((i for i, (_, p) in enumerate(self.outbox) if p == priority), None)
@@ -75,11 +79,15 @@ class Conn:
         return [data for data, _ in self.outbox]
 
     async def writer(self) -> None:
+        loop = asyncio.get_running_loop()
         with contextlib.suppress(ConnectionClosed):
             while True:
                 while not self.outbox:
-                    self._ready.clear()
-                    await self._ready.wait()
+                    self._waiter = loop.create_future()
+                    try:
+                        await self._waiter
+                    finally:
+                        self._waiter = None
                 data, _ = self.outbox.popleft()
                 await self.ws.send(data, text=True)
 
