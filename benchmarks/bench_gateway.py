@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import os
 import subprocess
 import sys
 import tarfile
@@ -128,10 +129,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=15.0, help="seconds per point")
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--rate", type=float, default=20.0)
+    ap.add_argument(
+        "--physics-timestep",
+        type=float,
+        default=0.01,
+        help="worker physics step, s (10 ms x 5: light physics leaves the cores to the gateway)",
+    )
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--plot", help="PNG of gateway mcores per client")
     args = ap.parse_args(argv)
     sizes = [int(x) for x in args.clients.split(",")]
+    if args.physics_timestep:  # the workers read it (as under `loadtest --physics-timestep`)
+        os.environ["COBALT_PHYSICS_TIMESTEP"] = str(args.physics_timestep)
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench-gateway-") as tmp:
         base = str(extract(args.base, Path(tmp)))
