@@ -183,8 +183,23 @@ def _check_unit_quaternion(q: list[float]) -> None:
         )
 
 
+_client_decoder = msgspec.json.Decoder(ClientMessage)  # one pass to the struct, straight from JSON
+
+
 def parse_client_message(raw: str | bytes) -> ClientMessage:
-    """Decode and validate one client message, raising ProtocolError with a readable reason."""
+    """Decode and validate one client message, raising ProtocolError with a readable reason.
+
+    A message within the size limit first goes through one typed decode (JSON to the tagged struct
+    in C, ~3x faster than a dict then `convert`: the gateway parses every command). Anything it
+    refuses (bad JSON, an unknown or repeated `type`, a bad field) takes the two-step path below,
+    which says what is wrong; so both paths accept and refuse the same messages."""
+    if len(raw) <= MAX_MESSAGE_BYTES:
+        try:
+            fast = _client_decoder.decode(raw)
+        except (msgspec.DecodeError, RecursionError):  # ValidationError is a DecodeError
+            pass
+        else:
+            return _checked(fast)
     if len(raw) > MAX_MESSAGE_BYTES:
         # Only an offer may be larger, and it must say so first: no big message is parsed to find out.
         data = raw.encode() if isinstance(raw, str) else raw
@@ -210,6 +225,12 @@ def parse_client_message(raw: str | bytes) -> ClientMessage:
         msg = msgspec.convert(obj, cls)
     except msgspec.ValidationError as exc:
         raise ProtocolError(ErrorCode.INVALID, f"invalid {kind!r} message: {exc}") from None
+    return _checked(msg)  # type: ignore[arg-type]
+
+
+def _checked(msg: ClientMessage) -> ClientMessage:
+    """The checks a schema cannot state: a command carries the field of its mode; q is a unit; a
+    view names each camera once."""
     if isinstance(msg, View) and len(set(msg.cameras)) != len(msg.cameras):
         raise ProtocolError(ErrorCode.INVALID, f"'view' names a camera twice: {msg.cameras}")
     if isinstance(msg, Cmd):
@@ -219,7 +240,7 @@ def parse_client_message(raw: str | bytes) -> ClientMessage:
             _check_unit_quaternion(msg.pose.q)
         elif msg.twist is None:
             raise ProtocolError(ErrorCode.INVALID, "a 'twist' command needs a 'twist' field {v, w}")
-    return msg  # type: ignore[return-value]
+    return msg
 
 
 def valid_name(name: str) -> bool:

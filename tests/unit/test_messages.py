@@ -4,16 +4,21 @@ from __future__ import annotations
 
 import json
 
+import msgspec
 import pytest
+from hypothesis import given, settings
 
 from protocol.messages import (
+    CLIENT_TYPES,
     MAX_MESSAGE_BYTES,
     Cmd,
     ErrorCode,
     Join,
+    Ping,
     ProtocolError,
     parse_client_message,
 )
+from tests.fuzz.strategies import any_message
 
 
 def cmd(**over: object) -> str:
@@ -79,3 +84,39 @@ def test_nan_and_inf_poses_are_refused(literal: str) -> None:
 def test_fatal_flag_only_for_auth_errors() -> None:
     assert ProtocolError(ErrorCode.AUTH_INVALID, "x").fatal
     assert not ProtocolError(ErrorCode.INVALID, "x").fatal
+
+
+def _two_step(raw: str | bytes) -> object:
+    """The reference reading: JSON to builtins, then the struct its last `type` names."""
+    obj = msgspec.json.decode(raw)
+    return msgspec.convert(obj, CLIENT_TYPES[obj["type"]])
+
+
+def test_a_repeated_type_key_is_read_as_before_the_last_one_wins() -> None:
+    """The one-pass typed decode refuses a repeated tag; the two-step path then reads it as ever."""
+    raw = '{"type":"cmd","type":"ping","t":1}'
+    assert parse_client_message(raw) == Ping(1.0) == _two_step(raw)
+    twist = (
+        '{"type":"ping","t":1,"type":"cmd","seq":2,"t":3,'
+        '"mode":"twist","twist":{"v":[0,0,0],"w":[1,0,0]}}'
+    )
+    assert parse_client_message(twist) == _two_step(twist)
+
+
+@settings(max_examples=300, deadline=None)
+@given(any_message)
+def test_the_fast_path_accepts_exactly_what_the_two_step_reading_accepts(case: tuple[str, str]) -> None:
+    raw, _ = case
+    try:
+        expected: object = _two_step(raw)
+    except Exception:
+        expected = None
+    try:
+        got: object = parse_client_message(raw)
+    except ProtocolError:
+        got = None
+    if expected is not None and got is None:  # refused by what a schema cannot state: size, q, mode
+        with pytest.raises(ProtocolError, match=r"unit quaternion|needs a|exceeds"):
+            parse_client_message(raw)
+    else:
+        assert got == expected
