@@ -97,9 +97,14 @@ class PoolKeys:
         return f"{self.base}:control:{worker}"
 
     # -- per session
-    def cmd(self, session: str) -> str:
-        """latest command of the session (a plain value: the newest wins, never a backlog)."""
-        return f"{self.base}:cmd:{session}"
+    def cmd(self, session: str, arm: str = "") -> str:
+        """latest command of the session's arm (a plain value: the newest wins, never a backlog).
+
+        `arm == ""` is the task's first arm (every single-arm task): today's key; any other arm of a
+        multi-arm task has its own key beside it, so each arm keeps latest-value semantics."""
+        if arm and not valid_name(arm):
+            raise ValueError(f"invalid arm name {arm!r}")
+        return f"{self.base}:cmd:{session}:{arm}" if arm else f"{self.base}:cmd:{session}"
 
     def state(self, session: str) -> str:
         """stream of state messages for the session, capped at STATE_MAXLEN."""

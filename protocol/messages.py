@@ -11,7 +11,7 @@ import re
 from typing import Annotated, Any, Literal
 
 import msgspec
-from msgspec import Meta, Struct
+from msgspec import UNSET, Meta, Struct, UnsetType
 
 PROTOCOL_VERSION = 1
 MAX_MESSAGE_BYTES = 4096
@@ -55,6 +55,8 @@ class ErrorCode:
     AUTH_REVOKED = "auth_revoked"
     TOO_MANY_SESSIONS = "too_many_sessions"
     NOT_QUALIFIED = "not_qualified"  # the task is gated on curriculum scores the user lacks
+    UNKNOWN_ARM = "unknown_arm"  # a `cmd`/`gripper` names an arm not in task_info.arms (dropped)
+    NOT_YOUR_ARM = "not_your_arm"  # another device of the session drives that arm (dropped)
 
     FATAL = frozenset({NOT_AUTHENTICATED, AUTH_INVALID, AUTH_EXPIRED, AUTH_REVOKED})
 
@@ -102,10 +104,15 @@ class Cmd(Struct, frozen=True, tag="cmd", omit_defaults=True):
     pose: Pose | None = None
     engaged: bool = False
     twist: Twist | None = None
+    # Which arm of a multi-arm task (task_info.arms); None: the connection's own arm (a paired
+    # device's bound arm, otherwise the task's first). Last and omitted at None: single-arm bytes
+    # are unchanged.
+    arm: Name | None = None
 
 
 class Gripper(Struct, frozen=True, tag="gripper", omit_defaults=True):
     closed: bool
+    arm: Name | None = None  # as `Cmd.arm`
 
 
 class Reset(Struct, frozen=True, tag="reset", omit_defaults=True):
@@ -380,6 +387,15 @@ class StateObs(Struct, frozen=True):
     object: list[float]
 
 
+class ArmState(Struct, frozen=True):
+    """One arm of a multi-arm task in a `State`: its TCP, gripper opening, cut-off and clamp."""
+
+    ee: EePose
+    gripper: float  # opening, 0 closed .. 1 open
+    cutoff: bool
+    clamped: bool
+
+
 class State(Struct, frozen=True, tag="state", tag_field="type"):
     """One applied tick of one slot, as the worker appends it to the session's state stream.
 
@@ -403,6 +419,10 @@ class State(Struct, frozen=True, tag="state", tag_field="type"):
     step: int
     stage: int = 0  # sub-goals of the task reached this episode (latched, in order)
     obs: StateObs | None = None  # the task's low-dimensional object observation
+    # Every arm of a multi-arm task by name (task_info.arms); ee/gripper/cutoff/clamped above stay
+    # the first arm's, so a single-arm client still works. Unset for one arm: the key is left out,
+    # so single-arm state bytes are unchanged (falsy like None; None is accepted on decode too).
+    arms: dict[str, ArmState] | UnsetType | None = UNSET
 
 
 class EpisodeEnd(Struct, frozen=True, tag="episode_end", tag_field="type"):

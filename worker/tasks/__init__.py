@@ -137,10 +137,22 @@ class TaskSpec:
     # `curriculum` says which kind and stage (calibration / evaluation) they are, for clients.
     score: ScoreFn | None = None
     curriculum: Mapping[str, Any] | None = None
+    # Arms in robot order (robot0, robot1, ...): ("main",) for a single Panda, ("right", "left") for
+    # the two-arm tasks (robosuite's order). Arm i's joints, actuators and TCP site carry
+    # `scene.arm_prefix(i, len(arms))`; its command key is PoolKeys.cmd(session, "" if i == 0 else arm).
+    arms: tuple[str, ...] = ("main",)
+    # Per-arm TCP workspace (min, max), in `arms` order; empty: every arm uses workspace_min/max.
+    arm_workspaces: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
 
     @property
     def dt(self) -> float:
         return 1.0 / self.hz
+
+    def workspace_of(self, arm: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The TCP workspace (min, max) of arm `arm` (its index in `arms`)."""
+        if self.arm_workspaces:
+            return self.arm_workspaces[arm]
+        return self.workspace_min, self.workspace_max
 
     def build_model(self) -> mujoco.MjModel:
         return self.build_spec().compile()
@@ -172,6 +184,17 @@ class TaskSpec:
             "physics_timestep": timestep_of(self),
             "scored": self.score is not None,
             "curriculum": dict(self.curriculum) if self.curriculum is not None else None,
+            "arms": list(self.arms),
+            **(
+                {
+                    "arm_workspaces": {
+                        arm: {"min": list(self.workspace_of(i)[0]), "max": list(self.workspace_of(i)[1])}
+                        for i, arm in enumerate(self.arms)
+                    }
+                }
+                if len(self.arms) > 1
+                else {}
+            ),
         }
 
 
