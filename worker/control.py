@@ -14,6 +14,10 @@ until the operator re-engages (pose: releases the clutch, so the next engage re-
 sends a zero velocity). `cutoff` and `clamped` (the target hit the workspace box) are exposed per
 slot so the worker can show them to the operator.
 
+Multi-arm tasks: one controller row per arm (row = slot x A + arm, `arms=A`), each row with its own
+arm's workspace box (`TaskSpec.workspace_of`), cut-off and clamp: one arm's glitch never stops the
+other.
+
 `BatchController` does this for all N slots of a worker with numpy (one set of array operations
 per tick instead of N Python controllers). Its per-slot reference, the oracle the unit tests check
 it against, is `tests/unit/slot_controller.py`; norms are written out (`quat.norm3`) so both take
@@ -117,10 +121,19 @@ class BatchController(_Limited):
         dt: float | None = None,
         deadman_ms: float = DEADMAN_MS,
         cutoff_factor: float | None = CUTOFF_FACTOR,
+        arms: int = 1,
     ) -> None:
+        """`arms` > 1: n slots of a multi-arm task, n x arms rows, arm a's rows bounded by
+        `limits.workspace_of(a)`."""
         super().__init__(limits, dt, deadman_ms, cutoff_factor)
+        if arms > 1:
+            boxes = [limits.workspace_of(a) for a in range(arms)]  # type: ignore[attr-defined]
+            self.lo = np.tile(np.array([b[0] for b in boxes], dtype=float), (n, 1))
+            self.hi = np.tile(np.array([b[1] for b in boxes], dtype=float), (n, 1))
+            n = n * arms
         self.n = n
-        self.pos = np.tile(np.clip((self.lo + self.hi) / 2, self.lo, self.hi), (n, 1))
+        centre = np.clip((self.lo + self.hi) / 2, self.lo, self.hi)
+        self.pos = np.tile(centre, (n, 1)) if centre.ndim == 1 else centre
         self.quat = np.tile(quat.IDENTITY, (n, 1))
         self.gripper = np.zeros(n)
         self.engaged = np.zeros(n, dtype=bool)
@@ -132,7 +145,8 @@ class BatchController(_Limited):
 
     def reset(self, slot: int, ee_pos: np.ndarray, ee_quat: np.ndarray) -> None:
         """Start slot from the robot's current TCP pose (call after every slot reset)."""
-        self.pos[slot] = np.clip(np.asarray(ee_pos, dtype=float), self.lo, self.hi)
+        lo, hi = (self.lo, self.hi) if self.lo.ndim == 1 else (self.lo[slot], self.hi[slot])
+        self.pos[slot] = np.clip(np.asarray(ee_pos, dtype=float), lo, hi)
         q = quat.normalize(ee_quat)
         self.quat[slot] = -q if q[0] < 0 else q
         self.gripper[slot] = 0.0

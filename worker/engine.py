@@ -11,6 +11,11 @@ threads give ~1.5x on two cores. The IK reads only the physics state and works r
 next step is a function of (`get_state`, target) alone, whichever other slots share the batch:
 recorded demonstrations replay exactly. `ik="per_slot"` keeps the reference per-slot solver
 (`solve_ik`, `ik_iters` iterations) for tests and benchmarks.
+
+Multi-arm tasks (`TaskSpec.arms`, A arms): every control input is per *arm row*, row = slot x A +
+arm (targets (N x A, 3), ...), and the batch IK solves all rows at once, each arm on its own joints
+towards its own TCP site; with one arm a row is a slot and nothing changes. Observations carry each
+arm under robosuite's names (`robot0_*`, `robot1_*`).
 """
 
 from __future__ import annotations
@@ -57,6 +62,8 @@ def make_engine(
     if engine == "mujoco":
         return VectorEnv(task, n_slots, threads=threads, model=model)
     if engine == "warp":
+        if len(task.arms) > 1:
+            raise ValueError(f"task {task.name!r} has {len(task.arms)} arms; the warp engine drives one")
         from worker.warp_engine import WarpEnv  # imports warp: only where it is asked for
 
         return WarpEnv(task, n_slots, device=device, model=model)
@@ -98,18 +105,43 @@ class VectorEnv:
         self.nullspace_gain = nullspace_gain
 
         m = self.model
-        self.ee_site = m.site("ee").id
-        arm = [m.joint(j).id for j in scene.ARM_JOINTS]
-        fingers = [m.joint(j).id for j in scene.FINGER_JOINTS]
-        self.arm_qadr = m.jnt_qposadr[arm].copy()
-        self.arm_dadr = m.jnt_dofadr[arm].copy()
-        self.finger_qadr = m.jnt_qposadr[fingers].copy()
-        self.finger_dadr = m.jnt_dofadr[fingers].copy()
-        self.arm_range = m.jnt_range[arm].copy()
-        self.arm_act = np.array([m.actuator(a).id for a in scene.ARM_ACTUATORS])
-        self.finger_act = np.array([m.actuator(a).id for a in scene.FINGER_ACTUATORS])
+        self.n_arms = A = len(task.arms)
         self.home_key = m.key("home").id
-        self.home_arm = m.key_qpos[self.home_key][self.arm_qadr].copy()
+        # Per arm (index a in task.arms): TCP site, joint and actuator addresses, home posture.
+        self.arm_sites, self.arm_qadrs, self.arm_dadrs, self.finger_qadrs, self.finger_dadrs = (
+            [],
+            [],
+            [],
+            [],
+            [],
+        )
+        self.arm_ranges, self.arm_acts, self.finger_acts, self.home_arms = [], [], [], []
+        for a in range(A):
+            names = scene.arm_names(a)
+            arm = [m.joint(j).id for j in names.joints]
+            fingers = [m.joint(j).id for j in names.fingers]
+            self.arm_sites.append(m.site(names.site).id)
+            self.arm_qadrs.append(m.jnt_qposadr[arm].copy())
+            self.arm_dadrs.append(m.jnt_dofadr[arm].copy())
+            self.finger_qadrs.append(m.jnt_qposadr[fingers].copy())
+            self.finger_dadrs.append(m.jnt_dofadr[fingers].copy())
+            self.arm_ranges.append(m.jnt_range[arm].copy())
+            self.arm_acts.append(np.array([m.actuator(x).id for x in names.actuators]))
+            self.finger_acts.append(np.array([m.actuator(x).id for x in names.finger_actuators]))
+            self.home_arms.append(m.key_qpos[self.home_key][self.arm_qadrs[-1]].copy())
+        # The first arm under the single-arm names (every single-arm path reads these).
+        self.ee_site = self.arm_sites[0]
+        self.arm_qadr, self.arm_dadr = self.arm_qadrs[0], self.arm_dadrs[0]
+        self.finger_qadr, self.finger_dadr = self.finger_qadrs[0], self.finger_dadrs[0]
+        self.arm_range, self.arm_act, self.finger_act = (
+            self.arm_ranges[0],
+            self.arm_acts[0],
+            self.finger_acts[0],
+        )
+        self.home_arm = self.home_arms[0]
+        # Row forms for A > 1 (row = slot x A + arm): home posture and joint ranges tiled per row.
+        self._home_rows = np.tile(np.array(self.home_arms), (n_slots, 1))
+        self._range_rows = np.tile(np.array(self.arm_ranges), (n_slots, 1, 1))
         self.object_bodies = [m.body(b).id for b in task.objects]
         self.state_size = mujoco.mj_stateSize(m, STATE_SPEC)
         # Sub-goals reached per slot (latched in order, `TaskSpec.stage`); recorded as an observation.
@@ -118,14 +150,18 @@ class VectorEnv:
         self._arm_q = _as_index(self.arm_qadr)
         self._arm_d = _as_index(self.arm_dadr)
         self._fing_q = _as_index(self.finger_qadr)
-        self._ctrl_idx = _as_index(np.concatenate([self.arm_act, self.finger_act]))
-        self._jac = np.zeros((n_slots, 6, m.nv))
-        self._cur = np.zeros((n_slots, 4))
-        self._jacp_rows = [self._jac[j, :3] for j in range(n_slots)]
-        self._jacr_rows = [self._jac[j, 3:] for j in range(n_slots)]
-        self._cur_rows = [self._cur[j] for j in range(n_slots)]
+        self._ctrl_idx = _as_index(
+            np.concatenate([np.concatenate([self.arm_acts[a], self.finger_acts[a]]) for a in range(A)])
+        )
+        rows = n_slots * A
+        self._jac = np.zeros((rows, 6, m.nv))
+        self._cur = np.zeros((rows, 4))
+        self._jacp_rows = [self._jac[j, :3] for j in range(rows)]
+        self._jacr_rows = [self._jac[j, 3:] for j in range(rows)]
+        self._cur_rows = [self._cur[j] for j in range(rows)]
         # Views into each MjData (its buffers never move): TCP position, qpos, ctrl.
         self._views = [(d.site_xpos[self.ee_site], d.qpos, d.ctrl) for d in self.data]
+        self._arm_views = [[d.site_xpos[site] for site in self.arm_sites] for d in self.data]
         for slot in range(n_slots):
             self.reset(slot, seed=0)
 
@@ -162,7 +198,8 @@ class VectorEnv:
         """Advance every active slot by one control tick towards its TCP target.
 
         targets_pos (N,3) world m; targets_quat (N,4) wxyz; gripper (N,) 0 open..1 closed;
-        active (N,) bool. Inactive slots are neither controlled nor stepped.
+        active (N,) bool. Inactive slots are neither controlled nor stepped. With A > 1 arms the
+        targets are arm rows: (N x A, 3), (N x A, 4), (N x A,), row = slot x A + arm.
         """
         targets_pos = np.asarray(targets_pos, dtype=float)
         targets_quat = np.asarray(targets_quat, dtype=float)
@@ -170,12 +207,15 @@ class VectorEnv:
         slots = np.flatnonzero(np.asarray(active, dtype=bool))
         if slots.size == 0:
             return
-        if self.ik == "per_slot":
+        if self.n_arms > 1:
+            ctrl = self._arms_ctrl(slots, targets_pos, targets_quat, gripper)
+        elif self.ik == "per_slot":
             self._step_per_slot(slots, targets_pos, targets_quat, gripper)
             return
-        arm = self.solve_ik_batch(slots, targets_pos[slots], targets_quat[slots])
-        fingers = scene.FINGER_OPEN * (1.0 - np.clip(gripper[slots], 0.0, 1.0))
-        ctrl = np.concatenate([arm, np.repeat(fingers[:, None], len(self.finger_act), axis=1)], axis=1)
+        else:
+            arm = self.solve_ik_batch(slots, targets_pos[slots], targets_quat[slots])
+            fingers = scene.FINGER_OPEN * (1.0 - np.clip(gripper[slots], 0.0, 1.0))
+            ctrl = np.concatenate([arm, np.repeat(fingers[:, None], len(self.finger_act), axis=1)], axis=1)
         m, datas, views, idx, nstep = self.model, self.data, self._views, self._ctrl_idx, self.task.substeps
 
         def run(rows: range) -> None:
@@ -191,6 +231,54 @@ class VectorEnv:
 
         self._map(run, slots.size)
         self._update_stages(slots)
+
+    def rows_of(self, slots: np.ndarray | list[int]) -> np.ndarray:
+        """The arm rows (slot x A + arm) of slots, slot by slot: (k x A,)."""
+        slots = np.asarray(slots, dtype=int)
+        return (slots[:, None] * self.n_arms + np.arange(self.n_arms)[None]).reshape(-1)
+
+    def _arms_ctrl(
+        self, slots: np.ndarray, pos: np.ndarray, quat: np.ndarray, gripper: np.ndarray
+    ) -> np.ndarray:
+        """Controls (k, A x 9) of a multi-arm task's slots: per arm 7 joint targets, then 2 fingers."""
+        rows = self.rows_of(slots)
+        arm = self.solve_ik_rows(slots, pos[rows], quat[rows])  # (k x A, 7)
+        fingers = scene.FINGER_OPEN * (1.0 - np.clip(gripper[rows], 0.0, 1.0))
+        per_arm = np.concatenate([arm, np.repeat(fingers[:, None], 2, axis=1)], axis=1)
+        return per_arm.reshape(len(slots), -1)
+
+    def solve_ik_rows(self, slots: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """`solve_ik_batch` for every arm of a multi-arm task: joint targets (k x A, 7) of slots (k,)
+        towards the TCP targets of their arm rows pos (k x A, 3), quat (k x A, 4) wxyz, each arm on its
+        own joints (the other arm's joints are not moved by the solve)."""
+        m, datas, A = self.model, self.data, self.n_arms
+        k = len(slots)
+        R = k * A
+        jacp, jacr, cur = self._jacp_rows, self._jacr_rows, self._cur_rows
+        for i, slot in enumerate(slots):
+            d = datas[slot]
+            for a, site in enumerate(self.arm_sites):
+                j = i * A + a
+                mujoco.mj_jacSite(m, d, jacp[j], jacr[j], site)
+                mujoco.mju_mat2Quat(cur[j], d.site_xmat[site])
+        views = self._arm_views
+        xpos = np.array([views[s][a] for s in slots for a in range(A)])
+        qall = np.array([datas[s].qpos for s in slots])
+        q = np.stack([qall[:, self.arm_qadrs[a]] for a in range(A)], axis=1).reshape(R, -1)
+        J = np.empty((R, 6, len(self.arm_dadr)))
+        for a in range(A):
+            J[a::A] = self._jac[a:R:A][:, :, self.arm_dadrs[a]]
+        target = quatlib.normalize_batch(quat)
+        werr = quatlib.to_rotvec_batch(quatlib.mul_batch(target, quatlib.conj_batch(self._cur[:R])))
+        err = np.empty((R, 6))
+        err[:, :3] = np.asarray(pos, dtype=float) - xpos
+        err[:, 3:] = werr
+        Jt = np.swapaxes(J, 1, 2)
+        null = self.nullspace_gain * (self._home_rows[:R] - q)
+        rhs = err - (J @ null[:, :, None])[:, :, 0]
+        y = np.linalg.solve(J @ Jt + self._damp_eye, rhs[:, :, None])
+        rng = self._range_rows[:R]
+        return np.clip(q + null + (Jt @ y)[:, :, 0], rng[:, :, 0], rng[:, :, 1])
 
     def _update_stages(self, slots: np.ndarray) -> None:
         if self.task.subgoals:
@@ -302,12 +390,30 @@ class VectorEnv:
 
     # ------------------------------------------------------------ reading
 
-    def ee_pose(self, slot: int) -> tuple[np.ndarray, np.ndarray]:
-        """TCP (site `ee`) position (3,) and orientation (4,) wxyz in the world frame."""
+    def ee_pose(self, slot: int, arm: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """TCP (site `ee` of arm `arm`) position (3,) and orientation (4,) wxyz in the world frame."""
         d = self.data[slot]
+        site = self.arm_sites[arm]
         q = np.zeros(4)
-        mujoco.mju_mat2Quat(q, d.site_xmat[self.ee_site])
-        return d.site_xpos[self.ee_site].copy(), q
+        mujoco.mju_mat2Quat(q, d.site_xmat[site])
+        return d.site_xpos[site].copy(), q
+
+    def ee_poses_rows(self, slots: np.ndarray | list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """TCP positions (k x A, 3) and quaternions (k x A, 4) of every arm of slots (arm rows)."""
+        A = self.n_arms
+        pos, quat = np.empty((len(slots) * A, 3)), np.empty((len(slots) * A, 4))
+        for i, slot in enumerate(slots):
+            d = self.data[slot]
+            for a, site in enumerate(self.arm_sites):
+                pos[i * A + a] = d.site_xpos[site]
+                mujoco.mju_mat2Quat(quat[i * A + a], d.site_xmat[site])
+        return pos, quat
+
+    def gripper_openings_rows(self, slots: np.ndarray | list[int]) -> np.ndarray:
+        """`gripper_openings` of every arm of slots, (k x A,) arm rows."""
+        qpos = np.array([self.data[s].qpos for s in slots])
+        out = np.stack([qpos[:, f].sum(axis=1) for f in self.finger_qadrs], axis=1)
+        return out.reshape(-1) / (2 * scene.FINGER_OPEN)
 
     def ee_poses(self, slots: np.ndarray | list[int]) -> tuple[np.ndarray, np.ndarray]:
         """TCP positions (k, 3) and quaternions (k, 4) wxyz of slots; row j equals `ee_pose(slots[j])`.
@@ -352,6 +458,8 @@ class VectorEnv:
     def observation(self, slot: int) -> dict[str, np.ndarray]:
         """Low-dimensional observations under robosuite's names and conventions: quaternions in
         `robot0_eef_quat` and `object` (pos + quat per object) are xyzw, as robosuite writes them."""
+        if self.n_arms > 1:
+            return self._arms_observations([slot])[0]
         d = self.data[slot]
         pos, quat = self.ee_pose(slot)
         objects = [np.concatenate([d.xpos[b], d.xquat[b][XYZW]]) for b in self.object_bodies]
@@ -368,6 +476,8 @@ class VectorEnv:
 
     def observations(self, slots: np.ndarray | list[int]) -> list[dict[str, np.ndarray]]:
         """`observation` of each slot (equal values), gathered as (k, ·) arrays: rows are views."""
+        if self.n_arms > 1:
+            return self._arms_observations(slots)
         datas = [self.data[s] for s in slots]
         pos, quat = self.ee_poses(slots)
         qpos = np.array([d.qpos for d in datas])
@@ -396,6 +506,28 @@ class VectorEnv:
             }
             for j in range(len(datas))
         ]
+
+    def _arms_observations(self, slots: np.ndarray | list[int]) -> list[dict[str, np.ndarray]]:
+        """Observations of a multi-arm task: `robot{i}_*` of every arm i, then `object`, `subgoal_stage`."""
+        A = self.n_arms
+        pos, quat = self.ee_poses_rows(slots)
+        out = []
+        for i, slot in enumerate(slots):
+            d = self.data[slot]
+            obs: dict[str, np.ndarray] = {}
+            for a in range(A):
+                r = f"robot{a}_"
+                obs[r + "eef_pos"] = pos[i * A + a]
+                obs[r + "eef_quat"] = quat[i * A + a][XYZW]
+                obs[r + "gripper_qpos"] = d.qpos[self.finger_qadrs[a]].copy()
+                obs[r + "gripper_qvel"] = d.qvel[self.finger_dadrs[a]].copy()
+                obs[r + "joint_pos"] = d.qpos[self.arm_qadrs[a]].copy()
+                obs[r + "joint_vel"] = d.qvel[self.arm_dadrs[a]].copy()
+            objects = [np.concatenate([d.xpos[b], d.xquat[b][XYZW]]) for b in self.object_bodies]
+            obs["object"] = np.concatenate(objects) if objects else np.zeros(0)
+            obs["subgoal_stage"] = np.array(self.stages[slot])
+            out.append(obs)
+        return out
 
     def object_poses(self, slots: np.ndarray | list[int]) -> np.ndarray:
         """The `object` observation of each slot, (k, 7 x objects): pos (3) + quat wxyz (4) per body."""

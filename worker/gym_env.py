@@ -57,7 +57,9 @@ class TaskSlots:
     """N slots of one task stepped by recorded actions: the state both env classes wrap.
 
     Holds the applied TCP target of each slot (the worker's `_applied_pos/_applied_quat`): an
-    action is decoded from it, not from the measured pose, as the worker does.
+    action is decoded from it, not from the measured pose, as the worker does. A multi-arm task
+    keeps one target per arm row (slot x A + arm) and its action is the arms' actions concatenated
+    in robot order (robot0's 7, then robot1's: `action_dim`).
     """
 
     def __init__(
@@ -68,12 +70,20 @@ class TaskSlots:
         self.task = task
         self.engine = make_engine(engine, task, n, threads=threads, model=model)
         self.n = n
+        self.arms = A = len(task.arms)
+        self.action_dim = act.ACTION_DIM * A
         self.max_step = task.max_lin_speed * task.dt
         self.max_turn = task.max_ang_speed * task.dt
-        self.lo = np.asarray(task.workspace_min, dtype=float)
-        self.hi = np.asarray(task.workspace_max, dtype=float)
-        self.target_pos, self.target_quat = self.engine.ee_poses(list(range(n)))
-        self.gripper = np.zeros(n)
+        if A == 1:
+            self.lo = np.asarray(task.workspace_min, dtype=float)
+            self.hi = np.asarray(task.workspace_max, dtype=float)
+            self.target_pos, self.target_quat = self.engine.ee_poses(list(range(n)))
+        else:  # one workspace box per arm row
+            boxes = [task.workspace_of(a) for a in range(A)]
+            self.lo = np.tile(np.array([b[0] for b in boxes], dtype=float), (n, 1))
+            self.hi = np.tile(np.array([b[1] for b in boxes], dtype=float), (n, 1))
+            self.target_pos, self.target_quat = self.engine.ee_poses_rows(list(range(n)))
+        self.gripper = np.zeros(n * A)
 
     def reset(self, slot: int, rng: np.random.Generator | int | None) -> None:
         """Home keyframe, then the task's reset randomisation drawn from `rng` (the worker's reset)."""
@@ -92,23 +102,34 @@ class TaskSlots:
         self.engine.set_state(slot, state)
         self._anchor(slot)
         if target is not None:
-            self.target_pos[slot], self.target_quat[slot] = target
+            rows = self._rows([slot])
+            self.target_pos[rows], self.target_quat[rows] = target
+
+    def _rows(self, slots: list[int] | np.ndarray) -> np.ndarray:
+        slots = np.asarray(slots, dtype=int)
+        return slots if self.arms == 1 else self.engine.rows_of(slots)
 
     def _anchor(self, slot: int) -> None:
-        pos, quat = self.engine.ee_pose(slot)
-        self.target_pos[slot], self.target_quat[slot] = pos, quat
-        self.gripper[slot] = 0.0
+        if self.arms == 1:
+            pos, quat = self.engine.ee_pose(slot)
+        else:
+            pos, quat = self.engine.ee_poses_rows([slot])
+        rows = self._rows([slot])
+        self.target_pos[rows], self.target_quat[rows] = pos, quat
+        self.gripper[rows] = 0.0
 
     def step(self, actions: np.ndarray, active: np.ndarray) -> None:
-        """Apply one action (k, 7) to each active slot (k = number of active slots)."""
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
+        """Apply one action (k, action_dim) to each active slot (k = number of active slots)."""
+        slots = np.flatnonzero(active)
+        if slots.size == 0:
             return
+        idx = self._rows(slots)
         a = np.clip(np.asarray(actions, dtype=float).reshape(idx.size, act.ACTION_DIM), -1.0, 1.0)
         p, q, g = act.decode_batch(
             self.target_pos[idx], self.target_quat[idx], a, self.max_step, self.max_turn
         )
-        self.target_pos[idx] = np.clip(p, self.lo, self.hi)  # the controller's workspace box
+        lo, hi = (self.lo, self.hi) if self.arms == 1 else (self.lo[idx], self.hi[idx])
+        self.target_pos[idx] = np.clip(p, lo, hi)  # the controller's workspace box
         self.target_quat[idx] = q
         self.gripper[idx] = g
         self.engine.step(self.target_pos, self.target_quat, self.gripper, active)
@@ -123,6 +144,13 @@ def observation_space(engine: VectorEnv) -> spaces.Dict:
 
 
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(act.ACTION_DIM,), dtype=np.float64)
+
+
+def action_space(task: TaskSpec) -> spaces.Box:
+    """The recorded action's space: 7 per arm, robot0's first."""
+    if len(task.arms) == 1:
+        return ACTION_SPACE
+    return spaces.Box(-1.0, 1.0, shape=(act.ACTION_DIM * len(task.arms),), dtype=np.float64)
 
 
 class Renderers:
@@ -188,7 +216,7 @@ class CobaltEnv(gymnasium.Env):
         self.slots = TaskSlots(self.task, 1, engine=engine)
         self.engine = self.slots.engine
         self.observation_space = observation_space(self.engine)
-        self.action_space = ACTION_SPACE
+        self.action_space = action_space(self.task)
         self.terminate_on_success = terminate_on_success
         self._view = (camera, height, width)
         self._renderers = Renderers(self.task, self.engine.model)
@@ -282,7 +310,7 @@ class CobaltVectorEnv(gymnasium.vector.VectorEnv):
         self.slots = TaskSlots(self.task, num_envs, threads=threads)
         self.engine = self.slots.engine
         self.single_observation_space = observation_space(self.engine)
-        self.single_action_space = ACTION_SPACE
+        self.single_action_space = action_space(self.task)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.max_episode_steps = max_episode_steps
@@ -310,7 +338,7 @@ class CobaltVectorEnv(gymnasium.vector.VectorEnv):
     def step(
         self, actions: np.ndarray
     ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        actions = np.asarray(actions, dtype=float).reshape(self.num_envs, act.ACTION_DIM)
+        actions = np.asarray(actions, dtype=float).reshape(self.num_envs, self.slots.action_dim)
         restart = self._autoreset.copy()
         for i in np.flatnonzero(restart):
             self.slots.reset(int(i), self._rngs[i])

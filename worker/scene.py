@@ -159,6 +159,86 @@ def add_home_key(spec: mujoco.MjSpec, arm_qpos=HOME_ARM_QPOS) -> None:
     spec.add_key(name="home", qpos=qpos.tolist(), ctrl=ctrl.tolist())
 
 
+# ---------------------------------------------------------------- two arms
+# Two Pandas side by side behind the table, both facing +x (robot0 = right at -y, robot1 = left at
+# +y: robosuite's order). Side by side rather than opposed: each arm keeps the single-arm frame (home
+# pose, TCP pointing down, the same world directions), so one operator holding two phones, or two VR
+# controllers, behind the robots moves both the same way, with no mirrored frame for one of them.
+TWO_ARM_BASE_Y = 0.3
+ARM1_PREFIX = "robot1_"
+
+
+def arm_prefix(arm: int) -> str:
+    """Name prefix of arm `arm`'s joints, actuators, bodies, TCP site and wrist camera.
+
+    Arm 0 keeps the single-arm names (so every single-arm task and tool is unchanged); arm i > 0 is
+    an attached copy with `robot{i}_` before every name."""
+    return "" if arm == 0 else f"robot{arm}_"
+
+
+@dataclass(frozen=True)
+class ArmNames:
+    """The MuJoCo names of one arm of a scene."""
+
+    prefix: str
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return tuple(self.prefix + j for j in ARM_JOINTS)
+
+    @property
+    def fingers(self) -> tuple[str, ...]:
+        return tuple(self.prefix + j for j in FINGER_JOINTS)
+
+    @property
+    def actuators(self) -> tuple[str, ...]:
+        return tuple(self.prefix + a for a in ARM_ACTUATORS)
+
+    @property
+    def finger_actuators(self) -> tuple[str, ...]:
+        return tuple(self.prefix + a for a in FINGER_ACTUATORS)
+
+    @property
+    def site(self) -> str:
+        return self.prefix + "ee"
+
+    @property
+    def finger_bodies(self) -> tuple[str, str]:
+        return (self.prefix + "panda0_leftfinger", self.prefix + "panda0_rightfinger")
+
+
+def arm_names(arm: int) -> ArmNames:
+    return ArmNames(arm_prefix(arm))
+
+
+def two_panda_spec(assets: PandaAssets | None = None, options: SceneOptions | None = None) -> mujoco.MjSpec:
+    """Two Pandas side by side on the table (robot0 at y = -0.3, robot1 at y = +0.3), no objects."""
+    spec = panda_table_spec(assets, options)
+    x, _, z = ROBOT_BASE_POS
+    spec.body("robot_base").pos = [x, -TWO_ARM_BASE_Y, z]
+    other = panda_table_spec(assets, options)
+    base = other.body("robot_base")
+    base.pos = [x, TWO_ARM_BASE_Y, z]
+    spec.worldbody.add_frame().attach_body(base, ARM1_PREFIX, "")
+    # The front camera further back and higher, so both arms and the space between them are in view.
+    spec.camera("front").pos = [1.0, 0.0, 1.45]
+    return spec
+
+
+def add_home_key_arms(spec: mujoco.MjSpec, n_arms: int, arm_qpos=HOME_ARM_QPOS) -> None:
+    """`add_home_key` for every arm of a multi-arm scene: each arm in the ready pose, fingers open."""
+    model = spec.compile()
+    qpos = model.qpos0.copy()
+    ctrl = np.zeros(model.nu)
+    for arm in range(n_arms):
+        names = arm_names(arm)
+        qpos[[model.jnt_qposadr[model.joint(j).id] for j in names.joints]] = arm_qpos
+        qpos[[model.jnt_qposadr[model.joint(j).id] for j in names.fingers]] = FINGER_OPEN
+        ctrl[[model.actuator(a).id for a in names.actuators]] = arm_qpos
+        ctrl[[model.actuator(a).id for a in names.finger_actuators]] = FINGER_OPEN
+    spec.add_key(name="home", qpos=qpos.tolist(), ctrl=ctrl.tolist())
+
+
 def lift_spec(assets: PandaAssets | None = None, options: SceneOptions | None = None) -> mujoco.MjSpec:
     """The Lift task: a 5 cm cube on the table 0.5 m in front of the robot base."""
     spec = panda_table_spec(assets, options)

@@ -20,6 +20,7 @@ from worker.experts.driver import InProcessDriver, Rollout
 from worker.experts.kitchen import NoBreadKitchenExpert
 from worker.experts.pour import NoTiltPourExpert
 from worker.experts.stack import WrongOrderStackExpert
+from worker.experts.two_arm import DropInTheMiddleTransportExpert, RightOnlyLiftExpert
 from worker.replay import Replayer
 from worker.tasks import TaskSpec, get_task
 
@@ -32,6 +33,8 @@ SUITE = [
     "pour",
     "assembly",
     "kitchen",
+    "two_arm_lift",
+    "two_arm_transport",
 ]  # lift: tests/unit/test_experts.py
 # A plausible but wrong sequence per task: it must not count as success.
 WRONG: dict[str, Callable[[int], Expert]] = {
@@ -42,6 +45,8 @@ WRONG: dict[str, Callable[[int], Expert]] = {
     "pour": lambda s: NoTiltPourExpert(seed=s),
     "assembly": lambda s: CapFirstAssemblyExpert(seed=s),
     "kitchen": lambda s: NoBreadKitchenExpert(seed=s),
+    "two_arm_lift": lambda s: RightOnlyLiftExpert(seed=s),
+    "two_arm_transport": lambda s: DropInTheMiddleTransportExpert(seed=s),
 }
 
 # slow: 20 expert episodes per task (kitchen ~600 ticks each): 20-90 s per task on a shared 2-core

@@ -14,6 +14,7 @@ the seeded generator.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -27,8 +28,19 @@ DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # TCP pointing down, fingers sliding alon
 
 
 @dataclass(frozen=True)
+class ArmObservation:
+    """One arm of a multi-arm task as a client sees it (a `state`'s `arms` entry)."""
+
+    ee_pos: np.ndarray
+    ee_quat: np.ndarray
+    gripper: float
+
+
+@dataclass(frozen=True)
 class Observation:
-    """What a client knows after one tick (built from a `state` message or from the engine)."""
+    """What a client knows after one tick (built from a `state` message or from the engine).
+
+    Multi-arm tasks fill `arms` (robot order); the top-level ee and gripper are the first arm's."""
 
     ee_pos: np.ndarray  # (3,) world m
     ee_quat: np.ndarray  # (4,) wxyz
@@ -37,6 +49,14 @@ class Observation:
     stage: int = 0  # sub-goals reached
     success: bool = False
     step: int = 0
+    arms: tuple[ArmObservation, ...] = ()
+
+    def for_arm(self, arm: int) -> Observation:
+        """This observation as arm `arm` sees it: its own TCP and gripper at the top level."""
+        if not self.arms:
+            return self
+        a = self.arms[arm]
+        return dataclasses.replace(self, ee_pos=a.ee_pos, ee_quat=a.ee_quat, gripper=a.gripper, arms=())
 
     @classmethod
     def from_state(cls, msg: Mapping[str, Any], objects: Sequence[str]) -> Observation:
@@ -52,6 +72,14 @@ class Observation:
             stage=int(msg.get("stage", 0)),
             success=bool(msg.get("success", False)),
             step=int(msg.get("step", 0)),
+            arms=tuple(
+                ArmObservation(
+                    np.asarray(a["ee"]["p"], dtype=float),
+                    np.asarray(a["ee"]["q"], dtype=float),
+                    float(a["gripper"]),
+                )
+                for a in (msg.get("arms") or {}).values()
+            ),
         )
 
     def pos(self, name: str) -> np.ndarray:
@@ -78,6 +106,7 @@ class Command:
     quat: np.ndarray
     gripper_closed: bool
     done: bool = False
+    arms: tuple[Command, ...] = ()  # multi-arm: every arm's command in robot order (pos.. = arms[0])
 
 
 class Expert(Protocol):

@@ -18,7 +18,7 @@ from protocol.messages import Pose, SessionCommand
 from worker import actions
 from worker.control import BatchController
 from worker.engine import VectorEnv
-from worker.experts.base import Command, Expert, Observation, split_objects
+from worker.experts.base import ArmObservation, Command, Expert, Observation, split_objects
 from worker.tasks import TaskSpec
 
 
@@ -47,7 +47,13 @@ class Rollout:
 
 def observe(env: VectorEnv, slot: int = 0, step: int = 0) -> Observation:
     pos, quat = env.ee_pose(slot)
+    arms: tuple[ArmObservation, ...] = ()
+    if env.n_arms > 1:
+        rows_p, rows_q = env.ee_poses_rows([slot])
+        grips = env.gripper_openings_rows([slot])
+        arms = tuple(ArmObservation(rows_p[a], rows_q[a], float(grips[a])) for a in range(env.n_arms))
     return Observation(
+        arms=arms,
         ee_pos=pos,
         ee_quat=quat,
         gripper=env.gripper_opening(slot),
@@ -72,12 +78,16 @@ def to_session_command(cmd: Command, seq: int, now_ms: float) -> SessionCommand:
 
 
 class InProcessDriver:
-    """One slot of a task's engine driven by experts, episode after episode (reusable)."""
+    """One slot of a task's engine driven by experts, episode after episode (reusable).
+
+    A multi-arm task's expert commands every arm (`Command.arms`); each arm goes through its own
+    controller row, and the recorded action is the arms' actions concatenated in robot order."""
 
     def __init__(self, task: TaskSpec) -> None:
         self.task = task
+        self.arms = len(task.arms)
         self.env = VectorEnv(task, 1, threads=1)
-        self.control = BatchController(task, 1, task.dt)
+        self.control = BatchController(task, 1, task.dt, arms=self.arms)
         self.max_step = task.max_lin_speed * task.dt
         self.max_turn = task.max_ang_speed * task.dt
 
@@ -92,21 +102,27 @@ class InProcessDriver:
 
     def reset(self, seed: int) -> None:
         self.env.reset(0, seed=seed)
-        pos, quat = self.env.ee_pose(0)
-        self.control.reset(0, pos, quat)
-        self._applied = (pos[None].copy(), quat[None].copy())
+        pos, quat = self.env.ee_poses_rows([0])
+        for row in range(self.arms):
+            self.control.reset(row, pos[row], quat[row])
+        self._applied = (pos.copy(), quat.copy())
 
     def step(self, cmd: Command | None, tick: int) -> np.ndarray:
         """Apply one command (None: none received this tick) like the worker; returns the action."""
         now_ms = tick * self.task.dt * 1000.0
-        session_cmd = None if cmd is None else to_session_command(cmd, tick + 1, now_ms)
-        tpos, tquat, tgrip = self.control.update([session_cmd], np.array([True]), now_ms)
+        per_arm = [None] * self.arms if cmd is None else list(cmd.arms or (cmd,))
+        if len(per_arm) != self.arms:
+            raise ValueError(
+                f"task {self.task.name!r} has {self.arms} arms; the command drives {len(per_arm)}"
+            )
+        session_cmds = [None if c is None else to_session_command(c, tick + 1, now_ms) for c in per_arm]
+        tpos, tquat, tgrip = self.control.update(session_cmds, np.ones(self.arms, dtype=bool), now_ms)
         prev_p, prev_q = self._applied
         act = actions.encode_batch(prev_p, prev_q, tpos, tquat, tgrip, self.max_step, self.max_turn)
         p, q, g = actions.decode_batch(prev_p, prev_q, act, self.max_step, self.max_turn)
         self._applied = (p, q)
         self.env.step(p, q, g, np.array([True]))
-        return act[0]
+        return act.reshape(-1)  # (7,), or (7 x A,): robot0's action, then robot1's
 
     def run(
         self,

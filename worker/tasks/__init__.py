@@ -53,6 +53,8 @@ BUILTIN_MODULES = (
     "worker.tasks.eval_rotation",
     "worker.tasks.eval_pose",
     "worker.tasks.eval_trace",
+    "worker.tasks.two_arm_lift",
+    "worker.tasks.two_arm_transport",
 )
 
 BuildSpec = Callable[[], mujoco.MjSpec]

@@ -28,10 +28,11 @@ def body_pos(model: mujoco.MjModel, data: mujoco.MjData, body: str) -> np.ndarra
     return data.xpos[model.body(body).id]
 
 
-def finger_geoms(model: mujoco.MjModel) -> tuple[list[int], list[int]]:
-    """The collision geoms of each finger (the pad capsules and the tip box)."""
+def finger_geoms(model: mujoco.MjModel, prefix: str = "") -> tuple[list[int], list[int]]:
+    """The collision geoms of each finger (the pad capsules and the tip box) of the arm with this
+    name prefix (`scene.arm_prefix`: "" for the first arm)."""
     out = []
-    for body in FINGER_GEOM_BODIES:
+    for body in (prefix + b for b in FINGER_GEOM_BODIES):
         bid = model.body(body).id
         out.append([g for g in range(model.ngeom) if model.geom_bodyid[g] == bid and model.geom_contype[g]])
     return out[0], out[1]
@@ -43,7 +44,11 @@ def geom_gap(model: mujoco.MjModel, data: mujoco.MjData, a: int, b: int, cap: fl
 
 
 def grasped(
-    model: mujoco.MjModel, data: mujoco.MjData, geom: str | tuple[str, ...], gap: float = 0.003
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    geom: str | tuple[str, ...],
+    gap: float = 0.003,
+    prefix: str = "",
 ) -> bool:
     """Both finger pads within `gap` of the object (any of its geoms): it is held between them.
 
@@ -52,7 +57,8 @@ def grasped(
     """
     gids = [model.geom(g).id for g in ((geom,) if isinstance(geom, str) else geom)]
     return all(
-        min(geom_gap(model, data, f, g) for f in finger for g in gids) < gap for finger in finger_geoms(model)
+        min(geom_gap(model, data, f, g) for f in finger for g in gids) < gap
+        for finger in finger_geoms(model, prefix)
     )
 
 
