@@ -32,8 +32,8 @@ BUDGET_MS = 0.8 * 50.0  # one core, 80 % of a 20 Hz tick
 
 def physics_ms(task, slots: int, ticks: int) -> float:
     with VectorEnv(task, slots, threads=1) as env:
-        pos, quat = env.ee_poses(list(range(slots)))
-        grip, active = np.zeros(slots), np.ones(slots, dtype=bool)
+        pos, quat = env.ee_poses_rows(list(range(slots)))  # one row per arm (multi-arm tasks)
+        grip, active = np.zeros(len(pos)), np.ones(slots, dtype=bool)
         env.step(pos, quat, grip, active)
         times = []
         for _ in range(ticks):

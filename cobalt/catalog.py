@@ -28,8 +28,8 @@ def measure_ms_per_slot(task: Any, slots: int = 4, ticks: int = 20) -> float:
     from worker.engine import VectorEnv
 
     with VectorEnv(task, slots, threads=1) as env:
-        pos, quat = env.ee_poses(list(range(slots)))
-        grip, active = np.zeros(slots), np.ones(slots, dtype=bool)
+        pos, quat = env.ee_poses_rows(list(range(slots)))  # one row per arm (multi-arm tasks)
+        grip, active = np.zeros(len(pos)), np.ones(slots, dtype=bool)
         env.step(pos, quat, grip, active)  # warm up
         times = []
         for _ in range(ticks):

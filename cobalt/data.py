@@ -238,7 +238,7 @@ def _replay(args: argparse.Namespace) -> int:
 def _export_names(files: list[Path]) -> tuple[dict[str, list[str]], dict[str, str]]:
     """Dimension names (action layout, object pose components) and task descriptions from the task
     code of the tasks in `files`; tasks this code does not know keep generic names."""
-    from worker.actions import ACTION_NAMES
+    from worker.actions import ACTION_NAMES, action_names
     from worker.tasks import get_task
 
     names: dict[str, list[str]] = {"action": list(ACTION_NAMES)}
@@ -249,6 +249,7 @@ def _export_names(files: list[Path]) -> tuple[dict[str, list[str]], dict[str, st
         except KeyError:
             continue
         descriptions[spec.name] = spec.description
+        names["action"] = list(action_names(len(spec.arms)))  # robot0's 7, then robot1's, ...
         names["object"] = [f"{o}_{c}" for o in spec.objects for c in ("x", "y", "z", "qx", "qy", "qz", "qw")]
     return names, descriptions
 

@@ -23,13 +23,25 @@ from numpy.typing import ArrayLike
 ALWAYS_KEPT = frozenset({"end"})
 NEVER_KEPT = frozenset({"discard"})
 MOTION_EPS = 1e-6  # a normalized delta below this is numerical noise, not a command
+ARM_ACTION_DIM = 7  # one arm's part of the action (multi-arm actions concatenate them)
 
 
-def step_moves(action: ArrayLike, gripper0: float) -> bool:
+def step_moves(action: ArrayLike, gripper0: float | ArrayLike) -> bool:
     """True when this one action moves the target pose or changes the gripper from `gripper0`, the
-    gripper command the episode started with (a gripper left closed by the last episode is no motion)."""
+    gripper command the episode started with (a gripper left closed by the last episode is no motion).
+
+    A multi-arm action (7 per arm, robot0 first) moves when any arm's part does; `gripper0` is then
+    every arm's first gripper command."""
     a = np.asarray(action, dtype=float)
-    return bool(np.any(np.abs(a[:6]) > MOTION_EPS) or (len(a) > 6 and abs(a[6] - gripper0) > MOTION_EPS))
+    if a.size > ARM_ACTION_DIM and a.size % ARM_ACTION_DIM == 0:
+        arms = a.size // ARM_ACTION_DIM
+        g0 = np.broadcast_to(np.asarray(gripper0, dtype=float), (arms,))
+        return any(
+            step_moves(a[ARM_ACTION_DIM * i : ARM_ACTION_DIM * (i + 1)], float(g0[i])) for i in range(arms)
+        )
+    return bool(
+        np.any(np.abs(a[:6]) > MOTION_EPS) or (len(a) > 6 and abs(a[6] - float(gripper0)) > MOTION_EPS)
+    )
 
 
 def commanded_motion(actions: ArrayLike) -> bool:
@@ -37,7 +49,10 @@ def commanded_motion(actions: ArrayLike) -> bool:
     a = np.atleast_2d(np.asarray(actions, dtype=float))
     if a.size == 0:
         return False
-    gripper0 = float(a[0, 6]) if a.shape[1] > 6 else 0.0
+    if a.shape[1] > ARM_ACTION_DIM and a.shape[1] % ARM_ACTION_DIM == 0:
+        gripper0: float | np.ndarray = a[0, 6::ARM_ACTION_DIM].copy()
+    else:
+        gripper0 = float(a[0, 6]) if a.shape[1] > 6 else 0.0
     return any(step_moves(row, gripper0) for row in a)
 
 

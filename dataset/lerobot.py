@@ -52,13 +52,18 @@ EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.par
 IMAGE_SUFFIX = "_image"
 ENVIRONMENT_STATE = "observation.environment_state"
 # Component names of robosuite-named obs keys (quaternions xyzw, as recorded).
+# Multi-arm files name every arm alike (robot0_*, robot1_*: robomimic's two-arm naming).
 KNOWN_COMPONENTS: dict[str, list[str]] = {
-    "robot0_eef_pos": ["x", "y", "z"],
-    "robot0_eef_quat": ["qx", "qy", "qz", "qw"],
-    "robot0_gripper_qpos": ["finger1", "finger2"],
-    "robot0_gripper_qvel": ["finger1", "finger2"],
-    "robot0_joint_pos": [f"j{i}" for i in range(1, 8)],
-    "robot0_joint_vel": [f"j{i}" for i in range(1, 8)],
+    f"robot{r}_{key}": names
+    for r in range(4)
+    for key, names in {
+        "eef_pos": ["x", "y", "z"],
+        "eef_quat": ["qx", "qy", "qz", "qw"],
+        "gripper_qpos": ["finger1", "finger2"],
+        "gripper_qvel": ["finger1", "finger2"],
+        "joint_pos": [f"j{i}" for i in range(1, 8)],
+        "joint_vel": [f"j{i}" for i in range(1, 8)],
+    }.items()
 }
 _IMAGE_STATS_MAX_FRAMES = 100  # frames sampled per episode for image statistics
 

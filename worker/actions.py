@@ -23,6 +23,14 @@ ACTION_DIM = 7
 ACTION_NAMES = ("dx", "dy", "dz", "drx", "dry", "drz", "gripper")
 
 
+def action_names(arms: int = 1) -> tuple[str, ...]:
+    """Names of the action's dimensions: ACTION_NAMES for one arm; a multi-arm action concatenates
+    each arm's 7 in robot order, named `robot<i>_<name>` (robot0 = the task's first arm)."""
+    if arms == 1:
+        return ACTION_NAMES
+    return tuple(f"robot{i}_{n}" for i in range(arms) for n in ACTION_NAMES)
+
+
 def encode(
     prev_pos: np.ndarray,
     prev_quat: np.ndarray,

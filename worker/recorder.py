@@ -32,9 +32,24 @@ from protocol.backoff import Backoff
 
 log = logging.getLogger("cobalt.worker.recorder")
 # robot0_eef_quat is xyzw (robosuite); jitter on simulation time (docs/metrics.md).
-metrics_fn = functools.partial(
-    compute_metrics, pos_key="robot0_eef_pos", quat_key="robot0_eef_quat", quat_order="xyzw", sim_time=True
-)
+_arm_metrics = functools.partial(compute_metrics, quat_order="xyzw", sim_time=True)
+# The metrics of one arm's motion; the others (time, latency, loop jitter, success) are the session's.
+ARM_METRICS = ("path_length_m", "rotation_length_rad", "jitter_trans_mps2", "jitter_rot_radps2")
+
+
+def metrics_fn(ep: Any) -> dict[str, float]:
+    """The episode's metrics (docs/metrics.md) from robot0's pose, plus `robot<i>_<metric>` of each
+    further arm's motion for a multi-arm task (the unprefixed motion metrics are robot0's)."""
+    out = _arm_metrics(ep, pos_key="robot0_eef_pos", quat_key="robot0_eef_quat")
+    i = 1
+    while f"robot{i}_eef_pos" in ep.obs:
+        arm = _arm_metrics(ep, pos_key=f"robot{i}_eef_pos", quat_key=f"robot{i}_eef_quat")
+        out.update({f"robot{i}_{k}": arm[k] for k in ARM_METRICS})
+        i += 1
+    if i > 1:  # and robot0's under its own name too, so per-arm filters read alike
+        out.update({f"robot0_{k}": out[k] for k in ARM_METRICS})
+    return out
+
 
 DRAIN_S = 120.0  # within the pod's terminationGracePeriodSeconds (300 s)
 
@@ -46,7 +61,7 @@ class Open:
     episode: int
     succeeded: bool = False
     moved: bool = False  # the operator commanded motion (dataset.keep decides what is kept)
-    gripper0: float | None = None  # the gripper command of the first step
+    gripper0: float | np.ndarray | None = None  # the gripper command of the first step (per arm)
 
 
 EpisodeDone = Callable[[str, int, dict[str, Any]], None]
@@ -151,7 +166,7 @@ class Recorder:
         rec.succeeded |= success
         if not rec.moved:
             if rec.gripper0 is None:
-                rec.gripper0 = float(action[6])
+                rec.gripper0 = float(action[6]) if len(action) <= 7 else np.asarray(action[6::7], dtype=float)
             rec.moved = step_moves(action, rec.gripper0)
         rec.journal.append_step(
             action=action,

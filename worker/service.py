@@ -23,13 +23,14 @@ import time
 from typing import Any
 
 import msgspec
+import numpy as np
 import redis
 
 from protocol import profile
 from protocol.backoff import Backoff
 from protocol.bus import connect
 from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys, user_profile
-from protocol.messages import EpisodeEnd, SessionCommand, session_command_decoder, state_encoder
+from protocol.messages import EpisodeEnd, session_command_decoder, state_encoder
 from protocol.registry import Registry
 from protocol.settings import Settings
 from protocol.streams import ControlMessage
@@ -47,6 +48,7 @@ from worker.tick import (
     EndEpisode,
     Keyframe,
     Plan,
+    Record,
     ResetSlot,
     SetView,
     SlotEffect,
@@ -96,7 +98,8 @@ class WorkerService:
         self.registry = Registry(client)
         self.n = env.n_slots
         self.dt = task.dt
-        self.core = TickCore(task, self.n, self.id, recording=recorder is not None)
+        self.core = TickCore(task, self.n, self.id, recording=recorder is not None, arms=task.arms)
+        self._multi_arm = len(task.arms) > 1
         self.drain = Drain(settings.drain_grace_s)
         if recorder is not None:
             recorder.on_episode = self._episode_done
@@ -225,7 +228,10 @@ class WorkerService:
         for effect in effects:
             if isinstance(effect, ResetSlot):
                 self.env.reset(effect.slot, seed=self._seed_for(effect.slot))
-                pos, quat = self.env.ee_pose(effect.slot)
+                if self._multi_arm:
+                    pos, quat = self.env.ee_poses_rows([effect.slot])
+                else:
+                    pos, quat = self.env.ee_pose(effect.slot)
                 self.core.reseeded(effect.slot, pos, quat)
             elif isinstance(effect, Keyframe):
                 if self.video is not None:
@@ -248,12 +254,20 @@ class WorkerService:
         self._resets[slot] += 1
         return self._reset_seed + 1000 * slot + self._resets[slot] - 1
 
-    def _read_inputs(self) -> list[tuple[int, str, SessionCommand | None]]:
-        """One pipeline: the control stream (applied at once) and the latest command of each slot."""
+    def _read_inputs(self) -> list[tuple]:
+        """One pipeline: the control stream (applied at once) and the latest command of each slot
+        (of each arm of each slot, for a multi-arm task: one key per arm)."""
         reads = self.core.reads()
         pipe = self.redis.pipeline(transaction=False)
         pipe.xread({self.pool.control(self.id): self._control_id}, count=CONTROL_MAXLEN)
-        if reads:
+        if reads and self._multi_arm:
+            reads = [
+                (slot, session, a, key)
+                for slot, session in reads
+                for a, key in self.core.command_keys(session)
+            ]
+            pipe.execute_command("MGET", *(self.pool.cmd(session, key) for _, session, _, key in reads))
+        elif reads:
             # One MGET (a pool's keys share one cluster slot); execute_command: RedisCluster's pipeline
             # refuses mget() by name, since it cannot know the keys share a slot.
             pipe.execute_command("MGET", *(self.pool.cmd(session) for _, session in reads))
@@ -266,6 +280,11 @@ class WorkerService:
                     self._carry_out(self.core.control(msg))
         if not reads:
             return []
+        if self._multi_arm:
+            return [
+                (slot, session, session_command_decoder.decode(raw) if raw else None, a)
+                for (slot, session, a, _), raw in zip(reads, replies[1], strict=True)
+            ]
         return [
             (slot, session, session_command_decoder.decode(raw) if raw else None)
             for (slot, session), raw in zip(reads, replies[1], strict=True)
@@ -344,14 +363,19 @@ class WorkerService:
         self._step_cpu.inc(time.process_time() - cpu0)
         self._applied_ms = time.time() * 1000.0
         success = env.successes(idx)
-        pos, quat = env.ee_poses(idx)
+        if self._multi_arm:  # every arm, as arm rows
+            pos, quat = env.ee_poses_rows(idx)
+            grips = env.gripper_openings_rows(idx)
+        else:
+            pos, quat = env.ee_poses(idx)
+            grips = env.gripper_openings(idx)
         out = self.core.after_step(
             plan,
             self._applied_ms,
             success,
             pos,
             quat,
-            env.gripper_openings(idx),
+            grips,
             stages=env.stages[idx],
             objects=env.object_poses(idx),  # the state's `obs`: what a scripted client sees
         )
@@ -360,7 +384,7 @@ class WorkerService:
                 self.recorder.record(
                     rec.slot,
                     action=rec.action,
-                    raw=raw_command(rec.command),
+                    raw=raw_commands(rec),
                     state=states[j],
                     obs=obs[j],
                     success=rec.success,
@@ -422,6 +446,13 @@ class WorkerService:
         except redis.RedisError:
             pass
         self.env.close()
+
+
+def raw_commands(rec: Record) -> np.ndarray:
+    """The raw command row of a journal step: every arm's `raw_command`, concatenated in robot order."""
+    if not rec.commands:
+        return raw_command(rec.command)
+    return np.concatenate([raw_command(c) for c in rec.commands])
 
 
 def install_signal_handlers(service: WorkerService) -> None:

@@ -17,6 +17,11 @@ One tick, as the shell (worker/service.py) drives it:
 Per-slot bookkeeping (who holds a slot, its episode and step, the last applied seq and command
 times, the last applied target) lives here, so every rule is unit-tested without servers. `Drain`
 decides when a draining worker may exit.
+
+Multi-arm tasks (`arms`, A names in robot order): the seq, command times, controller and applied
+target are kept per arm row (row = slot x A + arm; with one arm a row is a slot). The shell reads
+one command key per arm (`command_keys`) and hands each back as (slot, session, cmd, arm); the
+recorded action is every arm's 7 concatenated, robot0 first, and the state message carries `arms`.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from math import nan
 
 import numpy as np
 
-from protocol.messages import EePose, SessionCommand, State, StateObs, state_encoder
+from protocol.messages import ArmState, EePose, SessionCommand, State, StateObs, state_encoder
 from protocol.streams import ControlMessage
 from worker import actions
 from worker.control import BatchController, Limits
@@ -94,11 +99,13 @@ class Plan:
     slots: list[int]  # the attached slots, ascending
     idx: np.ndarray  # the same as an index array
     active: np.ndarray  # (n,) bool
-    actions: np.ndarray  # (k, 7): the recorded action of each attached slot
+    actions: np.ndarray  # (k, 7 x A): the recorded action of each attached slot (robot0's 7 first)
     commands: list[SessionCommand | None]  # (k,): the command each one applied (None: none yet)
-    pos: np.ndarray  # (n, 3) applied TCP targets
-    quat: np.ndarray  # (n, 4) wxyz
-    gripper: np.ndarray  # (n,) 0 open .. 1 closed
+    pos: np.ndarray  # (n x A, 3) applied TCP targets, one row per arm (row = slot x A + arm)
+    quat: np.ndarray  # (n x A, 4) wxyz
+    gripper: np.ndarray  # (n x A,) 0 open .. 1 closed
+    # multi-arm: every arm's applied command per attached slot, robot order (commands[j] = [0])
+    arm_commands: list[list[SessionCommand | None]] | None = None
 
 
 @dataclass(frozen=True)
@@ -111,7 +118,9 @@ class Record:
     success: bool
     times: tuple[float, float, float]  # client sent, gateway received, worker applied (s)
     # the commanded target `action` set: pos (3,), quat (4,) xyzw (robosuite order), gripper (1,)
+    # (multi-arm: every arm's, concatenated in robot order: (3 x A,), (4 x A,), (A,))
     target: dict[str, np.ndarray] | None = None
+    commands: tuple[SessionCommand | None, ...] = ()  # multi-arm: every arm's applied command
 
 
 @dataclass(frozen=True)
@@ -123,17 +132,27 @@ class Outcome:
 class TickCore:
     """All N slots of one worker: slot table, controllers, applied targets, per-slot seq and times."""
 
-    def __init__(self, limits: Limits, n: int, worker_id: str, recording: bool = False) -> None:
+    def __init__(
+        self,
+        limits: Limits,
+        n: int,
+        worker_id: str,
+        recording: bool = False,
+        arms: tuple[str, ...] = ("main",),
+    ) -> None:
         self.n, self.worker_id, self.recording = n, worker_id, recording
+        self.arms = tuple(arms)
+        self.n_arms = A = len(self.arms)
+        rows = n * A
         self.dt = float(limits.dt)
         self.table = SlotTable(n)
-        self.controller = BatchController(limits, n, self.dt)
+        self.controller = BatchController(limits, n, self.dt, arms=A)
         self.tick = 0
-        self.seqs = [-1] * n
-        self.cmd_times: list[tuple[float, float]] = [(0.0, 0.0)] * n
-        self._last: list[SessionCommand | None] = [None] * n
-        self.applied_pos = np.zeros((n, 3))
-        self.applied_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        self.seqs = [-1] * rows  # per arm row
+        self.cmd_times: list[tuple[float, float]] = [(0.0, 0.0)] * rows
+        self._last: list[SessionCommand | None] = [None] * rows
+        self.applied_pos = np.zeros((rows, 3))
+        self.applied_quat = np.tile([1.0, 0.0, 0.0, 0.0], (rows, 1))
         self.max_step = float(limits.max_lin_speed) * self.dt
         self.max_turn = float(limits.max_ang_speed) * self.dt
 
@@ -169,54 +188,78 @@ class TickCore:
         return effects
 
     def reseeded(self, slot: int, ee_pos: np.ndarray, ee_quat: np.ndarray) -> None:
-        """The slot was reset and its robot now stands at this TCP pose: control starts from there."""
-        self.controller.reset(slot, ee_pos, ee_quat)
-        self.applied_pos[slot], self.applied_quat[slot] = ee_pos, ee_quat
-        self.seqs[slot] = -1
-        self.cmd_times[slot] = (0.0, 0.0)
-        self._last[slot] = None
+        """The slot was reset and its robot now stands at this TCP pose: control starts from there.
+
+        Multi-arm: ee_pos (A, 3), ee_quat (A, 4), every arm's TCP in robot order."""
+        A = self.n_arms
+        pos = np.asarray(ee_pos, dtype=float).reshape(A, 3)
+        quat = np.asarray(ee_quat, dtype=float).reshape(A, 4)
+        for a in range(A):
+            row = slot * A + a
+            self.controller.reset(row, pos[a], quat[a])
+            self.applied_pos[row], self.applied_quat[row] = pos[a], quat[a]
+            self.seqs[row] = -1
+            self.cmd_times[row] = (0.0, 0.0)
+            self._last[row] = None
 
     # ------------------------------------------------------------ the tick
     def reads(self) -> list[tuple[int, str]]:
         """(slot, session) of every attached slot: whose latest command to read this tick."""
         return [(i, s.session) for i, s in enumerate(self.table.slots) if s.active]
 
+    def command_keys(self, session: str) -> list[tuple[int, str]]:
+        """(arm index, arm key name) of the command keys to read for a session: `PoolKeys.cmd(session,
+        name)`, "" for the first arm (today's key, every single-arm task)."""
+        return [(a, "" if a == 0 else arm) for a, arm in enumerate(self.arms)]
+
     @property
     def used(self) -> int:
         return self.table.used
 
-    def plan(self, read: list[tuple[int, str, SessionCommand | None]], now_ms: float) -> Plan | None:
-        """Targets of every attached slot from the commands read; None when no slot is attached."""
+    def plan(self, read: list[tuple], now_ms: float) -> Plan | None:
+        """Targets of every attached slot from the commands read; None when no slot is attached.
+
+        `read` items are (slot, session, cmd) for the first arm, or (slot, session, cmd, arm index)."""
         slots = self.table.active
         if not slots:
             return None
-        got = {slot: cmd for slot, session, cmd in read if self.table.slots[slot].session == session}
+        A = self.n_arms
+        got = {
+            slot * A + (rest[0] if rest else 0): cmd
+            for slot, session, cmd, *rest in read
+            if self.table.slots[slot].session == session
+        }
         n = self.n
         idx = np.array(slots, dtype=int)
+        rows = idx if A == 1 else (idx[:, None] * A + np.arange(A)[None]).reshape(-1)
         active = np.zeros(n, dtype=bool)
         active[idx] = True
-        cmds: list[SessionCommand | None] = [None] * n
-        for slot in slots:
-            cmd = got.get(slot)
-            if cmd is not None and cmd.seq < self.seqs[slot]:
-                cmd = self._last[slot]  # stale: keep applying the newest command seen
+        row_active = active if A == 1 else np.repeat(active, A)
+        cmds: list[SessionCommand | None] = [None] * (n * A)
+        for row in rows.tolist():
+            cmd = got.get(row)
+            if cmd is not None and cmd.seq < self.seqs[row]:
+                cmd = self._last[row]  # stale: keep applying the newest command seen
             elif cmd is not None:
-                self.seqs[slot] = cmd.seq
-                self.cmd_times[slot] = (cmd.t_sent, cmd.t_recv)
-                self._last[slot] = cmd
-            cmds[slot] = cmd
-        tpos, tquat, tgrip = self.controller.update(cmds, active, now_ms)
+                self.seqs[row] = cmd.seq
+                self.cmd_times[row] = (cmd.t_sent, cmd.t_recv)
+                self._last[row] = cmd
+            cmds[row] = cmd
+        tpos, tquat, tgrip = self.controller.update(cmds, row_active, now_ms)
         # Apply exactly what is recorded: decode(encode(target)) from the last applied target.
-        prev_p, prev_q = self.applied_pos[idx], self.applied_quat[idx]
+        prev_p, prev_q = self.applied_pos[rows], self.applied_quat[rows]
         acts = actions.encode_batch(
-            prev_p, prev_q, tpos[idx], tquat[idx], tgrip[idx], self.max_step, self.max_turn
+            prev_p, prev_q, tpos[rows], tquat[rows], tgrip[rows], self.max_step, self.max_turn
         )
         p, q, g = actions.decode_batch(prev_p, prev_q, acts, self.max_step, self.max_turn)
-        self.applied_pos[idx], self.applied_quat[idx] = p, q
-        grip = np.zeros(n)
-        grip[idx] = g
-        applied = [cmds[s] for s in slots]
-        return Plan(slots, idx, active, acts, applied, self.applied_pos, self.applied_quat, grip)
+        self.applied_pos[rows], self.applied_quat[rows] = p, q
+        grip = np.zeros(n * A)
+        grip[rows] = g
+        applied = [cmds[s * A] for s in slots]
+        per_arm = None if A == 1 else [[cmds[s * A + a] for a in range(A)] for s in slots]
+        if A > 1:
+            acts = acts.reshape(len(slots), A * actions.ACTION_DIM)
+        return Plan(slots, idx, active, acts, applied, self.applied_pos, self.applied_quat, grip, per_arm)
 
     def after_step(
         self,
@@ -232,15 +275,19 @@ class TickCore:
         """Journal rows and state messages of the stepped slots (engine readings are (k, ·) rows).
 
         `stages` (k,): sub-goals reached; `objects` (k, 7 x objects): the task's object observation,
-        sent as the state's `obs` so a scripted client or a policy sees the objects."""
+        sent as the state's `obs` so a scripted client or a policy sees the objects. Multi-arm:
+        ee_pos (k x A, 3), ee_quat (k x A, 4), gripper_opening (k x A,) are arm rows (robot order)."""
+        A = self.n_arms
         records: list[Record] = []
         if self.recording:
             for j, slot in enumerate(plan.slots):
-                t_sent, t_recv = self.cmd_times[slot] if self.seqs[slot] >= 0 else (nan, nan)
+                row = slot * A  # the first arm's command times (the state's seq is its seq too)
+                t_sent, t_recv = self.cmd_times[row] if self.seqs[row] >= 0 else (nan, nan)
+                rs = slice(row, row + A)
                 target = {
-                    "pos": plan.pos[slot].copy(),
-                    "quat": plan.quat[slot][_XYZW],
-                    "gripper": plan.gripper[slot : slot + 1].copy(),
+                    "pos": plan.pos[rs].reshape(-1).copy(),
+                    "quat": plan.quat[rs][:, _XYZW].reshape(-1),
+                    "gripper": plan.gripper[rs].copy(),
                 }
                 records.append(
                     Record(
@@ -250,8 +297,16 @@ class TickCore:
                         bool(success[j]),
                         (t_sent / 1000.0, t_recv / 1000.0, t_applied_ms / 1000.0),
                         target,
+                        () if plan.arm_commands is None else tuple(plan.arm_commands[j]),
                     )
                 )
+        if A > 1:
+            return Outcome(
+                records,
+                self._arm_states(
+                    plan, t_applied_ms, success, ee_pos, ee_quat, gripper_opening, stages, objects
+                ),
+            )
         ps, qs = np.round(ee_pos, 5).tolist(), np.round(ee_quat, 5).tolist()
         grips = np.round(gripper_opening, 4).tolist()
         idx = plan.idx
@@ -284,12 +339,68 @@ class TickCore:
             states.append((held.session, slot, state_encoder.encode(message)))
         return Outcome(records, states)
 
+    def _arm_states(
+        self,
+        plan: Plan,
+        t_applied_ms: float,
+        success: np.ndarray,
+        ee_pos: np.ndarray,
+        ee_quat: np.ndarray,
+        gripper_opening: np.ndarray,
+        stages: np.ndarray | None,
+        objects: np.ndarray | None,
+    ) -> list[tuple[str, int, bytes]]:
+        """State messages of a multi-arm task: `arms` carries every arm; the top level is arm 0's."""
+        A = self.n_arms
+        ps, qs = np.round(ee_pos, 5).tolist(), np.round(ee_quat, 5).tolist()
+        grips = np.round(gripper_opening, 4).tolist()
+        rows = (plan.idx[:, None] * A + np.arange(A)[None]).reshape(-1)
+        cutoff, clamped = self.controller.cutoff[rows].tolist(), self.controller.clamped[rows].tolist()
+        stage = [0] * len(plan.slots) if stages is None else np.asarray(stages).tolist()
+        obj = None if objects is None else np.round(objects, 5).tolist()
+        states = []
+        for j, slot in enumerate(plan.slots):
+            held = self.table.slots[slot]
+            held.step += 1
+            t_sent, t_recv = self.cmd_times[slot * A]
+            arms = {
+                arm: ArmState(
+                    EePose(ps[j * A + a], qs[j * A + a]),
+                    grips[j * A + a],
+                    cutoff[j * A + a],
+                    clamped[j * A + a],
+                )
+                for a, arm in enumerate(self.arms)
+            }
+            first = arms[self.arms[0]]
+            message = State(
+                session=held.session,
+                worker=self.worker_id,
+                tick=self.tick,
+                seq=self.seqs[slot * A],
+                t_sent=t_sent,
+                t_recv=t_recv,
+                t_applied=t_applied_ms,
+                ee=first.ee,
+                gripper=first.gripper,
+                success=bool(success[j]),
+                stage=int(stage[j]),
+                obs=None if obj is None else StateObs(obj[j]),
+                cutoff=first.cutoff,
+                clamped=first.clamped,
+                episode=held.episode,
+                step=held.step,
+                arms=arms,
+            )
+            states.append((held.session, slot, state_encoder.encode(message)))
+        return states
+
     def video_slots(self, plan: Plan | None, fenced: set[str]) -> list[tuple[int, str, int]]:
         """(slot, session, seq) whose frame to publish: attached and not given away by the registry."""
         if plan is None:
             return []
         return [
-            (s, self.table.slots[s].session, self.seqs[s])
+            (s, self.table.slots[s].session, self.seqs[s * self.n_arms])
             for s in plan.slots
             if self.table.slots[s].session not in fenced
         ]

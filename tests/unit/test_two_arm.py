@@ -3,6 +3,7 @@ robomimic's two-arm observation names, and the concatenated action (robot0 then 
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -97,3 +98,67 @@ def test_the_gym_env_takes_both_arms_actions_robot0_first() -> None:
         assert step[0] == pytest.approx([0, 0, 0]) and step[1] == pytest.approx([0, 0, env.slots.max_step])
     finally:
         env.close()
+
+
+def test_the_tick_core_keeps_seq_control_and_state_per_arm() -> None:
+    from protocol.messages import State
+    from protocol.streams import ControlMessage
+    from worker.tick import ResetSlot, TickCore
+
+    task = get_task("two_arm_lift")
+    core = TickCore(task, 2, "w", recording=True, arms=task.arms)
+    assert core.command_keys("s") == [(0, ""), (1, "left")]
+    home = np.array([[0.0, -0.3, 1.0], [0.0, 0.3, 1.0]])
+    quat = np.tile([0.0, 1.0, 0.0, 0.0], (2, 1))
+    msg = ControlMessage.from_fields({b"op": b"attach", b"slot": b"1", b"session": b"s"})
+    assert msg is not None
+    for effect in core.control(msg):
+        if isinstance(effect, ResetSlot):
+            core.reseeded(effect.slot, home, quat)
+    # Tick 1: both arms engage at the device origin. Tick 2: only the left arm's device moves down;
+    # the right arm's command is stale (an older seq) and must not count.
+    core.plan([(1, "s", pose_cmd([0, 0, 0], 5), 0), (1, "s", pose_cmd([0, 0, 0], 5), 1)], 0.0)
+    plan = core.plan([(1, "s", pose_cmd([0, 0, 0.1], 4), 0), (1, "s", pose_cmd([0, 0, -0.02], 6), 1)], 50.0)
+    assert plan is not None and plan.actions.shape == (1, 14)
+    assert np.all(plan.actions[0, :6] == 0.0)  # robot0 (right): no motion
+    assert plan.actions[0, 7 + 2] < 0  # robot1 (left): down
+    rows = plan.pos.reshape(2, 2, 3)[1]  # slot 1's two arm rows
+    assert rows[0] == pytest.approx(home[0]) and rows[1] == pytest.approx(home[1] + [0, 0, -0.02])
+    out = core.after_step(
+        plan,
+        60.0,
+        np.array([False]),
+        rows,
+        quat,
+        np.array([1.0, 0.5]),
+        stages=np.array([0]),
+        objects=np.zeros((1, 7)),
+    )
+    assert out.records[0].target["pos"].shape == (6,) and out.records[0].target["gripper"].shape == (2,)
+    assert [c.seq for c in out.records[0].commands] == [5, 6]  # every arm's applied command
+    session, slot, raw = out.states[0]
+    state = msgspec.json.decode(raw, type=State)
+    assert (session, slot, state.seq) == ("s", 1, 5)  # top-level seq: the first arm's command
+    assert list(state.arms) == ["right", "left"] and state.arms["left"].gripper == 0.5
+    assert state.arms["left"].ee.p == pytest.approx(list(home[1] + [0, 0, -0.02]))
+
+
+def test_the_two_arm_gym_ids_and_the_vector_env() -> None:
+    import gymnasium
+
+    from worker.gym_env import make_vector
+
+    env = gymnasium.make("worker.gym_env:cobalt/TwoArmLift-v0")
+    try:
+        obs, _ = env.reset(seed=1)
+        assert env.action_space.shape == (14,) and "robot1_eef_pos" in obs
+    finally:
+        env.close()
+    venv = make_vector("two_arm_transport", num_envs=2)
+    try:
+        obs, _ = venv.reset(seed=0)
+        assert venv.single_action_space.shape == (14,) and obs["robot1_eef_pos"].shape == (2, 3)
+        obs, reward, *_ = venv.step(np.zeros((2, 14)))
+        assert reward.shape == (2,)
+    finally:
+        venv.close()
