@@ -55,6 +55,8 @@ def default_device() -> str:
 
 def unsupported_reason(model: mujoco.MjModel) -> str:
     """ "" when MuJoCo Warp accepts the model (`put_model` succeeds), else its error, for `Probe`."""
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "robot1_ee") >= 0:
+        return "a multi-arm task: WarpEnv drives one arm (the MuJoCo engine drives every arm)"
     try:
         warp, mjw = _import_warp()
         with warp.ScopedDevice("cpu"):

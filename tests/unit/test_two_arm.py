@@ -162,3 +162,13 @@ def test_the_two_arm_gym_ids_and_the_vector_env() -> None:
         assert reward.shape == (2,)
     finally:
         venv.close()
+
+
+def test_a_two_arm_task_never_gets_the_one_arm_warp_engine() -> None:
+    from worker.engine import make_engine
+    from worker.warp_engine import unsupported_reason
+
+    task = get_task("two_arm_lift")
+    assert "multi-arm" in unsupported_reason(task.build_model())  # the probe then picks MuJoCo
+    with pytest.raises(ValueError, match="2 arms"):
+        make_engine("warp", task, 1)

@@ -17,7 +17,7 @@ from typing import Any
 
 from websockets.asyncio.client import ClientConnection, connect
 
-from worker.experts.base import Expert, Observation
+from worker.experts.base import Command, Expert, Observation
 
 
 @dataclass
@@ -85,8 +85,9 @@ class GatewayClient:
     ) -> EpisodeResult:
         """Drive one episode from the current (fresh) reset; ends it with `end`."""
         objects = list(self.task_info.get("objects", []))
+        arms = list(self.task_info.get("arms") or ["main"])
         result = EpisodeResult(False, 0)
-        closed = False
+        closed = [False] * len(arms)
         left: int | None = None
         episode: int | None = None
         while result.steps < max_steps:
@@ -102,9 +103,31 @@ class GatewayClient:
             result.stages.append(int(msg.get("stage", 0)))
             cmd = expert.act(Observation.from_state(msg, objects))
             result.steps += 1
-            if cmd.gripper_closed != closed:
-                closed = cmd.gripper_closed
-                await self.send({"type": "gripper", "closed": closed})
+            # A multi-arm expert commands every arm: one `cmd` (and `gripper`) per arm, naming it.
+            for i, (arm_cmd, tag) in enumerate(_per_arm(cmd, arms)):
+                if arm_cmd.gripper_closed != closed[i]:
+                    closed[i] = arm_cmd.gripper_closed
+                    await self.send({"type": "gripper", "closed": closed[i], **tag})
+                self.seq += 1
+                await self.send(
+                    {
+                        "type": "cmd",
+                        "seq": self.seq,
+                        "t": time.time() * 1000.0,
+                        "mode": "pose",
+                        "pose": {"p": [float(x) for x in arm_cmd.pos], "q": [float(x) for x in arm_cmd.quat]},
+                        "engaged": True,
+                        **tag,
+                    }
+                )
+            if cmd.done and left is None:
+                left = hold
+            if left is not None:
+                left -= 1
+                if left <= 0:
+                    break
+        for i, arm in enumerate(arms):  # release the clutch, so the next episode anchors afresh
+            tag = {"arm": arm} if len(arms) > 1 else {}
             self.seq += 1
             await self.send(
                 {
@@ -112,29 +135,13 @@ class GatewayClient:
                     "seq": self.seq,
                     "t": time.time() * 1000.0,
                     "mode": "pose",
-                    "pose": {"p": [float(x) for x in cmd.pos], "q": [float(x) for x in cmd.quat]},
-                    "engaged": True,
+                    "pose": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]},
+                    "engaged": False,
+                    **tag,
                 }
             )
-            if cmd.done and left is None:
-                left = hold
-            if left is not None:
-                left -= 1
-                if left <= 0:
-                    break
-        self.seq += 1  # release the clutch, so the next episode anchors afresh
-        await self.send(
-            {
-                "type": "cmd",
-                "seq": self.seq,
-                "t": time.time() * 1000.0,
-                "mode": "pose",
-                "pose": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]},
-                "engaged": False,
-            }
-        )
-        if closed:
-            await self.send({"type": "gripper", "closed": False})
+            if closed[i]:
+                await self.send({"type": "gripper", "closed": False, **tag})
         await self.send({"type": "end"})
         end = await self.expect("episode_end", timeout)
         result.success, result.demo, result.reason = (
@@ -163,3 +170,10 @@ async def run_over_gateway(
         return [await client.episode(make_expert(i), **kw) for i in range(episodes)]
     finally:
         await client.close()
+
+
+def _per_arm(cmd: Command, arms: list[str]) -> list[tuple[Command, dict[str, str]]]:
+    """(command, message fields naming its arm) per arm: a single-arm command names no arm."""
+    if len(arms) == 1 or not cmd.arms:
+        return [(cmd, {})]
+    return [(c, {"arm": arm}) for c, arm in zip(cmd.arms, arms, strict=True)]
