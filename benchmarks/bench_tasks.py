@@ -1,6 +1,6 @@
 """Per task: physics cost per slot per tick, render cost per camera, and sessions per worker.
 
-Physics: `VectorEnv.step` of `--slots` slots holding their start pose (IK + servos + `substeps`
+Physics: `VectorEnv.step` of `--slots` slots holding their start pose (IK of every arm + servos + `substeps`
 physics steps), one thread, median ms per slot per tick. Render: one 128x128 frame of each camera
 (`worker.render.SlotRenderer`, the worker's renderer: EGL, Mesa llvmpipe on a CPU node), median ms.
 Sessions per worker: how many slots fit one core's 50 ms tick at 80 % load, without video
@@ -83,6 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     head = (
         "task",
+        "arms",
         "dt ms",
         "physics ms/slot",
         "front ms",
@@ -111,8 +112,8 @@ def main(argv: list[str] | None = None) -> None:
         )
         rows.append(row)
         print(
-            f"| {task.name} | {timestep_of(task) * 1000:g} | {phys:.2f} | {row[2]:.1f} | {row[3]:.1f} | "
-            f"{row[4]} | {row[5]} | {ok}/{args.seeds} | {steps:.0f} |",
+            f"| {task.name} | {len(task.arms)} | {timestep_of(task) * 1000:g} | {phys:.2f} | {row[2]:.1f} | "
+            f"{row[3]:.1f} | {row[4]} | {row[5]} | {ok}/{args.seeds} | {steps:.0f} |",
             flush=True,
         )
     if args.plot:
