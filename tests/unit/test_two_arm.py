@@ -172,3 +172,20 @@ def test_a_two_arm_task_never_gets_the_one_arm_warp_engine() -> None:
     assert "multi-arm" in unsupported_reason(task.build_model())  # the probe then picks MuJoCo
     with pytest.raises(ValueError, match="2 arms"):
         make_engine("warp", task, 1)
+
+
+def test_an_episode_where_only_the_left_arm_moved_is_kept() -> None:
+    from dataset.keep import commanded_motion, step_moves
+
+    still = np.zeros(14)
+    still[6] = still[13] = -1.0  # both grippers open
+    left_moves = still.copy()
+    left_moves[7] = 0.5  # robot1 dx
+    left_closes = still.copy()
+    left_closes[13] = 1.0
+    assert not step_moves(still, np.array([-1.0, -1.0]))
+    assert step_moves(left_moves, np.array([-1.0, -1.0])) and step_moves(left_closes, np.array([-1.0, -1.0]))
+    assert not commanded_motion(np.stack([still, still]))
+    assert commanded_motion(np.stack([still, left_closes]))
+    # one arm: unchanged
+    assert not step_moves(still[:7], -1.0) and step_moves(left_moves[7:], -1.0)
