@@ -108,14 +108,15 @@ class VectorEnv:
         self.n_arms = A = len(task.arms)
         self.home_key = m.key("home").id
         # Per arm (index a in task.arms): TCP site, joint and actuator addresses, home posture.
-        self.arm_sites, self.arm_qadrs, self.arm_dadrs, self.finger_qadrs, self.finger_dadrs = (
-            [],
-            [],
-            [],
-            [],
-            [],
-        )
-        self.arm_ranges, self.arm_acts, self.finger_acts, self.home_arms = [], [], [], []
+        self.arm_sites: list[int] = []
+        self.arm_qadrs: list[np.ndarray] = []
+        self.arm_dadrs: list[np.ndarray] = []
+        self.finger_qadrs: list[np.ndarray] = []
+        self.finger_dadrs: list[np.ndarray] = []
+        self.arm_ranges: list[np.ndarray] = []
+        self.arm_acts: list[np.ndarray] = []
+        self.finger_acts: list[np.ndarray] = []
+        self.home_arms: list[np.ndarray] = []
         for a in range(A):
             names = scene.arm_names(a)
             arm = [m.joint(j).id for j in names.joints]
@@ -133,11 +134,8 @@ class VectorEnv:
         self.ee_site = self.arm_sites[0]
         self.arm_qadr, self.arm_dadr = self.arm_qadrs[0], self.arm_dadrs[0]
         self.finger_qadr, self.finger_dadr = self.finger_qadrs[0], self.finger_dadrs[0]
-        self.arm_range, self.arm_act, self.finger_act = (
-            self.arm_ranges[0],
-            self.arm_acts[0],
-            self.finger_acts[0],
-        )
+        self.arm_range, self.arm_act = self.arm_ranges[0], self.arm_acts[0]
+        self.finger_act = self.finger_acts[0]
         self.home_arm = self.home_arms[0]
         # Row forms for A > 1 (row = slot x A + arm): home posture and joint ranges tiled per row.
         self._home_rows = np.tile(np.array(self.home_arms), (n_slots, 1))

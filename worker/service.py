@@ -48,6 +48,7 @@ from worker.tick import (
     EndEpisode,
     Keyframe,
     Plan,
+    Read,
     Record,
     ResetSlot,
     SetView,
@@ -254,19 +255,20 @@ class WorkerService:
         self._resets[slot] += 1
         return self._reset_seed + 1000 * slot + self._resets[slot] - 1
 
-    def _read_inputs(self) -> list[tuple]:
+    def _read_inputs(self) -> list[Read]:
         """One pipeline: the control stream (applied at once) and the latest command of each slot
         (of each arm of each slot, for a multi-arm task: one key per arm)."""
         reads = self.core.reads()
+        # Multi-arm: one key per arm of each session, (slot, session, arm index, arm key name).
+        arm_reads = [
+            (slot, session, a, key)
+            for slot, session in (reads if self._multi_arm else [])
+            for a, key in self.core.command_keys(session)
+        ]
         pipe = self.redis.pipeline(transaction=False)
         pipe.xread({self.pool.control(self.id): self._control_id}, count=CONTROL_MAXLEN)
-        if reads and self._multi_arm:
-            reads = [
-                (slot, session, a, key)
-                for slot, session in reads
-                for a, key in self.core.command_keys(session)
-            ]
-            pipe.execute_command("MGET", *(self.pool.cmd(session, key) for _, session, _, key in reads))
+        if arm_reads:
+            pipe.execute_command("MGET", *(self.pool.cmd(session, key) for _, session, _, key in arm_reads))
         elif reads:
             # One MGET (a pool's keys share one cluster slot); execute_command: RedisCluster's pipeline
             # refuses mget() by name, since it cannot know the keys share a slot.
@@ -280,10 +282,10 @@ class WorkerService:
                     self._carry_out(self.core.control(msg))
         if not reads:
             return []
-        if self._multi_arm:
+        if arm_reads:
             return [
                 (slot, session, session_command_decoder.decode(raw) if raw else None, a)
-                for (slot, session, a, _), raw in zip(reads, replies[1], strict=True)
+                for (slot, session, a, _), raw in zip(arm_reads, replies[1], strict=True)
             ]
         return [
             (slot, session, session_command_decoder.decode(raw) if raw else None)

@@ -89,6 +89,8 @@ class StartEpisode:
 
 
 SlotEffect = EndEpisode | ResetSlot | Keyframe | StartEpisode | SetView
+# One command read by the shell: (slot, session, cmd) for the first arm, or with the arm's index.
+Read = tuple[int, str, SessionCommand | None] | tuple[int, str, SessionCommand | None, int]
 
 
 # ---------------------------------------------------------------- one tick's plan and outcome
@@ -216,7 +218,7 @@ class TickCore:
     def used(self) -> int:
         return self.table.used
 
-    def plan(self, read: list[tuple], now_ms: float) -> Plan | None:
+    def plan(self, read: list[Read], now_ms: float) -> Plan | None:
         """Targets of every attached slot from the commands read; None when no slot is attached.
 
         `read` items are (slot, session, cmd) for the first arm, or (slot, session, cmd, arm index)."""
