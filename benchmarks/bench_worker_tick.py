@@ -1,6 +1,11 @@
 """Worker tick time for N slots beside raw stepping of the same N MjData, in one run.
 
-"raw" steps N MjData of the task's model with the engine's thread-pool chunking and nothing else.
+"raw" steps N MjData of the task's model with the engine's thread-pool chunking and nothing else,
+through the same motion as the worker: before each worker tick it copies every slot's MjData
+(untimed), then steps those copies with the controls the worker just set (`MirroredRaw`). So raw
+does exactly the worker's physics (same contacts, same solver warm start; its qpos afterwards equals
+the worker's bit for bit, checked every tick) and the overhead is like for like. (Until 2026-12-15 raw
+stepped the arm at rest while the worker moved it, so the worker could come out faster than raw.)
 "worker" is `WorkerService.step_once()` against a real Redis: read control + N latest commands
 (one pipeline), controllers, recorded-action encoding, IK, stepping, N state XADDs (one pipeline).
 "worker+rec" adds demonstration recording (journal per slot). Scripted engaged pose commands move
@@ -17,11 +22,12 @@ import math
 import os
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 
+import mujoco
 import numpy as np
 import redis
 
-from benchmarks.bench_physics import RawStepper
 from cobalt.up import Platform, start_redis
 from protocol.keys import PoolKeys
 from protocol.messages import Pose, SessionCommand, session_command_encoder
@@ -33,14 +39,57 @@ from worker.tasks import get_task
 SLOT_COUNTS = (1, 8, 16, 32, 64)
 
 
+class MirroredRaw:
+    """Raw stepping of the worker's own motion: copies of its slots, stepped with its controls."""
+
+    def __init__(self, model: mujoco.MjModel, n: int, substeps: int, threads: int) -> None:
+        self.model, self.substeps, self.n = model, substeps, n
+        self.datas = [mujoco.MjData(model) for _ in range(n)]
+        self.threads = max(1, threads)
+        split = np.array_split(np.arange(n), self.threads)
+        self.chunks = [[self.datas[i] for i in c] for c in split if c.size]
+        self.pool = ThreadPoolExecutor(self.threads)
+        self.mismatches = 0  # ticks whose raw qpos differed from the worker's (expected: 0)
+
+    def copy_from(self, worker: list[mujoco.MjData]) -> None:
+        """Untimed: every slot as the worker has it before its tick (state, warm start, everything)."""
+        for dst, src in zip(self.datas, worker, strict=True):
+            mujoco.mj_copyData(dst, self.model, src)
+
+    def _run(self, chunk: list[mujoco.MjData]) -> None:
+        for d in chunk:
+            mujoco.mj_step(self.model, d, nstep=self.substeps)
+
+    def tick(self, worker: list[mujoco.MjData]) -> float:
+        """Step the copies with the controls the worker applied this tick; seconds the stepping took."""
+        for dst, src in zip(self.datas, worker, strict=True):
+            dst.ctrl[:] = src.ctrl
+        t0 = time.perf_counter()
+        if self.threads > 1 and self.n > 1:
+            for f in [self.pool.submit(self._run, c) for c in self.chunks]:
+                f.result()
+        else:
+            self._run(self.datas)
+        elapsed = time.perf_counter() - t0
+        if any(not np.array_equal(d.qpos, w.qpos) for d, w in zip(self.datas, worker, strict=True)):
+            self.mismatches += 1
+        return elapsed
+
+    def close(self) -> None:
+        self.pool.shutdown()
+
+
 class BenchWorker:
     """A real WorkerService with N sessions claimed through the registry and scripted commands."""
 
     def __init__(self, url: str, n: int, threads: int, record: bool, data_dir: str, name: str) -> None:
+        """`name` and `n` make the pool (region): each slot count gets a fresh pool, so no session
+        is still held by the worker of an earlier slot count (which left it that many slots short)."""
+        name = f"{name}{n}"
         self.client = redis.Redis.from_url(url)
         settings = Settings(redis_url=url, record=record, data_dir=data_dir, run="bench")
         self.service = WorkerService.build(
-            settings, "lift", name, n, threads=threads, worker_id=f"bench-{name}-{n}"
+            settings, "lift", name, n, threads=threads, worker_id=f"bench-{name}"
         )
         self.service.register()
         self.pool = PoolKeys("lift", name)
@@ -49,8 +98,8 @@ class BenchWorker:
         for sid in self.sessions:
             assert registry.claim(self.pool, sid).status == "assigned"
 
-    def tick(self, k: int) -> float:
-        """Write this tick's commands (the gateway's job, untimed), then time one `step_once`."""
+    def write_commands(self, k: int) -> None:
+        """This tick's commands (the gateway's job, untimed)."""
         now, n = time.time() * 1000, len(self.sessions)
         cmds = {}
         for i, sid in enumerate(self.sessions):
@@ -59,6 +108,10 @@ class BenchWorker:
             cmd = SessionCommand(seq=k + 1, t_sent=now, t_recv=now, mode="pose", pose=pose, engaged=True)
             cmds[self.pool.cmd(sid)] = session_command_encoder.encode(cmd)
         self.client.mset(cmds)
+
+    def tick(self, k: int) -> float:
+        """Write this tick's commands (untimed), then time one `step_once`."""
+        self.write_commands(k)
         return self.service.step_once()
 
     def close(self) -> None:
@@ -68,17 +121,29 @@ class BenchWorker:
 
 
 def interleaved(url: str, n: int, ticks: int, threads: int, warmup: int = 10) -> dict[str, list[float]]:
-    """Raw stepping, the worker, the worker with recording: one tick of each in turn (same load)."""
+    """The worker, raw stepping of its motion, the worker with recording: one tick of each in turn."""
     with tempfile.TemporaryDirectory() as data_dir:
-        raw = RawStepper(get_task("lift"), n, threads)
         plain = BenchWorker(url, n, threads, False, data_dir, "plain")
         rec = BenchWorker(url, n, threads, True, data_dir, "rec")
+        env = plain.service.env
+        raw = MirroredRaw(env.model, n, plain.service.task.substeps, threads)
         times: dict[str, list[float]] = {"raw": [], "worker": [], "rec": []}
         for k in range(warmup + ticks):
-            sample = {"raw": raw.tick(), "worker": plain.tick(k), "rec": rec.tick(k)}
+            if k == warmup:  # the attach ticks reset slots after the copy: count from here
+                raw.mismatches = 0
+                served = (plain.service.core.used, rec.service.core.used)
+                if served != (n, n):
+                    raise RuntimeError(f"{n} slots but the workers serve {served} sessions")
+            plain.write_commands(k)
+            raw.copy_from(env.data)
+            sample = {"worker": plain.service.step_once()}
+            sample["raw"] = raw.tick(env.data)
+            sample["rec"] = rec.tick(k)
             if k >= warmup:
                 for key, value in sample.items():
                     times[key].append(value)
+        if raw.mismatches:
+            print(f"warning: raw stepping diverged from the worker on {raw.mismatches} tick(s)")
         raw.close()
         plain.close()
         rec.close()
