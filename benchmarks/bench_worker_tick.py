@@ -29,10 +29,11 @@ import numpy as np
 import redis
 
 from cobalt.up import Platform, start_redis
-from protocol.keys import PoolKeys
+from protocol.keys import CONTROL_MAXLEN, PoolKeys
 from protocol.messages import Pose, SessionCommand, session_command_encoder
 from protocol.registry import Registry
 from protocol.settings import Settings
+from protocol.streams import ControlMessage
 from worker.service import WorkerService
 from worker.tasks import get_task
 
@@ -95,8 +96,21 @@ class BenchWorker:
         self.pool = PoolKeys("lift", name)
         registry = Registry(self.client)
         self.sessions = [f"s{i}" for i in range(n)]
+        self.slot_of: dict[str, int] = {}
         for sid in self.sessions:
-            assert registry.claim(self.pool, sid).status == "assigned"
+            claim = registry.claim(self.pool, sid)
+            assert claim.status == "assigned"
+            self.slot_of[sid] = claim.slot
+
+    def end_episodes(self, k: int, every: int) -> None:
+        """Untimed: end the episode of the sessions whose turn it is at tick k (each one every
+        `every` ticks, staggered), as the gateway does for an operator's `end` - the recorder then
+        writes the demo on its thread while the ticks go on."""
+        n = len(self.sessions)
+        for i, sid in enumerate(self.sessions):
+            if (k + i * every // n) % every == every - 1:
+                msg = ControlMessage("end", self.slot_of[sid], sid)
+                self.client.xadd(self.pool.control(self.service.id), msg.fields(), maxlen=CONTROL_MAXLEN)
 
     def write_commands(self, k: int) -> None:
         """This tick's commands (the gateway's job, untimed)."""

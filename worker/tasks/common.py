@@ -31,10 +31,12 @@ def body_pos(model: mujoco.MjModel, data: mujoco.MjData, body: str) -> np.ndarra
 def finger_geoms(model: mujoco.MjModel, prefix: str = "") -> tuple[list[int], list[int]]:
     """The collision geoms of each finger (the pad capsules and the tip box) of the arm with this
     name prefix (`scene.arm_prefix`: "" for the first arm)."""
-    out = []
-    for body in (prefix + b for b in FINGER_GEOM_BODIES):
-        bid = model.body(body).id
-        out.append([g for g in range(model.ngeom) if model.geom_bodyid[g] == bid and model.geom_contype[g]])
+    # numpy, not a loop over every geom in Python: this runs per slot per tick (`grasped` in a stage)
+    collide = model.geom_contype != 0
+    out = [
+        np.flatnonzero((model.geom_bodyid == model.body(prefix + b).id) & collide).tolist()
+        for b in FINGER_GEOM_BODIES
+    ]
     return out[0], out[1]
 
 
