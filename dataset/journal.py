@@ -13,7 +13,10 @@ Durability bound: each `append_step` hands its frame to the kernel with one `os.
 returns, so a SIGKILL of the worker loses nothing that `append_step` returned (the page cache
 survives the process). Against power loss or a kernel crash, the file is fsynced at most every
 `fsync_interval_s` (default 1 s; 0 = every step; None = only at finish), which bounds the loss to
-that interval. The writer holds an exclusive flock on the journal for its lifetime, so
+that interval. With a `Syncer` (the worker's recorder uses one), those fsyncs run on the syncer's
+thread instead of inside `append_step`: the writer's only syscall is the `os.write` (an fsync on the
+tick thread of a 64-slot worker took up to 0.5 s on a busy disk), and the bound stays one interval
+(plus the time the fsyncs take). The writer holds an exclusive flock on the journal for its lifetime, so
 `finalize_journals` in another process never steals a live journal.
 """
 
@@ -24,6 +27,7 @@ import json
 import os
 import re
 import struct
+import threading
 import time
 import uuid
 import zlib
@@ -98,8 +102,52 @@ def journal_path(directory: str | os.PathLike, session: str, episode_id: str) ->
     return Path(directory) / f"{_SAFE.sub('_', session)}-{_SAFE.sub('_', episode_id)}{SUFFIX}"
 
 
+class Syncer:
+    """fsyncs the journals written since its last round, every `interval_s`, on its own thread.
+
+    A journal given a syncer marks itself dirty on each write instead of calling fsync; `close()`
+    (or `_detach`) under the journal's lock makes sure no fsync ever reaches a closed (or reused)
+    descriptor. `stop()` runs a last round and ends the thread."""
+
+    def __init__(self, interval_s: float = 1.0) -> None:
+        self.interval_s = interval_s
+        self._lock = threading.Lock()
+        self._dirty: dict[int, Journal] = {}
+        self._wake = threading.Event()
+        self._stopped = False
+        self._thread = threading.Thread(target=self._loop, name="journal-fsync", daemon=True)
+        self._thread.start()
+
+    def mark(self, journal: Journal, now: bool = False) -> None:
+        """The journal has unsynced writes; `now`: sync it in this round rather than the next."""
+        with self._lock:
+            self._dirty[id(journal)] = journal
+        if now:
+            self._wake.set()
+
+    def flush(self) -> None:
+        """fsync every dirty journal once (the syncer's round; callable from any thread)."""
+        with self._lock:
+            dirty, self._dirty = self._dirty, {}
+        for journal in dirty.values():
+            journal._sync()
+
+    def _loop(self) -> None:
+        while not self._stopped:
+            self._wake.wait(self.interval_s)
+            self._wake.clear()
+            self.flush()
+
+    def stop(self) -> None:
+        self._stopped = True
+        self._wake.set()
+        self._thread.join()
+        self.flush()
+
+
 class Journal:
-    """Append-only writer of one episode's steps. Not thread-safe; one per slot."""
+    """Append-only writer of one episode's steps. Not thread-safe (one writer per slot), except that a
+    `Syncer` may fsync it from its thread."""
 
     def __init__(
         self,
@@ -108,6 +156,7 @@ class Journal:
         *,
         fsync_interval_s: float | None = 1.0,
         clock: Any = time.monotonic,
+        syncer: Syncer | None = None,
         **meta: Any,
     ) -> None:
         """Create the journal and write its header. Metadata comes from `episode` (arrays ignored,
@@ -129,8 +178,18 @@ class Journal:
         self._fsync_interval = fsync_interval_s
         self._clock = clock
         self._last_sync = clock()
+        self._syncer = syncer if fsync_interval_s is not None else None
+        self._fd_lock = threading.Lock()  # close/_detach vs the syncer's fsync
         self.steps = 0
-        self._write({"kind": "header", **header}, force_sync=True)
+        self._write({"kind": "header", **header}, force_sync=self._syncer is None)
+        if self._syncer is not None:
+            self._syncer.mark(self, now=True)
+
+    def _sync(self) -> None:
+        """fsync now unless closed (the syncer's call; the lock keeps the descriptor ours meanwhile)."""
+        with self._fd_lock:
+            if self._fd >= 0:
+                os.fsync(self._fd)
 
     def _write(self, rec: Mapping[str, Any], force_sync: bool = False) -> None:
         payload = _enc.encode(rec)
@@ -139,6 +198,9 @@ class Journal:
         while view:
             n = os.write(self._fd, view)
             view = view[n:]
+        if self._syncer is not None and not force_sync:
+            self._syncer.mark(self)
+            return
         now = self._clock()
         if force_sync or (
             self._fsync_interval is not None and now - self._last_sync >= self._fsync_interval
@@ -203,13 +265,15 @@ class Journal:
 
     def _detach(self) -> int:
         """Hand the (still locked) descriptor to the caller, who must close it."""
-        fd, self._fd = self._fd, -1
+        with self._fd_lock:
+            fd, self._fd = self._fd, -1
         return fd
 
     def close(self) -> None:
-        if self._fd >= 0:
-            os.close(self._fd)  # also releases the flock
-            self._fd = -1
+        with self._fd_lock:
+            if self._fd >= 0:
+                os.close(self._fd)  # also releases the flock
+                self._fd = -1
 
     def __enter__(self) -> Journal:
         return self

@@ -23,7 +23,7 @@ import numpy as np
 
 from dataset.episode import compute_metrics
 from dataset.journal import SUFFIX as JOURNAL_SUFFIX
-from dataset.journal import Journal, finalize_journals, finish_episode, save_model
+from dataset.journal import Journal, Syncer, finalize_journals, finish_episode, save_model
 from dataset.keep import keep_episode, step_moves
 from dataset.model import StoredModel
 from dataset.robomimic import DemoFileWriter, make_env_args
@@ -115,6 +115,8 @@ class Recorder:
         self.on_episode = on_episode
         self.score_fn = score_fn  # a curriculum task's scoring: its metrics join the demo's
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="recorder")
+        # The journals' periodic fsyncs run on the syncer's thread, never in the tick's record().
+        self._syncer = Syncer()
         self._sweep()
 
     def sweep(self) -> None:
@@ -143,6 +145,7 @@ class Recorder:
                 model_hash=self.model_hash,
                 start_time=time.time(),
                 extra_attrs={"episode_index": episode, "task_description": self.description},
+                syncer=self._syncer,
             ),
             session,
             episode,
@@ -252,6 +255,7 @@ class Recorder:
         for slot in range(len(self.open)):
             self.finish(slot, reason)
         self._pool.shutdown(wait=True)
+        self._syncer.stop()
         deadline = time.monotonic() + self.drain_s
         backoff = Backoff(base=0.5, cap=10.0)
         while self.pending_journals() and time.monotonic() < deadline:

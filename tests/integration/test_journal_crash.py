@@ -23,9 +23,10 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from dataset.journal import Journal
+    from dataset.journal import Journal, Syncer
+    syncer = Syncer() if sys.argv[2] == "syncer" else None  # the worker's recorder uses one
     j = Journal(sys.argv[1], session="sess", episode_id="ep1", task="lift", operator="alice",
-                model_file="<mujoco/>", start_time=1000.0, fsync_interval_s=1.0)
+                model_file="<mujoco/>", start_time=1000.0, fsync_interval_s=1.0, syncer=syncer)
     i = 0
     while True:
         j.append_step(action=[i, -i], state=[i, i + 0.5, i * 2.0],
@@ -40,11 +41,12 @@ CHILD = textwrap.dedent(
 )
 
 
-def test_sigkill_loses_no_returned_step(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sync", ["inline", "syncer"])
+def test_sigkill_loses_no_returned_step(tmp_path: Path, sync: str) -> None:
     jdir = tmp_path / "journals"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(
-        [sys.executable, "-c", CHILD, str(jdir)], stdout=subprocess.PIPE, env=env, text=True
+        [sys.executable, "-c", CHILD, str(jdir), sync], stdout=subprocess.PIPE, env=env, text=True
     )
     assert proc.stdout is not None
     seen = -1
