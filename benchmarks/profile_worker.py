@@ -26,7 +26,7 @@ import sys
 import tempfile
 import time
 
-TICK_MARKERS = ("step_once", "engine.py", "recorder.py", "journal.py")  # frames of the tick's work
+TICK_MARKERS = ("step_once", "engine.py", "recorder.py", "journal.py", "Syncer")  # frames of the tick's work
 UNTIMED = "write_commands"
 _FRAME = re.compile(r"^(?P<func>.*?) \((?P<file>[^()]*)\)$")
 
@@ -40,6 +40,27 @@ def _short(frame: str) -> str:
         if root in path:
             path = path.split(root, 1)[1]
     return f"{m['func']} ({path})"
+
+
+def thread_of(stack: str) -> str:
+    """Which of the worker's threads a sampled stack belongs to."""
+    if "step_once" in stack:
+        return "tick thread"
+    if "Recorder." in stack or "recorder.py" in stack:
+        return "recorder thread (demo writing, metrics)"
+    if "Syncer" in stack:
+        return "journal fsync thread"
+    return "stepping threads (mj_step)"
+
+
+def threads(raw: str) -> collections.Counter[str]:
+    """Tick samples per thread kind."""
+    out: collections.Counter[str] = collections.Counter()
+    for line in raw.splitlines():
+        stack, _, count = line.rpartition(" ")
+        if stack and UNTIMED not in stack and any(m in stack for m in TICK_MARKERS):
+            out[thread_of(stack)] += int(count)
+    return out
 
 
 def summarize(raw: str, top: int) -> tuple[int, list[tuple[str, float, float]]]:
@@ -143,6 +164,11 @@ def main(argv: list[str] | None = None) -> None:
             print(
                 f"  held = {total / (args.rate * wall):.2f} (GIL samples / ({args.rate} Hz x {wall:.1f} s))"
             )
+        for kind, n in sorted(threads(raw).items(), key=lambda kv: -kv[1]):
+            share = f"{n / total:.0%} of samples"
+            if gil and wall:
+                share += f", GIL held {n / (args.rate * wall):.0%} of the run"
+            print(f"  {kind}: {share}")
         print(f"  {'incl':>6} {'self':>6}  frame")
         for frame, inc, slf in rows:
             print(f"  {inc:>6.1%} {slf:>6.1%}  {frame}")
