@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import weakref
+
 import mujoco
 import numpy as np
 
@@ -45,6 +47,25 @@ def geom_gap(model: mujoco.MjModel, data: mujoco.MjData, a: int, b: int, cap: fl
     return float(mujoco.mj_geomDistance(model, data, a, b, cap, None))
 
 
+# Per compiled model, arm prefix and object: finger geom ids, object geom ids, their bounding radii.
+_GRASP_GEOMS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[str, ...], tuple]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _grasp_geoms(model: mujoco.MjModel, names: tuple[str, ...], prefix: str) -> tuple:
+    per_model = _GRASP_GEOMS.setdefault(model, {})
+    key = (prefix, *names)
+    if key not in per_model:
+        objects = np.array([model.geom(g).id for g in names])
+        fingers = [np.array(f) for f in finger_geoms(model, prefix)]
+        rb = model.geom_rbound
+        bounded = bool(np.all(rb[objects] > 0) and all(np.all(rb[f] > 0) for f in fingers))
+        radii = [rb[f][:, None] + rb[objects][None, :] for f in fingers]
+        per_model[key] = (fingers, objects, radii, bounded)
+    return per_model[key]
+
+
 def grasped(
     model: mujoco.MjModel,
     data: mujoco.MjData,
@@ -55,13 +76,23 @@ def grasped(
     """Both finger pads within `gap` of the object (any of its geoms): it is held between them.
 
     Kinematic (poses only, no contact list), so it is the same whether the state comes from the live
-    step or from a recorded state put back with mj_setState + mj_forward.
+    step or from a recorded state put back with mj_setState + mj_forward. Runs per slot per tick:
+    the exact distance (`mj_geomDistance`) is asked only for pairs whose bounding spheres (centre
+    distance minus both radii, a lower bound of the gap) come within `gap`; the others cannot be, so
+    the answer is the one all pairs would give, for a fraction of the calls.
     """
-    gids = [model.geom(g).id for g in ((geom,) if isinstance(geom, str) else geom)]
-    return all(
-        min(geom_gap(model, data, f, g) for f in finger for g in gids) < gap
-        for finger in finger_geoms(model, prefix)
-    )
+    names = (geom,) if isinstance(geom, str) else tuple(geom)
+    fingers, objects, radii, bounded = _grasp_geoms(model, names, prefix)
+    xpos = data.geom_xpos
+    for finger, radius in zip(fingers, radii, strict=True):
+        if bounded:
+            lower = np.linalg.norm(xpos[finger][:, None, :] - xpos[objects][None, :, :], axis=2) - radius
+            pairs = np.argwhere(lower < gap)
+        else:  # a geom without a bounding sphere (a plane): check every pair
+            pairs = np.argwhere(np.ones((len(finger), len(objects)), dtype=bool))
+        if not any(geom_gap(model, data, int(finger[i]), int(objects[j])) < gap for i, j in pairs):
+            return False
+    return True
 
 
 def sample_apart(
