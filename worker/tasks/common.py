@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import weakref
 
 import mujoco
@@ -62,7 +63,12 @@ def _grasp_geoms(model: mujoco.MjModel, names: tuple[str, ...], prefix: str) -> 
         rb = model.geom_rbound
         bounded = bool(np.all(rb[objects] > 0) and all(np.all(rb[f] > 0) for f in fingers))
         radii = [rb[f][:, None] + rb[objects][None, :] for f in fingers]
-        per_model[key] = (fingers, objects, radii, bounded)
+        # One sphere per finger body around its origin that holds all its geoms (geom_pos is in the
+        # body frame: its norm does not change with the pose): a first, cheaper lower bound.
+        bodies = [model.body(prefix + b).id for b in FINGER_GEOM_BODIES]
+        reach = [float(np.max(np.linalg.norm(model.geom_pos[f], axis=1) + rb[f])) for f in fingers]
+        coarse = [[(int(g), r + float(rb[g])) for g in objects] for r in reach]
+        per_model[key] = (fingers, objects, radii, bounded, bodies, coarse)
     return per_model[key]
 
 
@@ -82,10 +88,13 @@ def grasped(
     the answer is the one all pairs would give, for a fraction of the calls.
     """
     names = (geom,) if isinstance(geom, str) else tuple(geom)
-    fingers, objects, radii, bounded = _grasp_geoms(model, names, prefix)
+    fingers, objects, radii, bounded, bodies, coarse = _grasp_geoms(model, names, prefix)
     xpos = data.geom_xpos
-    for finger, radius in zip(fingers, radii, strict=True):
+    for finger, radius, body, spheres in zip(fingers, radii, bodies, coarse, strict=True):
         if bounded:
+            origin = data.xpos[body]
+            if all(math.dist(origin, xpos[g]) - r >= gap for g, r in spheres):
+                return False  # the whole finger is farther than `gap` from every object geom
             lower = np.linalg.norm(xpos[finger][:, None, :] - xpos[objects][None, :, :], axis=2) - radius
             pairs = np.argwhere(lower < gap)
         else:  # a geom without a bounding sphere (a plane): check every pair
