@@ -75,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
             f"  cameras: {', '.join(row['cameras'])} · physics timestep {row['physics_timestep'] * 1000:g} ms"
             f" · {row['rate_hz']:g} Hz · {cost}"
         )
+        print(f"  why this timestep: {row['physics_timestep_reason']}")
         if row["subgoals"]:
             print(f"  sub-goals: {' → '.join(row['subgoals'])}")
         print(f"  scripted expert: {'yes' if row['expert'] else 'no'}\n")

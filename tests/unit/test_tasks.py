@@ -76,6 +76,13 @@ def test_task_info_tells_clients_cameras_objects_and_subgoals() -> None:
     assert info["cameras"] == ["front", "wrist"] and info["objects"] == ["cube"]
     assert info["subgoals"] == ["cube grasped", "cube lifted 4 cm"]
     assert info["physics_timestep"] == pytest.approx(0.002)
+    assert "bench_timestep" in info["physics_timestep_reason"]  # Lift's choice cites its measurement
+
+
+def test_every_task_says_why_its_timestep_is_its_default() -> None:
+    for task in tasks.all_tasks():
+        assert task.timestep_reason.strip(), task.name
+        assert task.info()["physics_timestep_reason"] == task.timestep_reason
 
 
 def test_stages_latch_in_order() -> None:

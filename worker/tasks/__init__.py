@@ -110,6 +110,12 @@ class SubGoal:
     check: SuccessFn
 
 
+DEFAULT_TIMESTEP_REASON = (
+    "2 ms x 25 substeps: robosuite's setting, which robomimic's datasets were recorded at; no "
+    "coarser step has been measured for this task (benchmarks/bench_timestep.py measures one)"
+)
+
+
 @dataclass(frozen=True)
 class TaskSpec:
     """One task. Positions are world coordinates in metres; the workspace bounds the TCP target."""
@@ -120,6 +126,9 @@ class TaskSpec:
     success: SuccessFn
     reset: ResetFn = _no_reset
     substeps: int = 25  # physics steps per control tick: 25 x 2 ms = one 20 Hz tick
+    # Why this timestep is the task's default (`cobalt tasks`, the catalog): each task says it, and
+    # a measured choice cites its table (docs/benchmarks.md, benchmarks/bench_timestep.py).
+    timestep_reason: str = DEFAULT_TIMESTEP_REASON
     hz: float = 20.0
     # z floor: the fingertips end 3.5 cm below the TCP, so 3 cm keeps them just off the table.
     workspace_min: tuple[float, float, float] = (-0.25, -0.35, scene.TABLE_TOP_Z + 0.03)
@@ -184,6 +193,7 @@ class TaskSpec:
             "objects": list(self.objects),
             "subgoals": [g.name for g in self.subgoals],
             "physics_timestep": timestep_of(self),
+            "physics_timestep_reason": self.timestep_reason,
             "scored": self.score is not None,
             "curriculum": dict(self.curriculum) if self.curriculum is not None else None,
             "arms": list(self.arms),

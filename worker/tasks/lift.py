@@ -45,5 +45,12 @@ TASK = TaskSpec(
     reset=lift_reset,
     objects=("cube",),
     subgoals=(SubGoal("cube grasped", _grasped), SubGoal("cube lifted 4 cm", lift_success)),
+    timestep_reason=(
+        "2 ms x 25 (robosuite's, robomimic's Lift data) stays the default. Measured with the scripted "
+        "expert, 20 seeds each (docs/benchmarks.md, bench_timestep): 2, 5 and 10 ms all grasp and "
+        "lift 20/20 and replay exactly, at 0.35 / 0.19 / 0.11 ms per slot per tick; 10 ms x 5 "
+        "(Isaac Lab's teleoperation setting) is the recommended pool setting where cost matters "
+        "(COBALT_PHYSICS_TIMESTEP=0.01), until human demos at 10 ms are compared"
+    ),
     expert=_expert,
 )
