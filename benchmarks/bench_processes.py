@@ -6,8 +6,9 @@ holds the GIL, so one process's stepping threads may not fill the cores. Each co
 sessions, `threads` stepping threads, engaged pose commands, as `bench_worker_tick` drives them)
 for `--seconds`, ticking back to back (no 20 Hz pacing: the figure is capacity), against one shared
 Redis. Printed per configuration: slot-ticks per second over all processes (÷ 20 = sessions the
-node could serve at 20 Hz if ticks were spread evenly), the median tick, and the CPU the workers
-used (cores). The configurations run back to back, twice, in alternating order (ABAB), so a change
+node could serve at 20 Hz if ticks were spread evenly), the median tick, the CPU the workers
+used (cores) and slot-ticks per CPU-second (the efficiency, which a busy machine's share of CPU does
+not change). The configurations run back to back, twice, in alternating order (ABAB), so a change
 in the shared machine's load shows as a difference between the two runs of one configuration.
 
     python -m benchmarks.bench_processes --slots 64 --seconds 20
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
         f"cpus={cpus} load={os.getloadavg()[0]:.2f}"
     )
     head = f"{'run':>3} {'procs x slots':>13} {'threads':>7} | {'slot-ticks/s':>12} {'= sessions@20Hz':>15} "
-    head += f"{'tick p50 ms':>11} {'cores':>6}"
+    head += f"{'tick p50 ms':>11} {'cores':>6} {'per core-s':>10}"
     print(head)
     print("-" * len(head))
     platform = Platform()
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> None:
                 print(
                     f"{rnd + 1:>3} {f'{procs} x {args.slots // procs}':>13} {threads:>7} | "
                     f"{r['slot_ticks_s']:>12.0f} {r['slot_ticks_s'] / 20:>15.1f} {r['tick_ms']:>11.1f} "
-                    f"{r['cores']:>6.2f}",
+                    f"{r['cores']:>6.2f} {r['slot_ticks_s'] / max(r['cores'], 1e-9):>10.0f}",
                     flush=True,
                 )
     finally:
