@@ -1,7 +1,8 @@
 """Records every slot's episodes: a crash-safe journal per episode, a stored demo when it ends.
 
 Each applied step is appended to the slot's journal before the tick publishes its state, so a state
-the client has seen is never lost to a worker crash (the journal write is in the page cache). Ending
+the client has seen is never lost to a worker crash (the journal write is in the page cache; the
+once-a-second fsync that bounds a power loss runs on a `dataset.journal.Syncer` thread). Ending
 an episode (metrics, then the sink) runs on a background thread, off the 20 Hz tick. The sink is the
 local robomimic file `<data_dir>/<task>-<run>.hdf5` (`cobalt up`), or, with a storage URL, one object
 per episode in durable storage (`dataset.storage`); either way the journal is deleted only once the
