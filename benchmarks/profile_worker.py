@@ -11,7 +11,7 @@ writing, the gateway's job, is left out). `held` = GIL tick samples / (rate x th
 time): the fraction of the run in which a thread held the GIL for the tick (1.0 = the serial part
 fills one core; py-spy may fall behind its rate on a loaded machine, so it is a lower bound).
 
-    pip install -e '.[profile]'   # py-spy
+    pip install -e '.[bench]'   # py-spy
     python -m benchmarks.profile_worker --slots 64 --ticks 300
 """
 
