@@ -146,15 +146,18 @@ def bc_rnn_config(
     lr: float = 1e-4,
     save_every: int | None = None,
     gmm: bool = True,
+    rnn: bool = True,
 ) -> dict:
     """robomimic's BC config with the paper's BC-RNN low-dim settings (generate_paper_configs.py);
     `hidden` (the paper: 400) sizes the LSTM, whose cost grows with its square; `lr` (the paper:
-    1e-4) is worth raising when the step budget is a few thousand instead of 200k."""
+    1e-4) is worth raising when the step budget is a few thousand instead of 200k. With `save_every`,
+    train.py checkpoints every that many epochs and rolls each checkpoint out (`rollouts` episodes),
+    so `best_checkpoint` can pick the best epoch. `rnn=False` gives plain BC (an MLP 2x`hidden`)."""
     from robomimic.config import config_factory
 
     config = config_factory("bc")
     with config.values_unlocked():
-        config.experiment.name = "bc_rnn_lowdim"
+        config.experiment.name = "bc_rnn_lowdim" if rnn else "bc_lowdim"
         config.experiment.validate = False
         config.experiment.epoch_every_n_steps = steps
         config.experiment.logging.log_tb = False
@@ -165,8 +168,8 @@ def bc_rnn_config(
         config.experiment.rollout.enabled = True
         config.experiment.rollout.n = rollouts
         config.experiment.rollout.horizon = horizon
-        # once after the last epoch; robomimic also rolls out whenever it saves a recurring checkpoint
-        config.experiment.rollout.rate = epochs
+        # at every checkpoint (else once after the last epoch)
+        config.experiment.rollout.rate = save_every or epochs
         config.experiment.rollout.warmstart = 0
         config.train.data = str(data)
         config.train.output_dir = str(out)
@@ -176,9 +179,9 @@ def bc_rnn_config(
         config.train.seq_length = 10
         config.train.seed = 1
         config.algo.optim_params.policy.learning_rate.initial = lr
-        config.algo.actor_layer_dims = []
+        config.algo.actor_layer_dims = [] if rnn else [hidden, hidden]
         config.algo.gmm.enabled = gmm  # the paper: on; off gives an L2 BC-RNN
-        config.algo.rnn.enabled = True
+        config.algo.rnn.enabled = rnn
         config.algo.rnn.horizon = 10
         config.algo.rnn.hidden_dim = hidden
         config.algo.rnn.num_layers = 2
@@ -239,18 +242,56 @@ def json_after(text: str, marker: str) -> list[dict]:
     return out
 
 
-def plot_curve(losses: list[float], path: Path, title: str) -> None:
+def checkpoint_epoch(path: Path) -> int:
+    """The epoch of a robomimic checkpoint (`model_epoch_30.pth`, `model_epoch_30_lift_success_0.9.pth`)."""
+    m = re.match(r"model_epoch_(\d+)", path.name)
+    if m is None:
+        raise ValueError(f"not a robomimic checkpoint name: {path.name}")
+    return int(m.group(1))
+
+
+def rollout_scores(train_log: str) -> dict[int, float]:
+    """Epoch -> success rate of train.py's own rollouts at that epoch."""
+    scores = {}
+    for m in re.finditer(r"^Epoch (\d+) Rollouts took", train_log, flags=re.MULTILINE):
+        found = json_after(train_log[m.start() :], "Epoch ")
+        if found and "Success_Rate" in found[0]:
+            scores[int(m.group(1))] = float(found[0]["Success_Rate"])
+    return scores
+
+
+def best_checkpoint(ckpts: list[Path], scores: dict[int, float]) -> Path:
+    """The checkpoint whose train-time rollouts succeeded most often; ties go to the later epoch
+    (trained longer); without any score, the last one."""
+    if not ckpts:
+        raise ValueError("no checkpoints")
+    return max(ckpts, key=lambda c: (scores.get(checkpoint_epoch(c), -1.0), checkpoint_epoch(c)))
+
+
+def plot_curve(
+    losses: list[float], path: Path, title: str, scores: dict[int, float] | None = None, chosen: int = 0
+) -> None:
+    """Training loss per epoch and, on a second axis, train.py's rollout success at each checkpoint."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(range(1, len(losses) + 1), losses)
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    ax.plot(range(1, len(losses) + 1), losses, color="tab:blue", label="training loss")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("training loss")
+    ax.set_ylabel("training loss", color="tab:blue")
     ax.set_title(title)
     ax.grid(alpha=0.3)
+    if scores:
+        ax2 = ax.twinx()
+        epochs = sorted(scores)
+        ax2.plot(epochs, [scores[e] for e in epochs], "o-", color="tab:green", label="rollout success")
+        if chosen in scores:
+            ax2.plot([chosen], [scores[chosen]], "*", ms=14, color="tab:red", label="evaluated checkpoint")
+        ax2.set_ylim(-0.05, 1.05)
+        ax2.set_ylabel("train.py rollout success", color="tab:green")
+        ax2.legend(loc="center right", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -276,6 +317,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--torch-threads", type=int, default=1)
     ap.add_argument("--rnn-hidden", type=int, default=400, help="LSTM width (the paper: 400)")
     ap.add_argument("--no-gmm", action="store_true", help="L2 action head instead of the paper's GMM")
+    ap.add_argument("--bc", action="store_true", help="plain BC (MLP 2x--rnn-hidden) instead of BC-RNN")
     ap.add_argument("--lr", type=float, default=1e-4, help="learning rate (the paper: 1e-4)")
     ap.add_argument("--save-every", type=int, help="also checkpoint every n epochs")
     ap.add_argument(
@@ -318,14 +360,17 @@ def main(argv: list[str] | None = None) -> None:
         lr=args.lr,
         save_every=args.save_every,
         gmm=not args.no_gmm,
+        rnn=not args.bc,
     )
     # what robomimic will be told (the table reports these, not the flags)
-    hidden = cfg["algo"]["rnn"]["hidden_dim"]
+    hidden = cfg["algo"]["rnn"]["hidden_dim"] if not args.bc else cfg["algo"]["actor_layer_dims"][0]
+    algo = "BC" if args.bc else "BC-RNN"
+    net = f"MLP 2x{hidden}" if args.bc else f"LSTM 2x{hidden}"
     lr = cfg["algo"]["optim_params"]["policy"]["learning_rate"]["initial"]
     head = "GMM" if cfg["algo"]["gmm"]["enabled"] else "L2"
     (work / "bc_rnn.json").write_text(json.dumps(cfg, indent=2))
     log(
-        f"3/4 robomimic train.py: BC-RNN low-dim (LSTM 2x{hidden}), "
+        f"3/4 robomimic train.py: {algo} low-dim ({net}, {head}), "
         f"{args.epochs} epochs x {args.steps_per_epoch} steps"
     )
     budget = args.train_minutes * 60 if args.train_minutes else None
@@ -335,9 +380,17 @@ def main(argv: list[str] | None = None) -> None:
     losses = [e["Loss"] for e in json_after(out, "Train Epoch")]
     train_rollouts = json_after(out, "Env: ")
     walls["train"] = time.monotonic() - t
-    ckpts = sorted((work / "runs").rglob("model_epoch_*.pth"), key=lambda p: int(p.stem.split("_")[-1]))
+    ckpts = sorted((work / "runs").rglob("model_epoch_*.pth"), key=checkpoint_epoch)
     if not ckpts:
         raise RuntimeError(f"no checkpoint written; see {work / 'train.log'}")
+    scores = rollout_scores(out)
+    ckpt = best_checkpoint(ckpts, scores)
+    if scores:
+        log(
+            "   train.py's rollouts: "
+            + ", ".join(f"epoch {e} {r:.2f}" for e, r in sorted(scores.items()))
+            + f"; evaluating epoch {checkpoint_epoch(ckpt)}"
+        )
 
     t = time.monotonic()
     log(f"4/4 robomimic run_trained_agent.py: {args.rollouts} rollouts, horizon {args.horizon}")
@@ -345,7 +398,7 @@ def main(argv: list[str] | None = None) -> None:
         [
             "run_trained_agent",
             "--agent",
-            str(ckpts[-1]),
+            str(ckpt),
             "--n_rollouts",
             str(args.rollouts),
             "--horizon",
@@ -361,10 +414,11 @@ def main(argv: list[str] | None = None) -> None:
     walls["total"] = time.monotonic() - t0
 
     out_dir = Path(args.out)
-    tag = "" if head == "GMM" else "_l2"
-    png = out_dir / f"policy_{args.task}_bc_rnn{tag}.png"
-    plot_curve(losses, png, f"{args.task}: BC-RNN on {len(kept)} filtered expert demos")
-    paper = PAPER.get((args.task, "BC-RNN"))
+    name = f"policy_{args.task}_{algo.lower().replace('-', '_')}{'' if head == 'GMM' else '_l2'}"
+    png = out_dir / f"{name}.png"
+    title = f"{args.task}: {algo} ({net}, {head}) on {len(kept)} filtered expert demos"
+    plot_curve(losses, png, title, scores, checkpoint_epoch(ckpt))
+    paper = PAPER.get((args.task, algo))
     summary = {
         "task": args.task,
         "demos": len(infos),
@@ -373,7 +427,8 @@ def main(argv: list[str] | None = None) -> None:
         "epochs": args.epochs,
         "steps_per_epoch": args.steps_per_epoch,
         "batch_size": 100,
-        "rnn_hidden": hidden,
+        "policy": algo,
+        "network": net,
         "epochs_trained": len(losses),
         "lr": lr,
         "head": head,
@@ -382,18 +437,21 @@ def main(argv: list[str] | None = None) -> None:
         "eval": stats,
         "paper_success": paper,
         "wall_s": {k: round(v, 1) for k, v in walls.items()},
-        "checkpoint": str(ckpts[-1]),
+        "checkpoint": str(ckpt),
+        "checkpoint_epoch": checkpoint_epoch(ckpt),
+        "train_rollout_success": {str(e): r for e, r in sorted(scores.items())},
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
-    (out_dir / f"policy_{args.task}_bc_rnn{tag}.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / f"{name}.json").write_text(json.dumps(summary, indent=2))
 
     sr = float(stats["Success_Rate"])
     print()
     print("| task | policy | demos (successful / kept) | training | rollouts | success (Cobalt) | paper |")
     print("|---|---|---|---|---|---|---|")
     print(
-        f"| {args.task} | BC-RNN low-dim, LSTM 2x{hidden}, {head} | {len(infos)} ({ok} / {len(kept)}) | "
-        f"{len(losses)} x {args.steps_per_epoch} steps, batch 100, lr {lr:g} | "
+        f"| {args.task} | {algo} low-dim, {net}, {head} | {len(infos)} ({ok} / {len(kept)}) | "
+        f"{len(losses)} x {args.steps_per_epoch} steps, batch 100, lr {lr:g}; epoch "
+        f"{checkpoint_epoch(ckpt)} evaluated | "
         f"{int(stats['Num_Success'])}/{args.rollouts} | "
         f"**{sr:.2f}** | {paper if paper is not None else '-'} |"
     )
