@@ -66,7 +66,7 @@ Env: lift
 
 def test_rollout_scores_reads_every_epochs_success_rate() -> None:
     assert rollout_scores(LOG) == {20: 0.8, 40: 1.0, 60: 0.9, 80: 1.0}
-    assert rollout_scores("Train Epoch 1\n{\n \"Loss\": 1.0\n}\n") == {}
+    assert rollout_scores('Train Epoch 1\n{\n "Loss": 1.0\n}\n') == {}
 
 
 def test_checkpoint_epoch_reads_plain_and_best_suffixed_names() -> None:
