@@ -147,6 +147,7 @@ def bc_rnn_config(
     save_every: int | None = None,
     gmm: bool = True,
     rnn: bool = True,
+    batch_size: int = 100,
 ) -> dict:
     """robomimic's BC config with the paper's BC-RNN low-dim settings (generate_paper_configs.py);
     `hidden` (the paper: 400) sizes the LSTM, whose cost grows with its square; `lr` (the paper:
@@ -175,7 +176,7 @@ def bc_rnn_config(
         config.train.output_dir = str(out)
         config.train.hdf5_filter_key = "paper"
         config.train.num_epochs = epochs
-        config.train.batch_size = 100
+        config.train.batch_size = batch_size  # the paper: 100
         config.train.seq_length = 10
         config.train.seed = 1
         config.algo.optim_params.policy.learning_rate.initial = lr
@@ -315,6 +316,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--work", help="keep the data and run here (default: a temporary directory)")
     ap.add_argument("--data", help="skip collecting: use this recorded file (a previous run's)")
     ap.add_argument("--torch-threads", type=int, default=1)
+    ap.add_argument("--batch-size", type=int, default=100, help="(the paper: 100)")
     ap.add_argument("--rnn-hidden", type=int, default=400, help="LSTM width (the paper: 400)")
     ap.add_argument("--no-gmm", action="store_true", help="L2 action head instead of the paper's GMM")
     ap.add_argument("--bc", action="store_true", help="plain BC (MLP 2x--rnn-hidden) instead of BC-RNN")
@@ -361,6 +363,7 @@ def main(argv: list[str] | None = None) -> None:
         save_every=args.save_every,
         gmm=not args.no_gmm,
         rnn=not args.bc,
+        batch_size=args.batch_size,
     )
     # what robomimic will be told (the table reports these, not the flags)
     hidden = cfg["algo"]["rnn"]["hidden_dim"] if not args.bc else cfg["algo"]["actor_layer_dims"][0]
@@ -426,7 +429,7 @@ def main(argv: list[str] | None = None) -> None:
         "kept": len(kept),
         "epochs": args.epochs,
         "steps_per_epoch": args.steps_per_epoch,
-        "batch_size": 100,
+        "batch_size": cfg["train"]["batch_size"],
         "policy": algo,
         "network": net,
         "epochs_trained": len(losses),
@@ -450,7 +453,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|---|")
     print(
         f"| {args.task} | {algo} low-dim, {net}, {head} | {len(infos)} ({ok} / {len(kept)}) | "
-        f"{len(losses)} x {args.steps_per_epoch} steps, batch 100, lr {lr:g}; epoch "
+        f"{len(losses)} x {args.steps_per_epoch} steps, batch {cfg['train']['batch_size']}, lr {lr:g}; epoch "
         f"{checkpoint_epoch(ckpt)} evaluated | "
         f"{int(stats['Num_Success'])}/{args.rollouts} | "
         f"**{sr:.2f}** | {paper if paper is not None else '-'} |"
