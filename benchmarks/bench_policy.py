@@ -200,7 +200,12 @@ def robomimic(args: list[str], log_path: Path, threads: int = 1, budget_s: float
     the last checkpoint it saved is the result.
     """
     cmd = [sys.executable, "-u", "-m", "worker.robomimic_env", *args]
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": str(threads),
+        "MKL_NUM_THREADS": str(threads),
+        "COBALT_TORCH_THREADS": str(threads),  # robomimic's train.py would set 2
+    }
     lines = []
     with subprocess.Popen(
         cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True

@@ -15,12 +15,15 @@ before `type` was stored (`env_type` only). Then robomimic's unmodified scripts 
         --camera_names front wrist --camera_height 84 --camera_width 84
     python -m worker.robomimic_env run_trained_agent --agent model.pth --n_rollouts 50
 
+`COBALT_TORCH_THREADS=1` caps torch's threads (robomimic's train.py asks for 2 whatever the machine).
+
 Needs the `robomimic` extra (`pip install cobalt-teleop[robomimic]`: robomimic, six, torch).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import runpy
 import sys
 from copy import deepcopy
@@ -255,13 +258,45 @@ def register() -> None:
     EnvUtils._cobalt_registered = True
 
 
+THREADS_ENV = "COBALT_TORCH_THREADS"
+
+
+def cap_torch_threads(limit: int) -> None:
+    """torch uses at most `limit` intra-op threads, whatever robomimic asks for.
+
+    robomimic 0.3.0's train.py calls `torch.set_num_threads(2)` unconditionally. On a shared
+    machine that two-thread OpenMP team spins at its barriers against the other processes: epochs
+    that take 0.4 s on an idle core took up to 75 s here at load 6. So the call is capped.
+    """
+    import torch
+
+    if limit < 1:
+        raise ValueError(f"{THREADS_ENV} must be >= 1, got {limit}")
+    base = torch.set_num_threads
+    if getattr(base, "_cobalt_cap", None) is not None:  # already capped: re-cap the original
+        base = base._cobalt_base  # type: ignore[attr-defined]
+
+    def set_num_threads(n: int) -> None:
+        base(max(1, min(int(n), limit)))
+
+    set_num_threads._cobalt_cap = limit  # type: ignore[attr-defined]
+    set_num_threads._cobalt_base = base  # type: ignore[attr-defined]
+    torch.set_num_threads = set_num_threads
+    base(limit)
+
+
 def main(argv: list[str] | None = None) -> None:
-    """`python -m worker.robomimic_env SCRIPT ARGS...`: robomimic's scripts/SCRIPT.py with our envs."""
+    """`python -m worker.robomimic_env SCRIPT ARGS...`: robomimic's scripts/SCRIPT.py with our envs.
+
+    With `COBALT_TORCH_THREADS=n` in the environment torch never uses more than n threads
+    (`cap_torch_threads`)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
         return
     script, rest = argv[0].removesuffix(".py"), argv[1:]
+    if os.environ.get(THREADS_ENV):
+        cap_torch_threads(int(os.environ[THREADS_ENV]))
     register()
     module = f"robomimic.scripts.{script}"
     sys.argv = [module, *rest]

@@ -217,3 +217,24 @@ def test_a_policy_drives_a_slot_through_the_gateway_and_is_recorded(
         for g in driven:  # recorded like any operator's demo: actions, states, metrics
             assert g.attrs["num_samples"] >= 15 and "metric_path_length_m" in g.attrs
             assert np.abs(g["actions"][()]).max() <= 1.0
+
+
+def test_torch_threads_stay_capped_when_robomimic_asks_for_more() -> None:
+    """robomimic's train.py sets 2 threads; COBALT_TORCH_THREADS=1 (what bench_policy passes) wins."""
+    import torch
+
+    from worker.robomimic_env import cap_torch_threads
+
+    before, original = torch.get_num_threads(), torch.set_num_threads
+    try:
+        cap_torch_threads(1)
+        torch.set_num_threads(2)  # train.py's call
+        assert torch.get_num_threads() == 1
+        cap_torch_threads(2)  # a second cap replaces the first, it does not stack
+        torch.set_num_threads(4)
+        assert torch.get_num_threads() == 2
+        with pytest.raises(ValueError, match="COBALT_TORCH_THREADS"):
+            cap_torch_threads(0)
+    finally:
+        torch.set_num_threads = original
+        torch.set_num_threads(before)
