@@ -5,15 +5,19 @@
    client protocol until `--demos` demos are recorded.
 2. The paper's filter, with `dataset.filtering`: success, then path length ≤ its p50 among those.
 3. robomimic's own `train.py` (through `python -m worker.robomimic_env train`), BC-RNN low-dim with
-   the robomimic paper's hyper-parameters (RNN 2x400, seq 10, GMM, lr 1e-4, batch 100, obs
-   eef pos/quat, gripper qpos, object), rollouts in our env enabled at the last epoch. Epochs are
-   bounded (`--epochs` x `--steps-per-epoch`; the paper trains 2000 x 100).
-4. robomimic's own `run_trained_agent.py` on the last checkpoint: `--rollouts` episodes in our env.
+   the robomimic paper's hyper-parameters by default (RNN 2x400, seq 10, GMM, lr 1e-4, batch 100,
+   obs eef pos/quat, gripper qpos, object). Epochs are bounded (`--epochs` x `--steps-per-epoch`;
+   the paper trains 2000 x 100) and so is the time (`--train-minutes`). With `--save-every n`,
+   every n-th epoch is checkpointed and rolled out in our env (`--train-rollouts` episodes).
+4. robomimic's own `run_trained_agent.py` on the checkpoint whose train-time rollouts did best
+   (ties: the later; without rollouts: the last): `--rollouts` episodes in our env.
 
-Prints a table next to the paper's, writes the training curve PNG and a JSON summary. Needs the
-robomimic extra: run it with the robomimic venv,
+Prints progress and a table next to the paper's, writes the training curve (loss and rollout
+success per checkpoint) as PNG and a JSON summary. Needs the robomimic extra: run it with the
+robomimic venv, e.g. the run in docs/benchmarks.md:
 
-    .venv-rl/bin/python -m benchmarks.bench_policy --task lift --demos 40
+    .venv-rl/bin/python -m benchmarks.bench_policy --task lift --demos 200 --no-gmm --rnn-hidden 128 \
+        --lr 1e-3 --epochs 300 --save-every 20 --train-rollouts 10 --train-minutes 20 --horizon 150
 """
 
 from __future__ import annotations
