@@ -152,6 +152,7 @@ def bc_rnn_config(
     gmm: bool = True,
     rnn: bool = True,
     batch_size: int = 100,
+    normalize_obs: bool = False,
 ) -> dict:
     """robomimic's BC config with the paper's BC-RNN low-dim settings (generate_paper_configs.py);
     `hidden` (the paper: 400) sizes the LSTM, whose cost grows with its square; `lr` (the paper:
@@ -179,6 +180,9 @@ def bc_rnn_config(
         config.train.data = str(data)
         config.train.output_dir = str(out)
         config.train.hdf5_filter_key = "paper"
+        # zero mean, unit std per obs dimension (stats stored in the checkpoint for rollouts): raw
+        # positions in metres make the mm between fingers and cube a 1e-3 input difference
+        config.train.hdf5_normalize_obs = normalize_obs
         config.train.num_epochs = epochs
         config.train.batch_size = batch_size  # the paper: 100
         config.train.seq_length = 10
@@ -326,6 +330,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data", help="skip collecting: use this recorded file (a previous run's)")
     ap.add_argument("--torch-threads", type=int, default=1)
     ap.add_argument("--batch-size", type=int, default=100, help="(the paper: 100)")
+    ap.add_argument("--normalize-obs", action="store_true", help="normalize observations (the paper: off)")
     ap.add_argument("--rnn-hidden", type=int, default=400, help="LSTM width (the paper: 400)")
     ap.add_argument("--no-gmm", action="store_true", help="L2 action head instead of the paper's GMM")
     ap.add_argument("--bc", action="store_true", help="plain BC (MLP 2x--rnn-hidden) instead of BC-RNN")
@@ -360,9 +365,11 @@ def main(argv: list[str] | None = None) -> None:
     walls["filter"] = time.monotonic() - t
 
     t = time.monotonic()
+    # a fresh directory per run: train.py asks on stdin before it overwrites an experiment's
+    runs = work / time.strftime("runs-%Y%m%d-%H%M%S")
     cfg = bc_rnn_config(
         data,
-        work / "runs",
+        runs,
         args.epochs,
         args.steps_per_epoch,
         args.train_rollouts,
@@ -373,6 +380,7 @@ def main(argv: list[str] | None = None) -> None:
         gmm=not args.no_gmm,
         rnn=not args.bc,
         batch_size=args.batch_size,
+        normalize_obs=args.normalize_obs,
     )
     # what robomimic will be told (the table reports these, not the flags)
     hidden = cfg["algo"]["rnn"]["hidden_dim"] if not args.bc else cfg["algo"]["actor_layer_dims"][0]
@@ -380,6 +388,8 @@ def main(argv: list[str] | None = None) -> None:
     net = f"MLP 2x{hidden}" if args.bc else f"LSTM 2x{hidden}"
     lr = cfg["algo"]["optim_params"]["policy"]["learning_rate"]["initial"]
     head = "GMM" if cfg["algo"]["gmm"]["enabled"] else "L2"
+    if cfg["train"]["hdf5_normalize_obs"]:
+        net += ", obs normalized"
     (work / "bc_rnn.json").write_text(json.dumps(cfg, indent=2))
     log(
         f"3/4 robomimic train.py: {algo} low-dim ({net}, {head}), "
@@ -392,7 +402,7 @@ def main(argv: list[str] | None = None) -> None:
     losses = [e["Loss"] for e in json_after(out, "Train Epoch")]
     train_rollouts = json_after(out, "Env: ")
     walls["train"] = time.monotonic() - t
-    ckpts = sorted((work / "runs").rglob("model_epoch_*.pth"), key=checkpoint_epoch)
+    ckpts = sorted(runs.rglob("model_epoch_*.pth"), key=checkpoint_epoch)
     if not ckpts:
         raise RuntimeError(f"no checkpoint written; see {work / 'train.log'}")
     scores = rollout_scores(out)
@@ -444,6 +454,7 @@ def main(argv: list[str] | None = None) -> None:
         "epochs_trained": len(losses),
         "lr": lr,
         "head": head,
+        "normalize_obs": cfg["train"]["hdf5_normalize_obs"],
         "final_loss": losses[-1] if losses else None,
         "train_rollouts": train_rollouts[-1] if train_rollouts else None,
         "eval": stats,

@@ -218,10 +218,39 @@ class EnvCobalt(EB.EnvBase):
 _REDUNDANT = ("env_name", "camera_names", "camera_height", "camera_width", "reward_shaping")
 
 
+def normalize_obs(obs_dict: dict[str, Any], obs_normalization_stats: dict[str, dict]) -> dict[str, Any]:
+    """robomimic's `ObsUtils.normalize_obs`, broadcasting over any leading dimensions.
+
+    robomimic 0.3.0's own asserts that an observation is either one frame or has the stats' leading
+    dimension of 1, so `train.hdf5_normalize_obs` stops BC-RNN (sequences of 10 frames) with
+    "shape mismatch in @normalize obs" before the first epoch. Same arithmetic, (obs - mean) / std
+    per key, in place; a key whose trailing shape differs from its stats is still an error.
+    """
+    missing = set(obs_dict) - set(obs_normalization_stats)
+    if missing:
+        raise KeyError(f"no normalization stats for {sorted(missing)}")
+    for key, value in obs_dict.items():
+        mean = np.asarray(obs_normalization_stats[key]["mean"])
+        std = np.asarray(obs_normalization_stats[key]["std"])
+        shape = mean.shape[1:]  # stats are (1, *obs shape)
+        if tuple(value.shape[len(value.shape) - len(shape) :]) != shape or len(value.shape) < len(shape):
+            raise ValueError(f"{key}: obs shape {tuple(value.shape)} does not end in the stats' {shape}")
+        mean, std = mean.reshape(shape), std.reshape(shape)
+        if not isinstance(value, np.ndarray):  # a torch tensor
+            import torch
+
+            mean = torch.as_tensor(mean, dtype=value.dtype, device=value.device)
+            std = torch.as_tensor(std, dtype=value.dtype, device=value.device)
+        obs_dict[key] = (value - mean) / std
+    return obs_dict
+
+
 def register() -> None:
-    """Make robomimic's env creation build `EnvCobalt` for our files (idempotent)."""
+    """Make robomimic's env creation build `EnvCobalt` for our files (idempotent), and let it
+    normalize sequences of observations (`normalize_obs`)."""
     if getattr(EnvUtils, "_cobalt_registered", False):
         return
+    ObsUtils.normalize_obs = normalize_obs
     base_type, base_create, base_processing = (
         EnvUtils.get_env_type,
         EnvUtils.create_env,

@@ -238,3 +238,27 @@ def test_torch_threads_stay_capped_when_robomimic_asks_for_more() -> None:
     finally:
         torch.set_num_threads = original
         torch.set_num_threads(before)
+
+
+def test_normalize_obs_takes_sequences_as_bc_rnn_trains_on_them() -> None:
+    """robomimic 0.3.0's own normalize_obs refuses (10, D) sequences; register() installs ours."""
+    import robomimic.utils.obs_utils as ObsUtils
+    import torch
+
+    from worker.robomimic_env import normalize_obs, register
+
+    register()
+    assert ObsUtils.normalize_obs is normalize_obs  # what robomimic's dataset and rollouts call
+    stats = {"object": {"mean": np.array([[1.0, 2.0, 3.0]]), "std": np.array([[2.0, 4.0, 0.5]])}}
+    seq = np.tile([3.0, 6.0, 3.5], (10, 1))  # a BC-RNN training sequence
+    np.testing.assert_allclose(
+        normalize_obs({"object": seq}, stats)["object"], np.tile([1.0, 1.0, 1.0], (10, 1))
+    )
+    one = normalize_obs({"object": np.array([1.0, 2.0, 3.0])}, stats)["object"]  # a rollout frame
+    np.testing.assert_allclose(one, [0.0, 0.0, 0.0])
+    batch = normalize_obs({"object": torch.ones(4, 10, 3)}, stats)["object"]
+    assert batch.shape == (4, 10, 3) and torch.allclose(batch[0, 0], torch.tensor([0.0, -0.25, -4.0]))
+    with pytest.raises(ValueError, match="does not end in"):
+        normalize_obs({"object": np.zeros((10, 4))}, stats)
+    with pytest.raises(KeyError, match="robot0_eef_pos"):
+        normalize_obs({"robot0_eef_pos": np.zeros(3)}, stats)
