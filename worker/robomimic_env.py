@@ -223,13 +223,14 @@ def normalize_obs(obs_dict: dict[str, Any], obs_normalization_stats: dict[str, d
 
     robomimic 0.3.0's own asserts that an observation is either one frame or has the stats' leading
     dimension of 1, so `train.hdf5_normalize_obs` stops BC-RNN (sequences of 10 frames) with
-    "shape mismatch in @normalize obs" before the first epoch. Same arithmetic, (obs - mean) / std
-    per key, in place; a key whose trailing shape differs from its stats is still an error.
+    "shape mismatch in @normalize obs" before the first epoch; and it asserts that every key has
+    stats, while rollouts pass every key the env observes. Same arithmetic, (obs - mean) / std per
+    key with stats, in place; other keys pass unchanged; a key whose trailing shape differs from its
+    stats is an error.
     """
-    missing = set(obs_dict) - set(obs_normalization_stats)
-    if missing:
-        raise KeyError(f"no normalization stats for {sorted(missing)}")
     for key, value in obs_dict.items():
+        if key not in obs_normalization_stats:  # an env key the policy does not read (joint_pos ...)
+            continue
         mean = np.asarray(obs_normalization_stats[key]["mean"])
         std = np.asarray(obs_normalization_stats[key]["std"])
         shape = mean.shape[1:]  # stats are (1, *obs shape)

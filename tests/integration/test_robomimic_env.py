@@ -260,5 +260,5 @@ def test_normalize_obs_takes_sequences_as_bc_rnn_trains_on_them() -> None:
     assert batch.shape == (4, 10, 3) and torch.allclose(batch[0, 0], torch.tensor([0.0, -0.25, -4.0]))
     with pytest.raises(ValueError, match="does not end in"):
         normalize_obs({"object": np.zeros((10, 4))}, stats)
-    with pytest.raises(KeyError, match="robot0_eef_pos"):
-        normalize_obs({"robot0_eef_pos": np.zeros(3)}, stats)
+    extra = normalize_obs({"robot0_joint_pos": np.ones(7)}, stats)  # the env observes more than is trained
+    np.testing.assert_array_equal(extra["robot0_joint_pos"], np.ones(7))
