@@ -34,6 +34,7 @@ import numpy as np
 import robomimic.envs.env_base as EB
 import robomimic.utils.env_utils as EnvUtils
 import robomimic.utils.obs_utils as ObsUtils
+import robomimic.utils.train_utils as TrainUtils
 
 from worker.gym_env import NAMESPACE, CobaltEnv, env_id
 from worker.tasks import TASKS
@@ -252,6 +253,14 @@ def register() -> None:
     if getattr(EnvUtils, "_cobalt_registered", False):
         return
     ObsUtils.normalize_obs = normalize_obs
+    base_run_epoch = TrainUtils.run_epoch
+
+    def run_epoch(*args: Any, obs_normalization_stats: Any = None, **kwargs: Any) -> Any:
+        # robomimic 0.3.0 normalizes twice: SequenceDataset.get_item already did (hdf5_normalize_obs),
+        # then postprocess_batch_for_training again with these stats; rollouts normalize once
+        return base_run_epoch(*args, **kwargs)
+
+    TrainUtils.run_epoch = run_epoch
     base_type, base_create, base_processing = (
         EnvUtils.get_env_type,
         EnvUtils.create_env,

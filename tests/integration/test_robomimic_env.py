@@ -262,3 +262,56 @@ def test_normalize_obs_takes_sequences_as_bc_rnn_trains_on_them() -> None:
         normalize_obs({"object": np.zeros((10, 4))}, stats)
     extra = normalize_obs({"robot0_joint_pos": np.ones(7)}, stats)  # the env observes more than is trained
     np.testing.assert_array_equal(extra["robot0_joint_pos"], np.ones(7))
+
+
+def test_bc_rnn_trains_on_observations_normalized_once(recorded: Path) -> None:
+    """robomimic 0.3.0's train.py normalizes a batch in SequenceDataset and again before the model
+    step (rollouts: once), so a policy trained with hdf5_normalize_obs saw other inputs than it gets
+    in our env; with register() the batch the model trains on is (obs - mean) / std, once."""
+    import robomimic.utils.train_utils as TrainUtils
+    import torch
+    from robomimic.algo import algo_factory
+    from robomimic.config import config_factory
+    from robomimic.utils import file_utils as FileUtils
+    from robomimic.utils import obs_utils as ObsUtils
+    from robomimic.utils.dataset import SequenceDataset
+
+    from worker.robomimic_env import register
+
+    register()
+    keys = ["robot0_eef_pos", "object"]
+    config = config_factory("bc")
+    with config.values_unlocked():
+        config.train.data = str(recorded)
+        config.train.seq_length = 5
+        config.algo.rnn.enabled = True
+        config.algo.rnn.horizon = 5
+        config.algo.rnn.hidden_dim = 8
+        config.algo.gmm.enabled = False
+        config.observation.modalities.obs.low_dim = keys
+    ObsUtils.initialize_obs_utils_with_config(config)
+    meta = FileUtils.get_shape_metadata_from_dataset(str(recorded), all_obs_keys=keys)
+
+    def dataset(normalize: bool) -> SequenceDataset:
+        return SequenceDataset(
+            hdf5_path=str(recorded),
+            obs_keys=keys,
+            dataset_keys=["actions"],
+            seq_length=5,
+            hdf5_cache_mode="all",
+            hdf5_normalize_obs=normalize,
+        )
+
+    normed, raw = dataset(True), dataset(False)
+    stats = normed.get_obs_normalization_stats()
+    model = algo_factory(
+        "bc", config, obs_key_shapes=meta["all_shapes"], ac_dim=meta["ac_dim"], device=torch.device("cpu")
+    )
+    seen = []
+    train_on_batch = model.train_on_batch
+    model.train_on_batch = lambda batch, *a, **kw: seen.append(batch) or train_on_batch(batch, *a, **kw)
+    loader = torch.utils.data.DataLoader(normed, batch_size=1, shuffle=False)
+    TrainUtils.run_epoch(model, loader, epoch=1, num_steps=1, obs_normalization_stats=stats)  # as train.py
+    got = seen[0]["obs"]["object"][0].numpy()
+    want = (raw[0]["obs"]["object"] - stats["object"]["mean"][0]) / stats["object"]["std"][0]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
