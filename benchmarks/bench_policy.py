@@ -437,6 +437,7 @@ def main(argv: list[str] | None = None) -> None:
 
     out_dir = Path(args.out)
     name = f"policy_{args.task}_{algo.lower().replace('-', '_')}{'' if head == 'GMM' else '_l2'}"
+    name += "_norm" if cfg["train"]["hdf5_normalize_obs"] else ""
     png = out_dir / f"{name}.png"
     title = f"{args.task}: {algo} ({net}, {head}) on {len(kept)} filtered expert demos"
     plot_curve(losses, png, title, scores, checkpoint_epoch(ckpt))
