@@ -67,12 +67,13 @@ def main(argv: list[str] | None = None) -> int:
         "--url", metavar="BASE", help="also print the web client's join link, e.g. http://host:8765/"
     )
 
-    from cobalt import catalog, data, policy, robot
+    from cobalt import catalog, data, policy, robot, study
 
     data.add_parser(sub)
     catalog.add_parser(sub)
     policy.add_parser(sub)
     robot.add_parser(sub)
+    study.add_parser(sub)
 
     revoke = token_sub.add_parser("revoke", help="revoke a token, or every token a user holds now")
     which = revoke.add_mutually_exclusive_group(required=True)
@@ -94,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         return policy.run(args)
     if args.command == "robot":
         return robot.run(args)
+    if args.command == "study":
+        return study.run(args)
     if args.command == "up":
         from cobalt.up import Scaling
         from cobalt.up import up as run_up

@@ -32,7 +32,13 @@ SEND_BUFFER_BYTES = 16 * 1024  # per connection, kernel and websockets each: ~2 
 
 async def serve_connection(gw: Gateway, ws: ServerConnection) -> None:
     session = Session(
-        secrets.token_urlsafe(12), gw.verifier.verify, lambda: gw.catalog, lambda: gw.pools, gw.gating
+        secrets.token_urlsafe(12),
+        gw.verifier.verify,
+        lambda: gw.catalog,
+        lambda: gw.pools,
+        gw.gating,
+        gw.study,
+        gw.assignments,
     )
     conn = Conn(ws, session)
     gw.conns[conn.session.id] = conn

@@ -21,11 +21,14 @@ from protocol.messages import (
     ServerMessage,
     SessionCommand,
     Shutdown,
+    StudyPlan,
+    SurveySaved,
     Welcome,
 )
+from protocol.survey import SurveyRecord
 
 # Never evicted from a slow client's outbox: what the session's phase hangs on.
-VITAL = (Welcome, Assigned, Queued, Released, Left, Shutdown, RtcAnswer)
+VITAL = (Welcome, Assigned, Queued, Released, Left, Shutdown, RtcAnswer, StudyPlan, SurveySaved)
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,13 @@ class LoadProfile:
 
 
 @dataclass(frozen=True)
+class StoreSurvey:
+    """Append the validated answers to the user's surveys list, then call `Session.survey_stored`."""
+
+    record: SurveyRecord
+
+
+@dataclass(frozen=True)
 class Close:
     code: int
     reason: str
@@ -140,6 +150,7 @@ Effect = (
     | StopVideo
     | ReportLatency
     | LoadProfile
+    | StoreSurvey
     | Close
 )
 

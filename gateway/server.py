@@ -39,17 +39,20 @@ from gateway.effects import (
     StartVideo,
     StopVideo,
     StoreCommand,
+    StoreSurvey,
     UndoClaim,
 )
 from gateway.gating import load_policy
 from gateway.routes import Health, Routes
+from protocol import survey
 from protocol.bus import connect_async
-from protocol.keys import CONTROL_MAXLEN, user_profile
+from protocol.keys import CONTROL_MAXLEN, user_profile, user_surveys
 from protocol.messages import server_message_encoder
 from protocol.profile import decode_profile
 from protocol.registry import AsyncRegistry, Claim
 from protocol.settings import Settings
 from protocol.streams import ControlMessage
+from protocol.study import assign, load_study
 
 log = logging.getLogger("cobalt.gateway")
 MAX_FRAME_BYTES = 256 * 1024  # beyond this websockets closes with 1009; below, oversize gets a typed error
@@ -70,6 +73,8 @@ class Gateway:
         self.catalog: dict[str, dict[str, Any]] = {}
         self.pools: dict[str, frozenset[str]] = {}  # task -> regions a worker serves it in
         self.gating = load_policy(settings.gating_file)  # a malformed policy stops the gateway here
+        self.study = load_study(settings.study_file)  # so does a malformed study
+        self.assignments = assign(self.study) if self.study is not None else {}
         self.conns: dict[str, Conn] = {}
         self.redis_ok = False
         metrics.REDIS_UP.set_function(lambda: float(self.redis_ok))  # read on each scrape
@@ -173,6 +178,9 @@ class Gateway:
         elif isinstance(effect, LoadProfile):
             raw = await self.redis.hgetall(user_profile(effect.user))
             await self.apply_all(conn, session.profile_loaded(decode_profile(raw)))
+        elif isinstance(effect, StoreSurvey):  # stored before it is confirmed: an unconfirmed one is resent
+            await self.redis.rpush(user_surveys(effect.record.user), survey.encode(effect.record))
+            await self.apply_all(conn, session.survey_stored(effect.record))
         elif isinstance(effect, Close):
             await asyncio.sleep(0.05)  # let the writer flush the error that explains the close
             await conn.ws.close(effect.code, effect.reason[:120])

@@ -34,6 +34,7 @@ from gateway.effects import (
     StartVideo,
     StopVideo,
     StoreCommand,
+    StoreSurvey,
     TokenBucket,
     UndoClaim,
 )
@@ -67,11 +68,18 @@ from protocol.messages import (
     RtcOffer,
     SessionCommand,
     Shutdown,
+    StudyPlan,
+    StudyStep,
+    Survey,
+    SurveySaved,
     View,
     Welcome,
     error,
     parse_client_message,
 )
+from protocol.study import Assignment as StudyAssignment
+from protocol.study import Study, plan
+from protocol.survey import TLX_PAIRS, TLX_SUBSCALES, SurveyError, SurveyRecord, validate
 
 COMMAND_RATE_HZ = 20.0
 RATE_LIMIT_FACTOR = 2.0  # commands beyond 2x the control rate are dropped
@@ -105,9 +113,12 @@ class Session:
         catalog: Callable[[], Mapping[str, Mapping[str, Any]]],
         pools: Callable[[], Mapping[str, frozenset[str]]] | None = None,
         gating: Policy | None = None,
+        study: Study | None = None,
+        assignments: Mapping[str, StudyAssignment] | None = None,
     ) -> None:
         """`catalog`: task -> task_info; `pools`: task -> the regions a worker serves it in (None:
-        regions are not checked). Both are the shell's latest copy from Redis."""
+        regions are not checked). Both are the shell's latest copy from Redis. `study` and its
+        `assignments` (protocol/study.py): the gateway's study mode, None without one."""
         self.id = session_id
         self._authenticate = authenticate
         self._catalog = catalog
@@ -115,6 +126,8 @@ class Session:
         self._pending_join: Join | None = None  # a join that missed the catalog, waiting for a refresh
         self._gating = gating or Policy()
         self._gated_join: Join | None = None  # a join waiting for the user's profile (`profile_loaded`)
+        self._study = study
+        self._assignments = assignments or {}
         self.phase = Phase.NEW
         self.identity: Identity | None = None
         self.task = self.region = self.device = ""
@@ -162,6 +175,8 @@ class Session:
             return self._join(msg)
         if isinstance(msg, Leave):
             return [*self.leave(), Send(Left(self.id))]
+        if isinstance(msg, Survey):  # in any phase after hello: between blocks the user holds no slot
+            return self._survey(msg, now_ms)
         if self.phase is Phase.READY:
             raise ProtocolError(ErrorCode.NOT_JOINED, f"'{type(msg).__name__.lower()}' needs a joined task")
         if self.phase is Phase.QUEUED:
@@ -209,7 +224,42 @@ class Session:
         welcome = Welcome(
             self.identity.user, self.id, tasks, PROTOCOL_VERSION, list(DEVICES), limits, regions
         )
-        return [Send(welcome)]
+        return [Send(welcome), *self._study_plan()]
+
+    def _study_plan(self) -> list[Effect]:
+        """An enrolled participant of the gateway's study gets their plan right after `welcome`."""
+        assert self.identity is not None
+        study, who = self._study, self._assignments.get(self.identity.user)
+        if study is None or who is None:
+            return []
+        steps = [StudyStep(**msgspec.structs.asdict(s)) for s in plan(study, who)]
+        pairs = [list(p) for p in TLX_PAIRS] if study.tlx_pairs else []
+        msg = StudyPlan(
+            study.name, who.participant, who.condition, list(who.devices), steps, study.consent,
+            list(TLX_SUBSCALES), pairs, study.likert.scale, dict(study.likert.items),
+        )  # fmt: skip
+        return [Send(msg)]
+
+    def _survey(self, msg: Survey, now_ms: float) -> list[Effect]:
+        assert self.identity is not None
+        study = self._study
+        if study is not None and msg.study != study.name:
+            raise ProtocolError(
+                ErrorCode.INVALID_SURVEY, f"study: this gateway runs study {study.name!r}, not {msg.study!r}"
+            )
+        try:
+            record = validate(
+                user=self.identity.user, study=msg.study, block=msg.block, device=msg.device, kind=msg.kind,
+                t=now_ms / 1000.0, ratings=msg.ratings, pairs=msg.pairs, answers=msg.answers,
+                likert=study.likert if study is not None else None,
+            )  # fmt: skip
+        except SurveyError as exc:
+            raise ProtocolError(ErrorCode.INVALID_SURVEY, str(exc)) from None
+        return [StoreSurvey(record)]
+
+    def survey_stored(self, record: SurveyRecord) -> list[Effect]:
+        """The shell stored the answers: confirm, so the client can drop its copy."""
+        return [Send(SurveySaved(record.kind, record.study, record.block, record.device, record.score))]
 
     def _regions_of(self, task: str) -> frozenset[str] | None:
         return None if self._pools is None else self._pools().get(task, frozenset())

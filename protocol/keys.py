@@ -29,6 +29,19 @@ def user_profile(user: str) -> str:
     return f"{PREFIX}:user:{user}:profile"
 
 
+def user_attempts(user: str) -> str:
+    """list of JSON curriculum attempts (task, device, reason, time, metrics), oldest first: the
+    history the profile summarises, written by workers in the same transaction as the profile and
+    read by `cobalt study report` (pre- and post-test). No TTL."""
+    return f"{PREFIX}:user:{user}:attempts"
+
+
+def user_surveys(user: str) -> str:
+    """list of JSON questionnaire answers (protocol/survey.py `SurveyRecord`), oldest first, written
+    by the gateway before it answers `survey_saved`. No TTL: study data outlives every service."""
+    return f"{PREFIX}:user:{user}:surveys"
+
+
 TASKS = f"{PREFIX}:tasks"  # hash task name -> JSON task info, written by workers (the catalog)
 
 

@@ -57,6 +57,7 @@ class ErrorCode:
     NOT_QUALIFIED = "not_qualified"  # the task is gated on curriculum scores the user lacks
     UNKNOWN_ARM = "unknown_arm"  # a `cmd`/`gripper` names an arm not in task_info.arms (dropped)
     NOT_YOUR_ARM = "not_your_arm"  # another device of the session drives that arm (dropped)
+    INVALID_SURVEY = "invalid_survey"  # questionnaire answers that do not fit it (nothing was stored)
 
     FATAL = frozenset({NOT_AUTHENTICATED, AUTH_INVALID, AUTH_EXPIRED, AUTH_REVOKED})
 
@@ -168,15 +169,28 @@ class Latency(Struct, frozen=True, tag="latency", omit_defaults=True):
     frame_ms: LatencyMs | None = None  # command sent -> first frame showing its seq displayed
 
 
+class Survey(Struct, frozen=True, tag="survey", omit_defaults=True):
+    """A questionnaire's answers after a block of the study (protocol/survey.py checks them against
+    the questionnaire; the gateway stores them and answers `survey_saved`)."""
+
+    kind: Literal["nasa_tlx", "likert"]
+    study: Name
+    block: Name
+    device: Device
+    ratings: Annotated[dict[str, float], Meta(max_length=16)] = {}  # nasa_tlx: subscale -> 0..100
+    pairs: Annotated[list[str], Meta(max_length=15)] = []  # nasa_tlx: the chosen subscale of each pair
+    answers: Annotated[dict[str, int], Meta(max_length=64)] = {}  # likert: item -> 1..scale
+
+
 ClientMessage = (
     Hello | Join | Cmd | Gripper | Reset | Discard | End | Leave | Ping | RtcOffer | RtcClose | Latency
-    | Estop | View
+    | Estop | View | Survey
 )
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
     for cls in (
         Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency, Estop,
-        View,
+        View, Survey,
     )
 }
 _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
@@ -358,8 +372,43 @@ class FrameClock(Struct, frozen=True, tag="frame_clock"):
     rtp_per_tick: int
 
 
+class StudyStep(Struct, frozen=True, omit_defaults=True):
+    block: str
+    phase: str  # pre | training | post | task | survey
+    device: str
+    task: str = ""
+    repetitions: int = 0
+    questionnaire: str = ""
+
+
+class StudyPlan(Struct, frozen=True, tag="study"):
+    """Sent after `welcome` to a participant of the gateway's study: what to do, in order."""
+
+    study: str
+    participant: str
+    condition: str
+    devices: list[str]
+    steps: list[StudyStep]
+    consent: str
+    tlx_subscales: list[str]
+    tlx_pairs: list[list[str]]  # empty: the study asks no pairwise comparisons (raw TLX)
+    likert_scale: int
+    likert_items: dict[str, str]
+
+
+class SurveySaved(Struct, frozen=True, tag="survey_saved"):
+    """The answers are stored (durably, with the user); the client may drop its copy."""
+
+    kind: str
+    study: str
+    block: str
+    device: str
+    score: float  # nasa_tlx: the (weighted) TLX; likert: the mean answer
+
+
 ServerMessage = (
     Welcome | Pong | Assigned | Queued | Released | Left | Shutdown | Error | RtcAnswer | FrameClock
+    | StudyPlan | SurveySaved
 )
 server_message_encoder = msgspec.json.Encoder()
 

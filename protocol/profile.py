@@ -70,8 +70,39 @@ def record_attempt(entry: Entry | None, metrics: Mapping[str, float], reason: st
     )
 
 
+class Attempt(msgspec.Struct, frozen=True):
+    """One scored attempt as the history keeps it (`protocol.keys.user_attempts`, oldest first)."""
+
+    task: str
+    device: str
+    reason: str  # how the episode ended (docs/protocol.md end reasons)
+    t: float  # s since the epoch, when it ended
+    metrics: dict[str, float] = {}
+
+
+def attempt(task: str, device: str, metrics: Mapping[str, float], reason: str, now_s: float) -> Attempt:
+    clean = {k: float(v) for k, v in metrics.items() if isinstance(v, int | float) and math.isfinite(v)}
+    return Attempt(task, device, reason, now_s, clean)
+
+
 _encoder = msgspec.json.Encoder()
 _decoder = msgspec.json.Decoder(Entry)
+_attempt_decoder = msgspec.json.Decoder(Attempt)
+
+
+def encode_attempt(a: Attempt) -> bytes:
+    return _encoder.encode(a)
+
+
+def decode_attempts(raw: list[bytes] | list[str]) -> list[Attempt]:
+    """An attempts list as read from Redis (unreadable entries are skipped)."""
+    out = []
+    for item in raw:
+        try:
+            out.append(_attempt_decoder.decode(item))
+        except msgspec.DecodeError:
+            continue
+    return out
 
 
 def encode(entry: Entry) -> bytes:

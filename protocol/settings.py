@@ -31,6 +31,7 @@ class Settings:
     record: bool = True
     run: str = ""  # collection run name; default: today's UTC date
     gating_file: str = ""  # TOML task-gating policy (docs/curriculum.md); empty: no gating
+    study_file: str = ""  # TOML user-study definition (docs/study.md); empty: no study mode
     physics_timestep: float = 0.0  # 0: the task's own (2 ms x 25 substeps for lift)
 
     @classmethod
@@ -60,4 +61,5 @@ class Settings:
             run=env.get("COBALT_RUN", d.run),
             physics_timestep=float(env.get("COBALT_PHYSICS_TIMESTEP", d.physics_timestep)),
             gating_file=env.get("COBALT_GATING_FILE", d.gating_file),
+            study_file=env.get("COBALT_STUDY_FILE", d.study_file),
         )

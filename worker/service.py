@@ -29,7 +29,7 @@ import redis
 from protocol import profile
 from protocol.backoff import Backoff
 from protocol.bus import connect
-from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys, user_profile
+from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys, user_attempts, user_profile
 from protocol.messages import EpisodeEnd, session_command_decoder, state_encoder
 from protocol.registry import Registry
 from protocol.settings import Settings
@@ -317,6 +317,10 @@ class WorkerService:
     def _record_score(self, user: str, device: str, summary: dict[str, Any]) -> None:
         """A curriculum attempt ended: merge its score into the user's profile (gating reads it)."""
         key, name = user_profile(user), profile.field(self.task.name, device or "unknown")
+        now = time.time()
+        history = profile.encode_attempt(
+            profile.attempt(self.task.name, device or "unknown", summary["metrics"], summary["reason"], now)
+        )
         try:
             with self.redis.pipeline() as pipe:
                 for _ in range(10):
@@ -327,14 +331,16 @@ class WorkerService:
                             profile.decode(raw) if raw else None,
                             summary["metrics"],
                             summary["reason"],
-                            time.time(),
+                            now,
                         )
                         pipe.multi()
                         pipe.hset(key, name, profile.encode(entry))
                         pipe.execute()
-                        return
+                        break
                     except redis.WatchError:
                         continue
+            # Its own command, not in the transaction: the two keys are on different Cluster slots.
+            self.redis.rpush(user_attempts(user), history)  # the study's pre/post history
         except redis.RedisError as exc:  # the demo keeps the score; only the profile misses it
             log.warning("could not record %s's %s score in the profile: %s", user, self.task.name, exc)
 

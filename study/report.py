@@ -1,0 +1,166 @@
+"""Writes an `Analysis` (study/analysis.py) as files: Markdown, CSV and PNG plots.
+
+`write(analysis, out_dir)` makes report.md (the tables and the tests, worded), participants.csv (one
+row per participant and device), summary.csv (condition x device x phase), tests.csv, and the
+plots time.png, success.png (pre/post per condition and device), tlx.png and likert.png (box plots
+per device and condition, when there are surveys). Returns the paths written.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+from study.analysis import Analysis
+from study.stats import TestResult
+
+TEST_WORDING = {
+    "time_improvement": "the {t} group's pre-to-post time gain is greater than the {c} group's",
+    "success_improvement": "the {t} group's pre-to-post success gain is greater than the {c} group's",
+    "post_time": "the {t} group's post-test is faster than the {c} group's",
+}
+
+
+def _fmt(v: float, digits: int = 2) -> str:
+    return "—" if not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _p(v: float) -> str:
+    return "—" if not math.isfinite(v) else ("< 0.0001" if v < 1e-4 else f"{v:.4f}")
+
+
+def markdown(a: Analysis) -> str:
+    lines = [f"# Study `{a.study}`: {a.treatment} vs {a.control}", ""]
+    n = {c: sum(1 for p in a.improvement if any(r.participant == p and r.condition == c for r in a.results))
+         for c in (a.treatment, a.control)}  # fmt: skip
+    lines += [f"Participants with a complete pre- and post-test: {n[a.treatment]} {a.treatment}, "
+              f"{n[a.control]} {a.control}."]  # fmt: skip
+    if a.missing:
+        lines += ["", f"Without a complete pre/post test (left out): {', '.join(a.missing)}."]
+    head = f"| hypothesis | mean ({a.treatment}) | mean ({a.control}) | t | df | p | test | significant |"
+    lines += ["", "## Tests (one-sided)", "", head, "|---|---|---|---|---|---|---|---|"]
+    for name, r in a.tests.items():
+        lines.append(_test_row(name, r, a))
+    lines += ["", "Gains are per participant, averaged over devices: time gain = pre − post mean time (s), "
+              "success gain = post − pre success rate; the last row compares post-test mean times (s).",
+              "", "## Pre- and post-test per condition and device", "",
+              "| condition | device | phase | participants | success | time (s) | sd (s) | score |",
+              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for s in a.summary:
+        lines.append(
+            f"| {s.condition} | {s.device} | {s.phase} | {s.participants} | {_fmt(s.success)} | "
+            f"{_fmt(s.time_s)} | {_fmt(s.time_sd)} | {_fmt(s.score, 1)} |"
+        )
+    for title, data in (
+        ("NASA-TLX (0–100, lower is less workload)", a.tlx),
+        ("Likert (mean answer)", a.likert),
+    ):
+        if not data:
+            continue
+        lines += [
+            "",
+            f"## {title}",
+            "",
+            "| condition | device | answers | mean | median |",
+            "|---|---|---|---|---|",
+        ]
+        for (cond, dev), vals in sorted(data.items()):
+            srt = sorted(vals)
+            med = srt[len(srt) // 2] if len(srt) % 2 else (srt[len(srt) // 2 - 1] + srt[len(srt) // 2]) / 2
+            lines.append(
+                f"| {cond} | {dev} | {len(vals)} | {_fmt(sum(vals) / len(vals), 1)} | {_fmt(med, 1)} |"
+            )
+    lines += [
+        "",
+        "Plots: time.png, success.png"
+        + (", tlx.png" if a.tlx else "")
+        + (", likert.png" if a.likert else "")
+        + ".",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _test_row(name: str, r: TestResult, a: Analysis) -> str:
+    words = TEST_WORDING.get(name, name).format(t=a.treatment, c=a.control)
+    # post_time tests control > treatment: its columns are still shown treatment first
+    mean_t, mean_c = (r.mean_b, r.mean_a) if name == "post_time" else (r.mean_a, r.mean_b)
+    return (
+        f"| {words} | {_fmt(mean_t)} | {_fmt(mean_c)} | {_fmt(r.statistic)} | {_fmt(r.df, 1)} | "
+        f"{_p(r.p)} | {r.method} | {'yes' if r.significant else 'no'} |"
+    )
+
+
+def _csv(path: Path, rows: list[dict[str, object]]) -> None:
+    with path.open("w", newline="") as f:
+        if not rows:
+            return
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def plots(a: Analysis, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    devices = sorted({s.device for s in a.summary})
+    conds = [a.treatment, a.control, *sorted({s.condition for s in a.summary} - {a.treatment, a.control})]
+    for metric, label, fname in (
+        ("time_s", "mean time (s)", "time.png"),
+        ("success", "success rate", "success.png"),
+    ):
+        fig, axes = plt.subplots(
+            1, max(1, len(devices)), figsize=(4.5 * max(1, len(devices)), 3.6), squeeze=False
+        )
+        for ax, dev in zip(axes[0], devices, strict=False):
+            for cond in conds:
+                rows = {s.phase: s for s in a.summary if s.device == dev and s.condition == cond}
+                if "pre" in rows and "post" in rows:
+                    ax.plot(["pre", "post"], [getattr(rows["pre"], metric), getattr(rows["post"], metric)],
+                            marker="o", label=f"{cond} (n={rows['pre'].participants})")  # fmt: skip
+            ax.set_title(dev)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+        fig.suptitle(f"{a.study}: {label}, pre- vs post-test")
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=100)
+        plt.close(fig)
+        written.append(out / fname)
+    for data, label, fname in (
+        (a.tlx, "NASA-TLX", "tlx.png"),
+        (a.likert, "Likert (mean answer)", "likert.png"),
+    ):
+        if not data:
+            continue
+        keys = sorted(data, key=lambda k: (k[1], conds.index(k[0]) if k[0] in conds else 99))
+        fig, ax = plt.subplots(figsize=(max(4.0, 1.4 * len(keys)), 3.6))
+        ax.boxplot([data[k] for k in keys])
+        ax.set_xticks(range(1, len(keys) + 1), [f"{d}\n{c}" for c, d in keys], fontsize=8)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, axis="y")
+        ax.set_title(f"{a.study}: {label} per device and condition")
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=100)
+        plt.close(fig)
+        written.append(out / fname)
+    return written
+
+
+def write(a: Analysis, out_dir: str | Path) -> list[Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.md").write_text(markdown(a))
+    _csv(out / "participants.csv", [asdict(r) for r in a.results])
+    _csv(out / "summary.csv", [asdict(s) for s in a.summary])
+    _csv(
+        out / "tests.csv",
+        [{"test": k, **asdict(r), "significant": r.significant} for k, r in a.tests.items()],
+    )
+    written = [out / n for n in ("report.md", "participants.csv", "summary.csv", "tests.csv")]
+    return written + plots(a, out)
