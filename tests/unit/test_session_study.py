@@ -1,0 +1,130 @@
+"""The session core in study mode: the plan after `welcome`, questionnaires validated and stored."""
+
+from __future__ import annotations
+
+import json
+
+from gateway.auth import TokenVerifier
+from gateway.effects import Send, StoreSurvey
+from gateway.session import Phase, Session
+from protocol.messages import ErrorCode, StudyPlan, SurveySaved
+from protocol.study import assign, parse_study
+from protocol.survey import TLX_SUBSCALES
+
+STUDY = parse_study(
+    {
+        "study": {
+            "name": "pilot",
+            "devices": ["keyboard", "gamepad"],
+            "participants": ["alice", "bob"],
+            "eval_tasks": ["eval_pose"],
+            "repetitions": 2,
+            "consent": "You agree.",
+            "tlx_pairs": True,
+        },
+        "conditions": {"curriculum": {"training": ["calib_pose"]}, "control": {}},
+        "likert": {"scale": 5, "items": {"easy": "It was easy."}},
+    }
+)
+
+
+def session(user: str = "alice", study: bool = True) -> tuple[Session, list]:
+    from gateway.auth import create_token
+
+    s = Session(
+        "sid", TokenVerifier("s" * 32, False).verify, lambda: {"eval_pose": {}},
+        study=STUDY if study else None, assignments=assign(STUDY) if study else None,
+    )  # fmt: skip
+    token = create_token("s" * 32, user, ["*"], 3600, 1000.0)
+    return s, s.receive(json.dumps({"type": "hello", "token": token}), 1_000_000.0)
+
+
+def tlx_msg(**over: object) -> str:
+    msg = {"type": "survey", "kind": "nasa_tlx", "study": "pilot", "block": "b1", "device": "keyboard",
+           "ratings": dict.fromkeys(TLX_SUBSCALES, 40)}  # fmt: skip
+    msg.update(over)
+    return json.dumps(msg)
+
+
+def errors(effects: list) -> list[tuple[str, str]]:
+    return [(e.msg.code, e.msg.reason) for e in effects if isinstance(e, Send) and e.error_code]
+
+
+def test_an_enrolled_participant_gets_the_plan_after_welcome() -> None:
+    _, effects = session("alice")
+    kinds = [type(e.msg).__name__ for e in effects if isinstance(e, Send)]
+    assert kinds == ["Welcome", "StudyPlan"]
+    plan = effects[1].msg
+    assert isinstance(plan, StudyPlan)
+    who = assign(STUDY)["alice"]
+    assert plan.condition == who.condition and plan.devices == list(who.devices)
+    assert (
+        plan.consent == "You agree."
+        and len(plan.tlx_pairs) == 15
+        and plan.likert_items == {"easy": "It was easy."}
+    )
+    phases = [s.phase for s in plan.steps if s.block == "b1"]
+    assert phases[0] == "pre" and phases[-2:] == ["survey", "survey"]
+    assert effects[1].vital  # never dropped from a slow client's outbox
+
+
+def test_someone_not_enrolled_or_a_gateway_without_study_gets_no_plan() -> None:
+    for user, study in (("carol", True), ("alice", False)):
+        _, effects = session(user, study)
+        assert [type(e.msg).__name__ for e in effects if isinstance(e, Send)] == ["Welcome"]
+
+
+def test_valid_answers_are_stored_then_confirmed() -> None:
+    s, _ = session()
+    effects = s.receive(tlx_msg(), 2_000_000.0)
+    assert len(effects) == 1 and isinstance(effects[0], StoreSurvey)
+    rec = effects[0].record
+    assert (rec.user, rec.study, rec.block, rec.device, rec.kind) == (
+        "alice",
+        "pilot",
+        "b1",
+        "keyboard",
+        "nasa_tlx",
+    )
+    assert rec.score == 40.0 and rec.t == 2000.0
+    done = s.survey_stored(rec)
+    assert isinstance(done[0].msg, SurveySaved) and done[0].msg.score == 40.0
+    lk = s.receive(json.dumps({"type": "survey", "kind": "likert", "study": "pilot", "block": "b2",
+                               "device": "gamepad", "answers": {"easy": 5}}), 2_000_001.0)  # fmt: skip
+    assert isinstance(lk[0], StoreSurvey) and lk[0].record.score == 5.0
+
+
+def test_bad_answers_are_typed_errors_and_the_session_goes_on() -> None:
+    s, _ = session()
+    cases = [
+        (tlx_msg(ratings={"mental": 40}), ErrorCode.INVALID_SURVEY, "missing physical"),
+        (tlx_msg(study="other"), ErrorCode.INVALID_SURVEY, "runs study 'pilot'"),
+        (tlx_msg(pairs=["mental"] * 15), ErrorCode.INVALID_SURVEY, "pairs[5]"),
+        (tlx_msg(device="joystick"), ErrorCode.INVALID, "device"),
+        (
+            json.dumps(
+                {
+                    "type": "survey",
+                    "kind": "likert",
+                    "study": "pilot",
+                    "block": "b1",
+                    "device": "keyboard",
+                    "answers": {"easy": 9},
+                }
+            ),
+            ErrorCode.INVALID_SURVEY,
+            "1..5",
+        ),
+    ]
+    for raw, code, words in cases:
+        effects = s.receive(raw, 2_000_000.0)
+        assert not [e for e in effects if isinstance(e, StoreSurvey)]
+        [(got, reason)] = errors(effects)
+        assert got == code and words in reason, reason
+    assert s.phase is Phase.READY
+    assert isinstance(s.receive(tlx_msg(), 2_000_000.0)[0], StoreSurvey)
+
+
+def test_a_survey_before_hello_is_refused() -> None:
+    s = Session("sid", TokenVerifier("s" * 32, False).verify, lambda: {}, study=STUDY, assignments={})
+    assert errors(s.receive(tlx_msg(), 1.0))[0][0] == ErrorCode.NOT_AUTHENTICATED
