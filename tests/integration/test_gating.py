@@ -16,7 +16,7 @@ from websockets.asyncio.client import connect
 
 from gateway.auth import create_token
 from protocol import profile
-from protocol.keys import user_profile
+from protocol.keys import user_attempts, user_profile
 from tests.conftest import RedisServer
 from tests.integration.conftest import SECRET, Platform, make_platform
 from worker.experts.ws import GatewayClient
@@ -103,6 +103,15 @@ async def test_refused_then_admitted_once_the_evaluation_is_passed(gated: Platfo
     got = entry[("eval_position", "script")]
     assert got.attempts == 2 and got.best == pytest.approx(good.metrics["score"])
     assert got.last == pytest.approx(good.metrics["score"])
+    # ... and the history beside it keeps both attempts in order (the study report's pre/post test)
+    history = profile.decode_attempts(
+        redis.Redis.from_url(gated.redis_url).lrange(user_attempts(USER), 0, -1)
+    )
+    assert [(a.task, a.device) for a in history] == [("eval_position", "script")] * 2
+    assert [a.metrics["score"] for a in history] == pytest.approx(
+        [poor.metrics["score"], good.metrics["score"]]
+    )
+    assert history[0].t <= history[1].t
 
     # the profile is in Redis, not the gateway: a restarted gateway admits the participant too
     gw = gated.procs["gateway"]
