@@ -21,6 +21,8 @@ gateway:
   # -- Task gating policy (TOML, docs/curriculum.md), e.g. '[tasks.lift]\nrequires = [{ task = "eval_pose", min_score = 60 }]'.
   # Empty: no task is gated. Mounted into the gateway as COBALT_GATING_FILE.
   gating: ""
+  # -- User study definition (TOML, docs/study.md). Empty: no study mode. Mounted as COBALT_STUDY_FILE.
+  study: ""
   # -- STUN/TURN servers for WebRTC ({urls, username?, credential?}), given to browsers (/ice.json) and
   # used by the gateway's own media peer. turn.enabled adds the in-chart TURN server with minted credentials.
   iceServers: []

@@ -26,6 +26,17 @@ data:
   gating.toml: {{ .Values.gateway.gating | quote }}
 ---
 {{- end }}
+{{- if .Values.gateway.study }}
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: {{ $name }}-study
+  labels:
+    {{- include "cobalt.labels" . | nindent 4 }}
+data:
+  study.toml: {{ .Values.gateway.study | quote }}
+---
+{{- end }}
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -84,10 +95,17 @@ spec:
             - name: COBALT_GATING_FILE
               value: /etc/cobalt/gating/gating.toml
             {{- end }}
+            {{- if .Values.gateway.study }}
+            - name: COBALT_STUDY_FILE
+              value: /etc/cobalt/study/study.toml
+            {{- end }}
           volumeMounts:
             - {name: tmp, mountPath: /tmp}  # the root filesystem is read-only
             {{- if .Values.gateway.gating }}
             - {name: gating, mountPath: /etc/cobalt/gating, readOnly: true}
+            {{- end }}
+            {{- if .Values.gateway.study }}
+            - {name: study, mountPath: /etc/cobalt/study, readOnly: true}
             {{- end }}
           ports:
             - {name: http, containerPort: {{ .Values.gateway.port }}, protocol: TCP}
@@ -109,6 +127,11 @@ spec:
         - name: gating
           configMap:
             name: {{ $name }}-gating
+        {{- end }}
+        {{- if .Values.gateway.study }}
+        - name: study
+          configMap:
+            name: {{ $name }}-study
         {{- end }}
       {{- with .Values.gateway.nodeSelector }}
       nodeSelector:
