@@ -27,12 +27,8 @@ CHART = ROOT / "charts" / "cobalt"
 MULTI = Path(__file__).parent / "multi-pool.yaml"
 K8S_VERSION = "1.32.0"
 CUSTOM_KINDS = {"TeleopPool", "ServiceMonitor", "PodMonitor"}
-MONITORING = (
-    "--api-versions",
-    "monitoring.coreos.com/v1/ServiceMonitor",
-    "--api-versions",
-    "monitoring.coreos.com/v1/PodMonitor",
-)
+MONITORING = ("--api-versions", "monitoring.coreos.com/v1/ServiceMonitor",
+              "--api-versions", "monitoring.coreos.com/v1/PodMonitor")
 
 
 def render(helm: str, *args: str, values: Sequence[Path] = ()) -> list[dict[str, Any]]:
@@ -62,23 +58,9 @@ def test_lint_strict(helm: str) -> None:
 def test_every_manifest_validates(helm: str, values: tuple[Path, ...]) -> None:
     docs = render(helm, *MONITORING, values=values)
     kinds = {d["kind"] for d in docs}
-    assert {
-        "CustomResourceDefinition",
-        "Deployment",
-        "StatefulSet",
-        "Service",
-        "Role",
-        "RoleBinding",
-        "ServiceAccount",
-        "NetworkPolicy",
-        "PodDisruptionBudget",
-        "ConfigMap",
-        "Secret",
-        "TeleopPool",
-        "ServiceMonitor",
-        "PodMonitor",
-        "Pod",
-    } <= kinds
+    assert {"CustomResourceDefinition", "Deployment", "StatefulSet", "Service", "Role", "RoleBinding",
+            "ServiceAccount", "NetworkPolicy", "PodDisruptionBudget", "ConfigMap", "Secret", "TeleopPool",
+            "ServiceMonitor", "PodMonitor", "Pod"} <= kinds
     for doc in docs:
         if doc["kind"] in CUSTOM_KINDS:
             continue
@@ -102,9 +84,8 @@ def test_kubernetes_validate_cli_strict(helm: str, tmp_path: Path) -> None:
     out = tmp_path / "all.yaml"
     out.write_text(yaml.safe_dump_all(render(helm, *MONITORING, values=[MULTI])))
     cli = Path(sys.executable).parent / "kubernetes-validate"
-    res = subprocess.run(
-        [str(cli), "--strict", "-k", K8S_VERSION, "--quiet", str(out)], capture_output=True, text=True
-    )
+    res = subprocess.run([str(cli), "--strict", "-k", K8S_VERSION, "--quiet", str(out)],
+                         capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
 
 
@@ -113,12 +94,7 @@ def test_multi_pool_values_reach_the_pools(helm: str) -> None:
     assert set(pools) == {"lift-eu", "lift-us", "stack-eu"}
     eu = pools["lift-eu"]
     assert (eu["task"], eu["region"], eu["slotsPerWorker"], eu["minWorkers"], eu["maxWorkers"]) == (
-        "lift",
-        "eu",
-        8,
-        2,
-        20,
-    )
+        "lift", "eu", 8, 2, 20)
     assert eu["template"]["resources"]["limits"]["nvidia.com/gpu"] == 1
     assert eu["template"]["tolerations"][0]["key"] == "nvidia.com/gpu"
     assert pools["stack-eu"]["minWorkers"] == 0 and pools["stack-eu"]["scaleDownDelaySeconds"] == 0
@@ -126,20 +102,11 @@ def test_multi_pool_values_reach_the_pools(helm: str) -> None:
 
 def test_crd_schema_rejects_bad_pools(helm: str) -> None:
     schema = crd_schema(render(helm))
-    good = {
-        "apiVersion": "cobalt.dev/v1alpha1",
-        "kind": "TeleopPool",
-        "metadata": {"name": "x"},
-        "spec": {"task": "lift", "region": "eu"},
-    }
+    good = {"apiVersion": "cobalt.dev/v1alpha1", "kind": "TeleopPool", "metadata": {"name": "x"},
+            "spec": {"task": "lift", "region": "eu"}}
     jsonschema.validate(good, schema)
-    for bad in (
-        {"slotsPerWorker": 0},
-        {"minWorkers": -1},
-        {"task": "Bad Name"},
-        {"maxWorkers": "3"},
-        {"scaleDownDelaySeconds": 10**6},
-    ):
+    for bad in ({"slotsPerWorker": 0}, {"minWorkers": -1}, {"task": "Bad Name"}, {"maxWorkers": "3"},
+                {"scaleDownDelaySeconds": 10**6}):
         with pytest.raises(jsonschema.ValidationError):
             jsonschema.validate({**good, "spec": {**good["spec"], **bad}}, schema)
 
@@ -169,36 +136,22 @@ def test_dashboard_covers_the_metrics(helm: str) -> None:
     (cm,) = [d for d in by_kind(render(helm), "ConfigMap") if d["metadata"]["name"].endswith("-dashboard")]
     dash = json.loads(cm["data"]["cobalt.json"])
     exprs = " ".join(t["expr"] for p in dash["panels"] for t in p["targets"])
-    for metric in (
-        "cobalt_gateway_sessions",
-        "cobalt_gateway_queue_length",
-        "cobalt_gateway_latency_seconds_bucket",
-        "cobalt_worker_tick_seconds_bucket",
-        "cobalt_worker_slots_used",
-        "cobalt_operator_desired_workers",
-        "cobalt_operator_workers",
-        "cobalt_operator_scale_decisions_total",
-    ):
+    for metric in ("cobalt_gateway_sessions", "cobalt_gateway_queue_length",
+                   "cobalt_gateway_latency_seconds_bucket", "cobalt_worker_tick_seconds_bucket",
+                   "cobalt_worker_slots_used", "cobalt_operator_desired_workers", "cobalt_operator_workers",
+                   "cobalt_operator_scale_decisions_total"):
         assert metric in exprs, metric
 
 
 def test_values_schema_rejects_unknown_keys(helm: str) -> None:
-    res = subprocess.run(
-        [helm, "template", "r", str(CHART), "--set", "gateway.replicaz=2"], capture_output=True, text=True
-    )
+    res = subprocess.run([helm, "template", "r", str(CHART), "--set", "gateway.replicaz=2"],
+                         capture_output=True, text=True)
     assert res.returncode != 0 and "replicaz" in res.stderr
 
 
 def test_external_redis_and_ingress(helm: str) -> None:
-    docs = render(
-        helm,
-        "--set",
-        "redis.enabled=false",
-        "--set",
-        "redis.external.url=redis://cache:6379/1",
-        "--set",
-        "gateway.ingress.enabled=true",
-    )
+    docs = render(helm, "--set", "redis.enabled=false", "--set", "redis.external.url=redis://cache:6379/1",
+                  "--set", "gateway.ingress.enabled=true")
     assert not by_kind(docs, "StatefulSet")
     gw = next(d for d in by_kind(docs, "Deployment") if d["metadata"]["name"] == "r-cobalt-gateway")
     env = {e["name"]: e for e in gw["spec"]["template"]["spec"]["containers"][0]["env"]}
@@ -206,9 +159,8 @@ def test_external_redis_and_ingress(helm: str) -> None:
     assert env["COBALT_SECRET"]["valueFrom"]["secretKeyRef"]["key"] == "secret"
     (ing,) = by_kind(docs, "Ingress")
     assert ing["metadata"]["annotations"]["nginx.ingress.kubernetes.io/proxy-read-timeout"] == "3600"
-    res = subprocess.run(
-        [helm, "template", "r", str(CHART), "--set", "redis.enabled=false"], capture_output=True, text=True
-    )
+    res = subprocess.run([helm, "template", "r", str(CHART), "--set", "redis.enabled=false"],
+                         capture_output=True, text=True)
     assert res.returncode != 0 and "redis.external.url is required" in res.stderr
 
 
@@ -264,13 +216,8 @@ def test_worker_pdb_refuses_evicting_busy_workers_only(helm: str) -> None:
 
 
 def test_termination_grace_period_is_a_pool_setting(helm: str) -> None:
-    sets = [
-        "pools[0].name=p",
-        "pools[0].task=lift",
-        "pools[0].region=eu",
-        "pools[0].terminationGracePeriodSeconds=900",
-        "pools[0].priorityClassName=gpu",
-    ]
+    sets = ["pools[0].name=p", "pools[0].task=lift", "pools[0].region=eu",
+            "pools[0].terminationGracePeriodSeconds=900", "pools[0].priorityClassName=gpu"]
     docs = render(helm, *(a for kv in sets for a in ("--set", kv)))
     (pool,) = by_kind(docs, "TeleopPool")
     assert pool["spec"]["template"]["terminationGracePeriodSeconds"] == 900
@@ -293,12 +240,8 @@ def test_uninstall_hook_deletes_the_pools_before_helm_deletes_the_role(helm: str
     cmd = job["spec"]["template"]["spec"]["containers"][0]["command"]
     assert cmd[:3] == ["python", "-m", "cobalt_operator.uninstall"] and cmd[cmd.index("--release") + 1] == "r"
     (role,) = by_kind(hooks, "Role")
-    granted = {
-        (g, r): frozenset(rule["verbs"])
-        for rule in role["rules"]
-        for g in rule["apiGroups"]
-        for r in rule["resources"]
-    }
+    granted = {(g, r): frozenset(rule["verbs"]) for rule in role["rules"]
+               for g in rule["apiGroups"] for r in rule["resources"]}
     assert granted == rbac.UNINSTALL_RULES
     sa = job["spec"]["template"]["spec"]["serviceAccountName"]
     assert sa == by_kind(hooks, "ServiceAccount")[0]["metadata"]["name"]
@@ -344,9 +287,8 @@ def test_redis_requires_a_password_that_every_service_and_worker_uses(helm: str)
 
     secret_name = envs["r-cobalt-operator"]["COBALT_WORKER_REDIS_SECRET"]["value"]
     (pool,) = by_kind(docs, "TeleopPool")
-    worker = deployment(
-        "lift-local", "default", "u", pool["spec"], "redis://r-cobalt-redis:6379/0", 1, secret_name
-    )
+    worker = deployment("lift-local", "default", "u", pool["spec"], "redis://r-cobalt-redis:6379/0", 1,
+                        secret_name)
     env = {e["name"]: e for e in worker["spec"]["template"]["spec"]["containers"][0]["env"]}
     assert env["COBALT_REDIS_PASSWORD"]["valueFrom"] == ref
     assert all("valueFrom" in e or "pw" not in str(e.get("value")) for e in env.values())
@@ -371,7 +313,6 @@ def test_redis_accepts_only_this_releases_gateway_operator_and_workers(helm: str
         return ok and all(labels.get(e["key"]) in e["values"] for e in selector.get("matchExpressions", []))
 
     (pool,) = by_kind(docs, "TeleopPool")
-
     def worker(release: str) -> dict[str, str]:
         return pod_template("lift-local", pool["spec"], "redis://x", release=release)["metadata"]["labels"]
 
@@ -530,11 +471,8 @@ def test_rendered_chart_on_the_emulator_with_the_operator(
 
             def deployments() -> dict[str, int]:
                 deps = cluster.items("apps/v1/deployments")
-                return {
-                    d["metadata"]["name"]: d["spec"]["replicas"]
-                    for d in deps
-                    if d["metadata"]["name"].endswith("-workers")
-                }
+                return {d["metadata"]["name"]: d["spec"]["replicas"]
+                        for d in deps if d["metadata"]["name"].endswith("-workers")}
 
             eventually(lambda: deployments() == want, timeout=10)
             eu = cluster.get("apps/v1/deployments", "default", "lift-eu-workers")
@@ -558,6 +496,7 @@ def test_gating_policy_reaches_the_gateway_as_a_mounted_file(helm: str, tmp_path
     from gateway.gating import parse_policy
 
     (cm,) = [d for d in by_kind(docs, "ConfigMap") if d["metadata"]["name"] == "r-cobalt-gateway-gating"]
+
 
     assert parse_policy(tomllib.loads(cm["data"]["gating.toml"])).requirements("lift")[0].min_score == 60
     gw = next(d for d in by_kind(docs, "Deployment") if d["metadata"]["name"] == "r-cobalt-gateway")
