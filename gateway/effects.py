@@ -125,6 +125,14 @@ class LoadProfile:
 
 
 @dataclass(frozen=True)
+class LoadProgress:
+    """Read the user's profile and hand it to `Session.progress_loaded` (the onboarding view)."""
+
+    user: str
+    device: str
+
+
+@dataclass(frozen=True)
 class StoreSurvey:
     """Append the validated answers to the user's surveys list, then call `Session.survey_stored`."""
 
@@ -151,6 +159,7 @@ Effect = (
     | ReportLatency
     | LoadProfile
     | StoreSurvey
+    | LoadProgress
     | Close
 )
 

@@ -32,6 +32,7 @@ from gateway.effects import (
     Control,
     Effect,
     LoadProfile,
+    LoadProgress,
     RefreshCatalog,
     Release,
     ReportLatency,
@@ -178,6 +179,9 @@ class Gateway:
         elif isinstance(effect, LoadProfile):
             raw = await self.redis.hgetall(user_profile(effect.user))
             await self.apply_all(conn, session.profile_loaded(decode_profile(raw)))
+        elif isinstance(effect, LoadProgress):
+            raw = await self.redis.hgetall(user_profile(effect.user))
+            await self.apply_all(conn, session.progress_loaded(effect.device, decode_profile(raw)))
         elif isinstance(effect, StoreSurvey):  # stored before it is confirmed: an unconfirmed one is resent
             await self.redis.rpush(user_surveys(effect.record.user), survey.encode(effect.record))
             await self.apply_all(conn, session.survey_stored(effect.record))

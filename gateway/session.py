@@ -27,6 +27,7 @@ from gateway.effects import (
     Control,
     Effect,
     LoadProfile,
+    LoadProgress,
     RefreshCatalog,
     Release,
     ReportLatency,
@@ -39,6 +40,7 @@ from gateway.effects import (
     UndoClaim,
 )
 from gateway.gating import Policy, Profile
+from gateway.onboarding import progress
 from protocol.messages import (
     DEVICES,
     MAX_MESSAGE_BYTES,
@@ -59,6 +61,7 @@ from protocol.messages import (
     Left,
     Ping,
     Pong,
+    ProgressRequest,
     ProtocolError,
     Queued,
     Released,
@@ -177,6 +180,9 @@ class Session:
             return [*self.leave(), Send(Left(self.id))]
         if isinstance(msg, Survey):  # in any phase after hello: between blocks the user holds no slot
             return self._survey(msg, now_ms)
+        if isinstance(msg, ProgressRequest):
+            assert self.identity is not None
+            return [LoadProgress(self.identity.user, msg.device)]
         if self.phase is Phase.READY:
             raise ProtocolError(ErrorCode.NOT_JOINED, f"'{type(msg).__name__.lower()}' needs a joined task")
         if self.phase is Phase.QUEUED:
@@ -256,6 +262,12 @@ class Session:
         except SurveyError as exc:
             raise ProtocolError(ErrorCode.INVALID_SURVEY, str(exc)) from None
         return [StoreSurvey(record)]
+
+    def progress_loaded(self, device: str, profile: Profile) -> list[Effect]:
+        """The user's profile for the onboarding view: their progress over the tasks they may drive."""
+        assert self.identity is not None
+        catalog = {t: i for t, i in self._catalog().items() if self.identity.may_drive(t)}
+        return [Send(progress(catalog, self._gating, device, profile))]
 
     def survey_stored(self, record: SurveyRecord) -> list[Effect]:
         """The shell stored the answers: confirm, so the client can drop its copy."""

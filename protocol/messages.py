@@ -182,15 +182,21 @@ class Survey(Struct, frozen=True, tag="survey", omit_defaults=True):
     answers: Annotated[dict[str, int], Meta(max_length=64)] = {}  # likert: item -> 1..scale
 
 
+class ProgressRequest(Struct, frozen=True, tag="progress", omit_defaults=True):
+    """Ask for the onboarding progress with a device (answered by a `progress` message)."""
+
+    device: Device = "keyboard"
+
+
 ClientMessage = (
     Hello | Join | Cmd | Gripper | Reset | Discard | End | Leave | Ping | RtcOffer | RtcClose | Latency
-    | Estop | View | Survey
+    | Estop | View | Survey | ProgressRequest
 )
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
     for cls in (
         Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency, Estop,
-        View, Survey,
+        View, Survey, ProgressRequest,
     )
 }
 _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
@@ -406,9 +412,42 @@ class SurveySaved(Struct, frozen=True, tag="survey_saved"):
     score: float  # nasa_tlx: the (weighted) TLX; likert: the mean answer
 
 
+class CurriculumStep(Struct, frozen=True):
+    task: str
+    stage: str  # calibration | evaluation
+    kind: str  # position | rotation | pose | trace
+    best: float | None  # best score with this device; None: never attempted
+    attempts: int
+    time_limit_s: float | None
+
+
+class Need(Struct, frozen=True):
+    task: str  # the evaluation task
+    min_score: float
+    best: float | None
+    met: bool
+    any_device: bool
+
+
+class GatedTask(Struct, frozen=True):
+    task: str
+    unlocked: bool  # every requirement met with this device (a task without any is unlocked)
+    needs: list[Need]
+
+
+class Progress(Struct, frozen=True, tag="progress"):
+    """The operator's onboarding progress with one device (gateway/onboarding.py)."""
+
+    device: str
+    curriculum: list[CurriculumStep]  # calibration first, then evaluation
+    tasks: list[GatedTask]  # every other task, with what unlocks it
+    next: str  # the task to join next ("" when everything is unlocked)
+    next_reason: str
+
+
 ServerMessage = (
     Welcome | Pong | Assigned | Queued | Released | Left | Shutdown | Error | RtcAnswer | FrameClock
-    | StudyPlan | SurveySaved
+    | StudyPlan | SurveySaved | Progress
 )
 server_message_encoder = msgspec.json.Encoder()
 
