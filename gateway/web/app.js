@@ -12,6 +12,8 @@ import { controlStatus, episodeSummary, fatalBanner, handText, hapticFor, region
 import { Video } from "./js/rtc.js";
 import { NO_ANCHOR, anchored, recenter } from "./js/xr/anchor.js";
 import { VideoPanel } from "./js/xr/panel.js";
+import { progressView } from "./js/onboarding.js";
+import { TLX_LABELS, planRows, surveyKey, surveyMessage } from "./js/study.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -31,6 +33,7 @@ const app = {
   ws: null, session: null, assigned: null, device: null, seq: 0, gripperClosed: false,
   lastState: null, episodeStart: null, queue: null, errors: [], fatal: null, connects: 0, welcome: null,
   meter: new LatencyMeter(), rate: new RateMeter(), video: null, timers: [],
+  progress: null, study: null, surveysSaved: new Set(), surveyStep: null,
 };
 window.cobalt = app; // for tests and the curious
 
@@ -116,14 +119,34 @@ function onMessage(m) {
       $("join-msg").textContent = m.tasks.length ? "" : "no tasks yet: is a worker running?";
       if (params.get("task") || app.rejoin) join(params.get("task") || app.rejoin);
       app.rejoin = null;
+      requestProgress();
       break;
     }
+    case "progress":
+      app.progress = m;
+      renderProgress();
+      break;
+    case "study":
+      app.study = m;
+      app.surveysSaved = new Set(JSON.parse(localStorage.getItem(`cobalt-surveys-${m.study}`) || "[]"));
+      renderStudy();
+      break;
+    case "survey_saved":
+      app.surveysSaved.add(surveyKey(m.kind, m.block, m.device));
+      localStorage.setItem(`cobalt-surveys-${m.study}`, JSON.stringify([...app.surveysSaved]));
+      $("survey-form").hidden = true;
+      app.surveyStep = null;
+      $("survey-msg").textContent = "";
+      renderStudy();
+      setStatus(`answers saved (${m.kind}, ${m.block}, ${m.device})`);
+      break;
     case "shutdown": // the gateway is restarting: reconnect (onclose) and join the same task again
       app.rejoin = app.assigned?.task || null;
       setStatus("gateway restarting — reconnecting…");
       break;
     case "queued":
       $("join").hidden = true;
+      $("onboarding").hidden = $("study").hidden = true;
       $("drive").hidden = false;
       $("queue").hidden = false;
       $("queue-pos").textContent = `${m.position} of ${m.length}`;
@@ -142,6 +165,7 @@ function onMessage(m) {
     case "episode_end": // the previous episode's verdict goes to the status line; the HUD is the new episode's
       app.lastEpisode = m;
       setStatus(episodeSummary(m));
+      if (m.metrics && "score" in m.metrics) requestProgress(); // a scored attempt: the view follows
       break;
     case "rtc_answer":
       app.video?.onAnswer(m.sdp);
@@ -158,6 +182,8 @@ function onMessage(m) {
       $("drive").hidden = true;
       $("join").hidden = false;
       setStatus(`connected as ${app.user}`);
+      requestProgress();
+      renderStudy();
       break;
     case "error": {
       app.errors.push(m);
@@ -174,12 +200,146 @@ function onMessage(m) {
         $("join").hidden = false;
         setStatus(`connected as ${app.user}`);
       }
+      if (m.code === "not_qualified") requestProgress(); // the view shows what to do next
+      if (m.code === "invalid_survey") { // the form stays open with the reason next to it
+        $("survey-msg").textContent = `${m.code}: ${m.reason}`;
+        break;
+      }
       $(app.assigned ? "help" : "join-msg").textContent = `${m.code}: ${m.reason}`;
       break;
     }
     default:
       break;
   }
+}
+
+// ------------------------------------------------------------------ onboarding and study
+function requestProgress() {
+  send({ type: "progress", device: $("device").value || "keyboard" });
+}
+
+function pickTask(task) {
+  if ([...$("task").options].some((o) => o.value === task)) {
+    $("task").value = task;
+    $("task").dispatchEvent(new Event("change"));
+  }
+}
+
+function renderProgress() {
+  const p = app.progress;
+  const onDrive = !$("drive").hidden;
+  $("onboarding").hidden = !p || !p.curriculum.length || onDrive; // a platform without a curriculum shows none
+  if (!p) return;
+  const v = progressView(p);
+  $("ob-device").textContent = `with ${v.device}`;
+  $("ob-summary").textContent = v.summary;
+  $("ob-sections").replaceChildren(...v.sections.filter((s) => s.rows.length).map((s) => {
+    const div = document.createElement("div");
+    div.className = "ob-section";
+    div.id = `ob-${s.id}`;
+    const h = document.createElement("h3");
+    h.textContent = s.title;
+    const ul = document.createElement("ul");
+    ul.append(...s.rows.map((r) => {
+      const li = document.createElement("li");
+      li.className = `ob-row ${r.state}${r.task === v.next.task ? " next" : ""}`;
+      li.dataset.task = r.task;
+      const b = document.createElement("b");
+      b.textContent = r.task;
+      const span = document.createElement("span");
+      span.textContent = r.text;
+      li.append(b, span);
+      li.onclick = () => pickTask(r.task);
+      return li;
+    }));
+    div.append(h, ul);
+    return div;
+  }));
+  $("ob-next").textContent = v.next.text;
+  $("ob-join-next").hidden = !v.next.task;
+  $("ob-join-next").dataset.task = v.next.task || "";
+}
+
+function renderStudy() {
+  const plan = app.study;
+  $("study").hidden = !plan || !$("drive").hidden;
+  if (!plan) return;
+  $("study-name").textContent = `${plan.study} · ${plan.participant} · devices: ${plan.devices.join(", ")}`;
+  $("study-consent").textContent = plan.consent;
+  $("study-plan").replaceChildren(...planRows(plan, app.surveysSaved).map((r) => {
+    const li = document.createElement("li");
+    li.textContent = r.text;
+    li.classList.toggle("done", r.done);
+    if (r.survey && !r.done) {
+      const b = document.createElement("button");
+      b.type = "button";
+      b.textContent = "answer";
+      b.className = "survey-open";
+      b.dataset.key = r.key;
+      b.onclick = () => openSurvey(r.survey);
+      li.append(b);
+    }
+    return li;
+  }));
+}
+
+function field(label, input, out) {
+  const l = document.createElement("label");
+  const span = document.createElement("span");
+  span.textContent = label;
+  l.append(span, input);
+  if (out) l.append(out);
+  return l;
+}
+
+function openSurvey(step) {
+  const plan = app.study;
+  app.surveyStep = step;
+  $("survey-msg").textContent = "";
+  const fields = [];
+  if (step.questionnaire === "nasa_tlx") {
+    $("survey-title").textContent = `NASA-TLX after ${step.block} (${step.device}): 0 = very low … 100 = very high`;
+    for (const s of plan.tlx_subscales) {
+      const input = Object.assign(document.createElement("input"), { type: "range", min: 0, max: 100, step: 5, value: 50, name: s });
+      const out = document.createElement("output");
+      out.textContent = "50";
+      input.oninput = () => (out.textContent = input.value);
+      fields.push(field(TLX_LABELS[s] || s, input, out));
+    }
+    plan.tlx_pairs.forEach(([a, b], i) => {
+      const fs = document.createElement("fieldset");
+      fs.append(Object.assign(document.createElement("legend"), { textContent: `Which contributed more to your workload? (${i + 1}/15)` }));
+      for (const c of [a, b]) fs.append(field(c, Object.assign(document.createElement("input"), { type: "radio", name: `pair-${i}`, value: c })));
+      fields.push(fs);
+    });
+  } else {
+    $("survey-title").textContent = `After ${step.block} (${step.device}): 1 = strongly disagree … ${plan.likert_scale} = strongly agree`;
+    for (const [id, text] of Object.entries(plan.likert_items)) {
+      const fs = document.createElement("fieldset");
+      fs.append(Object.assign(document.createElement("legend"), { textContent: text }));
+      for (let v = 1; v <= plan.likert_scale; v++) {
+        fs.append(field(String(v), Object.assign(document.createElement("input"), { type: "radio", name: `likert-${id}`, value: v })));
+      }
+      fields.push(fs);
+    }
+  }
+  $("survey-fields").replaceChildren(...fields);
+  $("survey-form").hidden = false;
+}
+
+function submitSurvey(ev) {
+  ev.preventDefault();
+  const plan = app.study;
+  const step = app.surveyStep;
+  if (!plan || !step) return;
+  const form = $("survey-form");
+  const checked = (name) => form.querySelector(`input[name="${name}"]:checked`)?.value;
+  const values = {
+    ratings: Object.fromEntries(plan.tlx_subscales.map((s) => [s, form.querySelector(`input[name="${s}"]`)?.value])),
+    pairs: plan.tlx_pairs.map((_, i) => checked(`pair-${i}`)),
+    answers: Object.fromEntries(Object.keys(plan.likert_items).map((k) => [k, checked(`likert-${k}`)])),
+  };
+  send(surveyMessage(plan, step, values)); // kept open until `survey_saved`; an error shows beside it
 }
 
 function join(task) {
@@ -197,6 +357,7 @@ function startDriving(assigned) {
   app.meter.reset();
   app.rate = new RateMeter();
   $("join").hidden = true;
+  $("onboarding").hidden = $("study").hidden = true;
   $("drive").hidden = false;
   $("help").textContent = HELP[kind] || "";
   $("xr-btn").hidden = !(kind === "phone" || kind === "vr") || !("xr" in navigator);
@@ -519,6 +680,15 @@ function dragPad(el, plane) {
 
 // ------------------------------------------------------------------ buttons
 $("join-btn").onclick = () => join();
+$("ob-refresh").onclick = requestProgress;
+$("ob-join-next").onclick = () => {
+  const task = $("ob-join-next").dataset.task;
+  pickTask(task);
+  join(task);
+};
+$("device").addEventListener("change", requestProgress); // scores are per device
+window.addEventListener("focus", () => app.welcome && !app.assigned && requestProgress());
+$("survey-form").addEventListener("submit", submitSurvey);
 $("scale").onchange = () => { // the operator's motion scaling (phone, VR): latched at the next engage
   localStorage.setItem("cobalt-motion-scale", $("scale").value);
   if (app.device?.scaler) app.device.scaler.scale = Number($("scale").value);
@@ -532,7 +702,10 @@ $("token").addEventListener("keydown", (ev) => ev.key === "Enter" && connectWith
 $("task").addEventListener("change", fillRegions);
 $("success-btn").onclick = () => send({ type: "end", success: true });
 $("fail-btn").onclick = () => send({ type: "end", success: false });
-$("leave-btn").onclick = () => send({ type: "leave" });
+$("leave-btn").onclick = () => { // stop sending first: a command after the leave is answered not_joined
+  stopDriving(true);
+  send({ type: "leave" });
+};
 $("hid-btn").onclick = () => connectHid().catch((e) => ($("help").textContent = `3D mouse: ${e}`));
 $("xr-btn").onclick = () => startXR().catch((e) => ($("help").textContent = `XR: ${e}`));
 $("sm-mode-btn").onclick = () => {
