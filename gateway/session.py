@@ -86,6 +86,7 @@ from protocol.survey import TLX_PAIRS, TLX_SUBSCALES, SurveyError, SurveyRecord,
 
 COMMAND_RATE_HZ = 20.0
 RATE_LIMIT_FACTOR = 2.0  # commands beyond 2x the control rate are dropped
+READ_RATE_HZ, READ_BURST = 2.0, 10.0  # progress and survey messages: a page needs a few, not a stream
 
 
 class Phase(StrEnum):
@@ -141,6 +142,8 @@ class Session:
         self.commands_dropped = 0
         self.errors: dict[str, int] = {}
         self._bucket = TokenBucket(COMMAND_RATE_HZ * RATE_LIMIT_FACTOR, COMMAND_RATE_HZ)
+        # `progress` and `survey` each cost a Redis round trip: a client cannot make the gateway spin on them
+        self._reads = TokenBucket(READ_RATE_HZ, READ_BURST)
         self._warned_rate = False
         self.video = False  # a peer connection was asked for; it is closed when the slot goes
 
@@ -178,6 +181,10 @@ class Session:
             return self._join(msg)
         if isinstance(msg, Leave):
             return [*self.leave(), Send(Left(self.id))]
+        if isinstance(msg, Survey | ProgressRequest) and not self._reads.allow(now_ms / 1000.0):
+            raise ProtocolError(
+                ErrorCode.RATE_LIMITED, f"at most {READ_RATE_HZ:g} progress/survey messages per second"
+            )
         if isinstance(msg, Survey):  # in any phase after hello: between blocks the user holds no slot
             return self._survey(msg, now_ms)
         if isinstance(msg, ProgressRequest):

@@ -72,7 +72,7 @@ def greater(a: Sequence[float], b: Sequence[float], seed: int = 0, use_scipy: bo
     try:
         if not use_scipy:
             raise ImportError
-        from scipy import stats
+        from scipy import stats  # type: ignore[import-untyped]  # no stubs; the result is read as floats
     except ImportError:
         return TestResult(t, permutation_p(a, b, seed), df, "permutation", len(a), len(b), mean_a, mean_b)
     res = stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False, alternative="greater")

@@ -91,3 +91,13 @@ def test_the_session_reads_the_profile_and_shows_only_tasks_the_token_allows() -
     assert [c.task for c in sent.msg.curriculum] == ["calib_pose", "eval_pose"]
     assert [t.task for t in sent.msg.tasks] == ["lift"] and sent.msg.next == "eval_pose"
     assert sent.message["type"] == "progress" and sent.message["curriculum"][0]["best"] == 70
+
+
+def test_progress_requests_are_rate_limited_and_the_session_goes_on() -> None:
+    s = Session("sid", TokenVerifier("s" * 32, False).verify, lambda: CATALOG, gating=POLICY)
+    s.receive(json.dumps({"type": "hello", "token": create_token("s" * 32, "ada", ["*"], 3600, 1000.0)}), 1e6)
+    raw = json.dumps({"type": "progress"})
+    burst = [s.receive(raw, 1e6 + i) for i in range(12)]  # 12 within 12 ms
+    assert all(isinstance(b[0], LoadProgress) for b in burst[:10])
+    assert [e.msg.code for e in burst[10] if isinstance(e, Send)] == ["rate_limited"]
+    assert isinstance(s.receive(raw, 1e6 + 1000.0)[0], LoadProgress)  # a second later: answered again
