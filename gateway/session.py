@@ -132,6 +132,7 @@ class Session:
         self._gated_join: Join | None = None  # a join waiting for the user's profile (`profile_loaded`)
         self._study = study
         self._assignments = assignments or {}
+        self._surveys_due: set[tuple[str, str, str]] = set()  # (block, device, questionnaire) of the plan
         self.phase = Phase.NEW
         self.identity: Identity | None = None
         self.task = self.region = self.device = ""
@@ -245,7 +246,9 @@ class Session:
         study, who = self._study, self._assignments.get(self.identity.user)
         if study is None or who is None:
             return []
-        steps = [StudyStep(**msgspec.structs.asdict(s)) for s in plan(study, who)]
+        mine = plan(study, who)
+        self._surveys_due = {(s.block, s.device, s.questionnaire) for s in mine if s.phase == "survey"}
+        steps = [StudyStep(**msgspec.structs.asdict(s)) for s in mine]
         pairs = [list(p) for p in TLX_PAIRS] if study.tlx_pairs else []
         msg = StudyPlan(
             study.name, who.participant, who.condition, list(who.devices), steps, study.consent,
@@ -260,6 +263,13 @@ class Session:
             raise ProtocolError(
                 ErrorCode.INVALID_SURVEY, f"study: this gateway runs study {study.name!r}, not {msg.study!r}"
             )
+        if study is not None and (msg.block, msg.device, msg.kind) not in self._surveys_due:
+            if not self._surveys_due:
+                why = f"you are not a participant of study {study.name!r}"
+            else:
+                due = ", ".join(sorted({f"{b} with {d}" for b, d, _ in self._surveys_due}))
+                why = f"block/device: your plan has no {msg.kind} after {msg.block} with {msg.device} ({due})"
+            raise ProtocolError(ErrorCode.INVALID_SURVEY, why)
         try:
             record = validate(
                 user=self.identity.user, study=msg.study, block=msg.block, device=msg.device, kind=msg.kind,

@@ -185,9 +185,10 @@ def analyse(
     for p, records in (surveys or {}).items():
         if p not in assignments:
             continue
-        for r in records:
-            if r.study != study.name:
-                continue
+        # one answer per questionnaire and block: a client that resent (no confirmation seen) counts once
+        mine = sorted((r for r in records if r.study == study.name), key=lambda r: r.t)
+        latest = {(r.block, r.device, r.kind): r for r in mine}
+        for r in latest.values():
             target = tlx if r.kind == "nasa_tlx" else likert
             target[(assignments[p].condition, r.device)].append(r.score)
     return Analysis(

@@ -39,8 +39,11 @@ def session(user: str = "alice", study: bool = True) -> tuple[Session, list]:
     return s, s.receive(json.dumps({"type": "hello", "token": token}), 1_000_000.0)
 
 
+DEV1, DEV2 = assign(STUDY)["alice"].devices  # alice's device order: b1 with DEV1, b2 with DEV2
+
+
 def tlx_msg(**over: object) -> str:
-    msg = {"type": "survey", "kind": "nasa_tlx", "study": "pilot", "block": "b1", "device": "keyboard",
+    msg = {"type": "survey", "kind": "nasa_tlx", "study": "pilot", "block": "b1", "device": DEV1,
            "ratings": dict.fromkeys(TLX_SUBSCALES, 40)}  # fmt: skip
     msg.update(over)
     return json.dumps(msg)
@@ -76,21 +79,21 @@ def test_someone_not_enrolled_or_a_gateway_without_study_gets_no_plan() -> None:
 
 def test_valid_answers_are_stored_then_confirmed() -> None:
     s, _ = session()
-    effects = s.receive(tlx_msg(), 2_000_000.0)
+    effects = s.receive(tlx_msg(device=DEV1), 2_000_000.0)
     assert len(effects) == 1 and isinstance(effects[0], StoreSurvey)
     rec = effects[0].record
     assert (rec.user, rec.study, rec.block, rec.device, rec.kind) == (
         "alice",
         "pilot",
         "b1",
-        "keyboard",
+        DEV1,
         "nasa_tlx",
     )
     assert rec.score == 40.0 and rec.t == 2000.0
     done = s.survey_stored(rec)
     assert isinstance(done[0].msg, SurveySaved) and done[0].msg.score == 40.0
     lk = s.receive(json.dumps({"type": "survey", "kind": "likert", "study": "pilot", "block": "b2",
-                               "device": "gamepad", "answers": {"easy": 5}}), 2_000_001.0)  # fmt: skip
+                               "device": DEV2, "answers": {"easy": 5}}), 2_000_001.0)  # fmt: skip
     assert isinstance(lk[0], StoreSurvey) and lk[0].record.score == 5.0
 
 
@@ -101,6 +104,8 @@ def test_bad_answers_are_typed_errors_and_the_session_goes_on() -> None:
         (tlx_msg(study="other"), ErrorCode.INVALID_SURVEY, "runs study 'pilot'"),
         (tlx_msg(pairs=["mental"] * 15), ErrorCode.INVALID_SURVEY, "pairs[5]"),
         (tlx_msg(device="joystick"), ErrorCode.INVALID, "device"),
+        (tlx_msg(block="b3"), ErrorCode.INVALID_SURVEY, "your plan has no nasa_tlx after b3"),
+        (tlx_msg(device=DEV2), ErrorCode.INVALID_SURVEY, f"b1 with {DEV1}, b2 with {DEV2}"),
         (
             json.dumps(
                 {
@@ -108,7 +113,7 @@ def test_bad_answers_are_typed_errors_and_the_session_goes_on() -> None:
                     "kind": "likert",
                     "study": "pilot",
                     "block": "b1",
-                    "device": "keyboard",
+                    "device": DEV1,
                     "answers": {"easy": 9},
                 }
             ),
@@ -123,6 +128,12 @@ def test_bad_answers_are_typed_errors_and_the_session_goes_on() -> None:
         assert got == code and words in reason, reason
     assert s.phase is Phase.READY
     assert isinstance(s.receive(tlx_msg(), 2_000_000.0)[0], StoreSurvey)
+
+
+def test_someone_not_in_the_study_cannot_answer_for_it() -> None:
+    s, _ = session("carol")
+    [(code, reason)] = errors(s.receive(tlx_msg(), 2_000_000.0))
+    assert code == ErrorCode.INVALID_SURVEY and "not a participant of study 'pilot'" in reason
 
 
 def test_a_survey_before_hello_is_refused() -> None:

@@ -272,3 +272,15 @@ def test_the_report_files_show_the_effect(tmp_path: Path) -> None:
     assert row.endswith("| yes |")
     assert "| curriculum | keyboard | post | 12 |" in md
     assert (tmp_path / "tests.csv").read_text().splitlines()[1].startswith("time_improvement,")
+
+
+def test_a_resent_questionnaire_counts_once_with_its_latest_answers() -> None:
+    import msgspec
+
+    s, a, attempts, _ = run(effect=0.0)
+    _, surveys = population(s, a, Population(), 11)
+    first = next(r for r in surveys["p00"] if r.kind == "nasa_tlx")
+    resent = msgspec.structs.replace(first, t=first.t + 5, score=99.0)
+    an = analyse(s, a, attempts, {"p00": [*surveys["p00"], resent]})
+    cond = a["p00"].condition
+    assert an.tlx[(cond, first.device)] == [99.0]
