@@ -144,6 +144,7 @@ class VectorEnv:
         self.state_size = mujoco.mj_stateSize(m, STATE_SPEC)
         # Sub-goals reached per slot (latched in order, `TaskSpec.stage`); recorded as an observation.
         self.stages = np.zeros(n_slots, dtype=np.int64)
+        self.held = np.zeros(n_slots, dtype=np.int64)  # ticks the current sub-goal has held (dwell)
         # Batch IK: index forms for MjData rows, preallocated gather buffers (N rows each).
         self._arm_q = _as_index(self.arm_qadr)
         self._arm_d = _as_index(self.arm_dadr)
@@ -182,7 +183,7 @@ class VectorEnv:
         mujoco.mj_resetDataKeyframe(self.model, d, self.home_key)
         self.task.reset(self.model, d, np.random.default_rng(seed))
         mujoco.mj_forward(self.model, d)
-        self.stages[slot] = self.task.stage(self.model, d, 0)
+        self.stages[slot], self.held[slot] = self.task.advance(self.model, d, 0, 0)
 
     # ------------------------------------------------------------ stepping
 
@@ -285,9 +286,9 @@ class VectorEnv:
 
     def _update_stages(self, slots: np.ndarray) -> None:
         if self.task.subgoals:
-            stage, m, datas = self.task.stage, self.model, self.data
+            advance, m, datas = self.task.advance, self.model, self.data
             for s in slots:
-                self.stages[s] = stage(m, datas[s], int(self.stages[s]))
+                self.stages[s], self.held[s] = advance(m, datas[s], int(self.stages[s]), int(self.held[s]))
 
     def _map(self, run: Callable[[range], None], k: int) -> None:
         """Call run(range) on `threads` contiguous chunks of 0..k-1 and wait for all of them."""
@@ -550,6 +551,7 @@ class VectorEnv:
         d = self.data[slot]
         set_sim_state(self.model, d, state)
         self.stages[slot] = self.task.stage(self.model, d, 0) if stage is None else stage
+        self.held[slot] = 0
 
     def stage(self, slot: int) -> int:
         """Sub-goals the slot has reached this episode (latched, in order)."""

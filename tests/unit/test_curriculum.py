@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import mujoco
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ from worker.experts.curriculum import pointing_quat
 from worker.experts.driver import InProcessDriver
 from worker.tasks import get_task
 from worker.tasks.curriculum import (
+    CALIBRATION_DWELL_S,
     CIRCLE_RADIUS,
     POS_TOL,
     SPAWN_HI,
@@ -154,3 +157,36 @@ def test_trace_scores_the_beams_deviation_from_the_path() -> None:
     assert 0.0 <= m["path_deviation_mm"] < 1000 * CIRCLE_RADIUS
     wobbly = {**obs, "robot0_eef_pos": obs["robot0_eef_pos"] + np.array([0.03, 0.0, 0.0])}  # 3 cm off
     assert task.score(wobbly, t)["path_deviation_mm"] > m["path_deviation_mm"] + 10.0
+
+
+def test_a_calibration_target_counts_only_once_held_for_the_dwell_time() -> None:
+    """The check must hold for `dwell_ticks` consecutive ticks; a tick outside starts the count again."""
+    import dataclasses
+
+    from worker.tasks import SubGoal, stages_reached
+
+    task = get_task("calib_position")
+    assert task.dwell_ticks == round(CALIBRATION_DWELL_S * task.hz) == 10
+    assert task.info()["curriculum"]["dwell_s"] == CALIBRATION_DWELL_S
+    assert get_task("eval_position").dwell_ticks == 0  # evaluations are timed, not held
+
+    # the "state" is the tick number; each sub-goal's check reads its scripted answer for that tick
+    a_in = [1, 1, 0, 1, 1, 1, 1, 1, 1, 1]  # a: in, in, out (the count restarts), in x3: latched at tick 5
+    b_in = [0, 0, 0, 0, 0, 0, 1, 0, 1, 1]  # b: counts from tick 6, out at 7, in 8, 9: not yet
+    toy = dataclasses.replace(
+        task,
+        subgoals=(SubGoal("a", lambda m, t: bool(a_in[t])), SubGoal("b", lambda m, t: bool(b_in[t]))),
+        dwell_ticks=3,
+    )
+    assert stages_reached(toy, None, range(10)) == [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]
+    b_in[7] = 1  # held through: latched at its third tick in a row
+    assert stages_reached(toy, None, range(10)) == [0, 0, 0, 0, 0, 1, 1, 1, 2, 2]
+    # no dwell: every satisfied sub-goal latches at once, in order (as before)
+    assert stages_reached(dataclasses.replace(toy, dwell_ticks=0), None, range(3)) == [1, 1, 1]
+    assert stages_reached(dataclasses.replace(toy, dwell_ticks=0), None, range(7, 9)) == [2, 2]
+
+
+def test_the_expert_holds_each_calibration_target_until_it_counts() -> None:
+    out, _, _ = rollout("calib_position", 0)
+    first = [out.stages.index(k) for k in range(1, 6)]
+    assert out.success and all(b - a >= 10 for a, b in itertools.pairwise([0, *first]))

@@ -154,6 +154,9 @@ class TaskSpec:
     arms: tuple[str, ...] = ("main",)
     # Per-arm TCP workspace (min, max), in `arms` order; empty: every arm uses workspace_min/max.
     arm_workspaces: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
+    # Dwell: a sub-goal latches only once its check has held this many consecutive ticks (0 or 1: at
+    # once). The calibration tasks use it so that a target is held, not brushed past.
+    dwell_ticks: int = 0
 
     @property
     def dt(self) -> float:
@@ -169,10 +172,24 @@ class TaskSpec:
         return self.build_spec().compile()
 
     def stage(self, model: mujoco.MjModel, data: mujoco.MjData, reached: int) -> int:
-        """Sub-goals reached after this state, given `reached` before it (latched, in order)."""
-        while reached < len(self.subgoals) and self.subgoals[reached].check(model, data):
-            reached += 1
-        return reached
+        """Sub-goals reached after this state, given `reached` before it (latched, in order), for a
+        state on its own (a reset, a restored state): a dwell counts from here."""
+        return self.advance(model, data, reached, 0)[0]
+
+    def advance(self, model: mujoco.MjModel, data: mujoco.MjData, reached: int, held: int) -> tuple[int, int]:
+        """(sub-goals reached, ticks the next one's check has held) after this tick's state, given
+        them before it. Without a dwell every satisfied sub-goal latches at once, in order; with one,
+        the current sub-goal latches after `dwell_ticks` consecutive satisfied ticks, and a tick
+        outside it starts the count again."""
+        need = max(1, self.dwell_ticks)
+        while reached < len(self.subgoals):
+            if not self.subgoals[reached].check(model, data):
+                return reached, 0
+            held += 1
+            if held < need:
+                return reached, held
+            reached, held = reached + 1, 0
+        return reached, 0
 
     def succeeded(self, model: mujoco.MjModel, data: mujoco.MjData, stage: int) -> bool:
         """The success the worker reports and records, given the sub-goals reached so far."""
@@ -234,9 +251,9 @@ def timestep_of(task: TaskSpec) -> float:
 
 def stages_reached(task: TaskSpec, model: mujoco.MjModel, datas: Iterable[mujoco.MjData]) -> list[int]:
     """The latched stage after each of a sequence of states (what the worker records per step)."""
-    out, reached = [], 0
+    out, reached, held = [], 0, 0
     for d in datas:
-        reached = task.stage(model, d, reached)
+        reached, held = task.advance(model, d, reached, held)
         out.append(reached)
     return out
 

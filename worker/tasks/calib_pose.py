@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from worker.tasks.curriculum import marker_task
+from worker.tasks.curriculum import CALIBRATION_DWELL_S, marker_task
 
 TASK = marker_task(
     "calib_pose",
     "pose",
     4,
     "Calibration: match each target's position and orientation (stick: gripper axis, tab: fingers).",
+    dwell_s=CALIBRATION_DWELL_S,
 )

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from worker.tasks.curriculum import marker_task
+from worker.tasks.curriculum import CALIBRATION_DWELL_S, marker_task
 
 TASK = marker_task(
     "calib_rotation",
     "rotation",
     5,
     "Calibration: point the beam out of the gripper through each target circle in turn.",
+    dwell_s=CALIBRATION_DWELL_S,
 )

@@ -44,6 +44,7 @@ TRACE_RADIUS = 0.12  # m: a trace path is a quarter circle of this radius, low o
 POS_TOL = 0.02  # m: a position target is reached within 2 cm
 ANG_TOL = 0.15  # rad (~8.6°): a pose target's orientation tolerance
 CIRCLE_RADIUS = 0.025  # m: a rotation target's circle; the beam must pass through it
+CALIBRATION_DWELL_S = 0.5  # s a calibration target must be held before it counts
 BEAM_LENGTH = 0.6  # m, from the TCP along its axis
 # Where targets spawn (world m): inside the operator workspace, above the table.
 SPAWN_LO = (-0.15, -0.22, scene.TABLE_TOP_Z + 0.08)
@@ -285,9 +286,16 @@ def _line_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
 
 # ---------------------------------------------------------------- the task factory
 def marker_task(
-    name: str, kind: Kind, n: int, description: str, time_limit_s: float | None = None
+    name: str,
+    kind: Kind,
+    n: int,
+    description: str,
+    time_limit_s: float | None = None,
+    dwell_s: float = 0.0,
 ) -> TaskSpec:
-    """A curriculum task: `n` targets of `kind` in order; evaluation when it has a time limit."""
+    """A curriculum task: `n` targets of `kind` in order; evaluation when it has a time limit. With
+    `dwell_s` a target counts only once the operator has held it that long (calibration: hold, not
+    brush past)."""
     if kind not in KINDS:
         raise ValueError(f"unknown curriculum kind {kind!r}; expected one of {KINDS}")
     scoring = Scoring(time_limit_s)
@@ -334,5 +342,7 @@ def marker_task(
             "kind": kind,
             "stage": "evaluation" if time_limit_s is not None else "calibration",
             "time_limit_s": time_limit_s,
+            "dwell_s": dwell_s,
         },
+        dwell_ticks=round(dwell_s * TaskSpec.hz),
     )
