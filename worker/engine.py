@@ -216,7 +216,7 @@ class VectorEnv:
             fingers = scene.FINGER_OPEN * (1.0 - np.clip(gripper[slots], 0.0, 1.0))
             ctrl = np.concatenate([arm, np.repeat(fingers[:, None], len(self.finger_act), axis=1)], axis=1)
         m, datas, views, idx, nstep = self.model, self.data, self._views, self._ctrl_idx, self.task.substeps
-        stage, stages = (self.task.stage if self.task.subgoals else None), self.stages
+        advance, stages, held = (self.task.advance if self.task.subgoals else None), self.stages, self.held
 
         def run(rows: range) -> None:
             for j in rows:
@@ -231,8 +231,8 @@ class VectorEnv:
                 # The slot's sub-goals here, in its stepping thread: this Python (contact-distance
                 # checks) then overlaps the other threads' mj_step instead of running after all of
                 # them on the tick thread. It reads only this slot's data and writes only its row.
-                if stage is not None:
-                    stages[slot] = stage(m, d, int(stages[slot]))
+                if advance is not None:  # with the dwell count (TaskSpec.dwell_ticks) carried per slot
+                    stages[slot], held[slot] = advance(m, d, int(stages[slot]), int(held[slot]))
 
         self._map(run, slots.size)
 
