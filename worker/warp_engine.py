@@ -53,10 +53,13 @@ def default_device() -> str:
     return "cpu"
 
 
+MULTI_ARM = "a multi-arm task: WarpEnv drives one arm (the MuJoCo engine drives every arm)"
+
+
 def unsupported_reason(model: mujoco.MjModel) -> str:
     """ "" when MuJoCo Warp accepts the model (`put_model` succeeds), else its error, for `Probe`."""
     if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "robot1_ee") >= 0:
-        return "a multi-arm task: WarpEnv drives one arm (the MuJoCo engine drives every arm)"
+        return MULTI_ARM
     try:
         warp, mjw = _import_warp()
         with warp.ScopedDevice("cpu"):
@@ -82,6 +85,8 @@ class WarpEnv(VectorEnv):
         contacts_per_slot: int = 64,
         **kwargs: Any,
     ) -> None:
+        if len(task.arms) > 1:  # refused before any model is built: the step below drives one arm
+            raise WarpUnavailable(f"MuJoCo Warp does not support task {task.name!r}: {MULTI_ARM}")
         super().__init__(task, n_slots, threads=threads, **kwargs)
         self._wp, self._mjw = _import_warp()
         self.device = device or default_device()
