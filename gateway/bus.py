@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import secrets
 import time
 from collections import defaultdict
 from typing import TYPE_CHECKING
@@ -26,14 +27,16 @@ import msgspec
 import redis
 
 from gateway import metrics
+from gateway.arms import arms_of
 from gateway.auth import Revocations
 from gateway.conn import Conn, pool_keys
-from gateway.effects import ClaimSlot
+from gateway.effects import ClaimSlot, ConsumePairCode, IssuePairCode, JoinArm
 from gateway.session import Phase, served_regions
 from protocol.backoff import Backoff
 from protocol.bus import connect_async
 from protocol.keys import POOLS, REVOKED, REVOKED_USERS, TASKS, PoolKeys, user_sessions
 from protocol.messages import ErrorCode, SessionCommand, session_command_encoder
+from protocol.pairing import CODE_ALPHABET, CODE_LENGTH, AsyncPairing, PairRecord
 from protocol.registry import Claim
 
 if TYPE_CHECKING:
@@ -54,6 +57,7 @@ class RedisSessions:
     def __init__(self, gw: Gateway) -> None:
         self.gw = gw
         self.redis, self.registry, self.settings = gw.redis, gw.registry, gw.settings
+        self.pairing = AsyncPairing(gw.redis)
         self.pending: dict[PoolKeys, dict[str, bytes]] = defaultdict(dict)
         self.flush_wanted = asyncio.Event()
         self.relays: dict[PoolKeys, asyncio.Task[None]] = {}
@@ -62,9 +66,15 @@ class RedisSessions:
         self._catalog_read = -1.0  # monotonic time of the last catalog read
 
     # ------------------------------------------------------------ commands
-    def store(self, conn: Conn, command: SessionCommand) -> None:
-        self.pending[conn.pool][conn.pool.cmd(conn.session.id)] = session_command_encoder.encode(command)
+    def store(self, conn: Conn, command: SessionCommand, arm: str = "") -> None:
+        key = conn.pool.cmd(conn.session.id, arm)
+        self.pending[conn.pool][key] = session_command_encoder.encode(command)
         self.flush_wanted.set()
+
+    def clear_commands(self, pool: PoolKeys, session: str, arms: tuple[str, ...]) -> None:
+        """Forget unflushed commands of these arms (their keys are deleted next)."""
+        for arm in arms:
+            self.pending[pool].pop(pool.cmd(session, arm), None)
 
     async def flusher(self) -> None:
         """One MSET per pool carries every command that arrived since the last one (at most one flush
@@ -142,23 +152,78 @@ class RedisSessions:
     async def undo_claim(self, conn: Conn) -> None:
         await self.registry.release(conn.pool, conn.session.id)
 
-    async def release(self, conn: Conn) -> None:
+    async def release(self, conn: Conn, sid: str = "") -> None:
         session, pool = conn.session, conn.pool
-        self.pending[pool].pop(pool.cmd(session.id), None)
+        sid = sid or session.id
+        for key in self._cmd_keys(pool, sid):
+            self.pending[pool].pop(key, None)
         user = session.identity.user if session.identity else ""
         try:
-            await self._release_in_redis(pool, session.id, user)
+            await self._release_in_redis(pool, sid, user)
         except redis.RedisError:  # never leak the slot: retried by housekeeping
-            self.unreleased.add((pool, session.id, user))
+            self.unreleased.add((pool, sid, user))
             raise
+
+    def _cmd_keys(self, pool: PoolKeys, sid: str) -> list[str]:
+        """Every arm's command key of a session of this pool's task (one for a single-arm task)."""
+        arms = arms_of(self.gw.catalog.get(pool.task, {}))
+        return [pool.cmd(sid, "" if i == 0 else arm) for i, arm in enumerate(arms)]
 
     async def _release_in_redis(self, pool: PoolKeys, sid: str, user: str) -> None:
         freed = await self.registry.release(pool, sid)
-        await self.redis.delete(pool.cmd(sid), pool.state(sid), pool.session(sid))
+        await self.redis.delete(
+            *self._cmd_keys(pool, sid), pool.state(sid), pool.session(sid), pool.members(sid)
+        )
         if user:
             await self.redis.zrem(user_sessions(user), sid)
         if freed is not None:
             metrics.SESSIONS.labels(pool.task, pool.region).dec()
+
+    # ------------------------------------------------------------ pairing
+    async def issue_pair_code(self, conn: Conn, effect: IssuePairCode) -> None:
+        """A fresh random code (the core stays pure: randomness and the clock live here)."""
+        session = conn.session
+        user = session.identity.user if session.identity else ""
+        await self.pairing.add_primary(conn.pool, session.id)
+        expires = now_ms() + effect.ttl_s * 1000.0
+        record = PairRecord(user, session.id, session.task, session.region, effect.arm, expires)
+        while True:
+            code = "".join(secrets.choice(CODE_ALPHABET) for _ in range(CODE_LENGTH))
+            if await self.pairing.issue(code, record, effect.ttl_s):
+                break
+        await self.gw.apply_all(conn, session.pair_code_issued(code, effect.arm, effect.ttl_s))
+
+    async def consume_pair_code(self, conn: Conn, effect: ConsumePairCode) -> None:
+        user = conn.session.identity.user if conn.session.identity else ""
+        status, record = await self.pairing.consume(effect.code, user, effect.session, now_ms())
+        await self.gw.apply_all(conn, conn.session.pair_code_consumed(status, record))
+
+    async def join_arm(self, conn: Conn, effect: JoinArm) -> None:
+        pool = pool_keys(effect.task, effect.region)
+        status, where = await self.pairing.join_arm(pool, effect.session, effect.arm, conn.session.conn_id)
+        await self.gw.apply_all(conn, conn.session.arm_joined(status, where))
+
+    async def members_changed(self, pool: PoolKeys, sid: str) -> None:
+        """Tell this gateway's devices of `sid` who drives which arm now (others poll: housekeeping)."""
+        local = [
+            c for c in self.gw.conns.values() if c.session.id == sid and c.session.phase is Phase.ASSIGNED
+        ]
+        if not local:
+            return
+        members = await self.pairing.members(pool, sid)
+        for conn in local:
+            await self.gw.apply_all(conn, conn.session.members_changed(members))
+
+    async def _poll_members(self) -> None:
+        """First devices of shared sessions learn of pairings made through other gateways."""
+        for conn in list(self.gw.conns.values()):
+            session = conn.session
+            if session.member and session.router.bound is None and session.phase is Phase.ASSIGNED:
+                members = await self.pairing.members(conn.pool, session.id)
+                await self.gw.apply_all(conn, session.members_changed(members))
+
+    def follow(self, conn: Conn) -> None:
+        self._ensure_relay(conn.pool)
 
     # ------------------------------------------------------------ state relay
     def _ensure_relay(self, pool: PoolKeys) -> None:
@@ -188,14 +253,17 @@ class RedisSessions:
                     log.warning("state relay for %s: %s", pool.name, exc)
                     await asyncio.sleep(backoff.next())
                     continue
+                by_session: dict[str, list[Conn]] = defaultdict(list)  # paired devices share one stream
+                for c in local:
+                    by_session[c.session.id].append(c)
                 for key, entries in reply:
                     sid = sids[key]
                     last[sid] = entries[-1][0]
-                    conn = conns.get(sid)
-                    if conn is None or conn.session.phase is not Phase.ASSIGNED:
-                        continue
-                    for _, fields in entries:
-                        conn.push(fields[b"m"], droppable=True)  # the worker's bytes, as they are
+                    for conn in by_session.get(sid, ()):
+                        if conn.session.phase is not Phase.ASSIGNED or conn.session.id != sid:
+                            continue
+                        for _, fields in entries:
+                            conn.push(fields[b"m"], droppable=True)  # the worker's bytes, as they are
                 active = {c.session.id for c in local}
                 for sid in [s for s in last if s not in active]:
                     del last[sid]
@@ -235,6 +303,7 @@ class RedisSessions:
                 if self.unreleased:
                     await self._retry_releases()
                 await self._promote_queued(refresh_positions=tick % 4 == 0)
+                await self._poll_members()
                 if tick % 4 == 0:
                     await self._check_assignments()
                     await self._renew_user_leases()
@@ -321,8 +390,9 @@ class RedisSessions:
             for conn, where in zip(conns, held, strict=True):
                 if where is None and conn.session.phase is Phase.ASSIGNED:
                     log.info("session %s lost its worker %s; re-homing", conn.session.id, conn.session.worker)
-                    metrics.SESSIONS.labels(pool.task, pool.region).dec()
-                    metrics.REHOMED.labels(pool.task, pool.region).inc()
+                    if conn.session.router.bound is None:  # a paired device holds no slot of its own
+                        metrics.SESSIONS.labels(pool.task, pool.region).dec()
+                        metrics.REHOMED.labels(pool.task, pool.region).inc()
                     await self.gw.apply_all(conn, conn.session.lost("worker_lost"))
 
 

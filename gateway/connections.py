@@ -32,10 +32,15 @@ SEND_BUFFER_BYTES = 16 * 1024  # per connection, kernel and websockets each: ~2 
 
 async def serve_connection(gw: Gateway, ws: ServerConnection) -> None:
     session = Session(
-        secrets.token_urlsafe(12), gw.verifier.verify, lambda: gw.catalog, lambda: gw.pools, gw.gating
+        secrets.token_urlsafe(12),
+        gw.verifier.verify,
+        lambda: gw.catalog,
+        lambda: gw.pools,
+        gw.gating,
+        pair_ttl_s=gw.settings.pair_code_ttl_s,
     )
     conn = Conn(ws, session)
-    gw.conns[conn.session.id] = conn
+    gw.conns[conn.session.conn_id] = conn  # by connection: paired devices share a session id
     sock = ws.transport.get_extra_info("socket")
     if sock is not None:  # bound what the kernel holds for a slow client: fresh state beats stale
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
@@ -70,4 +75,4 @@ async def _disconnected(gw: Gateway, conn: Conn) -> None:
     except redis.RedisError as exc:  # the release is queued for retry (see RedisSessions.release)
         log.warning("releasing %s after its disconnect: %s", conn.session.id, exc)
     finally:
-        gw.conns.pop(conn.session.id, None)
+        gw.conns.pop(conn.session.conn_id, None)

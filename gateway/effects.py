@@ -12,9 +12,12 @@ from typing import Any
 import msgspec
 
 from protocol.messages import (
+    Arms,
     Assigned,
     Error,
     Left,
+    PairCode,
+    Paired,
     Queued,
     Released,
     RtcAnswer,
@@ -25,7 +28,7 @@ from protocol.messages import (
 )
 
 # Never evicted from a slow client's outbox: what the session's phase hangs on.
-VITAL = (Welcome, Assigned, Queued, Released, Left, Shutdown, RtcAnswer)
+VITAL = (Welcome, Assigned, Queued, Released, Left, Shutdown, RtcAnswer, Paired, PairCode, Arms)
 
 
 @dataclass(frozen=True)
@@ -58,12 +61,15 @@ class ClaimSlot:
 @dataclass(frozen=True)
 class StoreCommand:
     command: SessionCommand
+    arm: str = ""  # the command key's arm (`PoolKeys.cmd(session, arm)`): "" for the task's first arm
 
 
 @dataclass(frozen=True)
 class Control:
-    op: str  # reset | discard | end | keyframe
+    op: str  # reset | discard | end | keyframe | estop | pair | unpair
     fields: tuple[tuple[str, str], ...] = ()
+    # Where it goes when the session no longer says (a device that left: its unpair); "": the session's
+    target: tuple[str, int, str] | None = None  # (worker, slot, session)
 
 
 @dataclass(frozen=True)
@@ -73,7 +79,71 @@ class RefreshCatalog:
 
 @dataclass(frozen=True)
 class Release:
-    pass
+    """Give the session's slot back. `session`: a shared session's id, released by the last of its
+    devices to leave (a paired device no longer carries that id once it left); "" for this session."""
+
+    session: str = ""
+
+
+@dataclass(frozen=True)
+class IssuePairCode:
+    """Make a fresh pairing code for `arm` of this session (user, session, task, region, arm, expiry
+    `ttl_s`), register this device as the session's primary member, then call
+    `Session.pair_code_issued(code, arm, ttl_s)`."""
+
+    arm: str
+    ttl_s: float
+
+
+@dataclass(frozen=True)
+class ConsumePairCode:
+    """Consume `code` atomically for this user (and `session` when the client named one), then call
+    `Session.pair_code_consumed(status, record)`."""
+
+    code: str
+    session: str | None
+
+
+@dataclass(frozen=True)
+class JoinArm:
+    """Become the member driving `arm` of `session` in pool task/region (refused when another device
+    took it or the session ended), then call `Session.arm_joined(status, where)`."""
+
+    task: str
+    region: str
+    session: str
+    arm: str
+
+
+@dataclass(frozen=True)
+class LeaveMember:
+    """Remove this device from `session`'s members (`field`: "primary" or "arm:<arm>", removed only while
+    `member` still holds it), then call `Session.member_left(remaining, session)`."""
+
+    session: str
+    field: str
+    member: str
+
+
+@dataclass(frozen=True)
+class ClearCommands:
+    """Delete the latest commands of these arms (`PoolKeys.cmd(session, arm)` arm parts): a device
+    that left no longer drives them, so they hold still until another device commands them."""
+
+    session: str
+    arms: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class MembersChanged:
+    """Ownership of `session`'s arms changed: re-read its members and tell every local device of it."""
+
+    session: str
+
+
+@dataclass(frozen=True)
+class FollowState:
+    """Relay the state stream of this (paired) connection's session to it (no new slot is counted)."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +169,7 @@ class StartVideo:
     region: str
     worker: str
     slot: int
+    viewer: str = ""  # a paired device's own key (several devices of one session watch it); "": session
 
 
 @dataclass(frozen=True)
@@ -128,7 +199,14 @@ class Close:
 
 
 Effect = (
-    Send
+    IssuePairCode
+    | ConsumePairCode
+    | JoinArm
+    | LeaveMember
+    | MembersChanged
+    | ClearCommands
+    | FollowState
+    | Send
     | ClaimSlot
     | StoreCommand
     | Control

@@ -195,7 +195,7 @@ class Viewer:
 
 
 class MediaService:
-    """Peer connections of this gateway's viewers, keyed by session id (one each)."""
+    """Peer connections of this gateway's viewers, keyed by session id (paired devices: their own id)."""
 
     def __init__(
         self,
@@ -220,9 +220,12 @@ class MediaService:
         slot: int,
         sdp: str,
         on_clock: Callable[[int, int, int], None] | None = None,
+        viewer_id: str | None = None,
     ) -> str:
-        """Answer a browser's offer with this session's video; returns the answer SDP."""
-        await self.stop(session)
+        """Answer a browser's offer with this session's video; returns the answer SDP. `viewer_id`:
+        the viewer's own key when several devices of one session watch it (paired devices)."""
+        key = viewer_id or session
+        await self.stop(key)
 
         async def request_keyframe(why: str) -> None:
             log.debug("keyframe for %s (%s)", session, why)
@@ -241,7 +244,7 @@ class MediaService:
         pc = RTCPeerConnection(RTCConfiguration(iceServers=ice))
         track = FrameTrack(self.redis, pool.frames(session), request_keyframe, on_clock)
         viewer = Viewer(pc, track)
-        self.viewers[session] = viewer
+        self.viewers[key] = viewer
         try:
             sender = pc.addTrack(track)
             track.sender = sender
@@ -256,16 +259,16 @@ class MediaService:
             @pc.on("connectionstatechange")
             async def on_state() -> None:
                 log.info("viewer %s: %s", session, pc.connectionState)
-                if pc.connectionState in ("failed", "closed") and self.viewers.get(session) is viewer:
-                    await self.stop(session)
+                if pc.connectionState in ("failed", "closed") and self.viewers.get(key) is viewer:
+                    await self.stop(key)
 
             await pc.setRemoteDescription(RTCSessionDescription(sdp=sdp, type="offer"))
             await pc.setLocalDescription(await pc.createAnswer())
         except Exception:
-            await self.stop(session)
+            await self.stop(key)
             raise
         if "H264" not in pc.localDescription.sdp:
-            await self.stop(session)
+            await self.stop(key)
             raise ValueError("the browser offered no H.264 (the worker's codec); no video")
         return pc.localDescription.sdp
 

@@ -28,10 +28,17 @@ from gateway.connections import SEND_BUFFER_BYTES, serve_connection
 from gateway.effects import (
     Assignment,
     ClaimSlot,
+    ClearCommands,
     Close,
+    ConsumePairCode,
     Control,
     Effect,
+    FollowState,
+    IssuePairCode,
+    JoinArm,
+    LeaveMember,
     LoadProfile,
+    MembersChanged,
     RefreshCatalog,
     Release,
     ReportLatency,
@@ -145,7 +152,7 @@ class Gateway:
                 metrics.count_error(code)
             conn.push(_encode(effect.msg), vital=effect.vital)
         elif isinstance(effect, StoreCommand):
-            self.bus.store(conn, effect.command)
+            self.bus.store(conn, effect.command, effect.arm)
         elif isinstance(effect, ClaimSlot):
             await self.bus.claim(conn, effect)
         elif isinstance(effect, Assignment):
@@ -153,12 +160,29 @@ class Gateway:
         elif isinstance(effect, UndoClaim):
             await self.bus.undo_claim(conn)
         elif isinstance(effect, Control):
-            msg = ControlMessage(effect.op, session.slot, session.id, **dict(effect.fields))
+            worker, slot, sid = effect.target or (session.worker, session.slot, session.id)
+            msg = ControlMessage(effect.op, slot, sid, **dict(effect.fields))
             await self.redis.xadd(
-                conn.pool.control(session.worker), msg.fields(), maxlen=CONTROL_MAXLEN, approximate=True
+                conn.pool.control(worker), msg.fields(), maxlen=CONTROL_MAXLEN, approximate=True
             )
         elif isinstance(effect, Release):
-            await self.bus.release(conn)
+            await self.bus.release(conn, effect.session)
+        elif isinstance(effect, IssuePairCode):
+            await self.bus.issue_pair_code(conn, effect)
+        elif isinstance(effect, ConsumePairCode):
+            await self.bus.consume_pair_code(conn, effect)
+        elif isinstance(effect, JoinArm):
+            await self.bus.join_arm(conn, effect)
+        elif isinstance(effect, LeaveMember):
+            remaining = await self.bus.pairing.leave(conn.pool, effect.session, effect.field, effect.member)
+            await self.apply_all(conn, session.member_left(remaining, effect.session))
+        elif isinstance(effect, MembersChanged):
+            await self.bus.members_changed(conn.pool, effect.session)
+        elif isinstance(effect, ClearCommands):
+            self.bus.clear_commands(conn.pool, effect.session, effect.arms)
+            await self.redis.delete(*(conn.pool.cmd(effect.session, a) for a in effect.arms))
+        elif isinstance(effect, FollowState):
+            self.bus.follow(conn)
         elif isinstance(effect, RefreshCatalog):
             await self.bus.refresh_for(conn)
         elif isinstance(effect, StartVideo):
@@ -192,7 +216,7 @@ class Gateway:
         pool = pool_keys(effect.task, effect.region)
         try:
             sdp = await self.media.start(
-                effect.session, pool, effect.worker, effect.slot, effect.sdp, on_clock
+                effect.session, pool, effect.worker, effect.slot, effect.sdp, on_clock, effect.viewer or None
             )
         except Exception as exc:
             log.warning("offer of %s failed: %s", effect.session, exc)

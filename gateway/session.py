@@ -9,6 +9,13 @@ claim that raced a leave and must be undone), worker loss (`lost()`), the video 
 (`profile_loaded()`, gateway/gating.py), Redis being unavailable (`redis_unavailable()`), the gateway
 draining (`draining()`) or ending the session (`terminate()`). Every message the client gets is a
 typed struct of protocol/messages.py; every bad message becomes a typed error; only auth errors close.
+
+Pairing (docs/protocol.md, "Pairing"): an assigned device asks for a code for one arm
+(`pair_request` -> `IssuePairCode` -> `pair_code_issued()`); a second connection of the same user sends
+`pair_join` instead of `join` (`ConsumePairCode` -> `pair_code_consumed()` -> `JoinArm` ->
+`arm_joined()`) and then drives only that arm (gateway/arms.py routes every `cmd`/`gripper`). Once
+paired, a session's devices are members in Redis: each one leaving removes itself (`LeaveMember` ->
+`member_left()`), and only the last one gives the slot back, so the other device keeps driving.
 """
 
 from __future__ import annotations
@@ -19,14 +26,22 @@ from typing import Any
 
 import msgspec
 
+from gateway.arms import ArmRouter, arms_of, paired_arms
 from gateway.auth import Identity
 from gateway.effects import (
     Assignment,
     ClaimSlot,
+    ClearCommands,
     Close,
+    ConsumePairCode,
     Control,
     Effect,
+    FollowState,
+    IssuePairCode,
+    JoinArm,
+    LeaveMember,
     LoadProfile,
+    MembersChanged,
     RefreshCatalog,
     Release,
     ReportLatency,
@@ -38,10 +53,12 @@ from gateway.effects import (
     UndoClaim,
 )
 from gateway.gating import Policy, Profile
+from protocol.keys import PAIR_CODE_TTL_S
 from protocol.messages import (
     DEVICES,
     MAX_MESSAGE_BYTES,
     PROTOCOL_VERSION,
+    Arms,
     Assigned,
     ClientLimits,
     Cmd,
@@ -56,6 +73,10 @@ from protocol.messages import (
     Latency,
     Leave,
     Left,
+    PairCode,
+    Paired,
+    PairJoin,
+    PairRequest,
     Ping,
     Pong,
     ProtocolError,
@@ -75,6 +96,15 @@ from protocol.messages import (
 
 COMMAND_RATE_HZ = 20.0
 RATE_LIMIT_FACTOR = 2.0  # commands beyond 2x the control rate are dropped
+MAX_PAIR_FAILURES = 5  # failed `pair_join`s per connection before it must reconnect (no code guessing)
+PRIMARY = "primary"  # the members-hash field of a session's first device
+_PAIR_REFUSALS = {
+    "forbidden_user": (ErrorCode.PAIR_FORBIDDEN, "this pairing code belongs to another user"),
+    "wrong_session": (ErrorCode.PAIR_FORBIDDEN, "this pairing code is for another session"),
+    "expired": (ErrorCode.PAIR_INVALID, "this pairing code has expired; ask for a new one"),
+    "taken": (ErrorCode.PAIR_INVALID, "another device already drives that arm"),
+    "ended": (ErrorCode.PAIR_INVALID, "the session of this pairing code has ended"),
+}
 
 
 class Phase(StrEnum):
@@ -105,10 +135,13 @@ class Session:
         catalog: Callable[[], Mapping[str, Mapping[str, Any]]],
         pools: Callable[[], Mapping[str, frozenset[str]]] | None = None,
         gating: Policy | None = None,
+        pair_ttl_s: float = PAIR_CODE_TTL_S,
     ) -> None:
         """`catalog`: task -> task_info; `pools`: task -> the regions a worker serves it in (None:
-        regions are not checked). Both are the shell's latest copy from Redis."""
-        self.id = session_id
+        regions are not checked). Both are the shell's latest copy from Redis. `pair_ttl_s`: how long
+        a pairing code this session issues stays valid."""
+        self.id = session_id  # the session this connection drives (a paired device: the shared one)
+        self.conn_id = session_id  # this connection's own id (its member id once paired)
         self._authenticate = authenticate
         self._catalog = catalog
         self._pools = pools
@@ -119,8 +152,13 @@ class Session:
         self.identity: Identity | None = None
         self.task = self.region = self.device = ""
         self.worker, self.slot = "", -1
-        self.gripper_closed = False
-        self.last_command: SessionCommand | None = None
+        self.router = ArmRouter()  # which arms this connection drives, and each one's latest command
+        self.member = ""  # "" until the session has members (pairing); then PRIMARY or "arm:<arm>"
+        self._rejoins = 0  # a first device that left a shared session joins the next one under a new id
+        self._pair_ttl_s = pair_ttl_s
+        self._pair_failures = 0
+        self._pairing: tuple[str, str, str, str] | None = None  # (task, region, session, arm) being joined
+        self._pair_device = "phone"
         self.last_seq = -1
         self.commands_dropped = 0
         self.errors: dict[str, int] = {}
@@ -160,6 +198,8 @@ class Session:
             return [Send(Pong(msg.t, now_ms))]
         if isinstance(msg, Join):
             return self._join(msg)
+        if isinstance(msg, PairJoin):
+            return self._pair_join(msg)
         if isinstance(msg, Leave):
             return [*self.leave(), Send(Left(self.id))]
         if self.phase is Phase.READY:
@@ -169,8 +209,11 @@ class Session:
         if isinstance(msg, Cmd):
             return self._command(msg, now_ms)
         if isinstance(msg, Gripper):
-            self.gripper_closed = msg.closed
-            return [StoreCommand(self._with_gripper(now_ms))]
+            arm = self.router.route(msg.arm)
+            self.router.gripper[arm] = msg.closed
+            return [StoreCommand(self._with_gripper(arm, now_ms), self.router.key_of(arm))]
+        if isinstance(msg, PairRequest):
+            return self._pair_request(msg)
         if isinstance(msg, Reset):
             return [Control("reset")]
         if isinstance(msg, Discard):
@@ -215,7 +258,7 @@ class Session:
         return None if self._pools is None else self._pools().get(task, frozenset())
 
     def _join(self, msg: Join, refreshed: bool = False) -> list[Effect]:
-        if self.phase in (Phase.QUEUED, Phase.ASSIGNED):
+        if self.phase in (Phase.QUEUED, Phase.ASSIGNED) or self._pairing is not None:
             raise ProtocolError(ErrorCode.ALREADY_JOINED, f"already joined {self.task}; leave first")
         catalog = self._catalog()
         regions = self._regions_of(msg.task)
@@ -268,10 +311,11 @@ class Session:
                 f"over {COMMAND_RATE_HZ * RATE_LIMIT_FACTOR:.0f} "
                 "commands/s: extra commands are dropped (warned once)",
             )
+        arm = self.router.route(msg.arm)  # unknown_arm / not_your_arm: dropped, seq untouched
         if msg.seq <= self.last_seq:
             return []  # stale or duplicate: latest-value semantics keep only newer commands
         self.last_seq = msg.seq
-        self.last_command = SessionCommand(
+        command = SessionCommand(
             seq=msg.seq,
             t_sent=msg.t,
             t_recv=now_ms,
@@ -279,9 +323,10 @@ class Session:
             pose=msg.pose,
             engaged=msg.engaged,
             twist=msg.twist,
-            gripper_closed=self.gripper_closed,
+            gripper_closed=self.router.gripper.get(arm, False),
         )
-        return [StoreCommand(self.last_command)]
+        self.router.last[arm] = command
+        return [StoreCommand(command, self.router.key_of(arm))]
 
     def _rtc_offer(self, msg: RtcOffer) -> list[Effect]:
         """A new offer replaces any earlier peer connection; the video is always this session's own."""
@@ -289,22 +334,114 @@ class Session:
         self.video = True
         # The media shell asks the worker for an IDR once the track starts reading (not before:
         # a keyframe published while DTLS is still connecting would be missed).
-        effects.append(StartVideo(msg.sdp, self.id, self.task, self.region, self.worker, self.slot))
+        viewer = self.conn_id if self.conn_id != self.id else ""
+        effects.append(StartVideo(msg.sdp, self.id, self.task, self.region, self.worker, self.slot, viewer))
         return effects
 
     def _stop_video(self) -> list[Effect]:
         if not self.video:
             return []
         self.video = False
-        return [StopVideo(self.id)]
+        return [StopVideo(self.conn_id)]
 
-    def _with_gripper(self, now_ms: float) -> SessionCommand:
-        """The last command with the new gripper state (a gripper change alone holds the arm still)."""
-        last = self.last_command or SessionCommand(
+    def _with_gripper(self, arm: str, now_ms: float) -> SessionCommand:
+        """The arm's last command with its new gripper state (a gripper change alone holds it still)."""
+        last = self.router.last.get(arm) or SessionCommand(
             seq=max(self.last_seq, 0), t_sent=now_ms, t_recv=now_ms, mode="twist"
         )
-        self.last_command = msgspec.structs.replace(last, gripper_closed=self.gripper_closed)
-        return self.last_command
+        command = msgspec.structs.replace(last, gripper_closed=self.router.gripper.get(arm, False))
+        self.router.last[arm] = command
+        return command
+
+    # ------------------------------------------------------------ pairing
+    def _pair_request(self, msg: PairRequest) -> list[Effect]:
+        if self.router.bound is not None:
+            raise ProtocolError(ErrorCode.INVALID, "a paired device cannot pair others; ask the first device")
+        arm = self.router.route(msg.arm)  # only an arm this device drives can be handed to another
+        self.member = PRIMARY
+        return [IssuePairCode(arm, self._pair_ttl_s)]
+
+    def pair_code_issued(self, code: str, arm: str, ttl_s: float) -> list[Effect]:
+        """The shell stored a fresh code for `arm` of this session: show it (and its link) to the user."""
+        if self.phase is not Phase.ASSIGNED:
+            return []
+        url = f"/?pair={code}&session={self.id}"
+        return [Send(PairCode(code, self.id, arm, ttl_s, url))]
+
+    def _pair_join(self, msg: PairJoin) -> list[Effect]:
+        if self.phase is not Phase.READY or self._pairing is not None or self._gated_join is not None:
+            raise ProtocolError(ErrorCode.ALREADY_JOINED, "already joined (or joining); leave first")
+        if self._pair_failures >= MAX_PAIR_FAILURES:
+            raise ProtocolError(
+                ErrorCode.PAIR_INVALID, f"{MAX_PAIR_FAILURES} failed pairing attempts: reconnect to try again"
+            )
+        self._pairing = ("", "", "", "")
+        self._pair_device = msg.device
+        return [ConsumePairCode(msg.code.upper(), msg.session)]
+
+    def _pair_refused(self, status: str) -> list[Effect]:
+        self._pairing = None
+        self._pair_failures += 1
+        code, reason = _PAIR_REFUSALS.get(
+            status, (ErrorCode.PAIR_INVALID, "unknown or already used pairing code")
+        )
+        return self._error(code, reason)
+
+    def pair_code_consumed(self, status: str, record: Mapping[str, Any] | None = None) -> list[Effect]:
+        """The code's fate in Redis (`ok` with its record: user, session, task, region, arm; else
+        `invalid`, `expired`, `forbidden_user`, `wrong_session`). An `ok` code is used up now."""
+        if self._pairing is None or self.phase is not Phase.READY:
+            return []
+        if status != "ok" or record is None:
+            return self._pair_refused(status)
+        task, region = str(record.get("task", "")), str(record.get("region", ""))
+        session, arm = str(record.get("session", "")), str(record.get("arm", ""))
+        assert self.identity is not None
+        if not self.identity.may_drive(task):
+            self._pairing = None
+            return self._error(ErrorCode.FORBIDDEN_TASK, f"your token does not allow task {task!r}")
+        if task not in self._catalog() or arm not in arms_of(self._catalog()[task]):
+            return self._pair_refused("ended")
+        self._pairing = (task, region, session, arm)
+        return [JoinArm(task, region, session, arm)]
+
+    def arm_joined(self, status: str, where: str = "") -> list[Effect]:
+        """JoinArm's answer: `ok` with the session's `worker:slot`, `taken` or `ended`."""
+        pairing, self._pairing = self._pairing, None
+        if pairing is None or not pairing[2]:
+            return []
+        task, region, session, arm = pairing
+        if self.phase is not Phase.READY:  # left or closed meanwhile: give the arm straight back
+            return [LeaveMember(session, f"arm:{arm}", self.conn_id), MembersChanged(session)]
+        if status != "ok":
+            return self._pair_refused(status)
+        worker, _, slot = where.rpartition(":")
+        info = dict(self._catalog().get(task, {}))
+        self.id, self.task, self.region, self.device = session, task, region, self._pair_device
+        self.worker, self.slot = worker, int(slot) if slot.isdigit() else -1
+        self.phase, self.member, self.last_seq = Phase.ASSIGNED, f"arm:{arm}", -1
+        self.router = ArmRouter(arms_of(info), bound=arm)
+        user = self.identity.user if self.identity else ""
+        fields = (("arm", arm), ("user", user), ("device", self.device))
+        return [
+            Send(Paired(session, task, region, worker, self.slot, arm, info)),
+            FollowState(),
+            Control("pair", fields),
+            MembersChanged(session),
+        ]
+
+    def members_changed(self, members: Mapping[str, str]) -> list[Effect]:
+        """The session's members hash as read now: a first device learns which arms it still drives."""
+        if self.phase is not Phase.ASSIGNED or self.router.bound is not None:
+            return []
+        if not self.router.set_paired(paired_arms(members)):
+            return []
+        return [Send(Arms(self.id, self.router.mine, sorted(self.router.paired)))]
+
+    def member_left(self, remaining: int, session: str) -> list[Effect]:
+        """This device left `session`'s members and `remaining` are still there: the last one out
+        gives the slot back; otherwise the others keep driving their arms."""
+        return [Release(session)] if remaining == 0 else []
 
     # ------------------------------------------------------------ input from the shell
     def catalog_refreshed(self) -> list[Effect]:
@@ -333,16 +470,20 @@ class Session:
         if status == "assigned":
             self.phase, self.worker, self.slot = Phase.ASSIGNED, worker, slot
             self.last_seq = -1
-            self.last_command = None
             info = dict(self._catalog().get(self.task, {}))
+            self.router = ArmRouter(arms_of(info))
             assigned = Assigned(self.id, self.task, self.region, worker, slot, info)
             return [Assignment(self.task, self.region), Send(assigned)]
         return [Send(Queued(self.id, self.task, self.region, position, length))]
 
     def lost(self, reason: str) -> list[Effect]:
-        """The worker holding our slot is gone: tell the client and re-home ahead of the queue."""
+        """The worker holding our slot is gone: tell the client and re-home ahead of the queue (a
+        paired device is unpaired instead: it pairs again once the first device is re-homed)."""
         if self.phase is not Phase.ASSIGNED:
             return []
+        if self.router.bound is not None:
+            effects = self.leave()
+            return [*effects, Send(Released(self.id, reason, rehoming=False))]
         self.phase, self.worker, self.slot = Phase.QUEUED, "", -1
         return [
             *self._stop_video(),  # the client offers again once re-assigned
@@ -398,8 +539,32 @@ class Session:
         self._gated_join = None
         if self.phase not in (Phase.QUEUED, Phase.ASSIGNED):
             return []
+        if self.member and self.phase is Phase.ASSIGNED:
+            return self._leave_shared()
         self.phase, self.worker, self.slot = Phase.READY, "", -1
         return [Release(), *self._stop_video()]
+
+    def _leave_shared(self) -> list[Effect]:
+        """Leave a session that has members: unpair this device's arms (recorded in the episode) and
+        leave the members; the slot goes only when this was the last member (`member_left`)."""
+        session, target = self.id, (self.worker, self.slot, self.id)
+        unpairs: list[Effect] = [Control("unpair", (("arm", a),), target) for a in self.router.mine]
+        holder = self.conn_id if self.member != PRIMARY else "1"
+        effects = [
+            *self._stop_video(),
+            *unpairs,
+            ClearCommands(session, tuple(self.router.key_of(a) for a in self.router.mine)),
+            LeaveMember(session, self.member, holder),
+            MembersChanged(session),
+        ]
+        self.phase, self.worker, self.slot, self.member = Phase.READY, "", -1, ""
+        self.router = ArmRouter()
+        if self.id == self.conn_id or self.id.startswith(f"{self.conn_id}."):  # the first device
+            self._rejoins += 1  # its next join is a new session: the old one lives on with the others
+            self.id = f"{self.conn_id}.{self._rejoins}"
+        else:
+            self.id = self.conn_id
+        return effects
 
     def _close(self, code: int, reason: str) -> list[Effect]:
         effects = self.leave()

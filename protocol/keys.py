@@ -29,6 +29,14 @@ def user_profile(user: str) -> str:
     return f"{PREFIX}:user:{user}:profile"
 
 
+def pair_code(code: str) -> str:
+    """string (JSON: user, session, task, region, arm, expires ms) for one pairing code, with a TTL;
+    consumed atomically by protocol/pairing.py. Not pool-scoped: the joining device knows only the code."""
+    return f"{PREFIX}:pair:{code}"
+
+
+PAIR_CODE_TTL_S = 120.0  # default lifetime of a pairing code (COBALT_PAIR_CODE_TTL_S)
+
 TASKS = f"{PREFIX}:tasks"  # hash task name -> JSON task info, written by workers (the catalog)
 
 
@@ -117,6 +125,12 @@ class PoolKeys:
     def session(self, session: str) -> str:
         """hash: who holds the session (user, device, gateway, created)."""
         return f"{self.base}:session:{session}"
+
+    def members(self, session: str) -> str:
+        """hash of a session's devices once it paired one: "primary" -> "1" while the first device is
+        connected, "arm:<arm>" -> connection id of the paired device driving that arm. The slot is
+        released when the last member leaves (protocol/pairing.py)."""
+        return f"{self.base}:members:{session}"
 
 
 STATE_MAXLEN = 64

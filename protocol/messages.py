@@ -57,6 +57,8 @@ class ErrorCode:
     NOT_QUALIFIED = "not_qualified"  # the task is gated on curriculum scores the user lacks
     UNKNOWN_ARM = "unknown_arm"  # a `cmd`/`gripper` names an arm not in task_info.arms (dropped)
     NOT_YOUR_ARM = "not_your_arm"  # another device of the session drives that arm (dropped)
+    PAIR_INVALID = "pair_invalid"  # a pairing code that is unknown, used, expired, or cannot be served
+    PAIR_FORBIDDEN = "pair_forbidden"  # a pairing code of another user, or for another session
 
     FATAL = frozenset({NOT_AUTHENTICATED, AUTH_INVALID, AUTH_EXPIRED, AUTH_REVOKED})
 
@@ -168,14 +170,61 @@ class Latency(Struct, frozen=True, tag="latency", omit_defaults=True):
     frame_ms: LatencyMs | None = None  # command sent -> first frame showing its seq displayed
 
 
+PairCodeText = Annotated[str, Meta(pattern=r"^[0-9A-Za-z]{4,16}$")]
+
+
+class PairRequest(Struct, frozen=True, tag="pair_request", omit_defaults=True):
+    """An assigned device asks for a pairing code: a second device of the same user joins as `arm`."""
+
+    arm: Name
+
+
+class PairJoin(Struct, frozen=True, tag="pair_join", omit_defaults=True):
+    """Join an assigned session as one of its arms with a pairing code (instead of `join`).
+
+    `session`, when given, must be the session the code was issued for (a QR link carries both)."""
+
+    code: PairCodeText
+    session: Annotated[str, Meta(max_length=64)] | None = None
+    device: Device = "phone"
+
+
 ClientMessage = (
-    Hello | Join | Cmd | Gripper | Reset | Discard | End | Leave | Ping | RtcOffer | RtcClose | Latency
-    | Estop | View
+    Hello
+    | Join
+    | Cmd
+    | Gripper
+    | Reset
+    | Discard
+    | End
+    | Leave
+    | Ping
+    | RtcOffer
+    | RtcClose
+    | Latency
+    | Estop
+    | PairRequest
+    | PairJoin
+    | View
 )
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
     for cls in (
-        Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency, Estop,
+        Hello,
+        Join,
+        Cmd,
+        Gripper,
+        Reset,
+        Discard,
+        End,
+        Leave,
+        Ping,
+        RtcOffer,
+        RtcClose,
+        Latency,
+        Estop,
+        PairRequest,
+        PairJoin,
         View,
     )
 }
@@ -358,8 +407,51 @@ class FrameClock(Struct, frozen=True, tag="frame_clock"):
     rtp_per_tick: int
 
 
+class PairCode(Struct, frozen=True, tag="pair_code"):
+    """A pairing code for `arm` of `session`: single-use, valid `expires_s` seconds, only for the same
+    user. `url` is relative to the gateway's web client (the client shows it as a link and a QR code)."""
+
+    code: str
+    session: str
+    arm: str
+    expires_s: float
+    url: str
+
+
+class Paired(Struct, frozen=True, tag="paired"):
+    """A `pair_join` succeeded: this connection now drives `arm` of the assigned `session`."""
+
+    session: str
+    task: str
+    region: str
+    worker: str
+    slot: int
+    arm: str
+    task_info: dict[str, Any]
+
+
+class Arms(Struct, frozen=True, tag="arms"):
+    """Which arms this device drives (`mine`) and which paired devices drive (`paired`); sent on change."""
+
+    session: str
+    mine: list[str]
+    paired: list[str]
+
+
 ServerMessage = (
-    Welcome | Pong | Assigned | Queued | Released | Left | Shutdown | Error | RtcAnswer | FrameClock
+    Welcome
+    | Pong
+    | Assigned
+    | Queued
+    | Released
+    | Left
+    | Shutdown
+    | Error
+    | RtcAnswer
+    | FrameClock
+    | PairCode
+    | Paired
+    | Arms
 )
 server_message_encoder = msgspec.json.Encoder()
 

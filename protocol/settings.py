@@ -32,6 +32,7 @@ class Settings:
     run: str = ""  # collection run name; default: today's UTC date
     gating_file: str = ""  # TOML task-gating policy (docs/curriculum.md); empty: no gating
     physics_timestep: float = 0.0  # 0: the task's own (2 ms x 25 substeps for lift)
+    pair_code_ttl_s: float = 120.0  # how long a pairing code stays valid (docs/protocol.md, "Pairing")
 
     @classmethod
     def from_env(cls, env: dict[str, str] | None = None) -> Settings:
@@ -60,4 +61,5 @@ class Settings:
             run=env.get("COBALT_RUN", d.run),
             physics_timestep=float(env.get("COBALT_PHYSICS_TIMESTEP", d.physics_timestep)),
             gating_file=env.get("COBALT_GATING_FILE", d.gating_file),
+            pair_code_ttl_s=float(env.get("COBALT_PAIR_CODE_TTL_S", d.pair_code_ttl_s)),
         )

@@ -14,8 +14,11 @@ from typing import Any
 
 from msgspec import Struct
 
-# estop: robots; view: the session's cameras
-CONTROL_OPS = frozenset({"attach", "detach", "reset", "discard", "end", "keyframe", "estop", "view"})
+# estop: robots; view: the session's cameras; pair/unpair: a device of the session starts or stops
+# driving `arm` (an episode event)
+CONTROL_OPS = frozenset(
+    {"attach", "detach", "reset", "discard", "end", "keyframe", "estop", "view", "pair", "unpair"}
+)
 
 
 def _text(value: bytes | str) -> str:
@@ -33,7 +36,9 @@ class ControlMessage(Struct, frozen=True):
     attach/detach: the registry (a claim or a release); reset/discard/end: the gateway for its session
     (`operator_success` "1"/"0": the operator's own verdict on an `end`); keyframe: the media
     service (`why`, for the logs); view: the gateway for its session (`cameras`: the camera names the
-    video shows, comma-separated, side by side in this order).
+    video shows, comma-separated, side by side in this order); pair/unpair: the gateway, when a paired
+    device starts or stops driving `arm` of the session (recorded as episode events; `device`, `user`
+    of that device).
     """
 
     op: str
@@ -44,10 +49,11 @@ class ControlMessage(Struct, frozen=True):
     operator_success: str = ""
     why: str = ""
     cameras: str = ""
+    arm: str = ""
 
     def fields(self) -> dict[str, str | int]:
         out: dict[str, str | int] = {"op": self.op, "slot": self.slot, "session": self.session}
-        for name in ("user", "device", "operator_success", "why", "cameras"):
+        for name in ("user", "device", "operator_success", "why", "cameras", "arm"):
             value = getattr(self, name)
             if value:
                 out[name] = value
@@ -71,6 +77,7 @@ class ControlMessage(Struct, frozen=True):
             _get(fields, "operator_success"),
             _get(fields, "why"),
             _get(fields, "cameras"),
+            _get(fields, "arm"),
         )
 
 
