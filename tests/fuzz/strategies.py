@@ -55,6 +55,7 @@ valid_other = st.sampled_from(
 )
 valid = st.one_of(valid_pose, valid_twist, valid_other).map(lambda raw: (raw, NO_ERROR))
 
+
 def _not_json(raw: str) -> bool:
     try:
         json.loads(raw)
@@ -166,4 +167,39 @@ hostile = st.one_of(
     ),
 )
 
-any_message = st.one_of(valid, bad_json, not_object, unknown_type, invalid_fields, hostile)
+# Pairing and arms, on the fuzz session's single-arm task (its one arm is "main").
+arm_name = st.from_regex(r"\A[a-z0-9][a-z0-9_-]{0,31}\Z").filter(lambda a: a != "main")
+arms = st.one_of(
+    st.just(('{"type": "pair_request", "arm": "main"}', NO_ERROR)),
+    arm_name.map(lambda a: (_dump({"type": "pair_request", "arm": a}), frozenset({"unknown_arm"}))),
+    arm_name.map(
+        lambda a: (
+            _dump(
+                {
+                    "type": "cmd",
+                    "seq": 1,
+                    "t": 1,
+                    "mode": "twist",
+                    "twist": {"v": [0, 0, 0], "w": [0, 0, 0]},
+                    "arm": a,
+                }
+            ),
+            frozenset({"unknown_arm"}),
+        )
+    ),
+    arm_name.map(
+        lambda a: (_dump({"type": "gripper", "closed": True, "arm": a}), frozenset({"unknown_arm"}))
+    ),
+    st.just(('{"type": "gripper", "closed": true, "arm": "main"}', NO_ERROR)),
+    st.text(max_size=40)
+    .filter(lambda a: not valid_name(a))
+    .map(lambda a: (_dump({"type": "gripper", "closed": True, "arm": a}), frozenset({"invalid_message"}))),
+    st.from_regex(r"\A[0-9A-Za-z]{4,16}\Z").map(
+        lambda c: (_dump({"type": "pair_join", "code": c}), frozenset({"already_joined"}))
+    ),
+    st.text(max_size=20)
+    .filter(lambda c: not c.isalnum() or not 4 <= len(c) <= 16 or not c.isascii())
+    .map(lambda c: (_dump({"type": "pair_join", "code": c}), frozenset({"invalid_message"}))),
+)
+
+any_message = st.one_of(valid, bad_json, not_object, unknown_type, invalid_fields, hostile, arms)
