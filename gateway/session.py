@@ -550,10 +550,11 @@ class Session:
         session, target = self.id, (self.worker, self.slot, self.id)
         unpairs: list[Effect] = [Control("unpair", (("arm", a),), target) for a in self.router.mine]
         holder = self.conn_id if self.member != PRIMARY else "1"
+        if self.router.mine:
+            unpairs.append(ClearCommands(session, tuple(self.router.key_of(a) for a in self.router.mine)))
         effects = [
             *self._stop_video(),
             *unpairs,
-            ClearCommands(session, tuple(self.router.key_of(a) for a in self.router.mine)),
             LeaveMember(session, self.member, holder),
             MembersChanged(session),
         ]
