@@ -49,6 +49,7 @@ _MAX_FRAME = 1 << 30
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]")
 _META_FIELDS = ("task", "operator", "device", "region", "session", "episode_id", "model_file",
                 "model_hash", "start_time", "extra_attrs")
+EVENTS_ATTR = "events"  # a demo's episode events (Journal.append_event), JSON list, in order
 _EXTRA_METRICS = "_cobalt_extra_metrics"  # transient: journal end frame -> metrics at commit
 MODELS_DIR = "models"  # <journal dir>/models/<sha256>.mjb (+ .json): the models journals refer to
 
@@ -240,6 +241,12 @@ class Journal:
         self._write(rec)
         self.steps += 1
 
+    def append_event(self, **fields: str | int | float) -> None:
+        """Record an episode event between steps (e.g. a paired device starting or stopping to drive
+        an arm: op, arm, user, device); `step` is the number of steps recorded before it. The demo
+        carries every event in order as JSON in its `events` attribute."""
+        self._write({"kind": "event", "step": self.steps, **fields})
+
     def finish(
         self,
         *,
@@ -309,6 +316,7 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
     header = {k: v for k, v in frames[0].items() if k in _META_FIELDS}
     steps = [f for f in frames[1:] if f.get("kind") == "step"]
     end = next((f for f in frames[1:] if f.get("kind") == "end"), None)
+    events = [{k: v for k, v in f.items() if k != "kind"} for f in frames[1:] if f.get("kind") == "event"]
     n = len(steps)
     obs_keys = list(steps[0]["o"]) if steps else []
     target_keys = list(steps[0].get("tg", {})) if steps else []
@@ -332,6 +340,8 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
         model=load_model(Path(path).parent, header["model_hash"]) if header.get("model_hash") else None,
         **header,
     )
+    if events:  # in the demo's attributes (robomimic: one HDF5 attribute, JSON)
+        ep.extra_attrs = {**ep.extra_attrs, EVENTS_ATTR: json.dumps(events)}
     if end is not None:
         ep.success = bool(end["success"])
         ep.end_time = float(end["end_time"])

@@ -185,6 +185,12 @@ class Recorder:
             target=target,
         )
 
+    def event(self, slot: int, **fields: str) -> None:
+        """An episode event of the slot's open episode (pair/unpair), journaled between its steps."""
+        rec = self.open[slot]
+        if rec is not None:
+            rec.journal.append_event(time=time.time(), **fields)
+
     def finish(self, slot: int, reason: str, operator_success: str = "") -> Future[str | None] | None:
         """Close the slot's episode; the demo is written (or the episode dropped) in the background."""
         rec, self.open[slot] = self.open[slot], None

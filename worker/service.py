@@ -46,6 +46,7 @@ from worker.tasks import TaskSpec, get_task, timestep_of, with_timestep
 from worker.tick import (
     Drain,
     EndEpisode,
+    EpisodeEvent,
     Keyframe,
     Plan,
     Read,
@@ -244,6 +245,10 @@ class WorkerService:
                 continue
             elif isinstance(effect, EndEpisode):
                 self.recorder.finish(effect.slot, effect.reason, effect.operator_success)
+            elif isinstance(effect, EpisodeEvent):
+                self.recorder.event(
+                    effect.slot, op=effect.op, arm=effect.arm, user=effect.user, device=effect.device
+                )
             elif isinstance(effect, StartEpisode):
                 if self.task.score is not None:  # whose profile the attempt's score goes to
                     self._operators[(effect.session, effect.episode)] = (effect.user, effect.device)

@@ -88,7 +88,19 @@ class StartEpisode:
     episode: int
 
 
-SlotEffect = EndEpisode | ResetSlot | Keyframe | StartEpisode | SetView
+@dataclass(frozen=True)
+class EpisodeEvent:
+    """Record an event in the slot's open episode (pair/unpair: a device started or stopped driving
+    `arm`), so the demo says who drove which arm when."""
+
+    slot: int
+    op: str
+    arm: str
+    user: str
+    device: str
+
+
+SlotEffect = EndEpisode | ResetSlot | Keyframe | StartEpisode | SetView | EpisodeEvent
 # One command read by the shell: (slot, session, cmd) for the first arm, or with the arm's index.
 Read = tuple[int, str, SessionCommand | None] | tuple[int, str, SessionCommand | None, int]
 
@@ -169,6 +181,9 @@ class TickCore:
             held = 0 <= slot < self.n and self.table.slots[slot].session == msg.session
             cameras = tuple(c for c in msg.cameras.split(",") if c)
             return [SetView(slot, msg.session, cameras)] if held and cameras else []
+        if msg.op in ("pair", "unpair"):  # a device of the session starts/stops driving an arm
+            held = 0 <= slot < self.n and self.table.slots[slot].session == msg.session
+            return [EpisodeEvent(slot, msg.op, msg.arm, msg.user, msg.device)] if held else []
         why = self.table.apply(msg.op, slot, msg.session, {"user": msg.user, "device": msg.device})
         if why is None:
             return []

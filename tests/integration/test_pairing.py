@@ -11,8 +11,10 @@ import asyncio
 import json
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
+import h5py
 import pytest
 import redis
 
@@ -204,8 +206,33 @@ async def test_paired_device_takes_the_arm_and_the_session_outlives_the_first_de
     await _next(b, ("left",))
     wait_for(lambda: not r.hexists(POOL.sessions, sid), 10, "the shared slot released")
     assert not r.exists(POOL.members(sid))
+    # The demo records who drove: the pairing and the unpairing of the arm, between its steps.
+    events = await asyncio.to_thread(demo_events, Path(p.env["COBALT_DATA_DIR"]), sid)
+    assert [(e["op"], e["arm"]) for e in events] == [("pair", "main"), ("unpair", "main")]
+    assert events[0]["user"] == "fay" and events[0]["device"] == "phone"
+    assert 0 <= events[0]["step"] < events[1]["step"]
     await a.close()
     await b.close()
+
+
+def demo_events(data_dir: Path, session: str, timeout: float = 30.0) -> list[dict[str, Any]]:
+    """The `events` of the stored demo of `session` (waits for the recorder's background commit)."""
+    found: list[list[dict[str, Any]]] = []
+
+    def look() -> bool:
+        for path in data_dir.glob("lift-*.hdf5"):
+            try:  # the worker keeps the file open between demos: read without its lock, retry if torn
+                with h5py.File(path, "r", locking=False) as f:
+                    for demo in f["data"].values():
+                        if demo.attrs.get("session") == session and "events" in demo.attrs:
+                            found.append(json.loads(demo.attrs["events"]))
+                            return True
+            except (OSError, KeyError):
+                continue
+        return False
+
+    wait_for(look, timeout, f"a demo of {session} with events")
+    return found[0]
 
 
 async def test_a_dropped_paired_device_gives_its_arm_back(plat: tuple[Platform, str]) -> None:

@@ -20,6 +20,7 @@ from worker.tick import (
     SWEEP_TICKS,
     Drain,
     EndEpisode,
+    EpisodeEvent,
     Keyframe,
     Outcome,
     ResetSlot,
@@ -142,6 +143,16 @@ def test_bad_control_messages_do_nothing(core: TickCore) -> None:
     assert core.control(op("attach", 9, "s")) == []  # no such slot
     assert core.control(op("keyframe", 1, "s2")) == []  # not the holder's
     assert core.control(op("keyframe", 1, "s1")) == [Keyframe(1)]
+
+
+def test_pair_and_unpair_are_episode_events_of_the_holder_only(core: TickCore) -> None:
+    paired = op("pair", 1, "s1", arm="left", user="ada", device="phone")
+    assert paired.fields()["arm"] == "left"
+    assert core.control(paired) == [EpisodeEvent(1, "pair", "left", "ada", "phone")]
+    assert core.control(op("unpair", 1, "s1", arm="left")) == [EpisodeEvent(1, "unpair", "left", "", "")]
+    assert core.control(op("pair", 1, "s2", arm="left")) == []  # not the holder's
+    assert core.control(op("pair", 7, "s1", arm="left")) == []  # no such slot
+    assert core.reads() == [(1, "s1")] and core.table.slots[1].episode == 0  # the episode goes on
 
 
 def test_detach_all_on_reregistration(core: TickCore) -> None:
