@@ -12,6 +12,8 @@ import { controlStatus, episodeSummary, fatalBanner, handText, hapticFor, region
 import { Video } from "./js/rtc.js";
 import { NO_ANCHOR, anchored, recenter } from "./js/xr/anchor.js";
 import { VideoPanel } from "./js/xr/panel.js";
+import { armForHand, armsOf, armText, armToPair, mine, pairJoinFrom, pairLink, withArm } from "./js/pairing.js";
+import qrcode from "./vendor/qrcode-generator.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -25,12 +27,15 @@ const HELP = {
   vr: "Start XR · hold squeeze to move · trigger closes the gripper · A resets · B (or Re-centre) re-centres: where you face becomes forward · thumbstick click: next camera",
 };
 
-const JOIN_REFUSALS = new Set(["unknown_task", "unknown_region", "forbidden_task", "too_many_sessions"]);
+const JOIN_REFUSALS = new Set([
+  "unknown_task", "unknown_region", "forbidden_task", "too_many_sessions", "pair_invalid", "pair_forbidden",
+]);
 
 const app = {
   ws: null, session: null, assigned: null, device: null, seq: 0, gripperClosed: false,
   lastState: null, episodeStart: null, queue: null, errors: [], fatal: null, connects: 0, welcome: null,
   meter: new LatencyMeter(), rate: new RateMeter(), video: null, timers: [],
+  pairedArm: null, arms: null, armDevices: {}, // pairing: this device's bound arm, the `arms` news, VR per arm
 };
 window.cobalt = app; // for tests and the curious
 
@@ -114,7 +119,13 @@ function onMessage(m) {
       showGuidance();
       $("join").hidden = false;
       $("join-msg").textContent = m.tasks.length ? "" : "no tasks yet: is a worker running?";
-      if (params.get("task") || app.rejoin) join(params.get("task") || app.rejoin);
+      const pairJoin = !app.rejoin && !app.pairTried && pairJoinFrom(params, params.get("device") || "phone");
+      if (pairJoin) { // opened from a pairing link (the first device's QR code): join its session as its arm
+        app.pairTried = true; // once: a refused or used code is not sent again on a reconnect
+        if ($("device").querySelector(`option[value="${pairJoin.device}"]`)) $("device").value = pairJoin.device;
+        send(pairJoin);
+        setStatus(`pairing with code ${pairJoin.code}…`);
+      } else if (params.get("task") || app.rejoin) join(params.get("task") || app.rejoin);
       app.rejoin = null;
       break;
     }
@@ -135,6 +146,20 @@ function onMessage(m) {
       app.queue = null;
       $("queue").hidden = true;
       startDriving(m);
+      break;
+    case "paired": // a second device of the session: it drives one arm
+      app.assigned = m;
+      app.pairedArm = m.arm;
+      app.queue = null;
+      $("queue").hidden = true;
+      startDriving(m);
+      break;
+    case "arms": // a device paired or left: which arms this one drives now
+      app.arms = m;
+      showArms();
+      break;
+    case "pair_code":
+      showPairCode(m);
       break;
     case "state":
       onState(m);
@@ -194,6 +219,12 @@ function startDriving(assigned) {
   const kind = $("device").value || "keyboard";
   app.device = createDevice(kind, limitsFrom(assigned.task_info));
   app.deviceKind = kind;
+  // VR on a two-arm task: both controllers in one XR session, one device mapping per arm.
+  app.armDevices = {};
+  if (kind === "vr" && armsOf(assigned.task_info).length > 1) {
+    for (const arm of armsOf(assigned.task_info)) app.armDevices[arm] = createDevice(kind, limitsFrom(assigned.task_info));
+  }
+  showArms();
   app.meter.reset();
   app.rate = new RateMeter();
   $("join").hidden = true;
@@ -241,6 +272,11 @@ document.addEventListener("visibilitychange", () => {
 });
 
 function stopDriving(keepView = false) {
+  if (!keepView) {
+    app.pairedArm = null;
+    app.arms = null;
+    $("pair-panel").hidden = true;
+  }
   app.wakeLock?.release?.().catch?.(() => {});
   app.wakeLock = null;
   app.timers.forEach(clearInterval);
@@ -250,15 +286,55 @@ function stopDriving(keepView = false) {
   if (!keepView) app.assigned = null;
 }
 
-function act(actions) {
+// `arm`: the arm these actions are for (VR on a two-arm task); a gripper message then names it.
+function act(actions, arm = null) {
   for (const a of actions) {
     if (a.type === "gripper") {
       app.gripperClosed = a.closed;
       $("hud-gripper").textContent = a.closed ? "closed" : "open";
       $("grip-btn").classList.toggle("closed", a.closed);
+      send(withArm(a, arm, app.assigned?.task_info));
+      continue;
     }
     send(a);
   }
+}
+
+// ------------------------------------------------------------------ arms and pairing
+function armView() {
+  return { taskInfo: app.assigned?.task_info, pairedArm: app.pairedArm, arms: app.arms };
+}
+
+// The HUD says which arm this device drives (two-arm tasks, or once a device paired); the pair
+// button offers the next arm to hand to a second device.
+function showArms() {
+  const view = armView();
+  const multi = armsOf(view.taskInfo).length > 1;
+  $("hud-arm-row").hidden = !(multi || app.pairedArm || app.arms);
+  $("hud-arm").textContent = armText(view);
+  const arm = armToPair(view);
+  $("pair-btn").hidden = !arm;
+  $("pair-btn").dataset.arm = arm || "";
+  $("pair-btn").textContent = multi ? `Pair a second device (${arm} arm)` : "Pair a second device";
+}
+
+function showPairCode(m) {
+  const link = pairLink(location.origin, m);
+  $("pair-code").textContent = m.code;
+  $("pair-arm").textContent = m.arm;
+  $("pair-ttl").textContent = `${Math.round(m.expires_s)} s`;
+  $("pair-link").href = link;
+  $("pair-link").textContent = link;
+  try { // the QR code of the link: the second phone's camera opens it
+    const qr = qrcode(0, "M");
+    qr.addData(link);
+    qr.make();
+    $("pair-qr").src = qr.createDataURL(4, 2);
+    $("pair-qr").hidden = false;
+  } catch {
+    $("pair-qr").hidden = true; // the link and the code still work
+  }
+  $("pair-panel").hidden = false;
 }
 
 // 20 Hz: poll polled devices, then send the device's command with the next seq.
@@ -269,6 +345,17 @@ function tick() {
     const pads = navigator.getGamepads ? [...navigator.getGamepads()].filter(Boolean) : [];
     const pad = app.deviceKind === "spacemouse" ? pads.find((p) => /3dconnexion|space/i.test(p.id)) : pads[0];
     if (pad) act(app.deviceKind === "gamepad" ? d.handle(snapshot(pad)) : d.handleGamepad(snapshot(pad)));
+  }
+  const perArm = Object.entries(app.armDevices);
+  if (perArm.length) { // VR on a two-arm task: one command per arm this device drives
+    const own = mine(armView());
+    for (const [arm, dev] of perArm) {
+      const c = own.includes(arm) ? dev.command() : null;
+      if (!c) continue;
+      app.seq += 1;
+      send({ type: "cmd", seq: app.seq, t: Date.now(), ...c, arm });
+    }
+    return;
   }
   const cmd = d.command();
   if (!cmd) return;
@@ -452,16 +539,23 @@ async function startXR() {
       if (pose) app.device.handle({ type: "xrpose", ...pick(pose.transform) });
       return;
     }
+    const perArm = Object.keys(app.armDevices).length > 0;
     const viewer = frame.getViewerPose(space);
     if (viewer && (!panel.placement || app.recenterWanted)) recenterXR(viewer.transform);
     for (const src of xrSession.inputSources) {
-      if (!src.gripSpace || src.handedness === "left") continue;
+      // One arm: the right controller drives it. Two arms: right -> "right", left -> "left".
+      const arm = armForHand(src.handedness, app.assigned?.task_info, mine(armView()));
+      if (!src.gripSpace || !arm) continue;
       const pose = frame.getPose(src.gripSpace, space);
       if (!pose) continue;
       const buttons = src.gamepad ? Array.from(src.gamepad.buttons, (b) => ({ pressed: b.pressed, value: b.value })) : [];
-      if (bEdge("B", buttons[5]?.pressed)) app.recenterWanted = true; // B (xr-standard 5): re-centre
-      if (bEdge("stick", buttons[3]?.pressed)) nextCamera(); // thumbstick click: the next camera layout
-      act(app.device.handle({ type: "xrinput", ...anchored(app.xrAnchor, pick(pose.transform)), buttons }));
+      if (src.handedness !== "left") { // the right controller's buttons steer the view
+        if (bEdge("B", buttons[5]?.pressed)) app.recenterWanted = true; // B (xr-standard 5): re-centre
+        if (bEdge("stick", buttons[3]?.pressed)) nextCamera(); // thumbstick click: the next camera layout
+      }
+      const input = { type: "xrinput", ...anchored(app.xrAnchor, pick(pose.transform)), buttons };
+      if (perArm) act(app.armDevices[arm].handle(input), arm);
+      else act(app.device.handle(input));
     }
     panel.draw(viewer, layer);
   };
@@ -533,6 +627,8 @@ $("task").addEventListener("change", fillRegions);
 $("success-btn").onclick = () => send({ type: "end", success: true });
 $("fail-btn").onclick = () => send({ type: "end", success: false });
 $("leave-btn").onclick = () => send({ type: "leave" });
+$("pair-btn").onclick = () => $("pair-btn").dataset.arm && send({ type: "pair_request", arm: $("pair-btn").dataset.arm });
+$("pair-close").onclick = () => ($("pair-panel").hidden = true);
 $("hid-btn").onclick = () => connectHid().catch((e) => ($("help").textContent = `3D mouse: ${e}`));
 $("xr-btn").onclick = () => startXR().catch((e) => ($("help").textContent = `XR: ${e}`));
 $("sm-mode-btn").onclick = () => {
