@@ -60,6 +60,7 @@ class RedisSessions:
         self.pairing = AsyncPairing(gw.redis)
         self.pending: dict[PoolKeys, dict[str, bytes]] = defaultdict(dict)
         self.flush_wanted = asyncio.Event()
+        self.flush_lock = asyncio.Lock()  # a command key deleted (ClearCommands) is never re-set by a flush
         self.relays: dict[PoolKeys, asyncio.Task[None]] = {}
         self.unreleased: set[tuple[PoolKeys, str, str]] = set()  # releases to retry once Redis is back
         self.queue_pools: set[PoolKeys] = set()  # pools whose queue gauge this gateway keeps fresh
@@ -71,10 +72,12 @@ class RedisSessions:
         self.pending[conn.pool][key] = session_command_encoder.encode(command)
         self.flush_wanted.set()
 
-    def clear_commands(self, pool: PoolKeys, session: str, arms: tuple[str, ...]) -> None:
-        """Forget unflushed commands of these arms (their keys are deleted next)."""
-        for arm in arms:
-            self.pending[pool].pop(pool.cmd(session, arm), None)
+    async def clear_commands(self, pool: PoolKeys, session: str, arms: tuple[str, ...]) -> None:
+        """Delete these arms' latest commands, unflushed ones included (after any flush in flight)."""
+        async with self.flush_lock:
+            for arm in arms:
+                self.pending[pool].pop(pool.cmd(session, arm), None)
+            await self.redis.delete(*(pool.cmd(session, arm) for arm in arms))
 
     async def flusher(self) -> None:
         """One MSET per pool carries every command that arrived since the last one (at most one flush
@@ -88,14 +91,15 @@ class RedisSessions:
                 await asyncio.sleep(wait)
             last = loop.time()
             self.flush_wanted.clear()
-            batches, self.pending = self.pending, defaultdict(dict)
-            for batch in batches.values():
-                if batch:
-                    try:
-                        await self.redis.mset(batch)
-                    except Exception as exc:
-                        reraise_if_cancelled(exc)
-                        log.warning("command flush failed: %s", exc)
+            async with self.flush_lock:
+                batches, self.pending = self.pending, defaultdict(dict)
+                for batch in batches.values():
+                    if batch:
+                        try:
+                            await self.redis.mset(batch)
+                        except Exception as exc:
+                            reraise_if_cancelled(exc)
+                            log.warning("command flush failed: %s", exc)
 
     # ------------------------------------------------------------ claims and releases
     async def claim(self, conn: Conn, effect: ClaimSlot) -> None:

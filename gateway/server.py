@@ -179,8 +179,7 @@ class Gateway:
         elif isinstance(effect, MembersChanged):
             await self.bus.members_changed(conn.pool, effect.session)
         elif isinstance(effect, ClearCommands):
-            self.bus.clear_commands(conn.pool, effect.session, effect.arms)
-            await self.redis.delete(*(conn.pool.cmd(effect.session, a) for a in effect.arms))
+            await self.bus.clear_commands(conn.pool, effect.session, effect.arms)
         elif isinstance(effect, FollowState):
             self.bus.follow(conn)
         elif isinstance(effect, RefreshCatalog):

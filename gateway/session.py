@@ -423,11 +423,14 @@ class Session:
         self.router = ArmRouter(arms_of(info), bound=arm)
         user = self.identity.user if self.identity else ""
         fields = (("arm", arm), ("user", user), ("device", self.device))
+        # In this order: the first device stops driving the arm, its last command goes, then the worker
+        # hears of the pairing (and takes this device's seqs from 0 without calling them stale).
         return [
             Send(Paired(session, task, region, worker, self.slot, arm, info)),
             FollowState(),
-            Control("pair", fields),
             MembersChanged(session),
+            ClearCommands(session, (self.router.key_of(arm),)),
+            Control("pair", fields),
         ]
 
     def members_changed(self, members: Mapping[str, str]) -> list[Effect]:
@@ -550,8 +553,8 @@ class Session:
         session, target = self.id, (self.worker, self.slot, self.id)
         unpairs: list[Effect] = [Control("unpair", (("arm", a),), target) for a in self.router.mine]
         holder = self.conn_id if self.member != PRIMARY else "1"
-        if self.router.mine:
-            unpairs.append(ClearCommands(session, tuple(self.router.key_of(a) for a in self.router.mine)))
+        if self.router.mine:  # its last commands go first: no stale seq of this device outlives it
+            unpairs.insert(0, ClearCommands(session, tuple(self.router.key_of(a) for a in self.router.mine)))
         effects = [
             *self._stop_video(),
             *unpairs,

@@ -183,7 +183,11 @@ class TickCore:
             return [SetView(slot, msg.session, cameras)] if held and cameras else []
         if msg.op in ("pair", "unpair"):  # a device of the session starts/stops driving an arm
             held = 0 <= slot < self.n and self.table.slots[slot].session == msg.session
-            return [EpisodeEvent(slot, msg.op, msg.arm, msg.user, msg.device)] if held else []
+            if not held:
+                return []
+            if msg.arm in self.arms:  # another device's seqs start over: none of its commands is stale
+                self.seqs[slot * self.n_arms + self.arms.index(msg.arm)] = -1
+            return [EpisodeEvent(slot, msg.op, msg.arm, msg.user, msg.device)]
         why = self.table.apply(msg.op, slot, msg.session, {"user": msg.user, "device": msg.device})
         if why is None:
             return []

@@ -95,8 +95,12 @@ def paired(arm: str = "left") -> Session:
         "arm": arm,
         "task_info": CATALOG["two_arm_lift"],
     }
-    assert FollowState() in out and MembersChanged("sid1") in out
-    assert Control("pair", (("arm", arm), ("user", "ada"), ("device", "phone"))) in out
+    assert FollowState() in out
+    # The first device stops driving the arm, its last command goes, then the worker is told.
+    key = "" if arm == "right" else arm
+    pair_op = Control("pair", (("arm", arm), ("user", "ada"), ("device", "phone")))
+    order = [out.index(e) for e in (MembersChanged("sid1"), ClearCommands("sid1", (key,)), pair_op)]
+    assert order == sorted(order)
     assert s.phase is Phase.ASSIGNED and s.id == "sid1" and s.conn_id == "conn2"
     return s
 

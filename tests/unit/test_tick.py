@@ -155,6 +155,19 @@ def test_pair_and_unpair_are_episode_events_of_the_holder_only(core: TickCore) -
     assert core.reads() == [(1, "s1")] and core.table.slots[1].episode == 0  # the episode goes on
 
 
+def test_a_newly_paired_devices_low_seqs_are_not_stale(core: TickCore) -> None:
+    """The first device's seq was 50; the paired device counts from 1 on the same arm."""
+    tick(core, {1: pose([0, 0, 0], seq=50)})
+    assert core.seqs[1] == 50
+    core.control(op("pair", 1, "s1", arm="main"))
+    tick(core, {1: pose([0.01, 0, 0], seq=1)})
+    assert core.seqs[1] == 1
+    tick(core, {1: pose([0.01, 0, 0], seq=0)})  # still stale within one device
+    assert core.seqs[1] == 1
+    core.control(op("pair", 1, "s1", arm="ghost"))  # an arm the task lacks: nothing reset
+    assert core.seqs[1] == 1
+
+
 def test_detach_all_on_reregistration(core: TickCore) -> None:
     attach(core, 3, "s3")
     assert core.detach_all() == [
