@@ -12,6 +12,7 @@ the user's token in the URL fragment (`#token=`), as a join link carries it.
 
 from __future__ import annotations
 
+import os
 import re
 import time
 from collections.abc import Iterator
@@ -88,12 +89,14 @@ def first_page(ctx: object, platform: object, user: str, task: str, device: str 
     return page
 
 
-def pair_second_page(ctx: object, first: object, user: str) -> object:
+def pair_second_page(ctx: object, first: object, user: str, shot: Path | None = None) -> object:
     """Click "Pair a second device" on `first`, then open its link (as shown) on a new page."""
     first.click("#pair-btn")  # type: ignore[attr-defined]
     first.wait_for_selector("#pair-panel:not([hidden])", timeout=5_000)  # type: ignore[attr-defined]
     assert first.is_visible("#pair-qr"), "the pairing link must be shown as a QR code"  # type: ignore[attr-defined]
     assert first.evaluate("document.getElementById('pair-qr').naturalWidth") > 50  # type: ignore[attr-defined]
+    if shot is not None:
+        first.locator("#pair-panel").screenshot(path=str(shot))  # type: ignore[attr-defined]
     link = first.get_attribute("#pair-link", "href")  # type: ignore[attr-defined]
     code = first.inner_text("#pair-code")  # type: ignore[attr-defined]
     assert f"pair={code}" in link and "session=" in link
@@ -110,12 +113,18 @@ def hold(page: object, key: str, seconds: float) -> None:
     page.keyboard.up(key)  # type: ignore[attr-defined]
 
 
-def test_second_page_takes_over_the_one_arm_and_gives_it_back(browser: object, platform: object) -> None:
+def test_second_page_takes_over_the_one_arm_and_gives_it_back(
+    browser: object, platform: object, tmp_path: Path
+) -> None:
+    """COBALT_UPDATE_SCREENSHOT=1 writes the pairing panel to docs/pairing.png (docs/devices.md)."""
+    shot = (
+        ROOT / "docs" / "pairing.png" if os.environ.get("COBALT_UPDATE_SCREENSHOT") else tmp_path / "pair.png"
+    )
     ctx = browser.new_context()  # type: ignore[attr-defined]
     try:
         a = first_page(ctx, platform, "ada", "lift")
         assert a.is_visible("#pair-btn") and not a.is_visible("#hud-arm-row")  # one arm: no arm cell yet
-        b = pair_second_page(ctx, a, "ada")
+        b = pair_second_page(ctx, a, "ada", shot)
         assert b.inner_text("#hud-arm") == "main (paired device)"
         a.wait_for_function("window.cobalt.arms && window.cobalt.arms.mine.length === 0", timeout=5_000)
         assert a.inner_text("#hud-arm").startswith("none: a paired device drives main")
@@ -218,4 +227,3 @@ def wait_for(cond: object, what: str, timeout: float = 8.0) -> None:
         if time.monotonic() > deadline:
             raise AssertionError(what)
         time.sleep(0.1)
-
