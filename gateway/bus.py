@@ -204,8 +204,10 @@ class RedisSessions:
 
     async def join_arm(self, conn: Conn, effect: JoinArm) -> None:
         pool = pool_keys(effect.task, effect.region)
-        status, where = await self.pairing.join_arm(pool, effect.session, effect.arm, conn.session.conn_id)
-        await self.gw.apply_all(conn, conn.session.arm_joined(status, where))
+        status, where, last_seq = await self.pairing.join_arm(
+            pool, effect.session, effect.arm, conn.session.conn_id, effect.key
+        )
+        await self.gw.apply_all(conn, conn.session.arm_joined(status, where, last_seq))
 
     async def members_changed(self, pool: PoolKeys, sid: str) -> None:
         """Tell this gateway's devices of `sid` who drives which arm now (others poll: housekeeping)."""

@@ -107,12 +107,14 @@ class ConsumePairCode:
 @dataclass(frozen=True)
 class JoinArm:
     """Become the member driving `arm` of `session` in pool task/region (refused when another device
-    took it or the session ended), then call `Session.arm_joined(status, where)`."""
+    took it or the session ended), then call `Session.arm_joined(status, where, last_seq)` with the seq
+    of the arm's latest command (`key`: its command key's arm part; -1: none)."""
 
     task: str
     region: str
     session: str
     arm: str
+    key: str = ""
 
 
 @dataclass(frozen=True)

@@ -98,6 +98,10 @@ COMMAND_RATE_HZ = 20.0
 RATE_LIMIT_FACTOR = 2.0  # commands beyond 2x the control rate are dropped
 MAX_PAIR_FAILURES = 5  # failed `pair_join`s per connection before it must reconnect (no code guessing)
 PRIMARY = "primary"  # the members-hash field of a session's first device
+# A paired device's seqs go to the worker this far above the arm's last command: the first device, on
+# another gateway, may send a few more before it hears of the pairing (<= 40/s for ~0.25 s), and
+# none of the new device's commands may look older than those (the worker drops lower seqs).
+SEQ_GAP = 1_000_000
 _PAIR_REFUSALS = {
     "forbidden_user": (ErrorCode.PAIR_FORBIDDEN, "this pairing code belongs to another user"),
     "wrong_session": (ErrorCode.PAIR_FORBIDDEN, "this pairing code is for another session"),
@@ -159,6 +163,7 @@ class Session:
         self._pair_failures = 0
         self._pairing: tuple[str, str, str, str] | None = None  # (task, region, session, arm) being joined
         self._pair_device = "phone"
+        self._seq_base = 0  # added to this connection's seqs on the way to the worker (paired: SEQ_GAP)
         self.last_seq = -1
         self.commands_dropped = 0
         self.errors: dict[str, int] = {}
@@ -316,7 +321,7 @@ class Session:
             return []  # stale or duplicate: latest-value semantics keep only newer commands
         self.last_seq = msg.seq
         command = SessionCommand(
-            seq=msg.seq,
+            seq=msg.seq + self._seq_base,
             t_sent=msg.t,
             t_recv=now_ms,
             mode=msg.mode,
@@ -347,7 +352,7 @@ class Session:
     def _with_gripper(self, arm: str, now_ms: float) -> SessionCommand:
         """The arm's last command with its new gripper state (a gripper change alone holds it still)."""
         last = self.router.last.get(arm) or SessionCommand(
-            seq=max(self.last_seq, 0), t_sent=now_ms, t_recv=now_ms, mode="twist"
+            seq=max(self.last_seq, 0) + self._seq_base, t_sent=now_ms, t_recv=now_ms, mode="twist"
         )
         command = msgspec.structs.replace(last, gripper_closed=self.router.gripper.get(arm, False))
         self.router.last[arm] = command
@@ -403,10 +408,12 @@ class Session:
         if task not in self._catalog() or arm not in arms_of(self._catalog()[task]):
             return self._pair_refused("ended")
         self._pairing = (task, region, session, arm)
-        return [JoinArm(task, region, session, arm)]
+        key = "" if arm == arms_of(self._catalog()[task])[0] else arm
+        return [JoinArm(task, region, session, arm, key)]
 
-    def arm_joined(self, status: str, where: str = "") -> list[Effect]:
-        """JoinArm's answer: `ok` with the session's `worker:slot`, `taken` or `ended`."""
+    def arm_joined(self, status: str, where: str = "", last_seq: int = -1) -> list[Effect]:
+        """JoinArm's answer: `ok` with the session's `worker:slot` and the seq of the arm's latest
+        command (-1: none), `taken` or `ended`."""
         pairing, self._pairing = self._pairing, None
         if pairing is None or not pairing[2]:
             return []
@@ -420,6 +427,7 @@ class Session:
         self.id, self.task, self.region, self.device = session, task, region, self._pair_device
         self.worker, self.slot = worker, int(slot) if slot.isdigit() else -1
         self.phase, self.member, self.last_seq = Phase.ASSIGNED, f"arm:{arm}", -1
+        self._seq_base = last_seq + SEQ_GAP if last_seq >= 0 else 0
         self.router = ArmRouter(arms_of(info), bound=arm)
         user = self.identity.user if self.identity else ""
         fields = (("arm", arm), ("user", user), ("device", self.device))
@@ -562,7 +570,7 @@ class Session:
             MembersChanged(session),
         ]
         self.phase, self.worker, self.slot, self.member = Phase.READY, "", -1, ""
-        self.router = ArmRouter()
+        self.router, self._seq_base = ArmRouter(), 0
         if self.id == self.conn_id or self.id.startswith(f"{self.conn_id}."):  # the first device
             self._rejoins += 1  # its next join is a new session: the old one lives on with the others
             self.id = f"{self.conn_id}.{self._rejoins}"

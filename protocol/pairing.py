@@ -8,7 +8,8 @@ not evicted it yet. Two devices racing with one code: exactly one gets `ok`.
 
 Members (`PoolKeys.members(session)`): "primary" while the first device is there, "arm:<arm>" -> the
 connection id of the paired device driving it. `join_arm` takes an arm only while the session still
-holds its slot and no other device drives that arm; `leave` removes a member only while it is still
+holds its slot and no other device drives that arm (and says the seq of the arm's latest command, so
+the new device's seqs can start above it); `leave` removes a member only while it is still
 the holder and returns how many remain, so the last one out releases the slot. Each script touches
 one pool's keys (one hash tag) or one code key, so it runs unchanged on Redis Cluster.
 """
@@ -36,12 +37,17 @@ if tonumber(rec.expires) == nil or tonumber(rec.expires) <= tonumber(ARGV[3]) th
 return {'ok', raw}
 """
 
-# KEYS: members, sessions | ARGV: session, arm, member
+# KEYS: members, sessions, the arm's command key | ARGV: session, arm, member
 _JOIN_ARM = """
 local where = redis.call('HGET', KEYS[2], ARGV[1])
 if not where then return {'ended'} end
 if redis.call('HSETNX', KEYS[1], 'arm:' .. ARGV[2], ARGV[3]) == 0 then return {'taken'} end
-return {'ok', where}
+local seq, cur = -1, redis.call('GET', KEYS[3])
+if cur then
+  local ok, c = pcall(cjson.decode, cur)
+  if ok and type(c) == 'table' and tonumber(c.seq) then seq = tonumber(c.seq) end
+end
+return {'ok', where, tostring(seq)}
 """
 
 # KEYS: members | ARGV: field, holder
@@ -90,10 +96,17 @@ class AsyncPairing:
         status = _text(reply[0])
         return status, (json.loads(_text(reply[1])) if status == "ok" else None)
 
-    async def join_arm(self, pool: PoolKeys, session: str, arm: str, member: str) -> tuple[str, str]:
-        """(status, "worker:slot"): `ok`, `taken` (another device drives the arm) or `ended`."""
-        reply = await self._join_arm(keys=[pool.members(session), pool.sessions], args=[session, arm, member])
-        return _text(reply[0]), (_text(reply[1]) if len(reply) > 1 else "")
+    async def join_arm(
+        self, pool: PoolKeys, session: str, arm: str, member: str, key: str = ""
+    ) -> tuple[str, str, int]:
+        """(status, "worker:slot", seq of the arm's latest command or -1): `ok`, `taken` (another
+        device drives the arm) or `ended`. `key`: the arm's command key part (`PoolKeys.cmd`)."""
+        keys = [pool.members(session), pool.sessions, pool.cmd(session, key)]
+        reply = await self._join_arm(keys=keys, args=[session, arm, member])
+        status = _text(reply[0])
+        if status != "ok":
+            return status, "", -1
+        return status, _text(reply[1]), int(float(_text(reply[2])))
 
     async def add_primary(self, pool: PoolKeys, session: str) -> None:
         await self.redis.hset(pool.members(session), "primary", "1")

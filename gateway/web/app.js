@@ -156,6 +156,7 @@ function onMessage(m) {
       break;
     case "arms": // a device paired or left: which arms this one drives now
       app.arms = m;
+      app.meter.reset(); // the state's seq may have been another device's (docs/protocol.md, "Pairing")
       showArms();
       break;
     case "pair_code":

@@ -11,6 +11,7 @@ from gateway.arms import ArmRouter, arms_of, paired_arms
 from gateway.auth import TokenVerifier, create_token
 from gateway.session import (
     MAX_PAIR_FAILURES,
+    SEQ_GAP,
     ClaimSlot,
     ClearCommands,
     ConsumePairCode,
@@ -79,12 +80,13 @@ def record(arm: str = "left", user: str = "ada", task: str = "two_arm_lift") -> 
     return {"user": user, "session": "sid1", "task": task, "region": "local", "arm": arm, "expires": T0 + 1}
 
 
-def paired(arm: str = "left") -> Session:
+def paired(arm: str = "left", last_seq: int = -1) -> Session:
     """A second connection of the same user, joined as `arm` of sid1."""
     s = hello("conn2")
     assert s.receive(msg(type="pair_join", code="abcd2345"), T0) == [ConsumePairCode("ABCD2345", None)]
-    assert s.pair_code_consumed("ok", record(arm)) == [JoinArm("two_arm_lift", "local", "sid1", arm)]
-    out = s.arm_joined("ok", "w1:2")
+    key = "" if arm == "right" else arm  # the first arm's command key is today's
+    assert s.pair_code_consumed("ok", record(arm)) == [JoinArm("two_arm_lift", "local", "sid1", arm, key)]
+    out = s.arm_joined("ok", "w1:2", last_seq)
     assert sent(out)[0] == {
         "type": "paired",
         "session": "sid1",
@@ -97,7 +99,6 @@ def paired(arm: str = "left") -> Session:
     }
     assert FollowState() in out
     # The first device stops driving the arm, its last command goes, then the worker is told.
-    key = "" if arm == "right" else arm
     pair_op = Control("pair", (("arm", arm), ("user", "ada"), ("device", "phone")))
     order = [out.index(e) for e in (MembersChanged("sid1"), ClearCommands("sid1", (key,)), pair_op)]
     assert order == sorted(order)
@@ -170,6 +171,19 @@ def test_paired_device_drives_only_its_arm_and_the_first_device_loses_it() -> No
     assert errors(a.receive(cmd(1, "left"), T0)) == ["not_your_arm"]
     assert a.receive(cmd(2), T0)[0].arm == ""
     assert errors(b.receive(msg(type="pair_request", arm="left"), T0)) == ["invalid_message"]
+
+
+def test_paired_seqs_go_above_the_arms_last_command() -> None:
+    """The first device's last command on the arm had seq 5000: the new device's seq 1 must not look
+    older to the worker (the first device, on another gateway, may send a few more meanwhile)."""
+    b = paired("left", last_seq=5000)
+    (store,) = b.receive(cmd(1), T0)
+    assert store.command.seq == 5000 + SEQ_GAP + 1
+    (grip,) = b.receive(msg(type="gripper", closed=True), T0)
+    assert grip.command.seq == 5000 + SEQ_GAP + 1
+    assert b.receive(cmd(1), T0) == []  # its own stale seqs are still dropped
+    b.leave()
+    assert paired("left").receive(cmd(1), T0)[0].command.seq == 1  # no command on the arm yet: as sent
 
 
 def test_paired_device_leaving_releases_its_arm_not_the_slot() -> None:
