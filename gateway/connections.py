@@ -39,9 +39,10 @@ async def serve_connection(gw: Gateway, ws: ServerConnection) -> None:
         gw.gating,
         gw.study,
         gw.assignments,
+        pair_ttl_s=gw.settings.pair_code_ttl_s,
     )
     conn = Conn(ws, session)
-    gw.conns[conn.session.id] = conn
+    gw.conns[conn.session.conn_id] = conn  # by connection: paired devices share a session id
     sock = ws.transport.get_extra_info("socket")
     if sock is not None:  # bound what the kernel holds for a slow client: fresh state beats stale
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
@@ -76,4 +77,4 @@ async def _disconnected(gw: Gateway, conn: Conn) -> None:
     except redis.RedisError as exc:  # the release is queued for retry (see RedisSessions.release)
         log.warning("releasing %s after its disconnect: %s", conn.session.id, exc)
     finally:
-        gw.conns.pop(conn.session.id, None)
+        gw.conns.pop(conn.session.conn_id, None)

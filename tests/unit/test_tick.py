@@ -20,6 +20,7 @@ from worker.tick import (
     SWEEP_TICKS,
     Drain,
     EndEpisode,
+    EpisodeEvent,
     Keyframe,
     Outcome,
     ResetSlot,
@@ -142,6 +143,29 @@ def test_bad_control_messages_do_nothing(core: TickCore) -> None:
     assert core.control(op("attach", 9, "s")) == []  # no such slot
     assert core.control(op("keyframe", 1, "s2")) == []  # not the holder's
     assert core.control(op("keyframe", 1, "s1")) == [Keyframe(1)]
+
+
+def test_pair_and_unpair_are_episode_events_of_the_holder_only(core: TickCore) -> None:
+    paired = op("pair", 1, "s1", arm="left", user="ada", device="phone")
+    assert paired.fields()["arm"] == "left"
+    assert core.control(paired) == [EpisodeEvent(1, "pair", "left", "ada", "phone")]
+    assert core.control(op("unpair", 1, "s1", arm="left")) == [EpisodeEvent(1, "unpair", "left", "", "")]
+    assert core.control(op("pair", 1, "s2", arm="left")) == []  # not the holder's
+    assert core.control(op("pair", 7, "s1", arm="left")) == []  # no such slot
+    assert core.reads() == [(1, "s1")] and core.table.slots[1].episode == 0  # the episode goes on
+
+
+def test_a_newly_paired_devices_low_seqs_are_not_stale(core: TickCore) -> None:
+    """The first device's seq was 50; the paired device counts from 1 on the same arm."""
+    tick(core, {1: pose([0, 0, 0], seq=50)})
+    assert core.seqs[1] == 50
+    core.control(op("pair", 1, "s1", arm="main"))
+    tick(core, {1: pose([0.01, 0, 0], seq=1)})
+    assert core.seqs[1] == 1
+    tick(core, {1: pose([0.01, 0, 0], seq=0)})  # still stale within one device
+    assert core.seqs[1] == 1
+    core.control(op("pair", 1, "s1", arm="ghost"))  # an arm the task lacks: nothing reset
+    assert core.seqs[1] == 1
 
 
 def test_detach_all_on_reregistration(core: TickCore) -> None:
