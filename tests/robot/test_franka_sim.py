@@ -63,7 +63,8 @@ class Station:
             "64x64",
         ]
         env = {**self.plat.env, "COBALT_ROBOT_LIMITS": json.dumps(LIMITS)}
-        self.plat.procs["robot"] = subprocess.Popen(argv, env=env, cwd=ROOT)
+        # Through the platform's launcher, so `plat.stop()` stops it (SIGINT, then kill) with the rest.
+        self.plat.procs["robot"] = self.plat.processes.spawn("worker robot", argv, env, cwd=ROOT)
         self.plat.wait_workers(1, task=STATION, timeout=90)
 
     def reflex(self) -> None:
