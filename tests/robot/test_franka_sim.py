@@ -79,6 +79,17 @@ class Station:
         ((_, fields),) = r.xrevrange(pool.state(sessions[0].decode()), count=1)
         return json.loads(fields[b"m"])
 
+    def first_state(self, cond: Callable[[dict[str, Any]], bool]) -> dict[str, Any]:
+        """The oldest state still in the stream that satisfies `cond` (newest session)."""
+        r = redis.Redis.from_url(self.plat.redis_url)
+        pool = PoolKeys(STATION, "local")
+        (session,) = r.hkeys(pool.sessions)[:1]
+        for _, fields in r.xrange(pool.state(session.decode())):
+            state = json.loads(fields[b"m"])
+            if state.get("type") == "state" and cond(state):
+                return state
+        raise AssertionError("no such state in the stream")
+
 
 @pytest.fixture(scope="module")
 def station(redis_server: RedisServer) -> Iterator[Station]:
@@ -242,6 +253,32 @@ async def test_silence_holds_the_arm(station: Station) -> None:
     await leave(client)
 
 
+async def test_a_hold_stops_the_arm_where_it_is(station: Station) -> None:
+    """Silence mid-motion: the arm brakes where it is instead of running on to its last target."""
+    client = await join(station)
+    start = await settle(client)
+    k0 = COUNTS.get(id(client), 0)
+
+    async def fast(i: int) -> None:  # 0.1 m/s forward: the arm trails its target at this speed
+        await client.pose([min(0.08, 0.005 * (i - k0)), 0.0, 0.0])
+
+    await drive(client, 0.8, fast)
+    held = await wait_state(client, lambda s: s["hold"] == "stale_command", "a stale-command hold")
+    rest = await settle(client)
+    travel = float(np.linalg.norm(ee(rest) - ee(held)))
+    print(f"travel after the hold: {1000 * travel:.1f} mm")  # pytest -s shows it (docs/robot.md)
+    assert travel < 0.005, f"the arm went on {1000 * travel:.1f} mm after the hold"
+    assert ee(rest)[0] - ee(start)[0] > 0.005, "the arm never moved: nothing was stopped"
+    # Control resumes from where it stopped (no fault from preempting the stop motion).
+    k1 = COUNTS.get(id(client), 0)
+    await drive(
+        client, 1.5, lambda i: client.pose([min(0.1, 0.005 * (i - k0)), -min(0.02, 0.001 * (i - k1)), 0.0])
+    )
+    moved = await settle(client)
+    assert moved["fault"] is None and ee(moved)[1] < ee(rest)[1] - 0.01, "control did not resume"
+    await leave(client)
+
+
 async def test_estop_stops_the_arm_until_reset(station: Station) -> None:
     client = await join(station)
     start = await settle(client)
@@ -311,8 +348,10 @@ async def test_the_episodes_are_recorded_with_the_robots_state_and_clock(station
     files = list(Path(station.plat.env["COBALT_DATA_DIR"]).glob(f"{STATION}-*.hdf5"))
     assert files, "no dataset written"
     with h5py.File(files[0], "r") as f:
-        demos = list(f["data"])
-        demo = f["data"][demos[-1]]
+        # The episode this test ended (a step of the next one may be recorded before the leave).
+        ended = [d for d in f["data"].values() if d.attrs["end_reason"] == "end"]
+        assert ended, "the ended episode is not in the dataset"
+        demo = ended[-1]
         robot_time = demo["obs"]["robot_time"][:, 0]
         assert demo["obs"]["robot0_joint_pos"].shape[1] == 7
         assert np.all(np.diff(robot_time) >= 0) and robot_time[-1] > robot_time[0]
@@ -324,15 +363,21 @@ async def test_the_gateway_dying_holds_the_arm(station: Station) -> None:
     await drive(client, 1.0, lambda i: client.pose([0.0, 0.0, 0.002 * i]))  # moving when it dies
     station.plat.procs["gateway"].kill()
 
-    def held() -> bool:
-        return station.latest_state()["hold"] == "stale_command"
+    at_hold: list[dict[str, Any]] = []
+
+    def held() -> bool:  # the stream keeps ~3 s of states: catch the hold's first one while it is there
+        with contextlib.suppress(AssertionError):
+            at_hold.append(station.first_state(lambda s: s["hold"] == "stale_command"))
+        return bool(at_hold)
 
     wait_for(held, 20, "the arm held after the gateway died")
-    # The arm finishes the way to its last target (it lags it on this loaded machine), then rests.
+    # The arm stops where it was when the hold began (it no longer runs on to its last target).
     time.sleep(2.0)
     first = station.latest_state()
     time.sleep(1.5)
     last = station.latest_state()
     assert last["tick"] > first["tick"] and last["hold"] == "stale_command"
     assert np.linalg.norm(ee(last) - ee(first)) < 0.003, "the arm moved after the gateway died"
-    assert np.linalg.norm(ee(last) - np.array(last["robot"]["target"]["p"])) < 0.005  # on its last target
+    travel = float(np.linalg.norm(ee(last) - ee(at_hold[0])))
+    print(f"travel after the hold: {1000 * travel:.1f} mm")  # pytest -s shows it (docs/robot.md)
+    assert travel < 0.005, f"the arm went on {1000 * travel:.1f} mm after the hold"

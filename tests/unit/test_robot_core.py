@@ -184,6 +184,64 @@ def test_silence_holds_the_arm_after_the_stale_window() -> None:
     assert state(out)["hold"] is None and of(out, MoveTo)
 
 
+def _moving_then(st: Station, hold: str, lag: np.ndarray) -> tuple[list, RobotReading]:
+    """Drive the arm forward, then enter `hold` while the real arm lags its target by `lag`."""
+    for i in range(10):
+        out = st.pose([0.005 * i, 0.0, 0.0])
+        assert of(out, MoveTo)
+    behind = reading(st.arm - lag)
+    if hold == "stale_command":
+        last = pose(st.seq, [0.045, 0.0, 0.0], st.now - DT_MS)
+        for _ in range(math.ceil(LIM.stale_command_ms / DT_MS) + 1):
+            out = st.tick(last, reading=behind)
+            if state(out)["hold"] == hold:
+                break
+    elif hold == "stale_video":
+        out = st.pose([0.05, 0.0, 0.0], reading=behind, video_ms=st.now - LIM.stale_video_ms - 1)
+    elif hold == "link_lost":
+        out = st.pose([0.05, 0.0, 0.0], reading=behind, link_ok=False)
+    else:  # cutoff: a 3.5x jump
+        out = st.pose([0.045 + 3.5 * LIM.max_lin_speed * LIM.dt, 0.0, 0.0], reading=behind)
+    return out, behind
+
+
+@pytest.mark.parametrize("hold", ["stale_command", "stale_video", "link_lost", "cutoff"])
+def test_a_hold_stops_the_arm_where_it_is_not_at_its_last_target(hold: str) -> None:
+    st = Station()
+    lag = np.array([0.02, 0.0, 0.0])  # franky-sim's arm trails its target by ~2 cm at speed
+    out, behind = _moving_then(st, hold, lag)
+    assert of(out, Stop) == [Stop(hold)] and not of(out, MoveTo)
+    if hold != "link_lost":  # nothing is published without Redis
+        assert state(out)["hold"] == hold
+        assert np.allclose(state(out)["robot"]["target"]["p"], behind.ee_pos, atol=1e-5)
+    again = {
+        "stale_command": {},
+        "stale_video": {"video_ms": 0.0},
+        "link_lost": {"link_ok": False},
+        "cutoff": {"command": pose(st.seq, [0.2, 0.0, 0.0], st.now)},
+    }[hold]
+    out = st.tick(reading=behind, **again)  # held on: one stop is enough
+    assert not of(out, Stop) and not of(out, MoveTo)
+
+
+def test_control_resumes_after_a_hold_from_where_the_arm_stopped() -> None:
+    st = Station()
+    _, behind = _moving_then(st, "stale_command", np.array([0.02, 0.0, 0.0]))
+    out = st.pose([0.05, 0.0, 0.0], reading=behind)
+    (move,) = of(out, MoveTo)
+    step = LIM.max_lin_accel * LIM.dt * LIM.dt  # from rest: one cycle of bounded acceleration
+    assert np.linalg.norm(move.pos - behind.ee_pos) <= step + 1e-9
+
+
+def test_leaving_while_the_arm_moves_stops_it() -> None:
+    st = Station()
+    for i in range(5):
+        st.pose([0.005 * i, 0.0, 0.0])
+    out = st.tick(control=[{"op": "detach", "slot": "0", "session": "s1"}])
+    assert of(out, Stop) == [Stop("no_session")]
+    assert not of(st.tick(), Stop)
+
+
 def test_staleness_is_measured_on_the_workers_clock_not_the_gateways() -> None:
     st = Station()
     for _ in range(5):  # the gateway's clock is 10 s behind: every command is still new to us

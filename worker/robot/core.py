@@ -21,8 +21,10 @@ Safety, stricter than in simulation, in this order of precedence each cycle:
    speed per cycle, the 3× velocity cut-off), then `Tracker`: bounded speed and acceleration in the
    robot frame.
 
-Holding means no new target: the arm settles on the last one, which is at most one cycle of bounded
-motion ahead of it. Every cycle while a session is attached is recorded, holds included.
+Holding stops the arm where it is: the cycle that enters a hold (stale command or video, Redis lost,
+the cut-off, no command yet) emits `Stop`, the driver brakes within the arm's limits, and the target
+follows the measured pose until control resumes from there. Every cycle while a session is attached
+is recorded, holds included.
 """
 
 from __future__ import annotations
@@ -175,6 +177,7 @@ class RobotCore:
         self._seen: tuple[int, float, bool] | None = None  # (seq, t_recv, gripper) of the last new command
         self._seen_ms = nan  # worker time it was first seen
         self._gripper_sent: bool | None = None
+        self._moving = False  # a motion was commanded since the last stop
         self._seq = -1
         self._times = (nan, nan)
         self._target = (self.tracker.pos.copy(), self.tracker.quat.copy())
@@ -188,6 +191,7 @@ class RobotCore:
         if stops and not self.estop:
             self.tracker.halt()
             effects.append(Stop("estop"))
+            self._moving = False
         self.estop = self.estop or bool(stops)
         last_stop = stops[-1] if stops else -1
         for i, fields in enumerate(inp.control):
@@ -208,6 +212,9 @@ class RobotCore:
             self._rebase(reading)
         slot = self.table.slots[0]
         if not slot.active:
+            if self._moving:  # the operator left while the arm moved: it stops where it is
+                effects.append(Stop("no_session"))
+                self._moving = False
             self._rebase(reading)  # the next operator starts from where the arm really is
             self.tick += 1
             return effects
@@ -224,20 +231,34 @@ class RobotCore:
             tpos, tquat, tgrip = self.controller.update([cmd], _ONE, ctl_now)
             if self.controller.cutoff[0]:
                 self.hold = Hold.CUTOFF
-            pos, q = self.tracker.step(tpos[0], tquat[0])
-            self._target = (pos, q)
-            effects.append(MoveTo(pos, q))
+            else:
+                pos, q = self.tracker.step(tpos[0], tquat[0])
+                self._target = (pos, q)
+                effects.append(MoveTo(pos, q))
+                self._moving = True
             closed = bool(tgrip[0] >= 0.5)
             if closed != self._gripper_sent:
                 self._gripper_sent = closed
                 effects.append(SetGripper(closed))
-        elif self.hold not in (Hold.ESTOP, Hold.FAULT):
-            self.tracker.halt()  # the arm settles on the last target, at rest
+        if self.hold in (Hold.ESTOP, Hold.FAULT):
+            self._moving = False  # stopped above, or by the arm's own reflex
+        elif self.hold is not None:
+            effects += self._stop_in_place(reading)
         effects.append(self._record(inp, cmd))
         slot.step += 1
         if inp.link_ok:
             effects.append(Publish(slot.session, self._state(inp, slot.episode, slot.step)))
         self.tick += 1
+        return effects
+
+    def _stop_in_place(self, reading: RobotReading) -> list[Effect]:
+        """A hold stops the arm where it is: the arm lags its target (by ~2 cm at speed on franky-sim),
+        so merely sending no new target would let it run on to the last one."""
+        effects: list[Effect] = [Stop(str(self.hold))] if self._moving else []
+        self._moving = False
+        # Follow the arm while it brakes, so control resumes from where it came to rest.
+        self.tracker.reset(reading.ee_pos, reading.ee_quat)
+        self._target = (self.tracker.pos.copy(), self.tracker.quat.copy())
         return effects
 
     def _gate(self, inp: TickInput) -> Hold | None:

@@ -203,8 +203,11 @@ class RobotWorker:
         for effect in effects:
             if isinstance(effect, Stop):
                 self.driver.stop()
-                robot_metrics.ESTOPS.labels(*self._labels).inc()
-                log.warning("estop: the arm is stopped until the operator sends reset")
+                if effect.reason == "estop":
+                    robot_metrics.ESTOPS.labels(*self._labels).inc()
+                    log.warning("estop: the arm is stopped until the operator sends reset")
+                else:
+                    log.info("hold (%s): the arm stops where it is", effect.reason)
             elif isinstance(effect, Recover):
                 ok = self.driver.recover()
                 log.info("operator reset: error recovery %s", "succeeded" if ok else "failed")
