@@ -408,6 +408,7 @@ class Session:
             engaged=msg.engaged,
             twist=msg.twist,
             gripper_closed=self.router.gripper.get(arm, False),
+            frame=msg.frame,
         )
         self.router.last[arm] = command
         return [StoreCommand(command, self.router.key_of(arm))]

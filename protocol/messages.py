@@ -29,6 +29,7 @@ Timestamp = Annotated[float, Meta(ge=0.0, le=1e13)]  # ms since the Unix epoch
 Seq = Annotated[int, Meta(ge=0, le=2**53)]
 CameraName = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_.-]{1,32}$")]
 MAX_TILED_CAMERAS = 3  # side by side in one picture: more would make each too small to drive by
+FrameTick = Annotated[int, Meta(ge=-1, le=2**53)]
 
 DEVICES = ("keyboard", "gamepad", "spacemouse", "phone", "vr", "script", "policy")
 Device = Literal["keyboard", "gamepad", "spacemouse", "phone", "vr", "script", "policy"]
@@ -111,6 +112,9 @@ class Cmd(Struct, frozen=True, tag="cmd", omit_defaults=True):
     # device's bound arm, otherwise the task's first). Last and omitted at None: single-arm bytes
     # are unchanged.
     arm: Name | None = None
+    # The worker tick of the newest video frame the operator saw (-1: none yet); absent from clients
+    # that show no video. A robot station holds the arm when that frame is stale (docs/robot.md).
+    frame: FrameTick | None = None
 
 
 class Gripper(Struct, frozen=True, tag="gripper", omit_defaults=True):
@@ -346,6 +350,7 @@ class SessionCommand(Struct, frozen=True):
     engaged: bool = False
     twist: Twist | None = None
     gripper_closed: bool = False
+    frame: int | None = None  # the client's newest displayed frame's tick (Cmd.frame), None: not reported
 
 
 session_command_encoder = msgspec.json.Encoder()

@@ -279,6 +279,63 @@ async def test_a_hold_stops_the_arm_where_it_is(station: Station) -> None:
     await leave(client)
 
 
+async def pose_seen(client: Client, p: list[float], frame: int) -> None:
+    """A pose command that reports the newest video frame the operator saw (a worker tick)."""
+    client.seq += 1
+    await client.send(
+        {
+            "type": "cmd",
+            "seq": client.seq,
+            "t": time.time() * 1000,
+            "mode": "pose",
+            "pose": {"p": p, "q": [1, 0, 0, 0]},
+            "engaged": True,
+            "frame": frame,
+        }
+    )
+
+
+async def test_the_operators_frozen_video_holds_the_arm(station: Station) -> None:
+    """The client reports its newest frame; this one stands in the newest state's tick for it (the
+    worker stamps each cycle's frame with that cycle's tick), then freezes it."""
+    client = await join(station)
+    await settle(client)
+
+    def newest() -> int:
+        return int(client.states[-1]["tick"]) if client.states else -1
+
+    k0 = COUNTS.get(id(client), 0)
+
+    def push(i: int) -> list[float]:
+        return [0.0, min(0.03, 0.001 * (i - k0)), 0.0]
+
+    live = await wait_state(
+        client,
+        lambda s: s["hold"] is None,
+        "control with fresh video",
+        command=lambda i: pose_seen(client, push(i), newest()),
+    )
+    frozen = newest()
+    held = await wait_state(
+        client,
+        lambda s: s["hold"] == "stale_video",
+        "a stale-video hold once the operator's picture froze",
+        command=lambda i: pose_seen(client, push(i), frozen),
+    )
+    assert held["tick"] > live["tick"]
+    rest = await settle(client)
+    states = await drive(client, 1.0, lambda i: pose_seen(client, push(i), frozen))
+    assert all(s["hold"] == "stale_video" for s in states)
+    assert np.linalg.norm(ee(states[-1]) - ee(rest)) < 0.005, "the arm followed a blind operator"
+    await wait_state(
+        client,
+        lambda s: s["hold"] is None,
+        "control again once the picture plays",
+        command=lambda i: pose_seen(client, push(i), newest()),
+    )
+    await leave(client)
+
+
 async def test_estop_stops_the_arm_until_reset(station: Station) -> None:
     client = await join(station)
     start = await settle(client)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -259,6 +260,47 @@ def test_stale_video_locks_control_out_until_frames_resume() -> None:
     assert state(out)["hold"] == "stale_video" and not of(out, MoveTo)
     out = st.pose([0.02, 0.0, 0.0], video_ms=st.now)
     assert state(out)["hold"] is None and of(out, MoveTo)
+
+
+def seen(seq: int, p: list[float], t_recv: float, frame: int | None) -> SessionCommand:
+    return msgspec.structs.replace(pose(seq, p, t_recv), frame=frame)
+
+
+def test_the_operators_video_must_be_fresh_too_when_the_client_reports_it() -> None:
+    st = Station()
+    fresh = st.now  # the camera keeps capturing: only the operator's picture is in question
+    st.pose([0.0, 0.0, 0.0], video_ms=fresh)
+    shown = st.core.tick  # the tick the shell stamped on the newest published frame
+    st.seq += 1
+    out = st.tick(seen(st.seq, [0.0, 0.0, 0.0], st.now, shown), video_ms=st.now)
+    assert state(out)["hold"] is None and of(out, MoveTo)
+    # The operator's video freezes on that frame while commands keep coming: held after the window.
+    for _ in range(math.ceil(LIM.stale_video_ms / DT_MS) + 1):
+        st.seq += 1
+        out = st.tick(seen(st.seq, [0.01, 0.0, 0.0], st.now, shown), video_ms=st.now)
+    assert state(out)["hold"] == "stale_video" and not of(out, MoveTo)
+    # It plays again: the newest frame it reports is fresh.
+    st.seq += 1
+    out = st.tick(seen(st.seq, [0.01, 0.0, 0.0], st.now, st.core.tick), video_ms=st.now)
+    assert state(out)["hold"] is None and of(out, MoveTo)
+
+
+@pytest.mark.parametrize("frame", [-1, 10**9])
+def test_no_picture_yet_or_a_frame_never_published_holds(frame: int) -> None:
+    st = Station()
+    st.seq += 1
+    out = st.tick(seen(st.seq, [0.0, 0.0, 0.0], st.now, frame), video_ms=st.now)
+    assert state(out)["hold"] == "stale_video"
+
+
+def test_a_client_that_reports_no_frame_or_a_station_without_camera_is_not_held_for_it() -> None:
+    st = Station()
+    st.seq += 1
+    out = st.tick(seen(st.seq, [0.0, 0.0, 0.0], st.now, None), video_ms=st.now)  # a scripted client
+    assert state(out)["hold"] is None
+    st.seq += 1
+    out = st.tick(seen(st.seq, [0.0, 0.0, 0.0], st.now, -1))  # no camera on this station
+    assert state(out)["hold"] is None
 
 
 def test_estop_is_applied_first_and_stops_the_arm_in_the_same_cycle() -> None:

@@ -266,3 +266,16 @@ def test_estop_needs_a_slot() -> None:
     s = make()
     s.receive(msg(type="hello"), T0)
     assert errors(s.receive(msg(type="estop"), T0)) == ["not_assigned"]
+
+
+def test_the_operators_newest_frame_goes_to_the_worker_with_the_command() -> None:
+    s = make()
+    assigned(s)
+    (store,) = s.receive(cmd(1), T0)
+    assert store.command.frame is None  # a client that shows no video reports none
+    base = json.loads(cmd(2))
+    (store,) = s.receive(json.dumps({**base, "frame": 1234}), T0 + 50)
+    assert store.command.frame == 1234
+    (store,) = s.receive(json.dumps({**json.loads(cmd(3)), "frame": -1}), T0 + 100)
+    assert store.command.frame == -1  # no picture yet
+    assert errors(s.receive(json.dumps({**json.loads(cmd(4)), "frame": -2}), T0)) == ["invalid_message"]

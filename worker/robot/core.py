@@ -13,7 +13,10 @@ Safety, stricter than in simulation, in this order of precedence each cycle:
    to the operator with the recovery action; `reset` runs the arm's error recovery, and control
    resumes only once a reading is clean again.
 3. Redis lost (`link_ok` false): hold.
-4. Stale video (no camera frame within `stale_video_ms`): control locked out until frames resume.
+4. Stale video: no camera frame within `stale_video_ms`, or, when the client reports the newest
+   frame it displayed (the command's `frame`, a worker tick), that frame was published more than
+   `stale_video_ms` ago on the worker's clock (the operator's video froze, or never started).
+   Control is locked out until frames resume.
 5. Stale command (no new command within `stale_command_ms`, measured on the worker's own clock,
    so clock skew between gateway and worker does not matter): hold. A gateway that dies therefore
    holds the arm within ~100 ms.
@@ -29,6 +32,7 @@ is recorded, holds included.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -178,6 +182,9 @@ class RobotCore:
         self._seen_ms = nan  # worker time it was first seen
         self._gripper_sent: bool | None = None
         self._moving = False  # a motion was commanded since the last stop
+        # tick -> when its video frame was published (worker clock), for the operator's frame reports
+        self._frame_ms: dict[int, float] = {}
+        self._frames_kept = 4 * math.ceil(limits.stale_video_ms / 1000.0 * limits.hz) + 64
         self._seq = -1
         self._times = (nan, nan)
         self._target = (self.tracker.pos.copy(), self.tracker.quat.copy())
@@ -249,6 +256,8 @@ class RobotCore:
         if inp.link_ok:
             effects.append(Publish(slot.session, self._state(inp, slot.episode, slot.step)))
         self.tick += 1
+        self._frame_ms[self.tick] = inp.now_ms  # the shell stamps this cycle's frame with the new tick
+        self._frame_ms.pop(self.tick - self._frames_kept, None)
         return effects
 
     def _stop_in_place(self, reading: RobotReading) -> list[Effect]:
@@ -269,8 +278,14 @@ class RobotCore:
             return Hold.FAULT
         if not inp.link_ok:
             return Hold.LINK
-        if inp.video_ms is not None and not inp.now_ms - inp.video_ms <= lim.stale_video_ms:
-            return Hold.VIDEO
+        if inp.video_ms is not None:
+            if not inp.now_ms - inp.video_ms <= lim.stale_video_ms:
+                return Hold.VIDEO  # the camera froze
+            frame = inp.command.frame if inp.command is not None else None
+            if frame is not None:  # the client reports what it shows: that picture must be fresh too
+                shown_ms = self._frame_ms.get(frame)
+                if shown_ms is None or not inp.now_ms - shown_ms <= lim.stale_video_ms:
+                    return Hold.VIDEO  # the operator's video froze (or never started)
         if self._seen is None:
             return Hold.NO_COMMAND
         if not inp.now_ms - self._seen_ms <= lim.stale_command_ms:
