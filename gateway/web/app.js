@@ -16,8 +16,10 @@ import { progressView } from "./js/onboarding.js";
 import { TLX_LABELS, planRows, surveyKey, surveyMessage } from "./js/study.js";
 import { armForHand, armsOf, armText, armToPair, mine, pairJoinFrom, pairLink, withArm } from "./js/pairing.js";
 import qrcode from "./vendor/qrcode-generator.js";
+import { ShownFrame, robotControl } from "./js/robot.js";
 
 const $ = (id) => document.getElementById(id);
+const shownFrame = new ShownFrame($("video")); // a robot station holds the arm when this freezes
 const params = new URLSearchParams(location.search);
 // A join link carries its token in the fragment (`/#token=...`), which the browser never sends to a server.
 const fragment = new URLSearchParams(location.hash.slice(1));
@@ -408,6 +410,7 @@ function startDriving(assigned) {
   if (app.device.scaler) app.device.scaler.scale = Number($("scale").value);
   if (kind === "phone") keepAwake();
   setStatus(`driving ${assigned.task} (worker ${assigned.worker}, slot ${assigned.slot})`);
+  shownFrame.reset();
   app.video = new Video($("video"), send, app.meter, app.iceServers || []);
   app.video.start().catch((e) => ($("help").textContent = `video: ${e}`));
   const period = 1000 / (assigned.task_info?.rate_hz || 20);
@@ -522,7 +525,8 @@ function tick() {
   const cmd = d.command();
   if (!cmd) return;
   app.seq += 1;
-  send({ type: "cmd", seq: app.seq, t: Date.now(), ...cmd });
+  const frame = app.assigned?.task_info?.robot ? shownFrame.tick(app.meter) : undefined; // docs/robot.md
+  send({ type: "cmd", seq: app.seq, t: Date.now(), ...cmd, frame });
 }
 
 // The task picker shows the selected task's description and sub-goals (GET /tasks.json: the catalog).
@@ -617,7 +621,7 @@ function onState(st) {
 // device that is not there is said too.
 function showControl(st) {
   const pads = navigator.getGamepads ? [...navigator.getGamepads()].filter(Boolean) : [];
-  const c = controlStatus(app.deviceKind, { pads, hid: !!app.hidDevice }, st);
+  const c = robotControl(st, controlStatus(app.deviceKind, { pads, hid: !!app.hidDevice }, st));
   $("hud-control").textContent = c.text;
   $("hud-control").className = c.alert ? "alert" : "";
 }
