@@ -129,6 +129,31 @@ pools:
     tolerations: []
     env: []
 
+# -- Robot stations (docs/robot.md): each is a pool of one slot (`task` = station) served by one
+# robot worker pod on the node wired to the arm (hostNetwork, nodeSelector kubernetes.io/hostname).
+# Fields: name (DNS label), station (the pool's task name), region (default: .region), driver
+# (franka), robotHost (the arm's FCI address), node (the node's kubernetes.io/hostname), camera (off,
+# synthetic or a V4L2 device such as /dev/video0, mounted from the host), cameraSize (WxH),
+# supplementalGroups (e.g. [44], the host's video group, to read the camera), dynamics (franky's
+# factor, 0.15), realtime (require a real-time kernel; adds CAP_SYS_NICE), limits (RobotLimits
+# overrides: workspace box, speeds, stale windows), dataHostPath (a host directory for the demos;
+# else an emptyDir), hostCIDR (the node's address as Redis sees it, e.g. 10.0.3.7/32: admitted by
+# Redis' NetworkPolicy, as a host-network pod is no pod to a podSelector), metricsPort (9110),
+# image (a worker image built with `--build-arg EXTRAS=robot`: it needs franky), resources,
+# tolerations, env. The data directory on the host must be writable by uid 10001.
+robots: []
+#  - name: lab1
+#    station: franka-lab1
+#    robotHost: 172.16.0.2
+#    node: robot-ws-1
+#    image: registry.example.com/cobalt/worker-robot:0.1.0
+#    hostCIDR: 10.0.3.7/32
+#    camera: /dev/video0
+#    supplementalGroups: [44]
+#    realtime: true
+#    dataHostPath: /var/lib/cobalt-robot
+#    limits: {workspace_min: [0.35, -0.25, 0.12], workspace_max: [0.65, 0.25, 0.5]}
+
 metrics:
   serviceMonitor:
     # -- Rendered only when the cluster serves monitoring.coreos.com/v1 ServiceMonitor.

@@ -23,6 +23,7 @@ from typing import Any
 import msgspec
 import redis
 
+from protocol.bus import connect
 from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys
 from protocol.messages import SessionCommand, session_command_decoder
 from protocol.registry import Registry
@@ -89,7 +90,8 @@ class RobotWorker:
         self.pool = PoolKeys(station, region)
         self.id = worker_id or make_station_id(station)
         self.driver = driver
-        self.redis = redis.Redis.from_url(
+        # protocol.bus: $COBALT_REDIS_PASSWORD and Redis Cluster URLs, as every other service
+        self.redis = connect(
             settings.redis_url, socket_timeout=REDIS_TIMEOUT_S, socket_connect_timeout=REDIS_TIMEOUT_S
         )
         self.registry = Registry(self.redis)

@@ -27,6 +27,17 @@ spec:
               - {key: app.kubernetes.io/component, operator: In, values: [gateway, operator, worker, helm-test]}
       ports:
         - {port: 6379, protocol: TCP}
+    {{- $robotHosts := list }}
+    {{- range .Values.robots }}{{ with .hostCIDR }}{{ $robotHosts = append $robotHosts . }}{{ end }}{{ end }}
+    {{- if $robotHosts }}
+    # Robot stations run on the host network: their traffic comes from their node's address.
+    - from:
+        {{- range $robotHosts }}
+        - ipBlock: {cidr: {{ . | quote }}}
+        {{- end }}
+      ports:
+        - {port: 6379, protocol: TCP}
+    {{- end }}
   egress: []
 ---
 {{- end }}
