@@ -27,6 +27,8 @@ log = logging.getLogger("cobalt.robot.franka")
 # them is an aborted motion to report and recover, never a reason for the worker to die.
 _CAMEL = re.compile(r"(?<!^)(?=[A-Z])")
 RERAISE_WINDOW_S = 3.0  # after a recovery, the same exception raised again is the old one
+_PLANNER_FAILED = "Motion planner failed"
+PLANNER_FAULTS, PLANNER_WINDOW_S = 3, 2.0  # this many planner failures within the window: a fault
 
 
 def _mode_name(mode: Any) -> str:
@@ -69,6 +71,7 @@ class FrankaDriver:
         self._last: RobotReading | None = None
         self._width = 0.0
         self._gripper_future: Any = None
+        self._planner_failures: list[float] = []
 
     def connect(self) -> None:
         import franky  # the optional extra: only a robot worker needs it
@@ -149,6 +152,16 @@ class FrankaDriver:
 
     def _aborted(self, exc: BaseException) -> None:
         text = f"{type(exc).__name__}: {exc}"
+        if _PLANNER_FAILED in text:
+            # Ruckig (franky's trajectory generator, on this side of the network) found no trajectory
+            # for one target, typically a tiny move right after a stop motion: that motion ended with
+            # the arm at rest, the arm itself is fine, and the next cycle's target starts afresh. Only
+            # a run of them is a fault for the operator to reset.
+            now = time.monotonic()
+            self._planner_failures = [t for t in self._planner_failures if now - t < PLANNER_WINDOW_S] + [now]
+            if len(self._planner_failures) < PLANNER_FAULTS:
+                log.info("a motion was dropped by the planner (%s); the next target starts afresh", text)
+                return
         if text == self._recovered and time.monotonic() < self._recovered_until:
             # franky may hand the aborted motion's exception over once more after the recovery.
             log.debug("ignoring the recovered error raised again: %s", text)
