@@ -172,11 +172,14 @@ async def twist(client: Client, v: list[float]) -> None:
     )
 
 
-async def settle(client: Client) -> dict:
-    """Wait until the arm stops moving (two states 0.5 s apart within 1 mm); returns the last."""
-    prev = await wait_state(client, lambda s: True, "any state")
+async def settle(client: Client, command: Callable[[int], Awaitable[None]] | None = None) -> dict:
+    """Wait until the arm stops moving (two states 0.5 s apart within 1 mm); returns the last.
+
+    Silence holds the arm where it is, on its way; an operator who wants it to arrive keeps the
+    device still and engaged, i.e. keeps sending `command` (the last pose or a zero twist)."""
+    prev = await wait_state(client, lambda s: True, "any state", command=command)
     for _ in range(40):
-        states = await drive(client, 0.5, None)
+        states = await drive(client, 0.5, command)
         if states and np.linalg.norm(ee(states[-1]) - ee(prev)) < 1e-3:
             return states[-1]
         prev = states[-1] if states else prev
@@ -207,8 +210,7 @@ async def test_twist_commands_move_the_arm(station: Station) -> None:
     client = await join(station)
     start = await settle(client)
     await drive(client, 1.0, lambda i: twist(client, [0.0, 0.04, 0.0]))
-    await drive(client, 0.5, lambda i: twist(client, [0.0, 0.0, 0.0]))
-    end = await settle(client)
+    end = await settle(client, lambda i: twist(client, [0.0, 0.0, 0.0]))
     dy = ee(end)[1] - ee(start)[1]
     assert 0.015 < dy < 0.08, f"moved {dy:.3f} m in y for 0.04 m/s over ~1 s"
     assert abs(ee(end)[0] - ee(start)[0]) < 0.02  # the arm may still be settling from the last test
@@ -259,8 +261,8 @@ async def test_a_hold_stops_the_arm_where_it_is(station: Station) -> None:
     start = await settle(client)
     k0 = COUNTS.get(id(client), 0)
 
-    async def fast(i: int) -> None:  # 0.1 m/s forward: the arm trails its target at this speed
-        await client.pose([min(0.08, 0.005 * (i - k0)), 0.0, 0.0])
+    async def fast(i: int) -> None:  # 0.1 m/s back (the other tests drift forward): the arm trails
+        await client.pose([-min(0.08, 0.005 * (i - k0)), 0.0, 0.0])
 
     await drive(client, 0.8, fast)
     held = await wait_state(client, lambda s: s["hold"] == "stale_command", "a stale-command hold")
@@ -268,13 +270,12 @@ async def test_a_hold_stops_the_arm_where_it_is(station: Station) -> None:
     travel = float(np.linalg.norm(ee(rest) - ee(held)))
     print(f"travel after the hold: {1000 * travel:.1f} mm")  # pytest -s shows it (docs/robot.md)
     assert travel < 0.005, f"the arm went on {1000 * travel:.1f} mm after the hold"
-    assert ee(rest)[0] - ee(start)[0] > 0.005, "the arm never moved: nothing was stopped"
+    assert ee(rest)[0] - ee(start)[0] < -0.005, "the arm never moved: nothing was stopped"
     # Control resumes from where it stopped (no fault from preempting the stop motion).
     k1 = COUNTS.get(id(client), 0)
-    await drive(
-        client, 1.5, lambda i: client.pose([min(0.1, 0.005 * (i - k0)), -min(0.02, 0.001 * (i - k1)), 0.0])
+    moved = await settle(
+        client, lambda i: client.pose([-min(0.1, 0.005 * (i - k0)), -min(0.02, 0.001 * (i - k1)), 0.0])
     )
-    moved = await settle(client)
     assert moved["fault"] is None and ee(moved)[1] < ee(rest)[1] - 0.01, "control did not resume"
     await leave(client)
 
@@ -364,8 +365,7 @@ async def test_estop_stops_the_arm_until_reset(station: Station) -> None:
     # the stop is far from where it now starts, and engaging straight from there is a jump (cut-off).
     await drive(client, 0.3, lambda i: client.pose([0.0, 0.0, 0.0], engaged=False))
     k0 = COUNTS.get(id(client), 0)
-    await drive(client, 1.5, lambda i: client.pose([0.0, -min(0.02, 0.001 * (i - k0)), 0.0]))
-    moved = await settle(client)
+    moved = await settle(client, lambda i: client.pose([0.0, -min(0.02, 0.001 * (i - k0)), 0.0]))
     assert ee(moved)[1] < base[1] - 0.01, "control did not resume after reset"
     await leave(client)
 
@@ -391,8 +391,8 @@ async def test_a_driver_reflex_is_reported_and_recovered(station: Station) -> No
     assert recovered["robot"]["mode"] != "reflex"
     base = ee(await settle(client))
     k0 = COUNTS.get(id(client), 0)
-    await drive(client, 1.5, lambda i: client.pose([min(0.02, 0.001 * (i - k0)), 0.0, 0.0]))
-    assert ee(await settle(client))[0] > base[0] + 0.01, "control did not resume after recovery"
+    moved = await settle(client, lambda i: client.pose([min(0.02, 0.001 * (i - k0)), 0.0, 0.0]))
+    assert ee(moved)[0] > base[0] + 0.01, "control did not resume after recovery"
     await leave(client)
 
 
@@ -404,6 +404,15 @@ async def test_the_episodes_are_recorded_with_the_robots_state_and_clock(station
     await leave(client)
     files = list(Path(station.plat.env["COBALT_DATA_DIR"]).glob(f"{STATION}-*.hdf5"))
     assert files, "no dataset written"
+
+    def readable() -> bool:  # the worker may still be writing the episode the leave ended
+        try:
+            h5py.File(files[0], "r").close()
+        except BlockingIOError:
+            return False
+        return True
+
+    wait_for(readable, 20, "the dataset free to read")
     with h5py.File(files[0], "r") as f:
         # The episode this test ended (a step of the next one may be recorded before the leave).
         ended = [d for d in f["data"].values() if d.attrs["end_reason"] == "end"]
