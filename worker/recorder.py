@@ -163,12 +163,18 @@ class Recorder:
         success: bool,
         times: tuple[float, float, float],
         target: dict[str, np.ndarray] | None = None,
+        moved: bool | None = None,
     ) -> None:
+        """`moved`: whether the operator has commanded motion this episode, from a caller whose actions
+        are not worker/actions.py's deltas (the robot station records absolute targets); None: judged
+        from `action` (dataset.keep.step_moves)."""
         rec = self.open[slot]
         if rec is None:
             return
         rec.succeeded |= success
-        if not rec.moved:
+        if moved is not None:
+            rec.moved |= moved
+        elif not rec.moved:
             if rec.gripper0 is None:
                 rec.gripper0 = float(action[6]) if len(action) <= 7 else np.asarray(action[6::7], dtype=float)
             rec.moved = step_moves(action, rec.gripper0)

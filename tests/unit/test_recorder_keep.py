@@ -69,3 +69,32 @@ def test_what_the_recorder_keeps(tmp_path: Path, reason: str, actions: list[np.n
     with h5py.File(rec.path, "r") as f:
         g = f["data"][summary["demo"]]
         assert (g.attrs["end_reason"], g.attrs["operator"], g.attrs["device"]) == (reason, "ada", "gamepad")
+
+
+@pytest.mark.parametrize("moved", [False, True])
+def test_a_caller_with_absolute_actions_says_whether_the_operator_moved(tmp_path: Path, moved: bool) -> None:
+    """The robot station records absolute targets (every row looks like motion to step_moves): its
+    `moved` decides, so an idle episode ended by reset is still no demo."""
+    summaries: list[dict[str, Any]] = []
+    rec = Recorder(
+        tmp_path, "franka", "local", "t", MODEL, {}, 1, on_episode=lambda s, e, d: summaries.append(d)
+    )
+    rec.start(0, "sess", "ada", "phone", 0)
+    target = np.array([0.5, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0, 0.0])  # pos, quat, gripper
+    for k in range(5):
+        rec.record(
+            0,
+            action=target,
+            raw=np.zeros(RAW_ACTION_DIM),
+            state=np.zeros(4),
+            obs={"robot0_eef_pos": target[:3], "robot0_eef_quat": target[3:7]},
+            success=False,
+            times=(k * 0.05, k * 0.05, k * 0.05),
+            moved=moved and k >= 3,
+        )
+    future = rec.finish(0, "reset", "")
+    assert future is not None
+    future.result(timeout=30)
+    rec.close()
+    (summary,) = summaries
+    assert summary["kept"] is moved

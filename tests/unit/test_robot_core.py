@@ -504,3 +504,21 @@ def test_a_reaped_worker_finishes_the_episode_and_drops_the_session() -> None:
     st.pose([0.0, 0.0, 0.0])
     assert of(st.core.detach_all(reading()), FinishEpisode) == [FinishEpisode("worker_reaped")]
     assert st.core.session == "" and not of(st.pose([0.0, 0.0, 0.0]), Publish)
+
+
+def test_an_episode_counts_as_moved_only_once_the_operator_moves_the_arm_or_the_gripper() -> None:
+    """The station records absolute targets, so the recorder cannot tell an idle episode from its
+    actions: the core says (RecordStep.moved), and an idle reset/leave episode is no demo."""
+    st = Station()
+    for _ in range(5):  # engaged, but holding the device still
+        (rec,) = of(st.pose([0.0, 0.0, 0.0]), RecordStep)
+        assert not rec.moved
+    for i in range(10):
+        (rec,) = of(st.pose([0.002 * (i + 1), 0.0, 0.0]), RecordStep)
+    assert rec.moved
+    st.tick(control=[{"op": "reset", "slot": "0", "session": "s1"}])
+    (rec,) = of(st.pose([0.02, 0.0, 0.0]), RecordStep)
+    assert not rec.moved  # a new episode starts unmoved, from where the arm is
+    st.seq += 1
+    (rec,) = of(st.tick(pose(st.seq, [0.02, 0.0, 0.0], st.now, closed=True)), RecordStep)
+    assert rec.moved  # closing the gripper is a command too

@@ -119,6 +119,16 @@ class RecordStep:
     state: np.ndarray
     obs: dict[str, np.ndarray]
     times: tuple[float, float, float]  # client sent, gateway received, worker applied (s)
+    moved: bool = False  # the operator has moved the target or the gripper this episode (dataset.keep)
+
+
+MOTION_EPS_M = 1e-4  # a target this close to the episode's first one (m, or quaternion units) is no motion
+
+
+def _target_moved(start: tuple[np.ndarray, np.ndarray], now: tuple[np.ndarray, np.ndarray]) -> bool:
+    """Whether the target pose left the episode's first one (q and -q are the same rotation)."""
+    dq = min(float(np.max(np.abs(now[1] - start[1]))), float(np.max(np.abs(now[1] + start[1]))))
+    return float(np.max(np.abs(now[0] - start[0]))) > MOTION_EPS_M or dq > MOTION_EPS_M
 
 
 @dataclass(frozen=True)
@@ -188,6 +198,10 @@ class RobotCore:
         self._seq = -1
         self._times = (nan, nan)
         self._target = (self.tracker.pos.copy(), self.tracker.quat.copy())
+        # The episode's first target and whether the operator has moved it (or the gripper) since: the
+        # recorded actions are absolute targets, so dataset.keep's delta test cannot tell this itself.
+        self._start_target, self._start_closed = self._target, False
+        self._moved = False
 
     # ------------------------------------------------------------ the cycle
     def step(self, inp: TickInput) -> list[Effect]:
@@ -241,9 +255,11 @@ class RobotCore:
             else:
                 pos, q = self.tracker.step(tpos[0], tquat[0])
                 self._target = (pos, q)
+                self._moved = self._moved or _target_moved(self._start_target, self._target)
                 effects.append(MoveTo(pos, q))
                 self._moving = True
             closed = bool(tgrip[0] >= 0.5)
+            self._moved = self._moved or closed != self._start_closed
             if closed != self._gripper_sent:
                 self._gripper_sent = closed
                 effects.append(SetGripper(closed))
@@ -323,6 +339,8 @@ class RobotCore:
         self._rebase(reading)
         self._seen, self._seen_ms, self._seq, self._times = None, nan, -1, (nan, nan)
         state = self.table.slots[0]
+        self._start_target, self._start_closed = self._target, bool(self._gripper_sent)
+        self._moved = False
         if state.active:
             effects.append(StartEpisode(state.session, state.user, state.device, state.episode))
             effects.append(Keyframe())
@@ -379,6 +397,7 @@ class RobotCore:
             state=state,
             obs=obs,
             times=(t_sent / 1000.0, t_recv / 1000.0, inp.now_ms / 1000.0),
+            moved=self._moved,
         )
 
     def _state(self, inp: TickInput, episode: int, step: int) -> dict[str, Any]:

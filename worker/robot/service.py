@@ -239,6 +239,7 @@ class RobotWorker:
                         obs=effect.obs,
                         success=False,
                         times=effect.times,
+                        moved=effect.moved,
                     )
             elif isinstance(effect, Publish):
                 self._publish(effect)
