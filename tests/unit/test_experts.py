@@ -81,3 +81,18 @@ def test_hesitation_makes_the_expert_slower_but_not_wrong(lift_driver: InProcess
     calm = lift_driver.run(LiftExpert(ExpertParams(seed=1, hesitation=0.0)), seed=1)
     hesitant = lift_driver.run(LiftExpert(ExpertParams(seed=1, hesitation=0.2)), seed=1)
     assert calm.success and hesitant.success and hesitant.steps > calm.steps
+
+
+def test_a_command_applies_delay_ticks_late_and_the_expert_still_succeeds(
+    lift_driver: InProcessDriver,
+) -> None:
+    """The wire's latency in process: with `delay` the first ticks hold the start pose (no command
+    has arrived), and the closed-loop expert still lifts the cube."""
+    late = np.array(lift_driver.run(LiftExpert(seed=0), seed=0, max_steps=5, delay=3).actions)
+    now = np.array(lift_driver.run(LiftExpert(seed=0), seed=0, max_steps=5, delay=0).actions)
+    assert np.abs(late[:4, :6]).max() < 1e-9  # nothing arrived yet: the target held
+    assert np.abs(now[1, :6]).max() > 0.1  # (the first command anchors at the robot's pose)
+    assert np.abs(late[4, :6]).max() > 0.1  # ... and three ticks later with the delay
+    for seed in range(5):
+        r = lift_driver.run(LiftExpert(seed=seed), seed=seed, delay=3)
+        assert r.success, (seed, r.steps)

@@ -9,6 +9,7 @@ Time is the simulation's (tick x dt), never the wall clock.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -131,21 +132,28 @@ class InProcessDriver:
         max_steps: int = 600,
         hold: int = 5,
         on_step: Callable[[int, Observation], None] | None = None,
+        delay: int = 0,
     ) -> Rollout:
         """Reset with `seed`, run the expert until it is done (or `max_steps`); success = at the end.
 
         The episode ends `hold` ticks after the expert says done, so the success is one that lasts.
+        `delay`: ticks between the state the expert reacts to and the tick its command is applied —
+        what the wire adds (the state goes out after a tick, the command makes the next tick or the
+        one after); until a command arrives the worker holds the slot's last target.
         """
         self.reset(seed)
         out = Rollout(seed)
         left = None
+        wire: deque[Command] = deque()
         for tick in range(max_steps):
             obs = observe(self.env, 0, tick)
             if on_step is not None:
                 on_step(tick, obs)
             cmd = expert.act(obs)
+            wire.append(cmd)
+            applied = wire.popleft() if len(wire) > delay else None
             out.states.append(self.env.get_state(0))
-            out.actions.append(self.step(cmd, tick))
+            out.actions.append(self.step(applied, tick))
             out.stages.append(self.env.stage(0))
             out.successes.append(self.env.success(0))
             if cmd.done and left is None:
