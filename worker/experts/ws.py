@@ -4,6 +4,11 @@ The expert reacts to each `state` message (ee pose, gripper, `obs.object`, `stag
 one pose-mode command (clutch engaged: the first command anchors at the robot's pose, so the
 commanded pose is the TCP target) and a `gripper` message whenever it changes its mind; when it is
 done, it holds a few ticks, then sends `end` and waits for the worker's `episode_end`.
+
+A reader task buffers what arrives; each turn the expert reacts to the newest state received and
+skips older ones (a client that falls behind on a loaded machine would otherwise act on the past,
+and fall further behind). Each state's `seq` (the last command the worker applied) tells how many
+of the client's commands were still in flight: the wire's latency in ticks, recorded per episode.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,6 +34,8 @@ class EpisodeResult:
     demo: str = ""
     reason: str = ""
     metrics: dict[str, Any] = field(default_factory=dict)  # `episode_end.metrics` (a scored task's score)
+    lags: list[int] = field(default_factory=list)  # per state acted on: own commands not yet applied
+    skipped: int = 0  # states passed over because a newer one had arrived
 
 
 class GatewayClient:
@@ -37,6 +45,21 @@ class GatewayClient:
         self.ws = ws
         self.seq = 0
         self.task_info: dict[str, Any] = {}
+        self.slot = -1
+        self._inbox: deque[dict[str, Any] | BaseException] = deque()
+        self._arrived = asyncio.Event()
+        self._reader = asyncio.create_task(self._read())
+
+    async def _read(self) -> None:
+        try:
+            async for raw in self.ws:
+                self._inbox.append(json.loads(raw))
+                self._arrived.set()
+        except Exception as exc:  # handed to the next recv
+            self._inbox.append(exc)
+        else:
+            self._inbox.append(ConnectionError("the gateway closed the connection"))
+        self._arrived.set()
 
     @classmethod
     async def open(
@@ -55,13 +78,21 @@ class GatewayClient:
         await client.send({"type": "join", "task": task, "region": region, "device": device})
         assigned = await client.expect("assigned", timeout)
         client.task_info = assigned.get("task_info") or {}
+        client.slot = int(assigned.get("slot", -1))
         return client
 
     async def send(self, msg: dict[str, Any]) -> None:
         await self.ws.send(json.dumps(msg))
 
     async def recv(self, timeout: float) -> dict[str, Any]:
-        msg = json.loads(await asyncio.wait_for(self.ws.recv(), timeout))
+        deadline = time.monotonic() + timeout
+        while not self._inbox:
+            self._arrived.clear()
+            await asyncio.wait_for(self._arrived.wait(), max(0.0, deadline - time.monotonic()))
+        msg = self._inbox.popleft()
+        if isinstance(msg, BaseException):
+            self._inbox.appendleft(msg)  # the connection stays broken
+            raise msg
         if msg.get("type") == "error" and msg.get("fatal"):
             raise RuntimeError(f"gateway error: {msg}")
         return msg
@@ -98,6 +129,12 @@ class GatewayClient:
                 episode = msg["episode"]
             elif msg["episode"] != episode:
                 continue  # a late state of another episode
+            while self._inbox and isinstance(newer := self._inbox[0], dict) and newer.get("type") == "state":
+                self._inbox.popleft()  # a newer state is here already: act on that one
+                if newer["episode"] == episode:
+                    msg = newer
+                    result.skipped += 1
+            result.lags.append(max(0, self.seq - int(msg.get("seq", -1))))
             if on_state is not None:
                 on_state(msg)
             result.stages.append(int(msg.get("stage", 0)))
@@ -159,6 +196,7 @@ class GatewayClient:
         except Exception:  # leaving is best effort: the gateway also cleans up on disconnect
             pass
         await self.ws.close()
+        self._reader.cancel()
 
 
 async def run_over_gateway(
