@@ -207,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     names = wanted or SUITE
     print(
         f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC; load average "
-        f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}; {' '.join(sys.argv)}",
+        f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}; "
+        f"python -m benchmarks.bench_experts {' '.join(sys.argv[1:])}",
         flush=True,
     )
     t0 = time.monotonic()

@@ -87,9 +87,10 @@ def suite_platform(redis_server: RedisServer) -> Iterator[Platform]:
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("name", SUITE)
 async def test_each_task_expert_succeeds_through_the_gateway(suite_platform: Platform, name: str) -> None:
-    """One seeded episode per task end to end (a second if the first fails: over the wire the expert
-    reacts a tick or two late on a loaded machine); 20 seeds per task run in process in
-    tests/unit/test_task_suite.py."""
+    """One seeded episode per task end to end, which must succeed: the expert acts on the newest
+    state it received (worker/experts/ws.py), so the wire's tick or two of latency does not matter
+    (benchmarks/bench_experts.py runs 20 seeds per task this way); 20 seeds per task run in
+    process in tests/unit/test_task_suite.py."""
     task = get_task(name)
     worker = suite_platform.start_worker(f"w-{name}", 1, task=name)
     try:
@@ -98,13 +99,10 @@ async def test_each_task_expert_succeeds_through_the_gateway(suite_platform: Pla
         client = await GatewayClient.open(suite_platform.ws_url, name)
         try:
             assert client.task_info["subgoals"] == [g.name for g in task.subgoals]
-            results = [await client.episode(task.expert(seed=0), max_steps=1200)]
-            if not results[0].success:
-                results.append(await client.episode(task.expert(seed=1), max_steps=1200))
+            result = await client.episode(task.expert(seed=0), max_steps=1200)
         finally:
             await client.close()
-        result = results[-1]
-        assert result.success, [(r.steps, r.stages[-1:]) for r in results]
+        assert result.success, (result.steps, result.stages[-1:], result.reason)
         assert result.stages[0] == 0 and result.stages == sorted(result.stages)
         assert result.stages[-1] == len(task.subgoals)
     finally:
