@@ -91,13 +91,20 @@ async def run_task(plat: Platform, name: str, seeds: int, sessions: int, max_ste
             out = []
             try:
                 for i in range(n):
-                    r = await client.episode(task.expert(seed=100 * k + i), max_steps=max_steps, timeout=30)
+                    expert = task.expert(seed=100 * k + i)
+                    r = await client.episode(expert, max_steps=max_steps, timeout=30)
                     out.append(r)
                     finished.append(r)
-                    done = len(finished)
+                    lag = (
+                        f"lag p50 {statistics.median(r.lags[1:]):.0f} max {max(r.lags[1:])}"
+                        if r.lags[1:]
+                        else ""
+                    )
                     print(
-                        f"  {name:<12} {done:>2}/{seeds} slot {client.slot} "
-                        f"{'ok  ' if r.success else 'FAIL'} {r.steps} steps",
+                        f"  {name:<12} {len(finished):>2}/{seeds} slot {client.slot} "
+                        f"{'ok  ' if r.success else 'FAIL'} {r.steps} steps, "
+                        f"stage {r.stages[-1] if r.stages else 0}/{run.subgoals}, {lag}, skipped {r.skipped}"
+                        + ("" if r.success else f", ended in phase {getattr(expert, 'phase', '?')!r}"),
                         flush=True,
                     )
             finally:

@@ -44,8 +44,11 @@ def place(part: str, target, target_yaw, carry: float, rest_dz: float) -> list[P
 
     return [
         Phase(f"carry {part}", over, closed=True, tol=0.01, settle=4),
-        Phase(f"line up {part}", align, closed=True, tol=0.003, settle=4, max_ticks=60),
-        Phase(f"lower {part}", down, closed=True, tol=0.005, max_ticks=80),
+        # both re-read the part every tick (track): the held part's own error to its target drives
+        # the hand, so a late observation (the wire's latency) or a part that slipped in the fingers
+        # is corrected rather than replayed
+        Phase(f"line up {part}", align, closed=True, tol=0.003, settle=4, max_ticks=60, track=True),
+        Phase(f"lower {part}", down, closed=True, tol=0.005, max_ticks=80, track=True),
         Phase(f"release {part}", hold, closed=False, tol=1.0, settle=6),
         Phase(f"retreat from {part}", up_to(carry), closed=False, tol=0.02),
     ]

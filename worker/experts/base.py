@@ -10,6 +10,12 @@ tick with a pull towards home), so once the command is at a goal the expert shif
 of the remaining error each tick, the way an operator nudges the device. Hesitation: with
 probability `hesitation` per tick the expert holds still for 2-10 ticks. All randomness comes from
 the seeded generator.
+
+Closed loop, not a schedule: a phase ends on what the expert observes, never on elapsed ticks alone
+(`max_ticks` is a safety net). A phase that changes the gripper waits until the observed opening has
+moved and come to rest (the fingers closed on the part, or opened) before its `settle` ticks count,
+so a command that reaches the worker a tick or two late (over the wire) grasps as firmly as in
+process instead of lifting before the fingers have closed.
 """
 
 from __future__ import annotations
@@ -24,6 +30,9 @@ import numpy as np
 from protocol import quat as quatlib
 
 MAX_BIAS = 0.03  # m
+EE_STILL = 0.002  # m per tick: the arm has come to rest
+GRIP_MOVED = 0.02  # opening change that shows a gripper command has arrived
+GRIP_STILL = 0.005  # opening change per tick below which the fingers have come to rest
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # TCP pointing down, fingers sliding along world y (home)
 
 
@@ -169,6 +178,8 @@ class ScriptedExpert:
         self._offset = np.zeros(3)
         self._cmd: tuple[np.ndarray, np.ndarray] | None = None
         self._bias = np.zeros(3)  # learned offset between commanded and reached TCP (the IK's sag)
+        self._ee_last: np.ndarray | None = None
+        self._grip_start = self._grip_last = 1.0  # observed opening at the phase's start, last tick
 
     def phases(self) -> Sequence[Phase]:
         raise NotImplementedError
@@ -193,6 +204,10 @@ class ScriptedExpert:
                 quatlib.normalize(np.asarray(gq, float)),
             )
         goal_p, goal_q = self._goal
+        if self._ticks == 0:
+            self._grip_start = obs.gripper
+        gripped = self._gripper_arrived(obs.gripper)
+        self._grip_last = obs.gripper
         self._ticks += 1
         if self._pause > 0:
             self._pause -= 1
@@ -201,13 +216,17 @@ class ScriptedExpert:
         else:
             pos, q = self._toward(pos, q, goal_p, goal_q)
         self._cmd = (pos, q)
-        if float(np.linalg.norm(pos - goal_p)) < 1e-6:  # at the goal: correct the residual, like an operator
+        still = self._ee_last is not None and float(np.linalg.norm(obs.ee_pos - self._ee_last)) < EE_STILL
+        self._ee_last = obs.ee_pos.copy()
+        # at the goal and the arm at rest: correct the residual, like an operator (correcting while the
+        # arm still travels — a late observation — would wind the offset up and overshoot)
+        if float(np.linalg.norm(pos - goal_p)) < 1e-6 and still:
             self._bias = self._bias + self.params.correction * (goal_p - obs.ee_pos)
             norm = float(np.linalg.norm(self._bias))
             if norm > MAX_BIAS:
                 self._bias *= MAX_BIAS / norm
         reached = float(np.linalg.norm(obs.ee_pos - goal_p)) < phase.tol and _angle(obs.ee_quat, goal_q) < 0.1
-        if reached and (phase.until is None or phase.until(obs)):
+        if reached and gripped and (phase.until is None or phase.until(obs)):
             self._held += 1
         if self._held > phase.settle or self._ticks >= phase.max_ticks:
             self._i, self._ticks, self._held, self._goal = self._i + 1, 0, 0, None
@@ -215,6 +234,13 @@ class ScriptedExpert:
         if self.params.jitter:
             out = out + self.rng.normal(0.0, self.params.jitter, 3)
         return Command(out, q.copy(), phase.closed, done=self._i >= len(self._phases))
+
+    def _gripper_arrived(self, opening: float) -> bool:
+        """True unless this phase changes the gripper and the fingers have not yet moved and stopped."""
+        if self._i == 0 or self._phases[self._i - 1].closed == self._phases[self._i].closed:
+            return True
+        moved = abs(opening - self._grip_start) > GRIP_MOVED
+        return moved and abs(opening - self._grip_last) < GRIP_STILL
 
     def _toward(
         self, pos: np.ndarray, q: np.ndarray, goal_p: np.ndarray, goal_q: np.ndarray
