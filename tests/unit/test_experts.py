@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worker.experts.base import ExpertParams, Observation
+from worker.experts.base import DOWN, ExpertParams, Observation, Phase, ScriptedExpert
 from worker.experts.driver import InProcessDriver
 from worker.experts.lift import LiftExpert
 from worker.replay import Replayer
@@ -96,3 +96,50 @@ def test_a_command_applies_delay_ticks_late_and_the_expert_still_succeeds(
     for seed in range(5):
         r = lift_driver.run(LiftExpert(seed=seed), seed=seed, delay=3)
         assert r.success, (seed, r.steps)
+
+
+class _GraspOnly(ScriptedExpert):
+    """Close the gripper where the hand is, then lift: the phases of a grasp, no simulator."""
+
+    def phases(self):  # type: ignore[no-untyped-def]
+        here = lambda o: (o.ee_pos, o.ee_quat)  # noqa: E731
+        return [
+            Phase("reach", here, closed=False, tol=1.0),
+            Phase("grasp", here, closed=True, tol=1.0, settle=2),
+            Phase("lift", lambda o: (o.ee_pos + np.array([0.0, 0.0, 0.1]), o.ee_quat), closed=True, tol=0.01),
+        ]
+
+
+def _obs(gripper: float, z: float = 0.9) -> Observation:
+    return Observation(np.array([0.0, 0.0, z]), DOWN.copy(), gripper, {})
+
+
+def test_a_grasp_waits_until_the_fingers_observably_closed() -> None:
+    """The close command may reach the worker ticks late: the expert lifts only after the observed
+    opening moved and came to rest (plus `settle`), however many ticks that takes."""
+    e = _GraspOnly(ExpertParams(hesitation=0.0, jitter=0.0))
+    e.act(_obs(1.0))
+    assert e.phase == "grasp"
+    for _ in range(30):  # the command has not arrived: the fingers are still open
+        assert e.act(_obs(1.0)).gripper_closed and e.phase == "grasp"
+    for g in (0.8, 0.5, 0.3):  # closing
+        e.act(_obs(g))
+        assert e.phase == "grasp"
+    phases = []
+    for _ in range(4):  # at rest on the part
+        e.act(_obs(0.3))
+        phases.append(e.phase)
+    assert phases == ["grasp", "grasp", "lift", "lift"]
+
+
+def test_the_residual_is_corrected_only_while_the_arm_is_at_rest() -> None:
+    """A late observation of a moving arm is no residual: correcting it would wind up and overshoot."""
+    e = _GraspOnly(ExpertParams(hesitation=0.0, jitter=0.0))
+    e._i = 2  # the lift phase: the goal is 10 cm above where the arm was seen first
+    first = e.act(_obs(0.3, z=0.90)).pos
+    goal = 1.0
+    moving = [e.act(_obs(0.3, z=0.90 + 0.009 * k)).pos[2] for k in range(1, 10)]
+    assert max(moving) == pytest.approx(goal)  # the command stops at the goal while the arm moves
+    assert first[2] < goal
+    still = [e.act(_obs(0.3, z=0.99)).pos[2] for _ in range(5)]  # the arm rests 1 cm short
+    assert still[-1] > goal and still == sorted(still)  # now the expert nudges the command past it
