@@ -35,7 +35,8 @@ class CoffeeExpert(ScriptedExpert):
         return [
             *pick("pod", dz=0.003, lift_to=carry, yaw=lambda o: 0.0),
             Phase("over the holder", over_holder, closed=True, tol=0.01, settle=3),
-            Phase("pod into the holder", into_holder, closed=True, tol=0.006, max_ticks=80),
+            # re-read every tick (track): the held pod's own offset to the holder drives the hand
+            Phase("pod into the holder", into_holder, closed=True, tol=0.006, max_ticks=80, track=True),
             Phase("release the pod", hold, closed=False, tol=1.0, settle=6),
             Phase("up from the holder", up_to(carry), closed=False, tol=0.02),
             Phase("behind the lid, high", at(0.06, 0.16), closed=True, tol=0.015),
