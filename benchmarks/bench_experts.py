@@ -3,8 +3,9 @@
 Per task a worker of `--sessions` slots (`COBALT_RESET_SEED=0`: slot s resets for the k-th time
 with seed 1000 s + k - 1, so a run is repeatable) joins one gateway; `--sessions` WebSocket clients
 (`worker.experts.ws.GatewayClient`, the client protocol an operator's browser speaks) share the
-task's `--seeds` episodes, and `--parallel` tasks run at once (longest first). Recording is on: after
-a task's worker stops, its demos are read from the HDF5 file and re-simulated (`worker.replay`).
+task's `--seeds` episodes, and `--parallel` tasks run at once (longest first). Recording is on: once
+every episode is over, `--replay` demos per task are read from the HDF5 files and re-simulated
+(`worker.replay`).
 
 Per task: successes (the worker's `episode_end.success`), median steps, sub-goals in order (every
 episode's `stage` starts at 0 and never goes back, every success reached every sub-goal; the
@@ -118,7 +119,6 @@ async def run_task(plat: Platform, name: str, seeds: int, sessions: int, max_ste
         worker.terminate()
         await asyncio.to_thread(worker.wait, 30)
     run.wall_s = time.monotonic() - t0
-    await asyncio.to_thread(replay, plat, run)
     return run
 
 
@@ -127,9 +127,14 @@ def _health(plat: Platform) -> dict:
         return json.loads(resp.read())
 
 
-def replay(plat: Platform, run: TaskRun) -> None:
-    """Re-simulate every recorded demo of the run's episodes; check the recorded stages too."""
+def replay(plat: Platform, run: TaskRun, limit: int) -> None:
+    """Re-simulate the run's recorded demos (the first `limit`, 0: all); check the recorded stages too.
+
+    Called after every episode is over: replaying in this process while sessions run would hold the
+    GIL and make the clients answer late."""
     names = {r.demo for r in run.results if r.demo}
+    if limit:
+        names = set(sorted(names)[:limit])
     replayer = Replayer(run.name)
     try:
         for path in glob.glob(f"{plat.env['COBALT_DATA_DIR']}/{run.name}-*.hdf5"):
@@ -207,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sessions", type=int, default=5, help="parallel sessions (worker slots) per task")
     ap.add_argument("--parallel", type=int, default=2, help="tasks at once")
     ap.add_argument("--max-steps", type=int, default=1200)
+    ap.add_argument("--replay", type=int, default=5, help="demos per task to re-simulate (0: all)")
     ap.add_argument("--tasks", default="", help="comma-separated names (default: every task with an expert)")
     ap.add_argument("--plot", default="docs/bench/bench_experts.png")
     args = ap.parse_args(argv)
@@ -224,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         plat.start_gateway()
         runs = asyncio.run(run_all(plat, names, args))
+        print("replaying the recorded demos", flush=True)
+        for run in runs:
+            replay(plat, run, args.replay)
     finally:
         plat.stop()
         rs.stop()
