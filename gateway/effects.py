@@ -14,6 +14,7 @@ import msgspec
 from protocol.messages import (
     Arms,
     Assigned,
+    ConsentSaved,
     Error,
     Left,
     PairCode,
@@ -33,7 +34,7 @@ from protocol.survey import SurveyRecord
 # Never evicted from a slow client's outbox: what the session's phase hangs on.
 VITAL = (
     *(Welcome, Assigned, Queued, Released, Left, Shutdown, RtcAnswer),
-    *(Paired, PairCode, Arms, StudyPlan, SurveySaved),  # pairing and study mode hang on these too
+    *(Paired, PairCode, Arms, StudyPlan, SurveySaved, ConsentSaved),  # pairing and study mode hang on these
 )
 
 
@@ -216,6 +217,24 @@ class StoreSurvey:
 
 
 @dataclass(frozen=True)
+class LoadConsent:
+    """Read whether the user agreed to the study's consent, then call `Session.consent_loaded`."""
+
+    user: str
+    study: str
+
+
+@dataclass(frozen=True)
+class StoreConsent:
+    """Store the participant's consent (time and text) with the user, then call `Session.consent_stored`."""
+
+    user: str
+    study: str
+    text: str
+    t: float
+
+
+@dataclass(frozen=True)
 class Close:
     code: int
     reason: str
@@ -243,6 +262,8 @@ Effect = (
     | LoadProfile
     | StoreSurvey
     | LoadProgress
+    | LoadConsent
+    | StoreConsent
     | Close
 )
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import os
 import signal
@@ -37,6 +38,7 @@ from gateway.effects import (
     IssuePairCode,
     JoinArm,
     LeaveMember,
+    LoadConsent,
     LoadProfile,
     LoadProgress,
     MembersChanged,
@@ -47,6 +49,7 @@ from gateway.effects import (
     StartVideo,
     StopVideo,
     StoreCommand,
+    StoreConsent,
     StoreSurvey,
     UndoClaim,
 )
@@ -54,7 +57,7 @@ from gateway.gating import load_policy
 from gateway.routes import Health, Routes
 from protocol import survey
 from protocol.bus import connect_async
-from protocol.keys import CONTROL_MAXLEN, user_profile, user_surveys
+from protocol.keys import CONTROL_MAXLEN, user_consent, user_profile, user_surveys
 from protocol.messages import server_message_encoder
 from protocol.profile import decode_profile
 from protocol.registry import AsyncRegistry, Claim
@@ -208,6 +211,13 @@ class Gateway:
         elif isinstance(effect, StoreSurvey):  # stored before it is confirmed: an unconfirmed one is resent
             await self.redis.rpush(user_surveys(effect.record.user), survey.encode(effect.record))
             await self.apply_all(conn, session.survey_stored(effect.record))
+        elif isinstance(effect, LoadConsent):
+            given = await self.redis.hexists(user_consent(effect.user), effect.study)
+            await self.apply_all(conn, session.consent_loaded(bool(given)))
+        elif isinstance(effect, StoreConsent):  # stored before it is confirmed, like the answers
+            record = json.dumps({"t": effect.t, "text": effect.text})
+            await self.redis.hset(user_consent(effect.user), effect.study, record)
+            await self.apply_all(conn, session.consent_stored(effect.study))
         elif isinstance(effect, Close):
             await asyncio.sleep(0.05)  # let the writer flush the error that explains the close
             await conn.ws.close(effect.code, effect.reason[:120])

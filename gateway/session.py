@@ -40,6 +40,7 @@ from gateway.effects import (
     IssuePairCode,
     JoinArm,
     LeaveMember,
+    LoadConsent,
     LoadProfile,
     LoadProgress,
     MembersChanged,
@@ -50,6 +51,7 @@ from gateway.effects import (
     StartVideo,
     StopVideo,
     StoreCommand,
+    StoreConsent,
     StoreSurvey,
     TokenBucket,
     UndoClaim,
@@ -65,6 +67,8 @@ from protocol.messages import (
     Assigned,
     ClientLimits,
     Cmd,
+    Consent,
+    ConsentSaved,
     Discard,
     End,
     ErrorCode,
@@ -170,6 +174,7 @@ class Session:
         self._study = study
         self._assignments = assignments or {}
         self._surveys_due: set[tuple[str, str, str]] = set()  # (block, device, questionnaire) of the plan
+        self._consented = False  # an enrolled participant agreed to the consent text (read at hello)
         self.phase = Phase.NEW
         self.identity: Identity | None = None
         self.task = self.region = self.device = ""
@@ -233,6 +238,8 @@ class Session:
             )
         if isinstance(msg, Survey):  # in any phase after hello: between blocks the user holds no slot
             return self._survey(msg, now_ms)
+        if isinstance(msg, Consent):
+            return self._consent(msg, now_ms)
         if isinstance(msg, ProgressRequest):
             assert self.identity is not None
             return [LoadProgress(self.identity.user, msg.device)]
@@ -288,21 +295,63 @@ class Session:
         )
         return [Send(welcome), *self._study_plan()]
 
+    def _participant(self) -> StudyAssignment | None:
+        """This user's assignment in the gateway's study; None without a study or when not enrolled."""
+        if self._study is None or self.identity is None:
+            return None
+        return self._assignments.get(self.identity.user)
+
     def _study_plan(self) -> list[Effect]:
-        """An enrolled participant of the gateway's study gets their plan right after `welcome`."""
+        """An enrolled participant of the gateway's study gets their plan once the shell has read
+        whether they agreed to the consent before (`consent_loaded`)."""
         assert self.identity is not None
-        study, who = self._study, self._assignments.get(self.identity.user)
-        if study is None or who is None:
+        if self._participant() is None or self._study is None:
             return []
+        return [LoadConsent(self.identity.user, self._study.name)]
+
+    def consent_loaded(self, given: bool) -> list[Effect]:
+        """The stored consent (or none): send the plan, which says whether consent is still to give."""
+        study, who = self._study, self._participant()
+        if study is None or who is None or self.phase is Phase.CLOSED:
+            return []
+        self._consented = self._consented or given
         mine = plan(study, who)
         self._surveys_due = {(s.block, s.device, s.questionnaire) for s in mine if s.phase == "survey"}
         steps = [StudyStep(**msgspec.structs.asdict(s)) for s in mine]
         pairs = [list(p) for p in TLX_PAIRS] if study.tlx_pairs else []
         msg = StudyPlan(
             study.name, who.participant, who.condition, list(who.devices), steps, study.consent,
-            list(TLX_SUBSCALES), pairs, study.likert.scale, dict(study.likert.items),
+            list(TLX_SUBSCALES), pairs, study.likert.scale, dict(study.likert.items), self._consented,
         )  # fmt: skip
         return [Send(msg)]
+
+    def _consent(self, msg: Consent, now_ms: float) -> list[Effect]:
+        study, who = self._study, self._participant()
+        if study is None:
+            raise ProtocolError(ErrorCode.INVALID, "consent: this gateway runs no study")
+        if msg.study != study.name:
+            raise ProtocolError(
+                ErrorCode.INVALID, f"study: this gateway runs study {study.name!r}, not {msg.study!r}"
+            )
+        if who is None:
+            raise ProtocolError(ErrorCode.INVALID, f"you are not a participant of study {study.name!r}")
+        assert self.identity is not None
+        return [StoreConsent(self.identity.user, study.name, study.consent, now_ms / 1000.0)]
+
+    def consent_stored(self, study: str) -> list[Effect]:
+        """The consent is stored with the user: joins are admitted from now on."""
+        self._consented = True
+        return [Send(ConsentSaved(study))]
+
+    def _require_consent(self) -> None:
+        """In study mode an enrolled participant joins nothing before agreeing to the consent text."""
+        if self._participant() is not None and not self._consented:
+            assert self._study is not None
+            raise ProtocolError(
+                ErrorCode.CONSENT_REQUIRED,
+                f"study {self._study.name!r}: read the consent text and press 'I agree' (send 'consent') "
+                "before starting",
+            )
 
     def _survey(self, msg: Survey, now_ms: float) -> list[Effect]:
         assert self.identity is not None
@@ -358,6 +407,7 @@ class Session:
         assert self.identity is not None
         if not self.identity.may_drive(msg.task):
             raise ProtocolError(ErrorCode.FORBIDDEN_TASK, f"your token does not allow task {msg.task!r}")
+        self._require_consent()
         if regions is not None and msg.region not in regions:
             served = ", ".join(sorted(regions)) or "none"
             raise ProtocolError(
@@ -460,6 +510,7 @@ class Session:
             raise ProtocolError(
                 ErrorCode.PAIR_INVALID, f"{MAX_PAIR_FAILURES} failed pairing attempts: reconnect to try again"
             )
+        self._require_consent()  # a participant's second device is in the study as well
         self._pairing = ("", "", "", "")
         self._pair_device = msg.device
         return [ConsumePairCode(msg.code.upper(), msg.session)]

@@ -41,6 +41,13 @@ def user_surveys(user: str) -> str:
     by the gateway before it answers `survey_saved`. No TTL: study data outlives every service."""
     return f"{PREFIX}:user:{user}:surveys"
 
+
+def user_consent(user: str) -> str:
+    """hash study -> JSON {"t": unix s, "text": the consent text agreed to}: the study participant's
+    consent, written by the gateway before it answers `consent_saved`, read at `hello`. No TTL."""
+    return f"{PREFIX}:user:{user}:consent"
+
+
 def pair_code(code: str) -> str:
     """string (JSON: user, session, task, region, arm, expires ms) for one pairing code, with a TTL;
     consumed atomically by protocol/pairing.py. Not pool-scoped: the joining device knows only the code."""

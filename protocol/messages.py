@@ -59,6 +59,7 @@ class ErrorCode:
     UNKNOWN_ARM = "unknown_arm"  # a `cmd`/`gripper` names an arm not in task_info.arms (dropped)
     NOT_YOUR_ARM = "not_your_arm"  # another device of the session drives that arm (dropped)
     INVALID_SURVEY = "invalid_survey"  # questionnaire answers that do not fit it (nothing was stored)
+    CONSENT_REQUIRED = "consent_required"  # a study participant joins before agreeing to the consent text
     PAIR_INVALID = "pair_invalid"  # a pairing code that is unknown, used, expired, or cannot be served
     PAIR_FORBIDDEN = "pair_forbidden"  # a pairing code of another user, or for another session
 
@@ -188,6 +189,13 @@ class Survey(Struct, frozen=True, tag="survey", omit_defaults=True):
     answers: Annotated[dict[str, int], Meta(max_length=64)] = {}  # likert: item -> 1..scale
 
 
+class Consent(Struct, frozen=True, tag="consent", omit_defaults=True):
+    """A study participant agrees to the study's consent text (the gateway stores it with the user and
+    answers `consent_saved`; until then it refuses their joins with `consent_required`)."""
+
+    study: Name
+
+
 class ProgressRequest(Struct, frozen=True, tag="progress", omit_defaults=True):
     """Ask for the onboarding progress with a device (answered by a `progress` message)."""
 
@@ -231,12 +239,25 @@ ClientMessage = (
     | PairJoin
     | View
     | Survey
+    | Consent
     | ProgressRequest
 )
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
     for cls in (
-        Hello, Join, Cmd, Gripper, Reset, Discard, End, Leave, Ping, RtcOffer, RtcClose, Latency, Estop,
+        Hello,
+        Join,
+        Cmd,
+        Gripper,
+        Reset,
+        Discard,
+        End,
+        Leave,
+        Ping,
+        RtcOffer,
+        RtcClose,
+        Latency,
+        Estop,
         Hello,
         Join,
         Cmd,
@@ -254,6 +275,7 @@ CLIENT_TYPES: dict[str, type[Struct]] = {
         PairJoin,
         View,
         Survey,
+        Consent,
         ProgressRequest,
     )
 }
@@ -459,6 +481,13 @@ class StudyPlan(Struct, frozen=True, tag="study"):
     tlx_pairs: list[list[str]]  # empty: the study asks no pairwise comparisons (raw TLX)
     likert_scale: int
     likert_items: dict[str, str]
+    consented: bool = False  # the participant agreed to `consent` before (stored with the user)
+
+
+class ConsentSaved(Struct, frozen=True, tag="consent_saved"):
+    """The participant's consent is stored with the user: their joins are admitted from now on."""
+
+    study: str
 
 
 class SurveySaved(Struct, frozen=True, tag="survey_saved"):
@@ -551,6 +580,7 @@ ServerMessage = (
     | Arms
     | StudyPlan
     | SurveySaved
+    | ConsentSaved
     | Progress
 )
 server_message_encoder = msgspec.json.Encoder()

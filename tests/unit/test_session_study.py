@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 
 from gateway.auth import TokenVerifier
-from gateway.effects import Send, StoreSurvey
+from gateway.effects import ClaimSlot, LoadConsent, Send, StoreConsent, StoreSurvey
 from gateway.session import Phase, Session
-from protocol.messages import ErrorCode, StudyPlan, SurveySaved
+from protocol.messages import ConsentSaved, ErrorCode, StudyPlan, SurveySaved
 from protocol.study import assign, parse_study
 from protocol.survey import TLX_SUBSCALES
 
@@ -28,7 +28,8 @@ STUDY = parse_study(
 )
 
 
-def session(user: str = "alice", study: bool = True) -> tuple[Session, list]:
+def session(user: str = "alice", study: bool = True, consented: bool = False) -> tuple[Session, list]:
+    """A session after hello; for an enrolled participant also after the shell read their consent."""
     from gateway.auth import create_token
 
     s = Session(
@@ -36,7 +37,12 @@ def session(user: str = "alice", study: bool = True) -> tuple[Session, list]:
         study=STUDY if study else None, assignments=assign(STUDY) if study else None,
     )  # fmt: skip
     token = create_token("s" * 32, user, ["*"], 3600, 1000.0)
-    return s, s.receive(json.dumps({"type": "hello", "token": token}), 1_000_000.0)
+    effects = s.receive(json.dumps({"type": "hello", "token": token}), 1_000_000.0)
+    loads = [e for e in effects if isinstance(e, LoadConsent)]
+    if loads:
+        assert loads == [LoadConsent(user, "pilot")]
+        effects = [e for e in effects if not isinstance(e, LoadConsent)] + s.consent_loaded(consented)
+    return s, effects
 
 
 DEV1, DEV2 = assign(STUDY)["alice"].devices  # alice's device order: b1 with DEV1, b2 with DEV2
@@ -139,3 +145,39 @@ def test_someone_not_in_the_study_cannot_answer_for_it() -> None:
 def test_a_survey_before_hello_is_refused() -> None:
     s = Session("sid", TokenVerifier("s" * 32, False).verify, lambda: {}, study=STUDY, assignments={})
     assert errors(s.receive(tlx_msg(), 1.0))[0][0] == ErrorCode.NOT_AUTHENTICATED
+
+
+def join(s: Session, task: str = "eval_pose") -> list:
+    msg = {"type": "join", "task": task, "region": "local", "device": DEV1}
+    return s.receive(json.dumps(msg), 2_000_000.0)
+
+
+def test_a_participant_joins_nothing_before_agreeing_then_everything_after() -> None:
+    s, effects = session("alice")
+    assert effects[-1].msg.consented is False  # the client shows the consent gate
+    [(code, reason)] = errors(join(s))
+    assert code == ErrorCode.CONSENT_REQUIRED and "I agree" in reason and s.phase is Phase.READY
+    store = s.receive(json.dumps({"type": "consent", "study": "pilot"}), 2_000_000.0)
+    assert store == [StoreConsent("alice", "pilot", "You agree.", 2000.0)]
+    assert errors(join(s))[0][0] == ErrorCode.CONSENT_REQUIRED  # not stored yet: still refused
+    saved = s.consent_stored("pilot")
+    assert isinstance(saved[0].msg, ConsentSaved) and saved[0].vital
+    assert join(s) == [ClaimSlot("eval_pose", "local", DEV1)]
+
+
+def test_consent_given_before_is_remembered_at_hello() -> None:
+    s, effects = session("alice", consented=True)
+    assert effects[-1].msg.consented is True
+    assert join(s) == [ClaimSlot("eval_pose", "local", DEV1)]
+
+
+def test_without_study_or_enrolment_nobody_needs_consent_and_none_is_accepted() -> None:
+    for user, study in (("carol", True), ("alice", False)):
+        s, _ = session(user, study)
+        assert join(s) == [ClaimSlot("eval_pose", "local", DEV1)]
+        s2, _ = session(user, study)
+        [(code, _reason)] = errors(s2.receive(json.dumps({"type": "consent", "study": "pilot"}), 2e6))
+        assert code == ErrorCode.INVALID
+    s3, _ = session("alice")
+    [(code, reason)] = errors(s3.receive(json.dumps({"type": "consent", "study": "other"}), 2e6))
+    assert code == ErrorCode.INVALID and "'pilot'" in reason
