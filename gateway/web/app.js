@@ -13,7 +13,7 @@ import { Video } from "./js/rtc.js";
 import { NO_ANCHOR, anchored, recenter } from "./js/xr/anchor.js";
 import { VideoPanel } from "./js/xr/panel.js";
 import { progressView } from "./js/onboarding.js";
-import { TLX_LABELS, planRows, surveyKey, surveyMessage } from "./js/study.js";
+import { TLX_LABELS, afterEpisode, recordEpisode, repetitionKey, stepText, surveyKey, surveyMessage, walkPlan } from "./js/study.js";
 import { armForHand, armsOf, armText, armToPair, mine, pairJoinFrom, pairLink, withArm } from "./js/pairing.js";
 import qrcode from "./vendor/qrcode-generator.js";
 import { ShownFrame, robotControl } from "./js/robot.js";
@@ -40,6 +40,7 @@ const app = {
   lastState: null, episodeStart: null, queue: null, errors: [], fatal: null, connects: 0, welcome: null,
   meter: new LatencyMeter(), rate: new RateMeter(), video: null, timers: [],
   progress: null, study: null, surveysSaved: new Set(), surveyStep: null,
+  studyCounts: {}, studyRun: null, // the plan's repetitions done (task|device), the step being driven
   pairedArm: null, arms: null, armDevices: {}, // pairing: this device's bound arm, the `arms` news, VR per arm
 };
 window.cobalt = app; // for tests and the curious
@@ -138,10 +139,17 @@ function onMessage(m) {
     case "progress":
       app.progress = m;
       renderProgress();
+      studyFromProgress(m);
       break;
     case "study":
       app.study = m;
       app.surveysSaved = new Set(JSON.parse(localStorage.getItem(`cobalt-surveys-${m.study}`) || "[]"));
+      app.studyCounts = JSON.parse(localStorage.getItem(countsStore(m)) || "{}");
+      renderStudy();
+      break;
+    case "consent_saved":
+      if (app.study) app.study = { ...app.study, consented: true };
+      setStatus("consent saved: the study can start");
       renderStudy();
       break;
     case "survey_saved":
@@ -194,6 +202,7 @@ function onMessage(m) {
       app.lastEpisode = m;
       setStatus(episodeSummary(m));
       if (m.metrics && "score" in m.metrics) requestProgress(); // a scored attempt: the view follows
+      studyEpisode(m);
       break;
     case "rtc_answer":
       app.video?.onAnswer(m.sdp);
@@ -206,6 +215,7 @@ function onMessage(m) {
       stopDriving(true);
       break;
     case "left":
+      app.studyRun = null;
       stopDriving();
       $("drive").hidden = true;
       $("join").hidden = false;
@@ -256,7 +266,8 @@ function pickTask(task) {
 function renderProgress() {
   const p = app.progress;
   const onDrive = !$("drive").hidden;
-  $("onboarding").hidden = !p || !p.curriculum.length || onDrive; // a platform without a curriculum shows none
+  const gate = app.study && !app.study.consented; // a participant sees the consent first
+  $("onboarding").hidden = !p || !p.curriculum.length || onDrive || gate; // no curriculum: no view
   if (!p) return;
   const v = progressView(p);
   $("ob-device").textContent = `with ${v.device}`;
@@ -288,27 +299,97 @@ function renderProgress() {
   $("ob-join-next").dataset.task = v.next.task || "";
 }
 
+// The participant's walk through the plan (js/study.js `walkPlan`): the consent gate first, then
+// the current step highlighted with "start" (its task, with the plan's device) or its questionnaire.
+function countsStore(plan) {
+  return `cobalt-study-${plan.study}-${plan.participant}`;
+}
+
+function saveCounts() {
+  if (app.study) localStorage.setItem(countsStore(app.study), JSON.stringify(app.studyCounts));
+}
+
+function studyFromProgress(p) { // the profile's attempts (Redis) also count: attempts made elsewhere, a reload
+  if (!app.study) return;
+  let changed = false;
+  for (const c of p.curriculum || []) {
+    const key = repetitionKey(c.task, p.device);
+    if ((c.attempts || 0) > (app.studyCounts[key] || 0)) {
+      app.studyCounts = { ...app.studyCounts, [key]: c.attempts };
+      changed = true;
+    }
+  }
+  if (changed) {
+    saveCounts();
+    renderStudy();
+  }
+}
+
+function studyEpisode(ep) {
+  const plan = app.study;
+  const task = app.assigned?.task;
+  if (!plan || !task) return;
+  // never counted twice: a scored attempt's `progress` (the profile's attempts) is taken as a maximum
+  app.studyCounts = recordEpisode(app.studyCounts, task, app.deviceKind, ep);
+  saveCounts();
+  if (!app.studyRun) return; // driving something off the plan: the participant leaves when they want
+  const { leave, next } = afterEpisode(plan, app.studyCounts, app.surveysSaved, task, app.deviceKind);
+  if (!leave) return;
+  app.studyRun = null;
+  stopDriving(true);
+  send({ type: "leave" });
+  setStatus(next ? `step done — next: ${next.phase === "survey" ? "questionnaire" : next.task}` : "study complete — thank you");
+}
+
+function startStep(step) {
+  const dev = $("device");
+  if (![...dev.options].some((o) => o.value === step.device)) dev.append(new Option(step.device, step.device));
+  dev.value = step.device;
+  pickTask(step.task);
+  app.studyRun = step;
+  join(step.task);
+}
+
 function renderStudy() {
   const plan = app.study;
   $("study").hidden = !plan || !$("drive").hidden;
   if (!plan) return;
+  const gate = !plan.consented;
   $("study-name").textContent = `${plan.study} · ${plan.participant} · devices: ${plan.devices.join(", ")}`;
   $("study-consent").textContent = plan.consent;
-  $("study-plan").replaceChildren(...planRows(plan, app.surveysSaved).map((r) => {
+  $("study-agree").hidden = !gate;
+  if (gate) { // before anything: no join form, no onboarding, only the consent and the plan to read
+    $("join").hidden = true;
+    $("onboarding").hidden = true;
+  } else if ($("drive").hidden && !app.fatal) {
+    $("join").hidden = false;
+  }
+  const walk = walkPlan(plan, app.studyCounts, app.surveysSaved);
+  $("study-next").textContent = gate ? "Read the text above and press “I agree” to begin."
+    : walk.finished ? "Study complete — thank you." : `Now: ${stepText(walk.steps[walk.index])}`;
+  $("study-plan").replaceChildren(...walk.steps.map((r) => {
     const li = document.createElement("li");
-    li.textContent = r.text;
+    li.textContent = stepText(r);
     li.classList.toggle("done", r.done);
-    if (r.survey && !r.done) {
+    li.classList.toggle("current", r.current);
+    if (r.current && !gate) {
       const b = document.createElement("button");
       b.type = "button";
-      b.textContent = "answer";
-      b.className = "survey-open";
-      b.dataset.key = r.key;
-      b.onclick = () => openSurvey(r.survey);
+      if (r.step.phase === "survey") {
+        b.textContent = "answer";
+        b.className = "survey-open";
+        b.onclick = () => openSurvey(r.step);
+      } else {
+        b.textContent = "start";
+        b.className = "study-start";
+        b.onclick = () => startStep(r.step);
+      }
       li.append(b);
     }
     return li;
   }));
+  const cur = walk.current;
+  if (!gate && cur?.phase === "survey" && app.surveyStep !== cur && $("drive").hidden) openSurvey(cur); // at its step
 }
 
 function field(label, input, out) {
@@ -788,6 +869,7 @@ $("ob-join-next").onclick = () => {
 $("device").addEventListener("change", requestProgress); // scores are per device
 window.addEventListener("focus", () => app.welcome && !app.assigned && requestProgress());
 $("survey-form").addEventListener("submit", submitSurvey);
+$("study-agree").onclick = () => app.study && send({ type: "consent", study: app.study.study });
 $("scale").onchange = () => { // the operator's motion scaling (phone, VR): latched at the next engage
   localStorage.setItem("cobalt-motion-scale", $("scale").value);
   if (app.device?.scaler) app.device.scaler.scale = Number($("scale").value);

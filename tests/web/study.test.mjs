@@ -39,3 +39,49 @@ test("the survey messages carry every subscale or item as numbers", () => {
   const blankPair = surveyMessage({ ...PLAN, tlx_pairs: [["mental", "physical"]] }, PLAN.steps[2], { ratings: {}, pairs: [] });
   assert.deepEqual(blankPair.pairs, [""]);
 });
+
+test("the walk takes repetitions in plan order: pre-test, training, post-test, then questionnaires", async () => {
+  const { walkPlan, recordEpisode, afterEpisode, stepText } = await import("../../gateway/web/js/study.js");
+  const plan = { ...PLAN, steps: [
+    { block: "b1", phase: "pre", device: "keyboard", task: "eval_pose", repetitions: 2 },
+    { block: "b1", phase: "training", device: "keyboard", task: "calib_pose", repetitions: 1 },
+    { block: "b1", phase: "post", device: "keyboard", task: "eval_pose", repetitions: 2 },
+    { block: "b1", phase: "task", device: "keyboard", task: "lift", repetitions: 1 },
+    { block: "b1", phase: "survey", device: "keyboard", questionnaire: "nasa_tlx" },
+    { block: "b2", phase: "pre", device: "gamepad", task: "eval_pose", repetitions: 2 },
+  ] };
+  const scored = { kept: true, success: false, metrics: { score: 12 } };
+  let counts = {};
+  assert.equal(walkPlan(plan, counts).index, 0);
+  counts = recordEpisode(counts, "eval_pose", "keyboard", scored);
+  assert.deepEqual(afterEpisode(plan, counts, new Set(), "eval_pose", "keyboard"), { leave: false, next: plan.steps[0] });
+  assert.equal(stepText(walkPlan(plan, counts).steps[0]), "b1 · keyboard: pre-test eval_pose 1/2");
+  counts = recordEpisode(counts, "eval_pose", "keyboard", scored);
+  // the pre-test is done: the next step is another task, so the page leaves
+  assert.deepEqual(afterEpisode(plan, counts, new Set(), "eval_pose", "keyboard"), { leave: true, next: plan.steps[1] });
+  // an eval attempt during training is the post-test's, never the training's
+  counts = recordEpisode(counts, "eval_pose", "keyboard", scored);
+  let w = walkPlan(plan, counts);
+  assert.equal(w.index, 1);
+  assert.equal(w.steps[2].count, 1);
+  counts = recordEpisode(counts, "calib_pose", "keyboard", { kept: true, success: true, metrics: { score: 80 } });
+  counts = recordEpisode(counts, "eval_pose", "keyboard", scored);
+  assert.equal(walkPlan(plan, counts).index, 3);
+  // a study task counts kept successful demos only: a failure, a dropped one, the operator's "failed"
+  for (const ep of [{ kept: true, success: false }, { kept: false, success: true }, { kept: true, success: true, operator_success: false }]) {
+    assert.equal(recordEpisode(counts, "lift", "keyboard", ep), counts);
+  }
+  counts = recordEpisode(counts, "lift", "keyboard", { kept: true, success: false, operator_success: true });
+  w = walkPlan(plan, counts);
+  assert.equal(w.current.questionnaire, "nasa_tlx");
+  assert.deepEqual(afterEpisode(plan, counts, new Set(), "lift", "keyboard").next, plan.steps[4]);
+  // another device's attempts count for its own block only
+  counts = recordEpisode(counts, "eval_pose", "gamepad", scored);
+  w = walkPlan(plan, counts, new Set([surveyKey("nasa_tlx", "b1", "keyboard")]));
+  assert.equal(w.index, 5);
+  assert.ok(w.steps[5].current && !w.steps[4].current && w.steps[5].count === 1);
+  counts = recordEpisode(counts, "eval_pose", "gamepad", scored);
+  w = walkPlan(plan, counts, new Set([surveyKey("nasa_tlx", "b1", "keyboard")]));
+  assert.ok(w.finished && w.current === null);
+  assert.deepEqual(afterEpisode(plan, counts, new Set([surveyKey("nasa_tlx", "b1", "keyboard")]), "eval_pose", "gamepad"), { leave: true, next: null });
+});

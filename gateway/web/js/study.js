@@ -47,3 +47,64 @@ export function surveyMessage(plan, step, values) {
   }
   return { ...base, answers: numbers(Object.keys(plan.likert_items), values.answers) };
 }
+
+// ------------------------------------------------------------------ walking the plan
+// Which finished episodes count toward a step's repetitions: a scored curriculum attempt (the
+// `score` metric: exactly the attempts the worker appends for `cobalt study report`), or a kept,
+// successful demo of a study task (the operator's verdict when given, else the simulator's).
+export function countsAsRepetition(ep) {
+  if (ep?.metrics && "score" in ep.metrics) return true;
+  return Boolean(ep?.kept) && Boolean(ep.operator_success ?? ep.success);
+}
+
+export function repetitionKey(task, device) {
+  return `${task}|${device}`;
+}
+
+// counts {"task|device": repetitions done}, after one more finished episode of task with device.
+export function recordEpisode(counts, task, device, ep) {
+  if (!countsAsRepetition(ep)) return counts;
+  const key = repetitionKey(task, device);
+  return { ...counts, [key]: (counts[key] || 0) + 1 };
+}
+
+// Where the participant is: the steps take the repetitions of their task and device in plan order
+// (a pre-test's first `repetitions`, the post-test the next ones, as the report reads them), a
+// questionnaire is done once saved. The current step is the first one not done; null: finished.
+export function walkPlan(plan, counts = {}, saved = new Set()) {
+  const left = { ...counts };
+  let current = -1;
+  const steps = plan.steps.map((s, i) => {
+    let done;
+    let count = 0;
+    if (s.phase === "survey") {
+      done = saved.has(surveyKey(s.questionnaire, s.block, s.device));
+    } else {
+      const key = repetitionKey(s.task, s.device);
+      count = Math.min(s.repetitions, left[key] || 0);
+      left[key] = (left[key] || 0) - count;
+      done = count >= s.repetitions;
+    }
+    if (!done && current < 0) current = i;
+    return { step: s, index: i, count, done };
+  });
+  for (const r of steps) r.current = r.index === current;
+  return { steps, current: current < 0 ? null : plan.steps[current], index: current, finished: current < 0 };
+}
+
+// What the page does after an episode ended while driving `task` with `device`: stay on the task
+// while the current step is still it, otherwise leave and go on to the next step (a questionnaire
+// step opens its form).
+export function afterEpisode(plan, counts, saved, task, device) {
+  const { current, finished } = walkPlan(plan, counts, saved);
+  if (finished) return { leave: true, next: null };
+  const same = current.phase !== "survey" && current.task === task && current.device === device;
+  return { leave: !same, next: current };
+}
+
+// One row's words: the step with its progress ("2/3").
+export function stepText(row) {
+  const s = row.step;
+  if (s.phase === "survey") return planRows({ steps: [s] }, row.done ? new Set([surveyKey(s.questionnaire, s.block, s.device)]) : new Set())[0].text;
+  return `${s.block} · ${s.device}: ${PHASES[s.phase]} ${s.task} ${row.count}/${s.repetitions}${row.done ? " ✓" : ""}`;
+}
