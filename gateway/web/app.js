@@ -151,6 +151,7 @@ function onMessage(m) {
       if (app.study) app.study = { ...app.study, consented: true };
       setStatus("consent saved: the study can start");
       renderStudy();
+      renderProgress();
       break;
     case "survey_saved":
       app.surveysSaved.add(surveyKey(m.kind, m.block, m.device));

@@ -2,6 +2,9 @@
 Chromium against a secured gateway (gating + study file), real workers (calib_position,
 eval_position, lift) and Redis (same namespace harness as test_web_client.py):
 
+- the participant sees the consent first (no join form; the gateway refuses a join with
+  `consent_required`), agrees, then walks the study plan: start joins the current step, done, the
+  page leaves and highlights the next; the questionnaires open at their step;
 - the onboarding view shows calibration -> evaluation -> tasks, lift locked with what it needs, and
   the next step (calibration first); the study panel shows the plan and the consent text;
 - "Join next" joins the calibration task; a keyboard attempt ended there is scored and the view
@@ -25,13 +28,14 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 import redis
 
 from gateway.auth import create_token
 from protocol import profile, survey
-from protocol.keys import user_attempts, user_surveys
+from protocol.keys import user_attempts, user_consent, user_surveys
 from tests.browser.test_web_client import CHROMIUM, FLAGS, IN_NETNS, ROOT, _chromium, _unshare_argv
 
 USER = "olga"
@@ -101,6 +105,30 @@ def _scripted_evaluation(url: str, token: str) -> dict:
     return out
 
 
+def _join_refusal(url: str, token: str) -> str:
+    """The same participant joins over its own WebSocket before agreeing: the gateway's error."""
+    import json
+
+    from websockets.sync.client import connect
+
+    with connect(url) as ws:
+        ws.send(json.dumps({"type": "hello", "token": token}))
+        join = {"type": "join", "task": "eval_position", "region": "local", "device": "keyboard"}
+        ws.send(json.dumps(join))
+        while True:
+            msg = json.loads(ws.recv(timeout=10))
+            if msg["type"] == "error":
+                return f"{msg['code']}: {msg['reason']}"
+
+
+def _drive_and_end(page: Any) -> None:  # Playwright's Page
+    """A short keyboard move, then "success": the episode ends as a scored attempt or a kept demo."""
+    page.keyboard.down("KeyW")
+    time.sleep(1.0)
+    page.keyboard.up("KeyW")
+    page.click("#success-btn")
+
+
 def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
@@ -138,6 +166,17 @@ def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                 page = ctx.pages[0] if ctx.pages else ctx.new_page()
                 page.goto(join_link(plat.http_url, token).replace("/#", "/?device=keyboard#"))
 
+                # --- consent first: the plan and its text, no join form, and the gateway refuses joins
+                page.wait_for_selector("#study:not([hidden]) #study-agree:not([hidden])", timeout=15_000)
+                assert page.inner_text("#study-consent") == "Your inputs are recorded for research."
+                plan = page.inner_text("#study-plan")
+                assert "b1 · keyboard: pre-test eval_position 0/1" in plan and "NASA-TLX" in plan
+                assert page.is_hidden("#join") and page.is_hidden("#onboarding")
+                assert page.query_selector(".study-start") is None
+                assert _join_refusal(plat.ws_url, token).startswith("consent_required")
+                page.click("#study-agree")
+                page.wait_for_selector("#join:not([hidden])", timeout=10_000)
+
                 # --- the view: calibration -> evaluation -> tasks, lift locked, calibration next
                 page.wait_for_selector("#onboarding:not([hidden]) .ob-row", timeout=15_000)
                 row = "#onboarding .ob-row[data-task={}]".format
@@ -148,34 +187,31 @@ def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                 assert "needs eval_position ≥ 50: no score yet" in lift, lift
                 assert page.inner_text("#ob-next").startswith("Next: calib_position")
                 assert "0 of 2 curriculum steps tried" in page.inner_text("#ob-summary")
-                # the study panel: the plan (one block, keyboard) and the consent
-                assert page.inner_text("#study-consent") == "Your inputs are recorded for research."
-                plan = page.inner_text("#study-plan")
-                assert "b1 · keyboard: pre-test eval_position × 1" in plan and "NASA-TLX" in plan
 
-                # --- Join next: the calibration; a keyboard attempt is scored and shown after Leave
-                page.click("#ob-join-next")
-                page.wait_for_function(
-                    "window.cobalt.assigned?.task === 'calib_position' && window.cobalt.lastState",
-                    timeout=20_000,
-                )
-                assert page.is_hidden("#onboarding") and page.is_hidden("#study")
-                page.keyboard.down("KeyW")
-                time.sleep(1.0)
-                page.keyboard.up("KeyW")
-                page.click("#success-btn")
-                page.wait_for_function(
-                    "window.cobalt.lastEpisode?.kept && 'score' in window.cobalt.lastEpisode.metrics",
-                    timeout=15_000,
-                )
-                page.click("#leave-btn")
+                # --- the plan's steps: start joins the current step's task; done, the next follows
+                current = "#study-plan li.current"
+                steps = (("eval_position", "training calib_position"), ("calib_position", "post-test"))
+                for task, then in steps:
+                    assert f"{task} 0/1" in page.inner_text(current)
+                    page.click(".study-start")
+                    page.wait_for_function(
+                        f"window.cobalt.assigned?.task === '{task}' && window.cobalt.lastState",
+                        timeout=20_000,
+                    )
+                    assert page.input_value("#device") == "keyboard"
+                    assert page.is_hidden("#onboarding") and page.is_hidden("#study")
+                    _drive_and_end(page)
+                    page.wait_for_selector("#study:not([hidden])", timeout=15_000)  # left by itself
+                    page.wait_for_function(
+                        f"document.querySelector('{current}')?.textContent.includes('{then}')", timeout=10_000
+                    )
+                assert "eval_position 1/1 ✓" in page.inner_text("#study-plan li.done")
                 page.wait_for_function(
                     "document.querySelector('.ob-row[data-task=calib_position]')?.classList.contains('done')",
                     timeout=15_000,
                 )
                 assert "1 attempt" in page.inner_text(row("calib_position"))
                 assert page.inner_text("#join-msg") == ""  # no command went out after the leave
-                assert page.inner_text("#ob-next").startswith("Next: eval_position")
 
                 # --- lift refused before the evaluation is passed: the reason, and the view stays
                 page.click(row("lift"))
@@ -186,7 +222,8 @@ def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                     timeout=15_000,
                 )
 
-                # --- a passed evaluation (scripted, same user and device) unlocks lift
+                # --- a passed post-test (scripted: the same user, consent stored with them) unlocks
+                # lift, and the plan counts it from the profile: the next step is lift
                 metrics = _scripted_evaluation(plat.ws_url, token)
                 assert metrics.get("score", 0) >= 50, metrics
                 page.click("#ob-refresh")
@@ -197,15 +234,19 @@ def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                 assert f"eval_position {metrics['score']:.0f} ≥ 50" in page.inner_text(row("lift"))
                 assert "every task is unlocked with keyboard" in page.inner_text("#ob-next")
                 assert page.is_hidden("#ob-join-next")
-                page.click(row("lift"))
-                page.click("#join-btn")
-                page.wait_for_function("window.cobalt.assigned?.task === 'lift'", timeout=20_000)
-                page.click("#leave-btn")
-                page.wait_for_selector("#study:not([hidden])", timeout=10_000)
+                page.wait_for_function(
+                    f"document.querySelector('{current}')?.textContent.includes('task lift 0/1')",
+                    timeout=10_000,
+                )
+                page.click(".study-start")
+                page.wait_for_function(
+                    "window.cobalt.assigned?.task === 'lift' && window.cobalt.lastState", timeout=20_000
+                )
+                _drive_and_end(page)  # the operator's "success": a kept demo, the step's one repetition
 
-                # --- the questionnaires: NASA-TLX saved; Likert refused until answered, then saved
-                page.click("#study-plan li:has-text('NASA-TLX') button")
-                page.wait_for_selector("#survey-form:not([hidden]) input[name=mental]")
+                # --- the questionnaires open at their step: NASA-TLX saved; Likert refused until answered
+                page.wait_for_selector("#survey-form:not([hidden]) input[name=mental]", timeout=15_000)
+                assert "NASA-TLX" in page.inner_text(current)
                 page.eval_on_selector(
                     "input[name=mental]", "e => { e.value = 70; e.dispatchEvent(new Event('input')); }"
                 )
@@ -215,7 +256,7 @@ def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                     "document.getElementById('study-plan').textContent.includes('NASA-TLX ✓ saved')",
                     timeout=10_000,
                 )
-                page.click("#study-plan li:has-text('Likert') button")
+                page.wait_for_selector("#survey-form:not([hidden]) input[name=likert-easy]", timeout=10_000)
                 page.click("#survey-submit")  # nothing chosen
                 page.wait_for_function(
                     "document.getElementById('survey-msg').textContent.startsWith('invalid_survey')",
@@ -228,6 +269,7 @@ def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                     "document.getElementById('study-plan').textContent.includes('Likert questionnaire ✓')",
                     timeout=10_000,
                 )
+                assert page.inner_text("#study-next") == "Study complete — thank you."
             finally:
                 ctx.close()
     finally:
@@ -245,6 +287,8 @@ def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
     assert records[1].answers == {"easy": 4}
     attempts = profile.decode_attempts(r.lrange(user_attempts(USER), 0, -1))
     assert [(a.task, a.device) for a in attempts] == [
+        ("eval_position", "keyboard"),  # the pre-test, in the page
         ("calib_position", "keyboard"),
-        ("eval_position", "keyboard"),
+        ("eval_position", "keyboard"),  # the post-test, scripted
     ]
+    assert b"Your inputs are recorded" in r.hget(user_consent(USER), "onboard")
