@@ -24,7 +24,7 @@ from websockets.asyncio.client import connect
 
 from gateway.auth import create_token
 from protocol import survey
-from protocol.keys import user_surveys
+from protocol.keys import user_consent, user_surveys
 from protocol.study import assign, load_study
 from protocol.survey import TLX_SUBSCALES
 from tests.conftest import RedisServer
@@ -88,6 +88,10 @@ async def test_participant_gets_the_plan_and_answers_are_stored(platform: Platfo
         assert plan["type"] == "study" and plan["condition"] == who.condition
         assert plan["devices"] == list(who.devices) and plan["consent"] == "Consent text."
         assert [s["phase"] for s in plan["steps"] if s["block"] == "b1"][:1] == ["pre"]
+        assert plan["consented"] is False
+        await ws.send(json.dumps({"type": "consent", "study": "itest"}))
+        agreed = json.loads(await asyncio.wait_for(ws.recv(), 10))
+        assert agreed == {"type": "consent_saved", "study": "itest"}
         dev = who.devices[0]
 
         tlx = {"kind": "nasa_tlx", "study": "itest", "block": "b1", "device": dev,
@@ -118,10 +122,12 @@ async def test_participant_gets_the_plan_and_answers_are_stored(platform: Platfo
     platform.start_gateway(open_mode=False)
     ws, _ = await hello(platform, "p03")
     try:
-        assert json.loads(await asyncio.wait_for(ws.recv(), 10))["type"] == "study"
+        again = json.loads(await asyncio.wait_for(ws.recv(), 10))
+        assert again["type"] == "study" and again["consented"] is True  # the consent is the user's, in Redis
     finally:
         await ws.close()
     assert len(r.lrange(user_surveys("p03"), 0, -1)) == 2
+    assert json.loads(r.hget(user_consent("p03"), "itest"))["text"] == "Consent text."
 
     # someone not enrolled gets no plan: the next message answers their ping
     ws, _ = await hello(platform, "visitor")
