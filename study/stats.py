@@ -30,6 +30,7 @@ class TestResult:
     n_b: int
     mean_a: float
     mean_b: float
+    alternative: str = "greater"  # "greater": one-sided mean(a) > mean(b); "two-sided": paired, any way
 
     @property
     def significant(self) -> bool:
@@ -77,3 +78,44 @@ def greater(a: Sequence[float], b: Sequence[float], seed: int = 0, use_scipy: bo
         return TestResult(t, permutation_p(a, b, seed), df, "permutation", len(a), len(b), mean_a, mean_b)
     res = stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False, alternative="greater")
     return TestResult(float(res.statistic), float(res.pvalue), df, "welch_t", len(a), len(b), mean_a, mean_b)
+
+
+def paired_t(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+    """(t, df) of the paired t for mean(a - b): the same participants with two devices."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    if len(d) < 2 or d.std(ddof=1) == 0:
+        return math.nan, math.nan
+    return float(d.mean() / (d.std(ddof=1) / math.sqrt(len(d)))), float(len(d) - 1)
+
+
+def sign_flip_p(a: Sequence[float], b: Sequence[float], seed: int = 0, n: int = PERMUTATIONS) -> float:
+    """Two-sided permutation p-value of the paired differences: each participant's sign flipped."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    if len(d) == 0:
+        return math.nan
+    signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=(n, len(d)))
+    means = np.abs((signs * d).mean(axis=1))
+    return float((np.count_nonzero(means >= abs(d.mean()) - 1e-12) + 1) / (n + 1))
+
+
+def paired(a: Sequence[float], b: Sequence[float], seed: int = 0, use_scipy: bool = True) -> TestResult:
+    """Do the same participants differ between two devices? `a[i]` and `b[i]` are participant i's
+    values. Two-sided: the paired t-test (`scipy.stats.ttest_rel`), else a sign-flip permutation test.
+    Within participants, so a participant's skill cancels out."""
+    if len(a) != len(b):
+        raise ValueError(f"paired samples differ in length: {len(a)} and {len(b)}")
+    t, df = paired_t(a, b)
+    mean_a = float(np.mean(a)) if len(a) else math.nan
+    mean_b = float(np.mean(b)) if len(b) else math.nan
+    n = len(a)
+    if not math.isfinite(t):
+        return TestResult(t, math.nan, df, "none (too few values)", n, n, mean_a, mean_b, "two-sided")
+    try:
+        if not use_scipy:
+            raise ImportError
+        from scipy import stats
+    except ImportError:
+        return TestResult(t, sign_flip_p(a, b, seed), df, "sign_flip", n, n, mean_a, mean_b, "two-sided")
+    res = stats.ttest_rel(np.asarray(a, float), np.asarray(b, float))
+    t, p = float(res.statistic), float(res.pvalue)
+    return TestResult(t, p, df, "paired_t", n, n, mean_a, mean_b, "two-sided")

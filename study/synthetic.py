@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from protocol.profile import Attempt
 from protocol.study import Assignment, Study, plan
 from protocol.survey import TLX_SUBSCALES, SurveyRecord, tlx_scores
+from study.demos import DemoRecord
 
 
 @dataclass(frozen=True)
@@ -104,3 +105,39 @@ def population(
     for p in study.participants:
         attempts[p], surveys[p] = participant(study, assignments[p], pop, seed)
     return attempts, surveys
+
+
+def demos(
+    study: Study,
+    assignments: dict[str, Assignment],
+    seed: int,
+    device_effect: float = 0.0,
+    success_rate: float = 0.85,
+    reset_rate: float = 0.1,
+) -> list[DemoRecord]:
+    """The demos of the study's tasks (lift × 5 without any), until each task has its repetitions
+    of successful demos with each device. Each participant has a skill (as above); with every device
+    after the study's first one, completion time, path length and jitter are `device_effect` larger
+    (0.3: 30 % slower, longer and shakier), the same for everyone: the effect a paired comparison
+    should find. An attempt fails with `1 - success_rate`, part of the failures by reset."""
+    out: list[DemoRecord] = []
+    tasks = study.tasks or (("lift", 5),)
+    for p in study.participants:
+        rng = random.Random(f"{seed}:demos:{p}")
+        skill = math.exp(rng.gauss(0.0, 0.25))
+        for device in assignments[p].devices:
+            factor = 1.0 + (device_effect if device != study.devices[0] else 0.0)
+            for task, reps in tasks:
+                ok = 0
+                while ok < reps:
+                    noise = math.exp(rng.gauss(0.0, 0.15))
+                    success = rng.random() < success_rate
+                    reason = "end" if success or rng.random() >= reset_rate / (1 - success_rate) else "reset"
+                    metrics = {
+                        "completion_time_s": 15.0 / skill * factor * noise,
+                        "path_length_m": 0.9 / skill * factor * math.exp(rng.gauss(0.0, 0.1)),
+                        "jitter_trans_mps2": 3.0 / skill * factor * math.exp(rng.gauss(0.0, 0.1)),
+                    }
+                    out.append(DemoRecord(p, device, task, success, reason, metrics))
+                    ok += success
+    return out
