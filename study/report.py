@@ -14,6 +14,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from study.analysis import Analysis
+from study.demos import LABELS, METRICS, DemoAnalysis
 from study.stats import TestResult
 
 TEST_WORDING = {
@@ -164,3 +165,110 @@ def write(a: Analysis, out_dir: str | Path) -> list[Path]:
     )
     written = [out / n for n in ("report.md", "participants.csv", "summary.csv", "tests.csv")]
     return written + plots(a, out)
+
+
+# ---------------------------------------------------------------- the recorded demos (study/demos.py)
+def demos_markdown(d: DemoAnalysis) -> str:
+    lines = [f"# Study `{d.study}`: the recorded demos per device", ""]
+    if not d.cells:
+        return "\n".join([*lines, "No demo of the study's participants and tasks was found.", ""])
+    lines += ["## Per task, device and group (means over participants)", ""]
+    lines += ["| task | device | group | n | " + " | ".join(LABELS[m] for m in METRICS) + " |"]
+    lines += ["|" + "---|" * (4 + len(METRICS))]
+    for s in d.summary:
+        cells_ = " | ".join(f"{_fmt(s.means[m])} ± {_fmt(s.sds[m])}" for m in METRICS)
+        lines.append(f"| {s.task} | {s.device} | {s.condition} | {s.participants} | {cells_} |")
+    lines += ["", "## Devices compared within participants (paired, two-sided)", ""]
+    lines += ["| task | measure | devices | participants | mean a | mean b | t | df | p | method |"]
+    lines += ["|---|---|---|---|---|---|---|---|---|---|"]
+    for t in d.tests:
+        r = t.result
+        mark = " **" if r.significant else ""
+        lines.append(
+            f"| {t.task} | {LABELS.get(t.metric, t.metric)} | {t.device_a} vs {t.device_b} | {r.n_a} | "
+            f"{_fmt(r.mean_a)} | {_fmt(r.mean_b)} | {_fmt(r.statistic, 3)} | {_fmt(r.df, 1)} | "
+            f"{_p(r.p)}{mark} | {r.method} |"
+        )
+    lines += [
+        "",
+        "** p < 0.05. Each participant's value is their mean over their demos of the task with the device "
+        "(completion time: the successful ones); resets count the demos ended by reset.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def demo_plots(d: DemoAnalysis, out: Path) -> list[Path]:
+    """demos.png: one box plot per measure, a box per device and group (a dot per participant)."""
+    if not d.cells:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({c.task for c in d.cells})
+    conds = sorted({c.condition for c in d.cells})
+    keys = [(dev, cond) for dev in d.devices for cond in conds]
+    fig, axes = plt.subplots(
+        len(tasks), len(METRICS), figsize=(3.4 * len(METRICS), 3.4 * len(tasks)), squeeze=False
+    )
+    for row, task in zip(axes, tasks, strict=True):
+        for ax, metric in zip(row, METRICS, strict=True):
+            mine = [c for c in d.cells if c.task == task]
+            data = [
+                [
+                    getattr(c, metric)
+                    for c in mine
+                    if (c.device, c.condition) == key and math.isfinite(getattr(c, metric))
+                ]
+                for key in keys
+            ]
+            ax.boxplot([v or [math.nan] for v in data])
+            ax.set_xticks(range(1, len(keys) + 1), [f"{dev}\n{cond}" for dev, cond in keys], fontsize=7)
+            ax.set_title(f"{task}: {LABELS[metric]}", fontsize=9)
+            ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(f"{d.study}: demos per device and group (one value per participant)")
+    fig.tight_layout()
+    path = out / "demos.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    written = [path]
+    for kind, fname in (("nasa_tlx", "tlx_devices.png"), ("likert", "likert_devices.png")):
+        per = [
+            [v for (p, dev, k), v in d.surveys.items() if dev == device and k == kind] for device in d.devices
+        ]
+        if not any(per):
+            continue
+        fig, ax = plt.subplots(figsize=(max(3.5, 1.6 * len(d.devices)), 3.4))
+        ax.boxplot([v or [math.nan] for v in per])
+        ax.set_xticks(range(1, len(d.devices) + 1), list(d.devices))
+        ax.set_ylabel(LABELS[kind])
+        ax.grid(alpha=0.3, axis="y")
+        ax.set_title(f"{d.study}: {LABELS[kind]} per device")
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=100)
+        plt.close(fig)
+        written.append(out / fname)
+    return written
+
+
+def write_demos(d: DemoAnalysis, out_dir: str | Path) -> list[Path]:
+    """demos.md, demos.csv (participant x device x task), devices.csv (task x device x group),
+    device_tests.csv and the plots demos.png, tlx_devices.png, likert_devices.png."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "demos.md").write_text(demos_markdown(d))
+    _csv(out / "demos.csv", [asdict(c) for c in d.cells])
+    _csv(
+        out / "devices.csv",
+        [{"task": s.task, "device": s.device, "condition": s.condition, "participants": s.participants,
+          **{m: s.means[m] for m in METRICS}, **{f"{m}_sd": s.sds[m] for m in METRICS}} for s in d.summary],
+    )  # fmt: skip
+    _csv(
+        out / "device_tests.csv",
+        [{"task": t.task, "metric": t.metric, "device_a": t.device_a, "device_b": t.device_b,
+          **asdict(t.result), "significant": t.result.significant} for t in d.tests],
+    )  # fmt: skip
+    written = [out / n for n in ("demos.md", "demos.csv", "devices.csv", "device_tests.csv")]
+    return written + demo_plots(d, out)

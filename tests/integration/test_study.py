@@ -10,6 +10,7 @@ was injected.
 from __future__ import annotations
 
 import asyncio
+import csv
 import json
 import os
 import subprocess
@@ -182,3 +183,41 @@ def test_a_malformed_study_stops_the_gateway_and_the_cli_with_the_reason(
         capture_output=True, text=True, timeout=60, check=False,
     )  # fmt: skip
     assert gw.returncode != 0 and "study.repetitions must be a positive integer" in gw.stderr
+
+
+@pytest.mark.parametrize(("device_effect", "significant"), [(0.3, True), (0.0, False)])
+def test_report_from_the_recorded_demo_files_compares_the_devices(
+    redis_server: RedisServer, study_file: Path, tmp_path: Path, device_effect: float, significant: bool
+) -> None:
+    """`cobalt study report --demos FILE`: the demos in a real robomimic file (written by the dataset's
+    writer, as workers write them) are read back per participant, device and task; a device that is
+    30 % slower for everyone is found by the paired comparison, one that is not is not."""
+    from dataset.robomimic import DemoFileWriter, make_env_args
+    from study.synthetic import demos
+    from tests.unit.test_filtering_stats import synthetic_episode
+
+    study = load_study(study_file)
+    assert study is not None
+    path = tmp_path / "lift.hdf5"
+    writer = DemoFileWriter(path, make_env_args("lift"))
+    for i, d in enumerate(demos(study, assign(study), seed=2, device_effect=device_effect)):
+        ep = synthetic_episode(4, seed=i, success=d.success)
+        ep.operator, ep.device, ep.task, ep.end_reason = d.participant, d.device, d.task, d.end_reason
+        ep.metrics.update(d.metrics)
+        writer.append_demo(ep)
+    plat = make_platform(redis_server)
+    env = {"COBALT_REDIS_URL": plat.redis_url}
+    assert cobalt("study", "simulate", str(study_file), "--redis", plat.redis_url, env=env).returncode == 0
+    out = tmp_path / "report"
+    rep = cobalt("study", "report", str(study_file), "--out", str(out), "--demos", str(path), env=env)
+    assert rep.returncode == 0, rep.stderr
+    with (out / "device_tests.csv").open() as f:
+        rows = {(r["task"], r["metric"]): r for r in csv.DictReader(f)}
+    time_row = rows[("lift", "completion_time_s")]
+    assert time_row["significant"] == str(significant) and time_row["method"] == "paired_t", time_row
+    assert int(time_row["n_a"]) == len(study.participants)  # every participant, paired
+    assert rows[("questionnaire", "nasa_tlx")]["alternative"] == "two-sided"
+    md = (out / "demos.md").read_text()
+    assert "| lift | keyboard | curriculum |" in md and "keyboard vs gamepad" in md
+    assert (out / "demos.png").stat().st_size > 1000 and (out / "tlx_devices.png").exists()
+    assert (out / "devices.csv").read_text().startswith("task,device,condition,participants,success")
