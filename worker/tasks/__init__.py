@@ -64,6 +64,9 @@ ExpertFactory = Callable[..., "Expert"]
 # A scored task's per-attempt metrics from its recorded observations (by key, (T, ...)) and step
 # times (s): must include `score` (0..100). Stored with the demo and in the operator's profile.
 ScoreFn = Callable[[Mapping[str, np.ndarray], np.ndarray], dict[str, float]]
+# After each tick's latch: the task updates its own sim-only bodies from the state and the stage (e.g.
+# hides a marker), returning the stage (a restored state may tell a later one than `reached`).
+StageFn = Callable[[mujoco.MjModel, mujoco.MjData, int], int]
 
 
 def _no_reset(model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
@@ -157,6 +160,9 @@ class TaskSpec:
     # Dwell: a sub-goal latches only once its check has held this many consecutive ticks (0 or 1: at
     # once). The calibration tasks use it so that a target is held, not brushed past.
     dwell_ticks: int = 0
+    # Runs after every latch (stepping, reset, restore, replay alike), so what it writes into the
+    # state is recorded and replays exactly; it may only read the state and the stage.
+    on_stage: StageFn | None = None
 
     @property
     def dt(self) -> float:
@@ -181,6 +187,14 @@ class TaskSpec:
         them before it. Without a dwell every satisfied sub-goal latches at once, in order; with one,
         the current sub-goal latches after `dwell_ticks` consecutive satisfied ticks, and a tick
         outside it starts the count again."""
+        reached, held = self._latch(model, data, reached, held)
+        if self.on_stage is not None:
+            later = self.on_stage(model, data, reached)
+            if later != reached:
+                reached, held = later, 0
+        return reached, held
+
+    def _latch(self, model: mujoco.MjModel, data: mujoco.MjData, reached: int, held: int) -> tuple[int, int]:
         need = max(1, self.dwell_ticks)
         while reached < len(self.subgoals):
             if not self.subgoals[reached].check(model, data):

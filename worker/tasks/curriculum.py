@@ -33,7 +33,7 @@ import numpy as np
 from dataset.episode import xyzw_to_wxyz
 from protocol import quat as quatlib
 from worker import scene
-from worker.tasks import SubGoal, TaskSpec
+from worker.tasks import StageFn, SubGoal, TaskSpec
 from worker.tasks.common import free_qpos_adr, set_free_pose
 
 Kind = Literal["position", "rotation", "pose", "trace"]
@@ -56,6 +56,71 @@ DOWN = np.array(scene.HOME_TCP_QUAT, dtype=float)
 
 def target_name(i: int) -> str:
     return f"target{i}"
+
+
+def shown_name(i: int) -> str:
+    """The visible marker of target i when targets disappear (`target_name(i)` is then its scoring twin)."""
+    return f"target{i}_shown"
+
+
+# ---------------------------------------------------------------- disappearing targets
+# With `hide_after_s`, each target is two bodies: the scoring twin `target{i}` (invisible: geom group
+# 3, transparent), which never moves, so the sub-goal checks, the `object` observation and the score
+# are exactly those of a visible target; and the marker `target{i}_shown`, which the task moves onto
+# its twin while it is shown and parks under the floor once hidden. When the current target became
+# current is kept in the state too: two slide joints of a sim-only body `stage_clock` hold the stage
+# last seen (+1; 0: none yet) and the simulation time it began. Nothing pushes on them (no gravity
+# along x or y, no contact, no velocity), so they hold their values exactly, are recorded with every
+# state, and a replay or a restored state hides the same markers on the same tick.
+CLOCK_BODY = "stage_clock"
+CLOCK_SEEN, CLOCK_START = "stage_clock_seen", "stage_clock_start"
+PARKED = np.array([0.0, 0.0, -2.0])  # where a hidden marker waits: under the floor, out of every camera
+HIDDEN_GROUP = 3  # geom group no camera of Cobalt renders (the default scene option shows 0..2)
+
+
+def clock_update(seen: int, start: float, reached: int, now: float) -> tuple[int, float]:
+    """(stage seen + 1, when it began) after a tick at sim time `now` with `reached` latched. A new
+    stage starts its clock now; a lower `reached` than seen (a state restored without its stage)
+    keeps the state's own record."""
+    if reached + 1 > seen:
+        return reached + 1, now
+    return seen, start
+
+
+def marker_shown(i: int, stage: int, elapsed_s: float, hide_after_s: float) -> bool:
+    """Target i's marker is shown while it is still to come, or is the current target and has been
+    for less than `hide_after_s`; a target once current and hidden (or reached) stays hidden."""
+    return i > stage or (i == stage and elapsed_s < hide_after_s)
+
+
+def _hide_markers(n: int, hide_after_s: float) -> StageFn:
+    def on_stage(model: mujoco.MjModel, data: mujoco.MjData, reached: int) -> int:
+        try:
+            seen_adr = int(model.jnt_qposadr[model.joint(CLOCK_SEEN).id])
+            start_adr = int(model.jnt_qposadr[model.joint(CLOCK_START).id])
+        except KeyError:  # a model without the clock (an older recording's): nothing to hide
+            return reached
+        recorded = (round(float(data.qpos[seen_adr])), float(data.qpos[start_adr]))
+        seen, start = clock_update(*recorded, reached, float(data.time))
+        data.qpos[seen_adr], data.qpos[start_adr] = seen, start
+        stage = seen - 1
+        moved = False
+        for i in range(n):
+            twin = free_qpos_adr(model, f"{target_name(i)}_joint")
+            adr = free_qpos_adr(model, f"{shown_name(i)}_joint")
+            want = (
+                data.qpos[twin : twin + 7]
+                if marker_shown(i, stage, float(data.time) - start, hide_after_s)
+                else np.r_[PARKED + np.array([0.1 * i, 0.0, 0.0]), 1.0, 0.0, 0.0, 0.0]
+            )
+            if not np.array_equal(data.qpos[adr : adr + 7], want):
+                data.qpos[adr : adr + 7] = want
+                moved = True
+        if moved:  # poses for this tick's observations and frame
+            mujoco.mj_kinematics(model, data)
+        return stage
+
+    return on_stage
 
 
 # ---------------------------------------------------------------- errors (pure, shared by check and score)
@@ -104,16 +169,19 @@ def reached(kind: Kind, pos_err: np.ndarray, ang_err: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- scene and reset
-def _marker(spec: mujoco.MjSpec, kind: Kind, i: int) -> None:
-    """One target: a free body, held by gravity compensation, with geoms that collide with nothing."""
-    body = spec.worldbody.add_body(name=target_name(i), pos=[0.0, 0.0, scene.TABLE_TOP_Z + 0.2 + 0.01 * i])
-    body.add_freejoint(name=f"{target_name(i)}_joint")
+def _marker(spec: mujoco.MjSpec, kind: Kind, i: int, name: str = "", twin: bool = False) -> None:
+    """One target: a free body, held by gravity compensation, with geoms that collide with nothing
+    (`twin`: the invisible scoring twin of a disappearing target)."""
+    name = name or target_name(i)
+    body = spec.worldbody.add_body(name=name, pos=[0.0, 0.0, scene.TABLE_TOP_Z + 0.2 + 0.01 * i])
+    body.add_freejoint(name=f"{name}_joint")
     body.gravcomp = 1.0
     hue = 0.15 + 0.7 * i / 8
-    rgba = [0.1 + hue * 0.5, 0.8 - hue * 0.5, 0.2 + hue, 0.6]
+    rgba = [0.1 + hue * 0.5, 0.8 - hue * 0.5, 0.2 + hue, 0.0 if twin else 0.6]
+    group = HIDDEN_GROUP if twin else 0
 
     def geom(**kw: object) -> None:
-        body.add_geom(contype=0, conaffinity=0, mass=0.001, rgba=rgba, **kw)  # type: ignore[arg-type]
+        body.add_geom(contype=0, conaffinity=0, mass=0.001, rgba=rgba, group=group, **kw)  # type: ignore[arg-type]
 
     if kind in BEAM_KINDS:  # a circle facing up
         geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[CIRCLE_RADIUS, 0.002, 0])
@@ -124,7 +192,15 @@ def _marker(spec: mujoco.MjSpec, kind: Kind, i: int) -> None:
         geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.004, 0.025, 0.004], pos=[0, 0, 0])
 
 
-def build_spec(kind: Kind, n: int) -> mujoco.MjSpec:
+def _clock(spec: mujoco.MjSpec) -> None:
+    body = spec.worldbody.add_body(name=CLOCK_BODY, pos=[0.0, 0.0, -3.0])
+    body.add_joint(name=CLOCK_SEEN, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0])
+    body.add_joint(name=CLOCK_START, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0])
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.001, 0, 0], contype=0, conaffinity=0,
+                  mass=0.001, rgba=[0, 0, 0, 0], group=HIDDEN_GROUP)  # fmt: skip
+
+
+def build_spec(kind: Kind, n: int, hide: bool = False) -> mujoco.MjSpec:
     spec = scene.panda_table_spec()
     if kind in ("rotation", "pose", "trace"):  # the beam: a thin visual capsule along the TCP axis
         spec.body("panda0_link7").add_geom(
@@ -138,7 +214,11 @@ def build_spec(kind: Kind, n: int) -> mujoco.MjSpec:
             rgba=[1.0, 0.1, 0.1, 0.5],
         )
     for i in range(n):
-        _marker(spec, kind, i)
+        _marker(spec, kind, i, twin=hide)
+    if hide:
+        for i in range(n):
+            _marker(spec, kind, i, name=shown_name(i))
+        _clock(spec)
     scene.add_home_key(spec)
     return spec
 
@@ -292,10 +372,12 @@ def marker_task(
     description: str,
     time_limit_s: float | None = None,
     dwell_s: float = 0.0,
+    hide_after_s: float | None = None,
 ) -> TaskSpec:
     """A curriculum task: `n` targets of `kind` in order; evaluation when it has a time limit. With
     `dwell_s` a target counts only once the operator has held it that long (calibration: hold, not
-    brush past)."""
+    brush past). With `hide_after_s` the current target's marker disappears that long after it
+    became current (the operator must remember where it was); it still counts and scores as before."""
     if kind not in KINDS:
         raise ValueError(f"unknown curriculum kind {kind!r}; expected one of {KINDS}")
     scoring = Scoring(time_limit_s)
@@ -330,7 +412,7 @@ def marker_task(
     return TaskSpec(
         name=name,
         description=description,
-        build_spec=lambda: build_spec(kind, n),
+        build_spec=lambda: build_spec(kind, n, hide=hide_after_s is not None),
         success=subgoals[-1].check,
         success_needs_all_subgoals=True,
         reset=reset,
@@ -343,6 +425,8 @@ def marker_task(
             "stage": "evaluation" if time_limit_s is not None else "calibration",
             "time_limit_s": time_limit_s,
             "dwell_s": dwell_s,
+            "hide_after_s": hide_after_s,
         },
         dwell_ticks=round(dwell_s * TaskSpec.hz),
+        on_stage=_hide_markers(n, hide_after_s) if hide_after_s is not None else None,
     )
