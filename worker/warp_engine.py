@@ -166,3 +166,4 @@ class WarpEnv(VectorEnv):
             self._push()
             self._steps()
             self._pull(slots)
+        self._update_stages(slots)  # sub-goals latch on the host poses, as in the CPU engine

@@ -121,3 +121,19 @@ def test_a_warp_demo_replays_with_the_warp_engine() -> None:
     finally:
         same.close()
         other.close()
+
+
+def test_sub_goals_latch_on_the_warp_engine_too() -> None:
+    """A stage is the sub-goal the HUD shows and the dataset records (`subgoal_stage`): the Warp engine
+    latches it after each step as the CPU engine does (this sub-goal holds once the slot has stepped)."""
+    from dataclasses import replace
+
+    from worker.tasks import SubGoal
+
+    spec = replace(get_task("lift"), subgoals=(SubGoal("stepped", lambda m, d: d.time > 0),))
+    active = np.array([True, False])
+    with make_engine("warp", spec, 2, device="cpu") as warp:
+        pos, quat = warp.ee_poses([0, 1])
+        assert (warp.stage(0), warp.stage(1)) == (0, 0)
+        warp.step(pos, quat, np.zeros(2), active)
+        assert (warp.stage(0), warp.stage(1)) == (1, 0)  # the idle slot did not step
