@@ -404,6 +404,31 @@ def _provenance(path: Path, demo: str, ep: Episode) -> dict[str, Any]:
     return row
 
 
+def lerobot_observation(
+    obs: Mapping[str, np.ndarray], state_keys: Sequence[str], environment_state_keys: Sequence[str] = ()
+) -> dict[str, np.ndarray]:
+    """Our obs keys, rows (T, ...) each, as LeRobot's low-dim features: `observation.state` (the
+    `state_keys` concatenated in that order) and `observation.environment_state` (the
+    `environment_state_keys`), float32 (T, D). The export writes its columns with it, and a policy
+    trained on an export gets its input from a live env's observation the same way (pass each key
+    with a leading axis of 1: a batch of one), so the two cannot drift apart."""
+    out: dict[str, np.ndarray] = {}
+    for feature, keys in (("observation.state", state_keys), (ENVIRONMENT_STATE, environment_state_keys)):
+        if not keys:
+            continue
+        missing = [k for k in keys if k not in obs]
+        if missing:
+            raise KeyError(f"{feature}: obs key(s) {missing} missing; obs has {sorted(obs)}")
+        rows = {len(obs[k]) for k in keys}
+        if len(rows) != 1:
+            raise ValueError(f"{feature}: obs keys {list(keys)} have different row counts {sorted(rows)}")
+        (n,) = rows
+        out[feature] = np.concatenate(
+            [np.asarray(obs[k], dtype=np.float32).reshape(n, -1) for k in keys], axis=1
+        )
+    return out
+
+
 def _component_names(key: str, width: int, names: Mapping[str, Sequence[str]]) -> list[str]:
     given = names.get(key) or KNOWN_COMPONENTS.get(key)
     if given is not None and len(given) == width:
@@ -485,14 +510,9 @@ def _episode_columns(
     if n:
         done[-1] = True
     arrays: dict[str, np.ndarray] = {}
-    if lowdim:
-        parts = [np.asarray(ep.obs[k], dtype=np.float32).reshape(n, -1) for k in lowdim]
-        arrays["observation.state"] = np.concatenate(parts, axis=1)
-        if arrays["observation.state"].shape[1] != features["observation.state"]["shape"][0]:
-            raise ValueError(f"demo {ep.episode_id}: observation.state width differs from the first demo")
-    if env_keys:
-        parts = [np.asarray(ep.obs[k], dtype=np.float32).reshape(n, -1) for k in env_keys]
-        arrays[ENVIRONMENT_STATE] = np.concatenate(parts, axis=1)
+    arrays.update(lerobot_observation(ep.obs, lowdim, env_keys))
+    if lowdim and arrays["observation.state"].shape[1] != features["observation.state"]["shape"][0]:
+        raise ValueError(f"demo {ep.episode_id}: observation.state width differs from the first demo")
     if sim_state_key:
         arrays[sim_state_key] = ep.states.astype(np.float32)
     arrays["action"] = ep.actions.astype(np.float32)

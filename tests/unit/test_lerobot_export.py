@@ -11,7 +11,7 @@ import pytest
 
 from dataset.episode import Episode
 from dataset.lerobot import export_lerobot
-from dataset.robomimic import DemoFileWriter, make_env_args, write_mask
+from dataset.robomimic import DemoFileWriter, make_env_args, read_demos, write_mask
 
 LENGTHS = (5, 7, 4)
 
@@ -112,3 +112,38 @@ def test_data_files_roll_over(tmp_path: Path) -> None:
     eps = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pydict()
     assert eps["data/chunk_index"] == [0, 0, 1] and eps["data/file_index"] == [0, 1, 0]
     assert sum(pq.read_table(out / f).num_rows for f in files) == sum(LENGTHS)
+
+
+def test_lerobot_observation_is_the_exported_layout_and_reads_a_live_env(tmp_path: Path) -> None:
+    """A policy trained on an export gets its input from a live env through `lerobot_observation`:
+    the export's columns are that function of the recorded obs, and a CobaltEnv observation (a batch
+    of one) gives rows of the exported widths, with the cube where the simulator has it."""
+    from dataset.lerobot import ENVIRONMENT_STATE, lerobot_observation
+    from worker.gym_env import CobaltEnv
+
+    src = make_file(tmp_path, image=False)
+    out = tmp_path / "lerobot"
+    info = export_lerobot(src, out, state_keys=["gripper", "eef_pos"], environment_state_keys=())
+    assert info["features"]["observation.state"]["names"][0] == "gripper_0"  # the order asked for
+    d = pq.read_table(out / "data/chunk-000/file-000.parquet").to_pydict()
+    _, first = next(iter(read_demos(src, ["demo_0"])))
+    got = lerobot_observation(first.obs, ["gripper", "eef_pos"])
+    assert set(got) == {"observation.state"} and got["observation.state"].dtype == np.float32
+    assert got["observation.state"] == pytest.approx(np.array(d["observation.state"][:5]))
+
+    env = CobaltEnv("lift")
+    try:
+        obs, _ = env.reset(seed=3)
+        keys = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
+        live = lerobot_observation({k: v[None] for k, v in obs.items()}, keys, ["object"])
+        assert live["observation.state"].shape == (1, 9)
+        assert live["observation.state"][0, :3] == pytest.approx(obs["robot0_eef_pos"], abs=1e-6)
+        cube = env.data.body("cube").xpos  # the reset drew it; object's first three are its position
+        assert live[ENVIRONMENT_STATE].shape == (1, obs["object"].size)
+        assert live[ENVIRONMENT_STATE][0, :3] == pytest.approx(cube, abs=1e-5)
+        with pytest.raises(KeyError, match="robot0_joint_torque"):
+            lerobot_observation({k: v[None] for k, v in obs.items()}, ["robot0_joint_torque"])
+        with pytest.raises(ValueError, match="different row counts"):
+            lerobot_observation({"a": np.zeros((2, 3)), "b": np.zeros((3, 1))}, ["a", "b"])
+    finally:
+        env.close()
