@@ -161,6 +161,11 @@ class VectorEnv:
         # Views into each MjData (its buffers never move): TCP position, qpos, ctrl.
         self._views = [(d.site_xpos[self.ee_site], d.qpos, d.ctrl) for d in self.data]
         self._arm_views = [[d.site_xpos[site] for site in self.arm_sites] for d in self.data]
+        # Readings taken in the stepping threads right after each slot's step (`stepped`): success
+        # and the first arm's TCP, valid per slot until it is reset or its state is set.
+        self._ok = np.zeros(n_slots, dtype=bool)
+        self._ee_pos, self._ee_quat = np.zeros((n_slots, 3)), np.zeros((n_slots, 4))
+        self._fresh = np.zeros(n_slots, dtype=bool)
         for slot in range(n_slots):
             self.reset(slot, seed=0)
 
@@ -184,6 +189,7 @@ class VectorEnv:
         self.task.reset(self.model, d, np.random.default_rng(seed))
         mujoco.mj_forward(self.model, d)
         self.stages[slot], self.held[slot] = self.task.advance(self.model, d, 0, 0)
+        self._fresh[slot] = False
 
     # ------------------------------------------------------------ stepping
 
@@ -206,6 +212,7 @@ class VectorEnv:
         slots = np.flatnonzero(np.asarray(active, dtype=bool))
         if slots.size == 0:
             return
+        self._fresh[slots] = False  # `stepped` readings: set again below by the path that takes them
         if self.n_arms > 1:
             ctrl = self._arms_ctrl(slots, targets_pos, targets_quat, gripper)
         elif self.ik == "per_slot":
@@ -217,6 +224,8 @@ class VectorEnv:
             ctrl = np.concatenate([arm, np.repeat(fingers[:, None], len(self.finger_act), axis=1)], axis=1)
         m, datas, views, idx, nstep = self.model, self.data, self._views, self._ctrl_idx, self.task.substeps
         advance, stages, held = (self.task.advance if self.task.subgoals else None), self.stages, self.held
+        succeeded, ok, fresh = self.task.succeeded, self._ok, self._fresh
+        site, ee_pos, ee_quat = self.arm_sites[0], self._ee_pos, self._ee_quat
 
         def run(rows: range) -> None:
             for j in rows:
@@ -233,6 +242,11 @@ class VectorEnv:
                 # them on the tick thread. It reads only this slot's data and writes only its row.
                 if advance is not None:  # with the dwell count (TaskSpec.dwell_ticks) carried per slot
                     stages[slot], held[slot] = advance(m, d, int(stages[slot]), int(held[slot]))
+                # What the tick reports of the slot (`stepped`), read here for the same reason.
+                ok[slot] = succeeded(m, d, int(stages[slot]))
+                ee_pos[slot] = d.site_xpos[site]
+                mujoco.mju_mat2Quat(ee_quat[slot], d.site_xmat[site])
+                fresh[slot] = True
 
         self._map(run, slots.size)
 
@@ -439,6 +453,20 @@ class VectorEnv:
         qpos = np.array([views[s][1] for s in slots]).reshape(len(slots), -1)
         return qpos[:, self._fing_q].sum(axis=1) / (2 * scene.FINGER_OPEN)
 
+    def stepped(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(success (k,), TCP pos (k, 3), quat (k, 4) wxyz of the first arm) of slots after their
+        last step: equal to `successes` and `ee_poses` (the same calls), but read in the stepping
+        threads, so the tick thread only gathers them; a slot reset, set or stepped by another path
+        since (the per-slot IK path, the warp engine) is read now."""
+        slots = np.asarray(slots, dtype=int)
+        ok, pos, quat = self._ok[slots], self._ee_pos[slots], self._ee_quat[slots]
+        stale = ~self._fresh[slots]
+        if stale.any():
+            redo = slots[stale]
+            ok[stale] = self.successes(redo)
+            pos[stale], quat[stale] = self.ee_poses(redo)
+        return ok, pos, quat
+
     def successes(self, slots: np.ndarray | list[int]) -> np.ndarray:
         """`success` of each slot, (k,) bool."""
         m, succeeded, stages = self.model, self.task.succeeded, self.stages
@@ -538,8 +566,9 @@ class VectorEnv:
         bodies = self.object_bodies
         if not bodies:
             return np.zeros((len(slots), 0))
-        xpos = np.array([self.data[s].xpos[bodies] for s in slots])
-        xquat = np.array([self.data[s].xquat[bodies] for s in slots])
+        datas = self.data  # whole (nbody, ·) views stacked, then the bodies: one fancy index, not k
+        xpos = np.array([datas[s].xpos for s in slots])[:, bodies]
+        xquat = np.array([datas[s].xquat for s in slots])[:, bodies]
         return np.concatenate([xpos, xquat], axis=2).reshape(len(slots), -1)
 
     def get_state(self, slot: int) -> np.ndarray:
@@ -552,6 +581,7 @@ class VectorEnv:
         set_sim_state(self.model, d, state)
         self.stages[slot] = self.task.stage(self.model, d, 0) if stage is None else stage
         self.held[slot] = 0
+        self._fresh[slot] = False
 
     def stage(self, slot: int) -> int:
         """Sub-goals the slot has reached this episode (latched, in order)."""

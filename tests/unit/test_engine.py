@@ -259,3 +259,23 @@ def test_per_slot_reference_ik_still_tracks() -> None:
         for _ in range(15):
             ref.step(goal[None], q[None], np.zeros(1), np.ones(1, dtype=bool))
         assert np.linalg.norm(ref.ee_pose(0)[0] - goal) < 0.01
+
+
+def test_stepped_readings_equal_fresh_reads_and_follow_resets(env: VectorEnv) -> None:
+    """What the tick reports (read in the stepping threads) is what reading the slots now gives,
+    success included, and a slot reset since its step is read anew rather than from the step."""
+    from worker.tasks.common import set_free_pose
+
+    pos, q, g = wander(env)
+    d = env.data[1]  # the cube 20 cm up: still above the lift height after one tick of falling
+    set_free_pose(env.model, d, "cube_joint", d.xpos[env.object_bodies[0]] + [0.0, 0.0, 0.2])
+    env.step(pos, q, g, np.ones(N, dtype=bool))
+    slots = np.array([2, 0, 1])
+    ok, p, qq = env.stepped(slots)
+    ref_p, ref_q = env.ee_poses(slots)
+    assert list(ok) == list(env.successes(slots)) == [False, False, True]
+    assert np.array_equal(p, ref_p) and np.array_equal(qq, ref_q)  # bit-identical
+    env.reset(1, seed=3)
+    ok, p, qq = env.stepped(slots)
+    assert list(ok) == [False, False, False]
+    assert np.array_equal(p[2], env.ee_pose(1)[0]) and np.array_equal(qq[2], env.ee_pose(1)[1])

@@ -11,9 +11,20 @@ import numpy as np
 FINGER_GEOM_BODIES = ("panda0_leftfinger", "panda0_rightfinger")
 
 
+# Per compiled model: joint name -> qpos address (a name lookup costs more than the success check
+# that asks it, and success checks run for every slot every tick).
+_QPOS_ADR: weakref.WeakKeyDictionary[mujoco.MjModel, dict[str, int]] = weakref.WeakKeyDictionary()
+
+
 def free_qpos_adr(model: mujoco.MjModel, joint: str) -> int:
     """qpos address of a free joint (pos 3, then quat wxyz 4)."""
-    return int(model.jnt_qposadr[model.joint(joint).id])
+    per_model = _QPOS_ADR.get(model)
+    if per_model is None:
+        per_model = _QPOS_ADR.setdefault(model, {})
+    adr = per_model.get(joint)
+    if adr is None:
+        adr = per_model[joint] = int(model.jnt_qposadr[model.joint(joint).id])
+    return adr
 
 
 def set_free_pose(
