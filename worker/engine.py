@@ -165,6 +165,7 @@ class VectorEnv:
         # and the first arm's TCP, valid per slot until it is reset or its state is set.
         self._ok = np.zeros(n_slots, dtype=bool)
         self._ee_pos, self._ee_quat = np.zeros((n_slots, 3)), np.zeros((n_slots, 4))
+        self._grip = np.zeros(n_slots)
         self._fresh = np.zeros(n_slots, dtype=bool)
         for slot in range(n_slots):
             self.reset(slot, seed=0)
@@ -226,6 +227,7 @@ class VectorEnv:
         advance, stages, held = (self.task.advance if self.task.subgoals else None), self.stages, self.held
         succeeded, ok, fresh = self.task.succeeded, self._ok, self._fresh
         site, ee_pos, ee_quat = self.arm_sites[0], self._ee_pos, self._ee_quat
+        grip, fing_q, full = self._grip, self._fing_q, 2 * scene.FINGER_OPEN
 
         def run(rows: range) -> None:
             for j in rows:
@@ -246,6 +248,7 @@ class VectorEnv:
                 ok[slot] = succeeded(m, d, int(stages[slot]))
                 ee_pos[slot] = d.site_xpos[site]
                 mujoco.mju_mat2Quat(ee_quat[slot], d.site_xmat[site])
+                grip[slot] = d.qpos[fing_q].sum() / full
                 fresh[slot] = True
 
         self._map(run, slots.size)
@@ -453,19 +456,21 @@ class VectorEnv:
         qpos = np.array([views[s][1] for s in slots]).reshape(len(slots), -1)
         return qpos[:, self._fing_q].sum(axis=1) / (2 * scene.FINGER_OPEN)
 
-    def stepped(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(success (k,), TCP pos (k, 3), quat (k, 4) wxyz of the first arm) of slots after their
-        last step: equal to `successes` and `ee_poses` (the same calls), but read in the stepping
+    def stepped(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(success (k,), TCP pos (k, 3), quat (k, 4) wxyz, gripper opening (k,) of the first arm) of
+        slots after their last step: equal to `successes`, `ee_poses` and `gripper_openings` (the
+        same arithmetic), but read in the stepping
         threads, so the tick thread only gathers them; a slot reset, set or stepped by another path
         since (the per-slot IK path, the warp engine) is read now."""
         slots = np.asarray(slots, dtype=int)
-        ok, pos, quat = self._ok[slots], self._ee_pos[slots], self._ee_quat[slots]
+        ok, pos, quat, grip = self._ok[slots], self._ee_pos[slots], self._ee_quat[slots], self._grip[slots]
         stale = ~self._fresh[slots]
         if stale.any():
             redo = slots[stale]
             ok[stale] = self.successes(redo)
             pos[stale], quat[stale] = self.ee_poses(redo)
-        return ok, pos, quat
+            grip[stale] = self.gripper_openings(redo)
+        return ok, pos, quat, grip
 
     def successes(self, slots: np.ndarray | list[int]) -> np.ndarray:
         """`success` of each slot, (k,) bool."""

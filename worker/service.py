@@ -375,12 +375,10 @@ class WorkerService:
         env.step(plan.pos, plan.quat, plan.gripper, plan.active)
         self._step_cpu.inc(time.process_time() - cpu0)
         self._applied_ms = time.time() * 1000.0
-        success, pos, quat = env.stepped(idx)  # read in the stepping threads
+        success, pos, quat, grips = env.stepped(idx)  # read in the stepping threads
         if self._multi_arm:  # every arm, as arm rows
             pos, quat = env.ee_poses_rows(idx)
             grips = env.gripper_openings_rows(idx)
-        else:
-            grips = env.gripper_openings(idx)
         out = self.core.after_step(
             plan,
             self._applied_ms,

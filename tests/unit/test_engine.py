@@ -271,11 +271,13 @@ def test_stepped_readings_equal_fresh_reads_and_follow_resets(env: VectorEnv) ->
     set_free_pose(env.model, d, "cube_joint", d.xpos[env.object_bodies[0]] + [0.0, 0.0, 0.2])
     env.step(pos, q, g, np.ones(N, dtype=bool))
     slots = np.array([2, 0, 1])
-    ok, p, qq = env.stepped(slots)
+    ok, p, qq, grip = env.stepped(slots)
     ref_p, ref_q = env.ee_poses(slots)
     assert list(ok) == list(env.successes(slots)) == [False, False, True]
     assert np.array_equal(p, ref_p) and np.array_equal(qq, ref_q)  # bit-identical
+    assert np.array_equal(grip, env.gripper_openings(slots)) and grip[0] < grip[1]  # slot 2 closes
     env.reset(1, seed=3)
-    ok, p, qq = env.stepped(slots)
+    ok, p, qq, grip = env.stepped(slots)
     assert list(ok) == [False, False, False]
+    assert grip[2] == env.gripper_opening(1)
     assert np.array_equal(p[2], env.ee_pose(1)[0]) and np.array_equal(qq[2], env.ee_pose(1)[1])
