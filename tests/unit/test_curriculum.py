@@ -155,7 +155,9 @@ def test_trace_scores_the_beams_deviation_from_the_path() -> None:
     _, obs, t = rollout("eval_trace", 0)
     m = task.score(obs, t)
     assert 0.0 <= m["path_deviation_mm"] < 1000 * CIRCLE_RADIUS
-    wobbly = {**obs, "robot0_eef_pos": obs["robot0_eef_pos"] + np.array([0.03, 0.0, 0.0])}  # 3 cm off
+    # The hand wobbling 3 cm to either side, step by step: no steady bias of the expert can cancel it.
+    side = np.where(np.arange(len(obs["robot0_eef_pos"])) % 2 == 0, 1.0, -1.0)[:, None]
+    wobbly = {**obs, "robot0_eef_pos": obs["robot0_eef_pos"] + side * np.array([0.03, 0.0, 0.0])}
     assert task.score(wobbly, t)["path_deviation_mm"] > m["path_deviation_mm"] + 10.0
 
 
