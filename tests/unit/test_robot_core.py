@@ -27,8 +27,10 @@ from worker.robot.core import (
     SetGripper,
     StartEpisode,
     Stop,
+    SweepJournals,
     TickInput,
 )
+from worker.tick import SWEEP_TICKS
 from worker.robot.driver import RobotReading
 from worker.robot.limits import RobotLimits, Tracker
 
@@ -522,3 +524,14 @@ def test_an_episode_counts_as_moved_only_once_the_operator_moves_the_arm_or_the_
     st.seq += 1
     (rec,) = of(st.tick(pose(st.seq, [0.02, 0.0, 0.0], st.now, closed=True)), RecordStep)
     assert rec.moved  # closing the gripper is a command too
+
+
+def test_leftover_journals_are_swept_every_sweep_period_attached_or_not() -> None:
+    """An episode whose upload failed keeps its journal; the station retries it as a simulation worker
+    does (every SWEEP_TICKS cycles), whether or not an operator is attached."""
+    st = Station()  # one cycle (the attach) so far
+    swept = [st.core.tick for _ in range(2 * SWEEP_TICKS) if of(st.pose([0.0, 0.0, 0.0]), SweepJournals)]
+    assert swept == [SWEEP_TICKS, 2 * SWEEP_TICKS]
+    st.tick(control=[{"op": "detach", "slot": "0", "session": "s1"}])
+    idle = [st.core.tick for _ in range(SWEEP_TICKS) if of(st.tick(), SweepJournals)]
+    assert idle == [3 * SWEEP_TICKS]

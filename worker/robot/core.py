@@ -47,6 +47,7 @@ from worker.control import BatchController
 from worker.robot.driver import RobotReading
 from worker.robot.limits import RobotLimits, Tracker
 from worker.slots import SlotTable
+from worker.tick import SWEEP_TICKS  # the simulation workers' sweep period: the same retries
 
 RECOVER_ACTION = "send reset"
 _ONE = np.ones(1, dtype=bool)  # the controller's one slot is always active
@@ -143,6 +144,12 @@ class Keyframe:
 
 
 @dataclass(frozen=True)
+class SweepJournals:
+    """Leftover journals are due for a sweep (an episode whose upload failed, or one a crashed worker
+    left): the recorder stores them again, as a simulation worker's does every SWEEP_TICKS."""
+
+
+@dataclass(frozen=True)
 class Faulted:
     """A new driver fault was latched (for the metrics and the log)."""
 
@@ -160,6 +167,7 @@ Effect = (
     | Publish
     | Keyframe
     | Faulted
+    | SweepJournals
 )
 
 
@@ -205,6 +213,12 @@ class RobotCore:
 
     # ------------------------------------------------------------ the cycle
     def step(self, inp: TickInput) -> list[Effect]:
+        effects = self._cycle(inp)  # advances the tick by one
+        if self.tick % SWEEP_TICKS == 0:
+            effects.append(SweepJournals())
+        return effects
+
+    def _cycle(self, inp: TickInput) -> list[Effect]:
         effects: list[Effect] = []
         reading = inp.reading
         # 1. estop first, whatever else came with it in this cycle's control entries.

@@ -45,6 +45,7 @@ from worker.robot.core import (
     SetGripper,
     StartEpisode,
     Stop,
+    SweepJournals,
     TickInput,
 )
 from worker.robot.driver import Driver, RobotReading
@@ -111,8 +112,18 @@ class RobotWorker:
         if settings.record:
             run = settings.run or time.strftime("%Y%m%d", time.gmtime())
             env_kwargs = {"robot": driver.name, "limits": _limits_dict(self.limits)}
+            # The same sink as a simulation worker's: one object per episode at settings.storage_url
+            # (COBALT_STORAGE_URL) when set, else the local robomimic file in data_dir.
             self.recorder = Recorder(
-                settings.data_dir, station, region, run, "", env_kwargs, 1, on_episode=self._episode_done
+                settings.data_dir,
+                station,
+                region,
+                run,
+                "",
+                env_kwargs,
+                1,
+                on_episode=self._episode_done,
+                storage_url=settings.storage_url,
             )
 
     # ------------------------------------------------------------ registration
@@ -245,6 +256,8 @@ class RobotWorker:
                 self._publish(effect)
             elif isinstance(effect, Keyframe) and self.camera is not None:
                 self.camera.request_keyframe()
+            elif isinstance(effect, SweepJournals) and self.recorder is not None:
+                self.recorder.sweep()  # on the recorder's thread: retries uploads that failed
 
     def _publish(self, effect: Publish) -> None:
         try:
