@@ -1,7 +1,7 @@
 """Durable episode storage against a real S3-protocol server on loopback.
 
-moto's server mode (`ThreadedMotoServer`) speaks the S3 HTTP API; here it stands in for AWS S3, MinIO
-or GCS's S3 interface, with s3fs/fsspec as the client exactly as a worker in a cluster uses them.
+moto's server mode (tests/s3_server.py) stands in for AWS S3, MinIO or GCS's S3 interface, with
+s3fs/fsspec as the client exactly as a worker in a cluster uses them.
 What must hold: every finished episode reaches the store before its journal goes; killing the worker
 (even with SIGKILL in the middle of an upload) or restarting the server loses nothing; pull is
 idempotent and the pulled file replays exactly from its stored model.
@@ -17,51 +17,22 @@ import subprocess
 import sys
 import textwrap
 import threading
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
-from moto.server import ThreadedMotoServer
 
 from dataset.journal import read_journal
 from dataset.robomimic import read_demos
 from dataset.storage import EpisodeStore, list_objects, pull
-from protocol.local import free_port
+from tests.s3_server import S3Server
 from tests.sim_recording import drive, make_recorder, record_episodes
 from worker.engine import VectorEnv
 from worker.tasks import get_task
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-class S3Server:
-    """moto's S3 server on a free loopback port; stop/start keeps its objects (an outage, not a wipe)."""
-
-    def __init__(self) -> None:
-        self.port = free_port()
-        self.server: ThreadedMotoServer | None = None
-        self.start()
-
-    def start(self) -> None:
-        self.server = ThreadedMotoServer(ip_address="127.0.0.1", port=self.port, verbose=False)
-        self.server.start()
-
-    def stop(self) -> None:
-        if self.server is not None:
-            self.server.stop()
-            self.server = None
-
-    def options(self, port: int | None = None) -> dict:
-        """s3fs storage options; botocore's and s3fs's own retries off so our backoff is what retries."""
-        return {
-            "endpoint_url": f"http://127.0.0.1:{port or self.port}",
-            "key": "testing",
-            "secret": "testing",
-            "config_kwargs": {"retries": {"max_attempts": 1}, "connect_timeout": 2, "read_timeout": 30},
-        }
 
 
 @pytest.fixture(scope="module")
@@ -73,12 +44,7 @@ def s3() -> Iterator[S3Server]:
 
 @pytest.fixture
 def bucket(s3: S3Server, monkeypatch: pytest.MonkeyPatch) -> str:
-    import s3fs
-
-    name = f"cobalt-{uuid.uuid4().hex[:8]}"
-    s3fs.S3FileSystem(skip_instance_cache=True, **s3.options()).mkdir(name)
-    monkeypatch.setenv("COBALT_STORAGE_OPTIONS", json.dumps(s3.options()))
-    return f"s3://{name}/runs/test"
+    return s3.bucket(monkeypatch)
 
 
 def episode_objects(url: str) -> list[str]:
@@ -197,7 +163,8 @@ CHILD = textwrap.dedent(
     """
     import sys
     from pathlib import Path
-    from tests.sim_recording import record_episodes
+    from tests.s3_server import S3Server
+from tests.sim_recording import record_episodes
     record_episodes(Path(sys.argv[1]), n=1, steps=20, storage_url=sys.argv[2])
     """
 )

@@ -30,9 +30,9 @@ from worker.robot.core import (
     SweepJournals,
     TickInput,
 )
-from worker.tick import SWEEP_TICKS
 from worker.robot.driver import RobotReading
 from worker.robot.limits import RobotLimits, Tracker
+from worker.tick import SWEEP_TICKS
 
 LIM = RobotLimits()
 T0 = 1_800_000_000_000.0
