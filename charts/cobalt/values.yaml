@@ -136,8 +136,8 @@ pools:
 # synthetic or a V4L2 device such as /dev/video0, mounted from the host), cameraSize (WxH),
 # supplementalGroups (e.g. [44], the host's video group, to read the camera), dynamics (franky's
 # factor, 0.15), realtime (require a real-time kernel; adds CAP_SYS_NICE), limits (RobotLimits
-# overrides: workspace box, speeds, stale windows), dataHostPath (a host directory for the demos;
-# else an emptyDir), hostCIDR (the node's address as Redis sees it, e.g. 10.0.3.7/32: admitted by
+# overrides: workspace box, speeds, stale windows), dataHostPath (a host directory for the journals,
+# and the demos too without storage.url/pvc; else an emptyDir; the demos go to `storage` as the pools'), hostCIDR (the node's address as Redis sees it, e.g. 10.0.3.7/32: admitted by
 # Redis' NetworkPolicy, as a host-network pod is no pod to a podSelector), metricsPort (9110),
 # image (a worker image built with `--build-arg EXTRAS=robot`: it needs franky), resources,
 # tolerations, env. The data directory on the host must be writable by uid 10001.

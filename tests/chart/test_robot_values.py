@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import pytest
 import yaml
 
 CHART = Path(__file__).resolve().parents[2] / "charts" / "cobalt"
@@ -24,15 +25,17 @@ LAB1 = {
 }
 
 
-def render(helm: str, tmp_path: Path, robots: list[dict[str, Any]]) -> subprocess.CompletedProcess[str]:
+def render(
+    helm: str, tmp_path: Path, robots: list[dict[str, Any]], **more: Any
+) -> subprocess.CompletedProcess[str]:
     values = tmp_path / "robots.yaml"
-    values.write_text(yaml.safe_dump({"robots": robots}))
+    values.write_text(yaml.safe_dump({"robots": robots, **more}))
     cmd = [helm, "template", "r", str(CHART), "--namespace", "default", "-f", str(values)]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
 
 
-def docs(helm: str, tmp_path: Path, robots: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    out = render(helm, tmp_path, robots)
+def docs(helm: str, tmp_path: Path, robots: list[dict[str, Any]], **more: Any) -> list[dict[str, Any]]:
+    out = render(helm, tmp_path, robots, **more)
     assert out.returncode == 0, out.stderr
     return [d for d in yaml.safe_load_all(out.stdout) if d]
 
@@ -80,6 +83,50 @@ def test_a_minimal_station_asks_for_nothing_it_does_not_need(helm: str, tmp_path
     assert "add" not in c["securityContext"]["capabilities"]
     volumes = {v["name"]: v for v in pod["volumes"]}
     assert set(volumes) == {"tmp", "data"} and "emptyDir" in volumes["data"]  # no host path, no device
+
+
+def storage_of(pod: dict[str, Any]) -> dict[str, Any]:
+    """What decides where a worker pod's demos go: the storage env, the secret, the identity, the store."""
+    (c,) = pod["containers"]
+    env = {e["name"]: e.get("value") for e in c["env"]}
+    stores = {m["mountPath"]: v for m in c["volumeMounts"] for v in pod["volumes"] if v["name"] == m["name"]}
+    return {
+        "url": env.get("COBALT_STORAGE_URL"),
+        "envFrom": c.get("envFrom"),
+        "serviceAccountName": pod.get("serviceAccountName"),
+        "store": stores.get("/var/lib/cobalt/store"),
+    }
+
+
+@pytest.mark.parametrize(
+    "storage",
+    [
+        {"url": "s3://demos/cobalt", "credentialsSecret": "s3-creds", "serviceAccountName": "uploader"},
+        {"pvc": "cobalt-demos"},
+        {},
+    ],
+    ids=["s3", "pvc", "none"],
+)
+def test_a_station_stores_its_demos_where_the_pools_workers_do(
+    helm: str, tmp_path: Path, storage: dict[str, str]
+) -> None:
+    """The chart's storage values reach the robot pod as the operator gives them to a pool's workers."""
+    from cobalt_operator.resources import pod_template
+
+    found = docs(helm, tmp_path, [LAB1], storage=storage)
+    (dep,) = robot_deployments(found)
+    robot = storage_of(dep["spec"]["template"]["spec"])
+    pool = next(d for d in found if d["kind"] == "TeleopPool")
+    sim = storage_of(pod_template("p", pool["spec"], "redis://r")["spec"])
+    assert robot == sim
+    if storage.get("url"):
+        assert robot["url"] == "s3://demos/cobalt"
+        assert robot["envFrom"] == [{"secretRef": {"name": "s3-creds"}}]
+    elif storage.get("pvc"):
+        assert robot["url"] == "file:///var/lib/cobalt/store"
+        assert robot["store"]["persistentVolumeClaim"] == {"claimName": "cobalt-demos"}
+    else:
+        assert robot == {"url": None, "envFrom": None, "serviceAccountName": None, "store": None}
 
 
 def test_redis_admits_the_robots_node_under_its_network_policy(helm: str, tmp_path: Path) -> None:

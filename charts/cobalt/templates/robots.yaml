@@ -5,7 +5,8 @@ to scale (one arm, one worker), and never two workers on one arm (replicas 1, Re
 registers its pool in Redis itself, so the gateway assigns, queues and re-homes its operators as for
 any pool. hostNetwork: libfranka's 1 kHz UDP state stream is sent to the address the control
 connection came from, which a pod network's NAT breaks. The image needs franky: build the worker image
-with `--build-arg EXTRAS=robot` and give it as `image`.
+with `--build-arg EXTRAS=robot` and give it as `image`. Its demos go where the pools' workers' go
+(.Values.storage: url or pvc, credentialsSecret, serviceAccountName), as the operator renders them.
 */ -}}
 {{- range $i, $r := .Values.robots }}
 {{- if $i }}
@@ -45,6 +46,9 @@ spec:
         {{- toYaml . | nindent 8 }}
       {{- end }}
       automountServiceAccountToken: false
+      {{- with $.Values.storage.serviceAccountName }}
+      serviceAccountName: {{ . | quote }}  # IRSA / workload identity for storage.url, as the pools' workers
+      {{- end }}
       securityContext:
         {{- include "cobalt.podSecurityContext" $ | nindent 8 }}
         {{- with $r.supplementalGroups }}
@@ -76,11 +80,22 @@ spec:
               value: {{ $r.limits | default dict | toJson | quote }}
             - name: COBALT_DATA_DIR
               value: /var/lib/cobalt/data
+            {{- with $.Values.storage }}
+            {{- if or .url .pvc }}
+            # The simulation workers' sink (the operator's storage_volumes): one object per episode.
+            - name: COBALT_STORAGE_URL
+              value: {{ .url | default "file:///var/lib/cobalt/store" | quote }}
+            {{- end }}
+            {{- end }}
             - name: COBALT_POD_NAME
               valueFrom: {fieldRef: {fieldPath: metadata.name}}
             {{- with $r.env }}
             {{- toYaml . | nindent 12 }}
             {{- end }}
+          {{- with $.Values.storage.credentialsSecret }}
+          envFrom:
+            - secretRef: {name: {{ . | quote }}}  # AWS_ACCESS_KEY_ID, AWS_ENDPOINT_URL, COBALT_STORAGE_OPTIONS, ...
+          {{- end }}
           {{- with $r.resources }}
           resources:
             {{- toYaml . | nindent 12 }}
@@ -96,17 +111,25 @@ spec:
           volumeMounts:
             - {name: tmp, mountPath: /tmp}
             - {name: data, mountPath: /var/lib/cobalt}
+            {{- if $.Values.storage.pvc }}
+            - {name: store, mountPath: /var/lib/cobalt/store}
+            {{- end }}
             {{- if hasPrefix "/dev/" $camera }}
             - {name: camera, mountPath: {{ $camera | quote }}}
             {{- end }}
       volumes:
         - {name: tmp, emptyDir: {}}
         {{- if $r.dataHostPath }}
-        # The demos stay on the robot's host (the robot worker does not upload to storage.url).
+        # The journals (and, without storage.url or .pvc, the demos) stay on the robot's host: an
+        # episode whose upload has not yet succeeded survives the pod.
         - name: data
           hostPath: {path: {{ $r.dataHostPath | quote }}, type: DirectoryOrCreate}
         {{- else }}
         - {name: data, emptyDir: {}}  # lost with the pod: set dataHostPath on a real station
+        {{- end }}
+        {{- with $.Values.storage.pvc }}
+        - name: store
+          persistentVolumeClaim: {claimName: {{ . | quote }}}
         {{- end }}
         {{- if hasPrefix "/dev/" $camera }}
         # The V4L2 device; the pod reads it through supplementalGroups (the host's `video` group id).
