@@ -647,6 +647,38 @@ class State(Struct, frozen=True, tag="state", tag_field="type"):
     arms: dict[str, ArmState] | UnsetType | None = UNSET
 
 
+class RobotFault(Struct, frozen=True, omit_defaults=True):
+    """A driver fault a robot station latched (libfranka's reflex, user stop, lost connection, ...),
+    shown to the operator until `reset` recovers the arm (docs/robot.md)."""
+
+    mode: str  # libfranka's robot mode when it latched (reflex, user_stopped, ...)
+    errors: list[str]  # libfranka's error names, e.g. cartesian_reflex
+    message: str  # the driver's message (at most 300 characters)
+    recover: str  # the recovery action: "send reset"
+    recovery_failed: bool = False  # a reset's recovery did not take within 1 s (sent only when true)
+
+
+class RobotReport(Struct, frozen=True):
+    """The arm's own view in a robot station's state: its mode and clock, joints, the commanded pose."""
+
+    mode: str  # libfranka's robot mode: idle, move, reflex, ...
+    time: float  # the robot's own clock, s
+    q: list[float]  # joint positions, rad
+    target: EePose  # the pose the worker commanded, robot base frame
+
+
+class RobotState(State, frozen=True, tag="state", tag_field="type"):
+    """A robot station's `state`: every field of `State` first and unchanged (a simulation client
+    reads it as one), then what the stricter safety adds (docs/robot.md, "What the operator sees").
+    A simulation worker's states stay `State`, so their bytes do not change."""
+
+    hold: str | None = None  # the gate holding the arm (worker.robot.core.Hold), None: in control
+    estop: bool = False  # stopped by the operator's estop until `reset`
+    fault: RobotFault | None = None
+    recover: str | None = None  # "send reset" while the estop or a fault holds the arm
+    robot: RobotReport | None = None
+
+
 class EpisodeEnd(Struct, frozen=True, tag="episode_end", tag_field="type"):
     """How an episode scored, appended to the state stream once its demo is stored, or dropped
     (`kept` false, `demo` null: discarded, or ended idle; dataset/keep.py)."""

@@ -73,8 +73,9 @@ def of(effects: list, kind: type) -> list:
 
 
 def state(effects: list) -> dict:
+    """The published state as the client reads it (its JSON)."""
     (pub,) = of(effects, Publish)
-    return pub.message
+    return msgspec.json.decode(msgspec.json.encode(pub.message))
 
 
 class Station:

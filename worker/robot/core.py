@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.messages import SessionCommand
+from protocol.messages import EePose, RobotFault, RobotReport, RobotState, SessionCommand
 from worker.actions import raw_command
 from worker.control import BatchController
 from worker.robot.driver import RobotReading
@@ -135,7 +135,7 @@ def _target_moved(start: tuple[np.ndarray, np.ndarray], now: tuple[np.ndarray, n
 @dataclass(frozen=True)
 class Publish:
     session: str
-    message: dict[str, Any]
+    message: RobotState
 
 
 @dataclass(frozen=True)
@@ -414,37 +414,33 @@ class RobotCore:
             moved=self._moved,
         )
 
-    def _state(self, inp: TickInput, episode: int, step: int) -> dict[str, Any]:
+    def _state(self, inp: TickInput, episode: int, step: int) -> RobotState:
         r = inp.reading
         t_sent, t_recv = self._times
         opening = min(1.0, max(0.0, float(r.gripper_width) / self.limits.gripper_max_width))
-        return {
-            "type": "state",
-            "session": self.table.slots[0].session,
-            "worker": self.worker_id,
-            "tick": self.tick,
-            "seq": self._seq,
-            "t_sent": 0.0 if t_sent != t_sent else t_sent,  # NaN (no command yet) is not JSON
-            "t_recv": 0.0 if t_recv != t_recv else t_recv,
-            "t_applied": inp.now_ms,
-            "ee": {"p": np.round(r.ee_pos, 5).tolist(), "q": np.round(r.ee_quat, 5).tolist()},
-            "gripper": round(opening, 4),
-            "success": False,
-            "cutoff": bool(self.controller.cutoff[0]),
-            "clamped": bool(self.controller.clamped[0]),
-            "episode": episode,
-            "step": step,
-            "hold": None if self.hold is None else str(self.hold),
-            "estop": self.estop,
-            "fault": self.fault,
-            "recover": RECOVER_ACTION if (self.estop or self.fault is not None) else None,
-            "robot": {
-                "mode": r.mode,
-                "time": r.robot_time_s,
-                "q": np.round(np.asarray(r.q, dtype=float), 5).tolist(),
-                "target": {
-                    "p": np.round(self._target[0], 5).tolist(),
-                    "q": np.round(self._target[1], 5).tolist(),
-                },
-            },
-        }
+        return RobotState(
+            session=self.table.slots[0].session,
+            worker=self.worker_id,
+            tick=self.tick,
+            seq=self._seq,
+            t_sent=0.0 if t_sent != t_sent else t_sent,  # NaN (no command yet) is not JSON
+            t_recv=0.0 if t_recv != t_recv else t_recv,
+            t_applied=inp.now_ms,
+            ee=EePose(np.round(r.ee_pos, 5).tolist(), np.round(r.ee_quat, 5).tolist()),
+            gripper=round(opening, 4),
+            success=False,
+            cutoff=bool(self.controller.cutoff[0]),
+            clamped=bool(self.controller.clamped[0]),
+            episode=episode,
+            step=step,
+            hold=None if self.hold is None else str(self.hold),
+            estop=self.estop,
+            fault=None if self.fault is None else RobotFault(**self.fault),
+            recover=RECOVER_ACTION if (self.estop or self.fault is not None) else None,
+            robot=RobotReport(
+                mode=r.mode,
+                time=float(r.robot_time_s),
+                q=np.round(np.asarray(r.q, dtype=float), 5).tolist(),
+                target=EePose(np.round(self._target[0], 5).tolist(), np.round(self._target[1], 5).tolist()),
+            ),
+        )
