@@ -163,8 +163,7 @@ CHILD = textwrap.dedent(
     """
     import sys
     from pathlib import Path
-    from tests.s3_server import S3Server
-from tests.sim_recording import record_episodes
+    from tests.sim_recording import record_episodes
     record_episodes(Path(sys.argv[1]), n=1, steps=20, storage_url=sys.argv[2])
     """
 )
