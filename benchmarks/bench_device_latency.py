@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from tests.browser.harness import CHROMIUM, FLAGS
 from tests.browser.test_devices import (
     GAMEPAD_SHIM,
     IWER,
@@ -30,7 +31,6 @@ from tests.browser.test_devices import (
     SPACEMOUSE_RELEASE,
     join,
 )
-from tests.browser.test_web_client import CHROMIUM, FLAGS
 from tests.conftest import RedisServer
 from tests.integration.conftest import make_platform
 

@@ -18,8 +18,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
-import tempfile
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -29,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.browser.test_web_client import CHROMIUM, FLAGS, IN_NETNS, ROOT, _chromium, _unshare_argv
+from tests.browser.harness import ROOT, chromium, first_page, in_netns, persistent_context
 
 SUITE = ("lift", "stack", "assembly", "mug_cleanup", "coffee", "pour", "cleanup", "kitchen")
 DOCS = ROOT / "docs" / "web-tasks"
@@ -44,28 +42,6 @@ FRAME = """() => { const v = document.getElementById('video');
       const i = 4 * (y * c.width + x); row.push([d[i], d[i + 1], d[i + 2]]); }
     rows.push(row); }
   return rows; }"""
-
-
-def _in_netns(request: pytest.FixtureRequest, timeout: float) -> bool:
-    """Re-run this test inside a private network namespace; True when it ran there (the caller returns)."""
-    launcher = _unshare_argv()
-    if os.environ.get(IN_NETNS) == "1" or launcher is None:
-        return False
-    inner = (
-        f"ip link set lo up && exec {sys.executable} -m pytest -q -s -p no:cacheprovider "
-        f"'{request.node.path}::{request.node.name}'"
-    )
-    proc = subprocess.run(
-        [*launcher, "sh", "-c", inner],
-        cwd=ROOT,
-        env={**os.environ, IN_NETNS: "1"},
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-    print(proc.stdout[-6000:])
-    assert proc.returncode == 0, f"inner run failed:\n{proc.stdout[-6000:]}\n{proc.stderr[-3000:]}"
-    return True
 
 
 @contextmanager
@@ -88,15 +64,9 @@ def _client(
     try:
         plat.start_gateway()
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(
-                tempfile.mkdtemp(prefix="cobalt-chromium-"),
-                executable_path=CHROMIUM,
-                headless=True,
-                args=FLAGS,
-                **{"viewport": {"width": 1000, "height": 640}, **context},  # type: ignore[arg-type]
-            )
+            ctx = persistent_context(p, **{"viewport": {"width": 1000, "height": 640}, **context})
             try:
-                yield plat, (ctx.pages[0] if ctx.pages else ctx.new_page())
+                yield plat, first_page(ctx)
             finally:
                 ctx.close()
     finally:
@@ -141,8 +111,8 @@ def _diff(a: np.ndarray, b: np.ndarray) -> float:
 def test_operator_switches_and_tiles_cameras_live(request: pytest.FixtureRequest, tmp_path: Path) -> None:
     pytest.importorskip("playwright")
     pytest.importorskip("aiortc")
-    _chromium()
-    if _in_netns(request, 150):
+    chromium()
+    if in_netns(request, 150):
         return
     with _client(request, tmp_path, "128") as (plat, page):
         plat.start_worker("w1", 1)  # type: ignore[attr-defined]
@@ -184,8 +154,8 @@ def test_every_task_shows_front_and_wrist_in_the_client(
     """One worker per task in turn (the machine has 2 cores), the client tiled: both cameras live."""
     pytest.importorskip("playwright")
     pytest.importorskip("aiortc")
-    _chromium()
-    if _in_netns(request, 400):
+    chromium()
+    if in_netns(request, 400):
         return
     shots: dict[str, bytes] = {}
     with _client(request, tmp_path, "256") as (plat, page):

@@ -21,7 +21,6 @@ from tests.browser.test_devices import (
     _replay,
     _report,
     _touch,
-    browser,
     hand,
     join,
     platform,
@@ -29,7 +28,7 @@ from tests.browser.test_devices import (
     wait_hand,
 )
 
-__all__ = ["browser", "platform"]  # the module-scoped fixtures, shared with test_devices.py
+__all__ = ["platform"]  # the module-scoped fixture, shared with test_devices.py (`browser`: conftest.py)
 
 # The cap pushed away from the operator (device -y: robot +x) and twisted (device -z: robot +yaw) at once.
 PUSH_AND_TWIST = [(1, _report(0, -262, 0)), (2, _report(0, 0, -262))]

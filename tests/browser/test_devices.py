@@ -19,13 +19,11 @@ from __future__ import annotations
 import re
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
-from tests.browser.test_web_client import CHROMIUM, FLAGS, _chromium
+from tests.browser.harness import ROOT, chromium
 
-ROOT = Path(__file__).resolve().parents[2]
 IWER = ROOT / "node_modules" / "iwer" / "build" / "iwer.min.js"
 HAND = re.compile(r"x (\S+) y (\S+) z (\S+) m · gripper (\d+)% open")
 
@@ -33,7 +31,7 @@ HAND = re.compile(r"x (\S+) y (\S+) z (\S+) m · gripper (\d+)% open")
 @pytest.fixture(scope="module")
 def platform(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
     pytest.importorskip("playwright")
-    _chromium()
+    chromium()
     from tests.integration.conftest import make_platform
 
     plat = make_platform(
@@ -48,18 +46,6 @@ def platform(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
         yield plat
     finally:
         plat.stop()
-
-
-@pytest.fixture(scope="module")
-def browser(platform: object) -> Iterator[object]:
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 def hand(page: object) -> tuple[list[float], int]:

@@ -14,10 +14,6 @@ a real worker and Redis (same namespace harness as test_web_client.py):
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -28,29 +24,14 @@ import redis
 
 from gateway.auth import create_token
 from protocol.keys import REVOKED_USERS
-from tests.browser.test_web_client import CHROMIUM, FLAGS, IN_NETNS, ROOT, _chromium, _unshare_argv
+from tests.browser.harness import chromium, first_page, in_netns, persistent_context
 
 
 @pytest.mark.timeout(200)  # one Chromium for the whole first hour: longer than the default 120 s
 def test_secure_flow_episodes_and_the_join_form(request: pytest.FixtureRequest, tmp_path: Path) -> None:
     pytest.importorskip("playwright")
-    _chromium()
-    launcher = _unshare_argv()
-    if os.environ.get(IN_NETNS) != "1" and launcher is not None:
-        inner = (
-            f"ip link set lo up && exec {sys.executable} -m pytest -q -s -p no:cacheprovider "
-            f"'{__file__}::{request.node.name}'"
-        )
-        proc = subprocess.run(
-            [*launcher, "sh", "-c", inner],
-            cwd=ROOT,
-            env={**os.environ, IN_NETNS: "1"},
-            capture_output=True,
-            text=True,
-            timeout=180,
-        )
-        print(proc.stdout[-6000:])
-        assert proc.returncode == 0, f"inner run failed:\n{proc.stdout[-6000:]}\n{proc.stderr[-3000:]}"
+    chromium()
+    if in_netns(request, 180):
         return
     _first_hour(request, tmp_path)
 
@@ -83,15 +64,9 @@ def _first_hour(request: pytest.FixtureRequest, tmp_path: Path) -> None:
         plat.start_gateway(open_mode=False)
         token = create_token(SECRET, "ada", ["lift"], 3600, time.time() - 1)
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(
-                tempfile.mkdtemp(prefix="cobalt-chromium-"),
-                executable_path=CHROMIUM,
-                headless=True,
-                args=FLAGS,
-                viewport={"width": 1100, "height": 800},
-            )
+            ctx = persistent_context(p, viewport={"width": 1100, "height": 800})
             try:
-                page = ctx.pages[0] if ctx.pages else ctx.new_page()
+                page = first_page(ctx)
                 page.goto(f"{plat.http_url}/?device=keyboard")
 
                 # --- no token: banner with the reason, token field, no reconnect loop

@@ -22,9 +22,6 @@ from __future__ import annotations
 import asyncio
 import os
 import shutil
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -36,7 +33,7 @@ import redis
 from gateway.auth import create_token
 from protocol import profile, survey
 from protocol.keys import user_attempts, user_consent, user_surveys
-from tests.browser.test_web_client import CHROMIUM, FLAGS, IN_NETNS, ROOT, _chromium, _unshare_argv
+from tests.browser.harness import ROOT, chromium, first_page, in_netns, persistent_context
 
 USER = "olga"
 STUDY = f"""
@@ -62,23 +59,8 @@ def test_participant_walks_calibration_evaluation_task_and_survey(
     request: pytest.FixtureRequest, tmp_path: Path
 ) -> None:
     pytest.importorskip("playwright")
-    _chromium()
-    launcher = _unshare_argv()
-    if os.environ.get(IN_NETNS) != "1" and launcher is not None:
-        inner = (
-            f"ip link set lo up && exec {sys.executable} -m pytest -q -s -p no:cacheprovider "
-            f"'{__file__}::{request.node.name}'"
-        )
-        proc = subprocess.run(
-            [*launcher, "sh", "-c", inner],
-            cwd=ROOT,
-            env={**os.environ, IN_NETNS: "1"},
-            capture_output=True,
-            text=True,
-            timeout=280,
-        )
-        print(proc.stdout[-6000:])
-        assert proc.returncode == 0, f"inner run failed:\n{proc.stdout[-6000:]}\n{proc.stderr[-3000:]}"
+    chromium()
+    if in_netns(request, 280):
         return
     _walk(request, tmp_path)
 
@@ -155,15 +137,9 @@ def _walk(request: pytest.FixtureRequest, tmp_path: Path) -> None:
         plat.start_gateway(open_mode=False)
         token = create_token(SECRET, USER, ["*"], 3600, time.time() - 1)
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(
-                tempfile.mkdtemp(prefix="cobalt-chromium-"),
-                executable_path=CHROMIUM,
-                headless=True,
-                args=FLAGS,
-                viewport={"width": 1100, "height": 1100},
-            )
+            ctx = persistent_context(p, viewport={"width": 1100, "height": 1100})
             try:
-                page = ctx.pages[0] if ctx.pages else ctx.new_page()
+                page = first_page(ctx)
                 page.goto(join_link(plat.http_url, token).replace("/#", "/?device=keyboard#"))
 
                 # --- consent first: the plan and its text, no join form, and the gateway refuses joins

@@ -21,10 +21,8 @@ from pathlib import Path
 import pytest
 
 from gateway.auth import create_token
+from tests.browser.harness import ROOT, chromium
 from tests.browser.test_devices import IWER, IWER_SETUP, settled, wait_hand
-from tests.browser.test_web_client import CHROMIUM, FLAGS, _chromium
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _two_arm_worker() -> str | None:
@@ -42,7 +40,7 @@ def _two_arm_worker() -> str | None:
 @pytest.fixture(scope="module")
 def platform(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
     pytest.importorskip("playwright")
-    _chromium()
+    chromium()
     from tests.integration.conftest import make_platform
 
     plat = make_platform(
@@ -61,18 +59,6 @@ def platform(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
         yield plat
     finally:
         plat.stop()
-
-
-@pytest.fixture(scope="module")
-def browser(platform: object) -> Iterator[object]:
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 def token(user: str) -> str:

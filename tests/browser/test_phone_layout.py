@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser.test_cameras import _client, _in_netns, _served
-from tests.browser.test_web_client import ROOT, _chromium
+from tests.browser.harness import ROOT, chromium, in_netns
+from tests.browser.test_cameras import _client, _served
 
 VIEWS = {"portrait": (390, 844), "landscape": (844, 390)}
 
@@ -25,8 +25,8 @@ VIEWS = {"portrait": (390, 844), "landscape": (844, 390)}
 def test_phone_layout_fits_one_screen_with_cameras(request: pytest.FixtureRequest, tmp_path: Path) -> None:
     pytest.importorskip("playwright")
     pytest.importorskip("aiortc")
-    _chromium()
-    if _in_netns(request, 230):
+    chromium()
+    if in_netns(request, 230):
         return
     for name, (w, h) in VIEWS.items():
         with _client(

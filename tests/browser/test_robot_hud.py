@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from tests.browser.test_web_client import CHROMIUM, FLAGS, _chromium
+from tests.browser.harness import CHROMIUM, FLAGS, chromium
 from tests.conftest import RedisServer
 from tests.integration.conftest import ROOT, Platform, make_platform
 
@@ -32,7 +32,7 @@ CONTROL = "document.getElementById('hud-control').textContent"
 def station(redis_server: RedisServer) -> Iterator[tuple[Platform, Any]]:
     pytest.importorskip("playwright")
     pytest.importorskip("franky_sim")
-    _chromium()
+    chromium()
     from worker.robot.simulator import start_simulator
 
     sim, host = start_simulator()

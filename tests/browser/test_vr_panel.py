@@ -19,9 +19,6 @@ import io
 import math
 import os
 import shutil
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -30,8 +27,8 @@ import pytest
 import redis
 
 from protocol.keys import PoolKeys
+from tests.browser.harness import ROOT, chromium, first_page, in_netns, persistent_context
 from tests.browser.test_devices import HAND, IWER, IWER_SETUP
-from tests.browser.test_web_client import CHROMIUM, FLAGS, IN_NETNS, ROOT, _chromium, _unshare_argv
 
 BACKGROUND = np.array([18, 20, 26])  # the session's clear colour (0.07, 0.08, 0.1)
 WAITING = np.array([46, 51, 61])  # the panel before its first video frame (0.18, 0.2, 0.24)
@@ -44,23 +41,8 @@ def test_vr_headset_shows_the_video_on_a_panel_and_recentres(
     pytest.importorskip("aiortc")
     if not IWER.exists():
         pytest.skip("node_modules/iwer is missing: `make test` installs it (npm ci)")
-    _chromium()
-    launcher = _unshare_argv()
-    if os.environ.get(IN_NETNS) != "1" and launcher is not None:
-        inner = (
-            f"ip link set lo up && exec {sys.executable} -m pytest -q -s -p no:cacheprovider "
-            f"'{__file__}::{request.node.name}'"
-        )
-        proc = subprocess.run(
-            [*launcher, "sh", "-c", inner],
-            cwd=ROOT,
-            env={**os.environ, IN_NETNS: "1"},
-            capture_output=True,
-            text=True,
-            timeout=150,
-        )
-        print(proc.stdout[-6000:])
-        assert proc.returncode == 0, f"inner run failed:\n{proc.stdout[-6000:]}\n{proc.stderr[-3000:]}"
+    chromium()
+    if in_netns(request, 150):
         return
     _headset(request, tmp_path)
 
@@ -115,17 +97,11 @@ def _headset(request: pytest.FixtureRequest, tmp_path: Path) -> None:
         plat.wait_workers(1)
         plat.start_gateway()
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(
-                tempfile.mkdtemp(prefix="cobalt-chromium-"),
-                executable_path=CHROMIUM,
-                headless=True,
-                args=FLAGS,
-                viewport={"width": 800, "height": 800},
-            )
+            ctx = persistent_context(p, viewport={"width": 800, "height": 800})
             try:
                 ctx.add_init_script(path=str(IWER))
                 ctx.add_init_script(IWER_SETUP)
-                page = ctx.pages[0] if ctx.pages else ctx.new_page()
+                page = first_page(ctx)
                 page.goto(f"{plat.http_url}/?device=vr&task=lift")
                 page.wait_for_function("window.cobalt.assigned && window.cobalt.lastState", timeout=15_000)
                 assigned = page.evaluate("window.cobalt.assigned")

@@ -5,11 +5,8 @@ held W key moves the end effector forward -> the HUD shows the measured latencie
 exports the client's latency reports. Screenshot: set COBALT_UPDATE_SCREENSHOT=1 to write
 docs/screenshot.png (the README shows it); otherwise it goes to the test's tmp dir.
 
-Network namespace: Chromium offers only non-loopback ICE candidates outside a private namespace,
-so the test re-executes itself (this one test, in a child pytest) under `unshare -n` (as root) or
-`unshare -rn` (an unprivileged user namespace), after `ip link set lo up`. Everything the test
-starts (redis-server, gateway, worker, Chromium) is then a child inside it, and no packet can
-leave loopback. Without unshare it runs in place. The gateway gets COBALT_ICE_LOOPBACK=1.
+Network namespace: the test re-executes itself in a private one (tests/browser/harness.py says why
+and how); the gateway gets COBALT_ICE_LOOPBACK=1.
 
 Video: the worker is started with COBALT_VIDEO=128; if it publishes no frames (video not built
 yet), tests/browser/synthetic_video.py publishes them under the same contract;
@@ -21,9 +18,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import subprocess
-import sys
-import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -32,67 +26,14 @@ import pytest
 import redis
 
 from protocol.keys import PoolKeys
-
-CHROMIUM = "/usr/bin/chromium"
-ROOT = Path(__file__).resolve().parents[2]
-IN_NETNS = "COBALT_IN_NETNS"
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--autoplay-policy=no-user-gesture-required",
-    "--allow-loopback-in-peer-connection",
-    "--disable-features=WebRtcHideLocalIpsWithMdns",
-]
-
-
-def _chromium() -> str:
-    if not os.path.exists(CHROMIUM) and os.geteuid() == 0 and shutil.which("apt-get"):
-        subprocess.run(
-            ["apt-get", "install", "-y", "chromium"],
-            env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"},
-            capture_output=True,
-            timeout=300,
-        )
-    if not os.path.exists(CHROMIUM):
-        pytest.skip(f"{CHROMIUM} is missing and could not be installed (apt-get install chromium)")
-    return CHROMIUM
-
-
-def _unshare_argv() -> list[str] | None:
-    """The namespace launcher that works here, or None (run in place)."""
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return None
-    for argv in (["unshare", "-n"], ["unshare", "-rn"]) if os.geteuid() == 0 else (["unshare", "-rn"],):
-        if subprocess.run([*argv, "true"], capture_output=True).returncode == 0:
-            return argv
-    return None
+from tests.browser.harness import ROOT, chromium, first_page, in_netns, persistent_context
 
 
 def test_web_client_joins_sees_video_and_drives(request: pytest.FixtureRequest, tmp_path: Path) -> None:
     pytest.importorskip("playwright")
     pytest.importorskip("aiortc")
-    _chromium()
-    launcher = _unshare_argv()
-    if os.environ.get(IN_NETNS) != "1" and launcher is not None:
-        inner = (
-            f"ip link set lo up && exec {sys.executable} -m pytest -q -s -p no:cacheprovider "
-            f"'{__file__}::{request.node.name}'"
-        )
-        proc = subprocess.run(
-            [*launcher, "sh", "-c", inner],
-            cwd=ROOT,
-            env={**os.environ, IN_NETNS: "1"},
-            capture_output=True,
-            text=True,
-            timeout=110,
-        )
-        print(proc.stdout[-6000:])
-        assert proc.returncode == 0, f"inner run failed:\n{proc.stdout[-6000:]}\n{proc.stderr[-3000:]}"
+    chromium()
+    if in_netns(request, 110):
         return
     _drive(request, tmp_path)
 
@@ -137,15 +78,9 @@ def _drive(request: pytest.FixtureRequest, tmp_path: Path) -> None:
         plat.wait_workers(1)
         plat.start_gateway()
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(
-                tempfile.mkdtemp(prefix="cobalt-chromium-"),
-                executable_path=CHROMIUM,
-                headless=True,
-                args=FLAGS,
-                viewport={"width": 900, "height": 760},
-            )
+            ctx = persistent_context(p, viewport={"width": 900, "height": 760})
             try:
-                page = ctx.pages[0] if ctx.pages else ctx.new_page()
+                page = first_page(ctx)
                 console: list[str] = []
                 page.on("console", lambda m: console.append(m.text))
                 page.goto(f"{plat.http_url}/?device=keyboard")
