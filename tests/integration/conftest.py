@@ -11,7 +11,8 @@ import time
 import urllib.request
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, TypeVar
 
 import pytest
 import redis
@@ -19,6 +20,8 @@ import websockets
 
 from protocol.local import Processes, free_port, gateway_argv, worker_argv
 from tests.conftest import RedisServer
+
+T = TypeVar("T")
 
 SECRET = "test-secret-not-for-production"
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -115,6 +118,29 @@ def wait_for(cond: Callable[[], Any], timeout: float, what: str) -> None:
 _databases = iter(range(1, RedisServer.DATABASES))  # 0 is the fixtures' shared one
 
 
+def demo_of(data_dir: Path, task: str, session: str, read: Callable[[Any], T], timeout: float = 30.0) -> T:
+    """What `read` takes from the stored demo (an h5py group) of `session` that has its pairing events,
+    waiting for the recorder's background commit."""
+    import h5py
+
+    found: list[T] = []
+
+    def look() -> bool:
+        for path in data_dir.glob(f"{task}-*.hdf5"):
+            try:  # the worker keeps the file open between demos: read without its lock, retry if torn
+                with h5py.File(path, "r", locking=False) as f:
+                    for demo in f["data"].values():
+                        if demo.attrs.get("session") == session and "events" in demo.attrs:
+                            found.append(read(demo))
+                            return True
+            except (OSError, KeyError):
+                continue
+        return False
+
+    wait_for(look, timeout, f"a demo of {session} with events")
+    return found[0]
+
+
 def make_platform(redis_server: RedisServer, **env_extra: str) -> Platform:
     """A platform on its own Redis database, so workers of other platforms never join its pools."""
     url = f"redis://127.0.0.1:{redis_server.port}/{next(_databases)}"
@@ -159,18 +185,25 @@ class Client:
     async def send(self, msg: dict[str, Any] | str | bytes) -> None:
         await self.ws.send(msg if isinstance(msg, str | bytes) else json.dumps(msg))
 
-    async def expect(self, kind: str, timeout: float = 10.0) -> dict[str, Any]:
+    async def next_of(self, kinds: tuple[str, ...], timeout: float = 10.0) -> dict[str, Any]:
+        """The next message of one of these types (states are kept in `states`, others skipped)."""
+
         async def loop() -> dict[str, Any]:
             while True:
                 msg = json.loads(await self.ws.recv())
                 if msg["type"] == "state":
                     self.states.append(msg)
-                if msg["type"] == kind:
+                if msg["type"] in kinds:
                     return msg
-                if msg["type"] == "error" and kind != "error":
-                    raise AssertionError(f"expected {kind}, got error {msg}")
 
         return await asyncio.wait_for(loop(), timeout)
+
+    async def expect(self, kind: str, timeout: float = 10.0) -> dict[str, Any]:
+        """The next message of this type; an error before it fails the test."""
+        msg = await self.next_of((kind, "error"), timeout)
+        if msg["type"] != kind:
+            raise AssertionError(f"expected {kind}, got error {msg}")
+        return msg
 
     @classmethod
     async def joined(cls, url: str, device: str = "script") -> Client:

@@ -13,13 +13,12 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 import pytest
 
 from gateway.auth import create_token
 from tests.conftest import RedisServer
-from tests.integration.conftest import SECRET, Client, Platform, make_platform, wait_for
+from tests.integration.conftest import SECRET, Client, Platform, demo_of, make_platform
 
 TASK = "two_arm_lift"
 
@@ -42,25 +41,13 @@ def token(user: str) -> str:
     return create_token(SECRET, user, [TASK], 3600, time.time())
 
 
-async def next_of(c: Client, kinds: tuple[str, ...], timeout: float = 10.0) -> dict[str, Any]:
-    async def loop() -> dict[str, Any]:
-        while True:
-            msg = json.loads(await c.ws.recv())
-            if msg["type"] == "state":
-                c.states.append(msg)
-            if msg["type"] in kinds:
-                return msg
-
-    return await asyncio.wait_for(loop(), timeout)
-
-
 async def latest(c: Client, settle_s: float = 0.5) -> dict[str, Any]:
     """The newest state once the arms have come to rest (a twist's motion ends a few ticks late)."""
     await asyncio.sleep(settle_s)
-    msg = await next_of(c, ("state",))
+    msg = await c.next_of(("state",))
     for _ in range(1000):  # queued states come at once; waiting for a live one (every 50 ms) times out
         try:
-            msg = await next_of(c, ("state",), timeout=0.03)
+            msg = await c.next_of(("state",), timeout=0.03)
         except TimeoutError:
             break
     return msg
@@ -97,13 +84,13 @@ async def paired_pair(url: str, user: str) -> tuple[Client, Client, str]:
     assert assigned["type"] == "assigned" and assigned["task_info"]["arms"] == ["right", "left"]
     sid = assigned["session"]
     await a.send({"type": "pair_request", "arm": "left"})
-    code = await next_of(a, ("pair_code",))
+    code = await a.next_of(("pair_code",))
     b = await Client.connect(url)
     await b.hello(token(user))
     await b.send({"type": "pair_join", "code": code["code"], "session": sid, "device": "phone"})
-    ok = await next_of(b, ("paired", "error"))
+    ok = await b.next_of(("paired", "error"))
     assert ok["type"] == "paired" and ok["arm"] == "left", ok
-    arms = await next_of(a, ("arms",))
+    arms = await a.next_of(("arms",))
     assert (arms["mine"], arms["paired"]) == (["right"], ["left"])
     return a, b, sid
 
@@ -122,12 +109,12 @@ async def test_two_paired_clients_each_move_only_their_own_arm(plat: tuple[Platf
     assert np.abs(p(s2, "right") - p(s1, "right")).max() < 0.005
     # neither may drive the other's arm; both errors are typed and non-fatal
     await twist(a, [0, 0, 0.05], arm="left")
-    err = await next_of(a, ("error",))
+    err = await a.next_of(("error",))
     assert (err["code"], err["fatal"]) == ("not_your_arm", False)
     await twist(b, [0, 0, 0.05], arm="right")
-    assert (await next_of(b, ("error",)))["code"] == "not_your_arm"
+    assert (await b.next_of(("error",)))["code"] == "not_your_arm"
     await twist(b, [0, 0, 0.05], arm="middle")
-    assert (await next_of(b, ("error",)))["code"] == "unknown_arm"
+    assert (await b.next_of(("error",)))["code"] == "unknown_arm"
     await a.close()
     await b.close()
 
@@ -141,8 +128,8 @@ async def test_unpairing_mid_episode_keeps_the_other_arm_and_the_demo_consistent
     await drive(a, [0, 0, 0.05], 1.0)
     before = await latest(a)
     await b.send({"type": "leave"})  # mid-episode: the left arm is unpaired
-    await next_of(b, ("left",))
-    back = await next_of(a, ("arms",))
+    await b.next_of(("left",))
+    back = await a.next_of(("arms",))
     assert back["mine"] == ["right", "left"]  # the first device may drive it again
     episode = before["episode"]
     await drive(a, [0, 0, -0.05], 1.5)  # the right arm keeps running
@@ -151,10 +138,10 @@ async def test_unpairing_mid_episode_keeps_the_other_arm_and_the_demo_consistent
     assert p(before, "right")[2] - p(after, "right")[2] > 0.03
     assert np.abs(p(after, "left") - p(before, "left")).max() < 0.01  # the left arm held still
     await a.send({"type": "end", "success": False})
-    end = await next_of(a, ("episode_end",), timeout=30)
+    end = await a.next_of(("episode_end",), timeout=30)
     assert end["kept"] and end["episode"] == episode
     await a.close()
-    demo = await asyncio.to_thread(stored_demo, Path(platform.env["COBALT_DATA_DIR"]), sid)
+    demo = await asyncio.to_thread(demo_of, Path(platform.env["COBALT_DATA_DIR"]), TASK, sid, arrays)
     n = demo["n"]
     assert demo["actions"].shape == (n, 14)  # both arms' actions at every step, robot0 first
     events = demo["events"]
@@ -168,28 +155,12 @@ async def test_unpairing_mid_episode_keeps_the_other_arm_and_the_demo_consistent
     assert np.isfinite(demo["actions"]).all()
 
 
-def stored_demo(data_dir: Path, session: str, timeout: float = 30.0) -> dict[str, Any]:
-    found: list[dict[str, Any]] = []
-
-    def look() -> bool:
-        for path in data_dir.glob(f"{TASK}-*.hdf5"):
-            try:  # the worker keeps the file open between demos: read without its lock, retry if torn
-                with h5py.File(path, "r", locking=False) as f:
-                    for demo in f["data"].values():
-                        if demo.attrs.get("session") == session and "events" in demo.attrs:
-                            found.append(
-                                {
-                                    "n": int(demo.attrs["num_samples"]),
-                                    "events": json.loads(demo.attrs["events"]),
-                                    "actions": demo["actions"][()],
-                                    "robot0_eef_pos": demo["obs/robot0_eef_pos"][()],
-                                    "robot1_eef_pos": demo["obs/robot1_eef_pos"][()],
-                                }
-                            )
-                            return True
-            except (OSError, KeyError):
-                continue
-        return False
-
-    wait_for(look, timeout, f"the demo of {session}")
-    return found[0]
+def arrays(demo: Any) -> dict[str, Any]:
+    """What the test reads of a stored two-arm demo."""
+    return {
+        "n": int(demo.attrs["num_samples"]),
+        "events": json.loads(demo.attrs["events"]),
+        "actions": demo["actions"][()],
+        "robot0_eef_pos": demo["obs/robot0_eef_pos"][()],
+        "robot1_eef_pos": demo["obs/robot1_eef_pos"][()],
+    }

@@ -14,14 +14,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import h5py
 import pytest
 import redis
 
 from gateway.auth import create_token
 from protocol.keys import PoolKeys, pair_code
 from tests.conftest import RedisServer
-from tests.integration.conftest import SECRET, Client, Platform, make_platform, wait_for
+from tests.integration.conftest import SECRET, Client, Platform, demo_of, make_platform, wait_for
 
 TTL_S = 4.0
 POOL = PoolKeys("lift", "local")
@@ -66,26 +65,12 @@ async def pair(c: Client, code: str, session: str | None = None) -> dict[str, An
     if session:
         body["session"] = session
     await c.send(body)
-    return await _next(c, ("paired", "error"))
-
-
-async def _next(c: Client, kinds: tuple[str, ...], timeout: float = 10.0) -> dict[str, Any]:
-    """The next message of one of these types (state is kept in `c.states`, others skipped)."""
-
-    async def loop() -> dict[str, Any]:
-        while True:
-            msg = json.loads(await c.ws.recv())
-            if msg["type"] == "state":
-                c.states.append(msg)
-            if msg["type"] in kinds:
-                return msg
-
-    return await asyncio.wait_for(loop(), timeout)
+    return await c.next_of(("paired", "error"))
 
 
 async def alive(c: Client) -> None:
     await c.send({"type": "ping", "t": 1})
-    assert (await _next(c, ("pong",)))["type"] == "pong"
+    assert (await c.next_of(("pong",)))["type"] == "pong"
 
 
 async def test_a_code_is_single_use(plat: tuple[Platform, str]) -> None:
@@ -138,7 +123,7 @@ async def test_another_user_cannot_use_a_code_nor_burn_it(plat: tuple[Platform, 
         "twist": {"v": [0, 0, 0.1], "w": [0, 0, 0]},
     }
     await mallory.send(mallory_cmd)
-    assert (await _next(mallory, ("error",)))["code"] == "not_joined"  # she drives nothing
+    assert (await mallory.next_of(("error",)))["code"] == "not_joined"  # she drives nothing
     owner = await second_device(url, "cyd")
     assert (await pair(owner, code["code"], sid))["type"] == "paired"  # the code survived her attempt
     for x in (a, mallory, owner):
@@ -165,9 +150,9 @@ async def test_bad_codes_get_typed_non_fatal_errors(plat: tuple[Platform, str]) 
     unknown = await pair(c, "ZZZZZZZZ")
     assert (unknown["code"], unknown["fatal"]) == ("pair_invalid", False)
     await c.send({"type": "pair_join", "code": "../../etc"})
-    assert (await _next(c, ("error",)))["code"] == "invalid_message"
+    assert (await c.next_of(("error",)))["code"] == "invalid_message"
     await c.send({"type": "pair_request", "arm": "main"})
-    assert (await _next(c, ("error",)))["code"] == "not_joined"
+    assert (await c.next_of(("error",)))["code"] == "not_joined"
     await alive(c)
     await c.close()
 
@@ -181,10 +166,10 @@ async def test_paired_device_takes_the_arm_and_the_session_outlives_the_first_de
     code = await code_for(a)
     b = await second_device(url, "fay")
     assert (await pair(b, code["code"], sid))["type"] == "paired"
-    arms = await _next(a, ("arms",))
+    arms = await a.next_of(("arms",))
     assert (arms["mine"], arms["paired"]) == ([], ["main"])  # the first device handed its arm over
     await a.pose([0, 0, 0])
-    assert (await _next(a, ("error",)))["code"] == "not_your_arm"
+    assert (await a.next_of(("error",)))["code"] == "not_your_arm"
     start = (await b.state_after(-1))["ee"]["p"]
     for i in range(12):  # the paired device drives: the arm moves up
         await b.pose([0, 0, 0.004 * i])
@@ -193,7 +178,7 @@ async def test_paired_device_takes_the_arm_and_the_session_outlives_the_first_de
     assert moved["ee"]["p"][2] > start[2] + 0.02
     # The first device leaves: the session (and its slot) stays for the paired one, which keeps driving.
     await a.send({"type": "leave"})
-    await _next(a, ("left",))
+    await a.next_of(("left",))
     await asyncio.sleep(0.5)
     assert r.hexists(POOL.sessions, sid)
     for i in range(12, 24):
@@ -203,36 +188,17 @@ async def test_paired_device_takes_the_arm_and_the_session_outlives_the_first_de
     assert later["ee"]["p"][2] > moved["ee"]["p"][2] + 0.02
     # The last device out gives the slot back.
     await b.send({"type": "leave"})
-    await _next(b, ("left",))
+    await b.next_of(("left",))
     wait_for(lambda: not r.hexists(POOL.sessions, sid), 10, "the shared slot released")
     assert not r.exists(POOL.members(sid))
     # The demo records who drove: the pairing and the unpairing of the arm, between its steps.
-    events = await asyncio.to_thread(demo_events, Path(p.env["COBALT_DATA_DIR"]), sid)
+    data_dir = Path(p.env["COBALT_DATA_DIR"])
+    events = await asyncio.to_thread(demo_of, data_dir, "lift", sid, lambda d: json.loads(d.attrs["events"]))
     assert [(e["op"], e["arm"]) for e in events] == [("pair", "main"), ("unpair", "main")]
     assert events[0]["user"] == "fay" and events[0]["device"] == "phone"
     assert 0 <= events[0]["step"] < events[1]["step"]
     await a.close()
     await b.close()
-
-
-def demo_events(data_dir: Path, session: str, timeout: float = 30.0) -> list[dict[str, Any]]:
-    """The `events` of the stored demo of `session` (waits for the recorder's background commit)."""
-    found: list[list[dict[str, Any]]] = []
-
-    def look() -> bool:
-        for path in data_dir.glob("lift-*.hdf5"):
-            try:  # the worker keeps the file open between demos: read without its lock, retry if torn
-                with h5py.File(path, "r", locking=False) as f:
-                    for demo in f["data"].values():
-                        if demo.attrs.get("session") == session and "events" in demo.attrs:
-                            found.append(json.loads(demo.attrs["events"]))
-                            return True
-            except (OSError, KeyError):
-                continue
-        return False
-
-    wait_for(look, timeout, f"a demo of {session} with events")
-    return found[0]
 
 
 async def test_a_dropped_paired_device_gives_its_arm_back(plat: tuple[Platform, str]) -> None:
@@ -241,9 +207,9 @@ async def test_a_dropped_paired_device_gives_its_arm_back(plat: tuple[Platform, 
     code = await code_for(a)
     b = await second_device(url, "gus")
     assert (await pair(b, code["code"], sid))["type"] == "paired"
-    assert (await _next(a, ("arms",)))["mine"] == []
+    assert (await a.next_of(("arms",)))["mine"] == []
     await b.ws.close()  # dropped: released after the disconnect grace (0.5 s here)
-    back = await _next(a, ("arms",), timeout=15)
+    back = await a.next_of(("arms",), timeout=15)
     assert (back["mine"], back["paired"]) == (["main"], [])
     start = (await a.state_after(-1))["ee"]["p"]
     for i in range(12):
