@@ -8,6 +8,8 @@ far side: the per-arm clamp keeps the arms from sweeping through each other's ba
 
 from __future__ import annotations
 
+from typing import Any
+
 import mujoco
 
 from worker import scene
@@ -21,6 +23,16 @@ WORKSPACES = (
     ((_X[0], -0.55, _Z[0]), (_X[1], OVERLAP, _Z[1])),  # right
     ((_X[0], -OVERLAP, _Z[0]), (_X[1], 0.55, _Z[1])),  # left
 )
+
+# The TaskSpec fields every two-arm task shares (`TaskSpec(..., **TWO_ARM)`): the arms, each one's
+# workspace (workspace_min/max, the right arm's, is what tasks.json shows as the task's), both wrists.
+TWO_ARM: dict[str, Any] = {
+    "arms": ARMS,
+    "workspace_min": WORKSPACES[0][0],
+    "workspace_max": WORKSPACES[0][1],
+    "arm_workspaces": WORKSPACES,
+    "cameras": ("front", "wrist", "robot1_wrist"),
+}
 
 
 def held_by(model: mujoco.MjModel, data: mujoco.MjData, geom: str | tuple[str, ...], arm: int) -> bool:

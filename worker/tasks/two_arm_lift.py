@@ -14,7 +14,7 @@ from worker import scene
 from worker.tasks import SubGoal, TaskSpec
 from worker.tasks.common import free_qpos_adr, set_free_pose
 from worker.tasks.objects import BOX, CYL, FRICTION, GREY, RED
-from worker.tasks.two_arm import ARMS, WORKSPACES, held_by
+from worker.tasks.two_arm import ARMS, TWO_ARM, held_by
 
 POT_HALF = (0.07, 0.07, 0.05)  # the pot's body (half sizes)
 HANDLE_Y = 0.125  # handle bar centre from the pot centre along y
@@ -109,9 +109,5 @@ TASK = TaskSpec(
         SubGoal("pot lifted 10 cm, level", lifted_level),
     ),
     expert=_expert,
-    arms=ARMS,
-    workspace_min=WORKSPACES[0][0],
-    workspace_max=WORKSPACES[0][1],
-    arm_workspaces=WORKSPACES,
-    cameras=("front", "wrist", "robot1_wrist"),
+    **TWO_ARM,
 )

@@ -15,7 +15,7 @@ from worker import scene
 from worker.tasks import SubGoal, TaskSpec
 from worker.tasks.common import body_pos, inside, set_free_pose
 from worker.tasks.objects import BLUE, GREY, bin_, free_box
-from worker.tasks.two_arm import ARMS, WORKSPACES, held_by
+from worker.tasks.two_arm import ARMS, TWO_ARM, held_by
 
 BAR_HALF = (0.015, 0.09, 0.02)
 BIN_HALF = (0.09, 0.14, 0.03)
@@ -93,9 +93,5 @@ TASK = TaskSpec(
     ),
     success_needs_all_subgoals=True,  # a bar in the left bin that never changed hands is no transport
     expert=_expert,
-    arms=ARMS,
-    workspace_min=WORKSPACES[0][0],
-    workspace_max=WORKSPACES[0][1],
-    arm_workspaces=WORKSPACES,
-    cameras=("front", "wrist", "robot1_wrist"),
+    **TWO_ARM,
 )
