@@ -8,7 +8,7 @@ absurd values out of the simulator (NaN fails every bound check). See docs/proto
 from __future__ import annotations
 
 import re
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import msgspec
 from msgspec import UNSET, Meta, Struct, UnsetType
@@ -244,40 +244,7 @@ ClientMessage = (
 )
 CLIENT_TYPES: dict[str, type[Struct]] = {
     cls.__struct_config__.tag: cls  # type: ignore[misc]
-    for cls in (
-        Hello,
-        Join,
-        Cmd,
-        Gripper,
-        Reset,
-        Discard,
-        End,
-        Leave,
-        Ping,
-        RtcOffer,
-        RtcClose,
-        Latency,
-        Estop,
-        Hello,
-        Join,
-        Cmd,
-        Gripper,
-        Reset,
-        Discard,
-        End,
-        Leave,
-        Ping,
-        RtcOffer,
-        RtcClose,
-        Latency,
-        Estop,
-        PairRequest,
-        PairJoin,
-        View,
-        Survey,
-        Consent,
-        ProgressRequest,
-    )
+    for cls in get_args(ClientMessage)
 }
 _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
 
