@@ -140,17 +140,37 @@ def plots(a: Analysis, out: Path) -> list[Path]:
         if not data:
             continue
         keys = sorted(data, key=lambda k: (k[1], conds.index(k[0]) if k[0] in conds else 99))
-        fig, ax = plt.subplots(figsize=(max(4.0, 1.4 * len(keys)), 3.6))
-        ax.boxplot([data[k] for k in keys])
-        ax.set_xticks(range(1, len(keys) + 1), [f"{d}\n{c}" for c, d in keys], fontsize=8)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3, axis="y")
-        ax.set_title(f"{a.study}: {label} per device and condition")
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=100)
-        plt.close(fig)
-        written.append(out / fname)
+        written.append(
+            _box_plot(out / fname, [data[k] for k in keys], [f"{d}\n{c}" for c, d in keys], label,
+                      f"{a.study}: {label} per device and condition", (max(4.0, 1.4 * len(keys)), 3.6), 8)
+        )  # fmt: skip
     return written
+
+
+def _box_plot(
+    path: Path,
+    groups: list[list[float]],
+    ticks: list[str],
+    ylabel: str,
+    title: str,
+    size: tuple[float, float],
+    tick_fontsize: float | None = None,
+) -> Path:
+    """One box per group, written to `path` (the caller chose the Agg backend)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=size)
+    ax.boxplot(groups)
+    ax.set_xticks(
+        range(1, len(ticks) + 1), ticks, **({} if tick_fontsize is None else {"fontsize": tick_fontsize})
+    )
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3, axis="y")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def write(a: Analysis, out_dir: str | Path) -> list[Path]:
@@ -240,16 +260,10 @@ def demo_plots(d: DemoAnalysis, out: Path) -> list[Path]:
         ]
         if not any(per):
             continue
-        fig, ax = plt.subplots(figsize=(max(3.5, 1.6 * len(d.devices)), 3.4))
-        ax.boxplot([v or [math.nan] for v in per])
-        ax.set_xticks(range(1, len(d.devices) + 1), list(d.devices))
-        ax.set_ylabel(LABELS[kind])
-        ax.grid(alpha=0.3, axis="y")
-        ax.set_title(f"{d.study}: {LABELS[kind]} per device")
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=100)
-        plt.close(fig)
-        written.append(out / fname)
+        written.append(
+            _box_plot(out / fname, [v or [math.nan] for v in per], list(d.devices), LABELS[kind],
+                      f"{d.study}: {LABELS[kind]} per device", (max(3.5, 1.6 * len(d.devices)), 3.4))
+        )  # fmt: skip
     return written
 
 
