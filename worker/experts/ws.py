@@ -145,18 +145,7 @@ class GatewayClient:
                 if arm_cmd.gripper_closed != closed[i]:
                     closed[i] = arm_cmd.gripper_closed
                     await self.send({"type": "gripper", "closed": closed[i], **tag})
-                self.seq += 1
-                await self.send(
-                    {
-                        "type": "cmd",
-                        "seq": self.seq,
-                        "t": time.time() * 1000.0,
-                        "mode": "pose",
-                        "pose": {"p": [float(x) for x in arm_cmd.pos], "q": [float(x) for x in arm_cmd.quat]},
-                        "engaged": True,
-                        **tag,
-                    }
-                )
+                await self._pose([float(x) for x in arm_cmd.pos], [float(x) for x in arm_cmd.quat], True, tag)
             if cmd.done and left is None:
                 left = hold
             if left is not None:
@@ -165,18 +154,7 @@ class GatewayClient:
                     break
         for i, arm in enumerate(arms):  # release the clutch, so the next episode anchors afresh
             tag = {"arm": arm} if len(arms) > 1 else {}
-            self.seq += 1
-            await self.send(
-                {
-                    "type": "cmd",
-                    "seq": self.seq,
-                    "t": time.time() * 1000.0,
-                    "mode": "pose",
-                    "pose": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]},
-                    "engaged": False,
-                    **tag,
-                }
-            )
+            await self._pose([0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], False, tag)
             if closed[i]:
                 await self.send({"type": "gripper", "closed": False, **tag})
         await self.send({"type": "end"})
@@ -188,6 +166,21 @@ class GatewayClient:
         )
         result.metrics = dict(end.get("metrics") or {})
         return result
+
+    async def _pose(self, p: list[float], q: list[float], engaged: bool, tag: dict[str, str]) -> None:
+        """Send the next pose command (`tag`: the fields naming its arm, none for a single arm)."""
+        self.seq += 1
+        await self.send(
+            {
+                "type": "cmd",
+                "seq": self.seq,
+                "t": time.time() * 1000.0,
+                "mode": "pose",
+                "pose": {"p": p, "q": q},
+                "engaged": engaged,
+                **tag,
+            }
+        )
 
     async def close(self) -> None:
         try:
