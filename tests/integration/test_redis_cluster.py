@@ -56,6 +56,21 @@ async def drive(c: Client, steps: int) -> dict:
     return await c.state_after(c.seq, timeout=20)
 
 
+def _cluster_env(url: str, data_dir: Path, run: str) -> dict[str, str]:
+    """The platform's environment on the cluster: short heartbeats and grace, so failovers show fast."""
+    return {
+        **os.environ,
+        "COBALT_REDIS_URL": url,
+        "COBALT_DATA_DIR": str(data_dir),
+        "COBALT_RUN": run,
+        "COBALT_SECRET": SECRET,
+        "PYTHONPATH": ROOT,
+        "COBALT_DISCONNECT_GRACE_S": "0.5",
+        "COBALT_HEARTBEAT_TTL_MS": "3000",
+        "COBALT_HEARTBEAT_INTERVAL_S": "0.3",
+    }
+
+
 def cli(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, *args], capture_output=True, text=True, cwd=ROOT, env=env, timeout=120
@@ -68,17 +83,7 @@ async def test_the_platform_runs_on_a_redis_cluster_through_a_master_failover(
     pools = spread(rcluster, 2)
     masters = {rcluster.master_of(p.base).port for p in pools}
     assert len(masters) == 2
-    env = {
-        **os.environ,
-        "COBALT_REDIS_URL": rcluster.url,
-        "COBALT_DATA_DIR": str(tmp_path),
-        "COBALT_RUN": "cluster",
-        "COBALT_SECRET": SECRET,
-        "PYTHONPATH": ROOT,
-        "COBALT_DISCONNECT_GRACE_S": "0.5",
-        "COBALT_HEARTBEAT_TTL_MS": "3000",
-        "COBALT_HEARTBEAT_INTERVAL_S": "0.3",
-    }
+    env = _cluster_env(rcluster.url, tmp_path, "cluster")
     plat = Platform(rcluster.url, free_port(), env)
     try:
         for i, pool in enumerate(pools):
@@ -208,17 +213,7 @@ async def test_sessions_survive_a_master_killed_with_sigkill(tmp_path: Path) -> 
     try:
         seed = rcluster.nodes[0].port
         pools = [p for p in spread(rcluster, 3) if rcluster.master_of(p.base).port != seed][:2]
-        env = {
-            **os.environ,
-            "COBALT_REDIS_URL": rcluster.url,
-            "COBALT_DATA_DIR": str(tmp_path),
-            "COBALT_RUN": "crash",
-            "COBALT_SECRET": SECRET,
-            "PYTHONPATH": ROOT,
-            "COBALT_DISCONNECT_GRACE_S": "0.5",
-            "COBALT_HEARTBEAT_TTL_MS": "3000",
-            "COBALT_HEARTBEAT_INTERVAL_S": "0.3",
-        }
+        env = _cluster_env(rcluster.url, tmp_path, "crash")
         plat = Platform(rcluster.url, free_port(), env)
         try:
             for i, pool in enumerate(pools):
