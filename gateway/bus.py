@@ -44,8 +44,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("cobalt.gateway")
 USER_LEASE_MS = 30_000  # a user's session entry outlives a crashed gateway by at most this
-# At most one command flush per pool this often: at 20 Hz x 64 clients it cuts the MSETs ~5x; a command
-# waits at most this long (mean half of it, only under load) against a 50 ms control tick.
+# At most one command flush per pool this often, instead of one MSET per event-loop turn (the gateway's
+# largest cost under load: docs/benchmarks.md); a command waits at most this long (mean half of it, only
+# under load) against a 50 ms control tick.
 FLUSH_INTERVAL_S = 0.004
 
 

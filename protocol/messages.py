@@ -264,7 +264,7 @@ def parse_client_message(raw: str | bytes) -> ClientMessage:
     """Decode and validate one client message, raising ProtocolError with a readable reason.
 
     A message within the size limit first goes through one typed decode (JSON to the tagged struct
-    in C, ~3x faster than a dict then `convert`: the gateway parses every command). Anything it
+    in C, no dict in between: the gateway parses every command; docs/benchmarks.md has the gain). Anything it
     refuses (bad JSON, an unknown or repeated `type`, a bad field) takes the two-step path below,
     which says what is wrong; so both paths accept and refuse the same messages."""
     if len(raw) <= MAX_MESSAGE_BYTES:
