@@ -8,8 +8,8 @@ journals' open episodes. So liveness asks one thing, whether the tick loop still
 failed, backed-off tick counts: the loop is alive and retrying), which is exactly what a hung
 renderer, a deadlocked encoder or a stuck engine step stops.
 
-The tick loop writes monotonic times into `HealthState`; the probe server passes the clock to
-`judge` and serves what it returns. No clock, socket or Redis in here.
+The tick loop writes monotonic times into `HealthState`; the probe server (worker/health_server.py)
+passes the clock to `ready` or `live` and serves what it returns. No clock, socket or Redis in here.
 """
 
 from __future__ import annotations
