@@ -110,14 +110,11 @@ class TwoArmLiftExpert(PairedExpert):
 
     @staticmethod
     def _script(side: int) -> list[Phase]:
-        def up(o: Observation) -> tuple[np.ndarray, np.ndarray]:
-            return o.ee_pos + np.array([0.0, 0.0, 0.16]), o.ee_quat
-
         return [
             Phase("above handle", lambda o: _handle_pose(o, side, 0.10), closed=False, tol=0.015),
             Phase("descend", lambda o: _handle_pose(o, side, 0.0), closed=False, tol=0.008),
             Phase("grasp", stay, closed=True, tol=1.0, settle=8),
-            Phase("lift", up, closed=True, tol=0.02, until=lambda o: o.success, settle=4),
+            Phase("lift", _up(0.16), closed=True, tol=0.02, until=lambda o: o.success, settle=4),
         ]
 
 
