@@ -25,6 +25,12 @@ def arms_of(task_info: Mapping[str, object]) -> tuple[str, ...]:
     return DEFAULT_ARMS
 
 
+def arm_key(arms: tuple[str, ...], arm: str) -> str:
+    """The command key's arm part (`PoolKeys.cmd(session, arm)`): "" for the task's first arm, so a
+    single-arm task's key stays what it was before arms."""
+    return "" if arm == arms[0] else arm
+
+
 def paired_arms(members: Mapping[str, str]) -> frozenset[str]:
     """The arms paired devices drive, from a session's members hash (`arm:<arm>` fields)."""
     return frozenset(k[4:] for k in members if k.startswith("arm:") and k[4:])
@@ -54,8 +60,8 @@ class ArmRouter:
         return self.bound if self.bound is not None else self.arms[0]
 
     def key_of(self, arm: str) -> str:
-        """The command key's arm part (`PoolKeys.cmd(session, arm)`): "" for the task's first arm."""
-        return "" if arm == self.arms[0] else arm
+        """The command key's arm part (`arm_key`)."""
+        return arm_key(self.arms, arm)
 
     def route(self, arm: str | None) -> str:
         """The arm a message names (or the default), if this connection drives it; else a typed error."""

@@ -27,7 +27,7 @@ import msgspec
 import redis
 
 from gateway import metrics
-from gateway.arms import arms_of
+from gateway.arms import arm_key, arms_of
 from gateway.auth import Revocations
 from gateway.conn import Conn, pool_keys
 from gateway.effects import ClaimSlot, ConsumePairCode, IssuePairCode, JoinArm
@@ -172,7 +172,7 @@ class RedisSessions:
     def _cmd_keys(self, pool: PoolKeys, sid: str) -> list[str]:
         """Every arm's command key of a session of this pool's task (one for a single-arm task)."""
         arms = arms_of(self.gw.catalog.get(pool.task, {}))
-        return [pool.cmd(sid, "" if i == 0 else arm) for i, arm in enumerate(arms)]
+        return [pool.cmd(sid, arm_key(arms, arm)) for arm in arms]
 
     async def _release_in_redis(self, pool: PoolKeys, sid: str, user: str) -> None:
         freed = await self.registry.release(pool, sid)

@@ -26,7 +26,7 @@ from typing import Any
 
 import msgspec
 
-from gateway.arms import ArmRouter, arms_of, paired_arms
+from gateway.arms import ArmRouter, arm_key, arms_of, paired_arms
 from gateway.auth import Identity
 from gateway.effects import (
     Assignment,
@@ -539,7 +539,7 @@ class Session:
         if task not in self._catalog() or arm not in arms_of(self._catalog()[task]):
             return self._pair_refused("ended")
         self._pairing = (task, region, session, arm)
-        key = "" if arm == arms_of(self._catalog()[task])[0] else arm
+        key = arm_key(arms_of(self._catalog()[task]), arm)
         return [JoinArm(task, region, session, arm, key)]
 
     def arm_joined(self, status: str, where: str = "", last_seq: int = -1) -> list[Effect]:
