@@ -105,6 +105,7 @@ from protocol.messages import (
     error,
     parse_client_message,
 )
+from protocol.pairing import PRIMARY, PRIMARY_HOLDER
 from protocol.study import Assignment as StudyAssignment
 from protocol.study import Study, plan
 from protocol.survey import TLX_PAIRS, TLX_SUBSCALES, SurveyError, SurveyRecord, validate
@@ -113,7 +114,6 @@ COMMAND_RATE_HZ = 20.0
 RATE_LIMIT_FACTOR = 2.0  # commands beyond 2x the control rate are dropped
 READ_RATE_HZ, READ_BURST = 2.0, 10.0  # progress and survey messages: a page needs a few, not a stream
 MAX_PAIR_FAILURES = 5  # failed `pair_join`s per connection before it must reconnect (no code guessing)
-PRIMARY = "primary"  # the members-hash field of a session's first device
 # A paired device's seqs go to the worker this far above the arm's last command: the first device, on
 # another gateway, may send a few more before it hears of the pairing (<= 40/s for ~0.25 s), and
 # none of the new device's commands may look older than those (the worker drops lower seqs).
@@ -691,7 +691,7 @@ class Session:
         leave the members; the slot goes only when this was the last member (`member_left`)."""
         session, target = self.id, (self.worker, self.slot, self.id)
         unpairs: list[Effect] = [Control("unpair", (("arm", a),), target) for a in self.router.mine]
-        holder = self.conn_id if self.member != PRIMARY else "1"
+        holder = self.conn_id if self.member != PRIMARY else PRIMARY_HOLDER
         if self.router.mine:  # its last commands go first: no stale seq of this device outlives it
             unpairs.insert(0, ClearCommands(session, tuple(self.router.key_of(a) for a in self.router.mine)))
         effects = [

@@ -24,6 +24,7 @@ from protocol.keys import PoolKeys, pair_code
 
 CODE_ALPHABET = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"  # Crockford base32: no I, L, O, U to misread
 CODE_LENGTH = 8  # 40 bits; a connection gets few attempts (gateway.session.MAX_PAIR_FAILURES)
+PRIMARY, PRIMARY_HOLDER = "primary", "1"  # the members-hash field (and value) of the first device
 
 _CONSUME = """
 local raw = redis.call('GET', KEYS[1])
@@ -109,7 +110,7 @@ class AsyncPairing:
         return status, _text(reply[1]), int(float(_text(reply[2])))
 
     async def add_primary(self, pool: PoolKeys, session: str) -> None:
-        await self.redis.hset(pool.members(session), "primary", "1")
+        await self.redis.hset(pool.members(session), PRIMARY, PRIMARY_HOLDER)
 
     async def leave(self, pool: PoolKeys, session: str, field: str, holder: str) -> int:
         """Remove `field` if `holder` still holds it; how many members remain."""
