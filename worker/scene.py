@@ -202,10 +202,6 @@ class ArmNames:
     def site(self) -> str:
         return self.prefix + "ee"
 
-    @property
-    def finger_bodies(self) -> tuple[str, str]:
-        return (self.prefix + "panda0_leftfinger", self.prefix + "panda0_rightfinger")
-
 
 def arm_names(arm: int) -> ArmNames:
     return ArmNames(arm_prefix(arm))
