@@ -28,7 +28,7 @@ import redis
 
 from protocol.keys import PoolKeys
 from tests.browser.harness import ROOT, chromium, first_page, in_netns, persistent_context
-from tests.browser.test_devices import HAND, IWER, IWER_SETUP
+from tests.browser.test_devices import IWER, IWER_SETUP, hand, settled
 
 BACKGROUND = np.array([18, 20, 26])  # the session's clear colour (0.07, 0.08, 0.1)
 WAITING = np.array([46, 51, 61])  # the panel before its first video frame (0.18, 0.2, 0.24)
@@ -59,24 +59,6 @@ def _centre(png: bytes, frac: float = 0.08) -> np.ndarray:
 
 def _is(patch: np.ndarray, colour: np.ndarray) -> bool:
     return bool(np.abs(patch.reshape(-1, 3) - colour).max(axis=1).mean() < 6)  # most pixels that colour
-
-
-def _hand(page: object) -> list[float]:
-    m = HAND.search(page.inner_text("#hud-hand"))  # type: ignore[attr-defined]
-    assert m, page.inner_text("#hud-hand")  # type: ignore[attr-defined]
-    return [float(m.group(i)) for i in (1, 2, 3)]
-
-
-def _settled(page: object, timeout: float = 10.0) -> list[float]:
-    deadline = time.monotonic() + timeout
-    last = _hand(page)
-    while time.monotonic() < deadline:
-        time.sleep(0.4)
-        now = _hand(page)
-        if max(abs(a - b) for a, b in zip(now, last, strict=True)) < 0.002:
-            return now
-        last = now
-    raise AssertionError(f"the end effector never settled: {last}")
 
 
 def _headset(request: pytest.FixtureRequest, tmp_path: Path) -> None:
@@ -146,7 +128,7 @@ def _headset(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                 assert not _is(back, BACKGROUND) and back.std() > 3, "after re-centre the video is in front"
 
                 # squeeze and move the controller 8 cm the way the operator faces now (-x in WebXR)
-                before = _settled(page)
+                before = settled(page)
                 page.evaluate(f"{right}.updateButtonValue('squeeze', 1)")
                 page.wait_for_function("window.cobalt.device.command().engaged === true", timeout=3_000)
                 page.evaluate(
@@ -155,7 +137,7 @@ def _headset(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                          if (++i === 16) { clearInterval(t); done(); } }, 100); })"""
                 )
                 deadline = time.monotonic() + 6
-                while (moved := _hand(page))[0] - before[0] < 0.05 and time.monotonic() < deadline:
+                while (moved := hand(page)[0])[0] - before[0] < 0.05 and time.monotonic() < deadline:
                     time.sleep(0.1)
                 assert moved[0] - before[0] > 0.05, f"forward after re-centre is +x: {before} -> {moved}"
                 assert abs(moved[1] - before[1]) < 0.02, f"and not sideways: {before} -> {moved}"
