@@ -243,7 +243,7 @@ ClientMessage = (
     | ProgressRequest
 )
 CLIENT_TYPES: dict[str, type[Struct]] = {
-    cls.__struct_config__.tag: cls  # type: ignore[misc]
+    cls.__struct_config__.tag: cls
     for cls in get_args(ClientMessage)
 }
 _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
