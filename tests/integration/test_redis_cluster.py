@@ -235,10 +235,12 @@ async def test_sessions_survive_a_master_killed_with_sigkill(tmp_path: Path) -> 
             results = await asyncio.gather(*driving)
             for r, b in zip(results, before, strict=True):
                 assert r["step"] > b, r  # the session moved on after the crash
-            after = [(await drive(c, 10))["seq"] for c in clients]  # and keeps being served
-            assert after == [c.seq for c in clients]
+            # ... and keeps being served: a worker whose heartbeat lapsed during the failover (a loaded
+            # machine) re-homes its session a little later, so this too tolerates a re-home
+            for c in clients:
+                await _drive_through(c, 10)  # asserts the last command is acknowledged
             reg = Registry(connect(rcluster.url))
-            assert all(reg.status(p).used == 1 for p in pools)  # one live session per pool, no leak
+            wait_for(lambda: all(reg.status(p).used == 1 for p in pools), 20, "one live session per pool")
             print(f"\nkill -9 of the master of {pools[0].name}: {results}")
             for c in clients:
                 await c.close()

@@ -67,7 +67,7 @@ async def test_frames_arrive_at_20fps_start_with_a_keyframe_and_decode(video_pla
         r.xadd(POOL.control(worker), request, maxlen=CONTROL_MAXLEN)
         after = await wait_frames(r, session, first[-1][0], 3)
         assert b"1" in [f[b"key"] for _, f in after[:2]], "no keyframe within 2 frames of the request"
-        await asyncio.sleep(1.0)
+        await wait_frames(r, session, after[-1][0], 16)  # 30+ frames in all, however slow the machine
     finally:
         driver.cancel()
         with contextlib.suppress(asyncio.CancelledError):
