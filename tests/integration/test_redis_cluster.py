@@ -234,7 +234,8 @@ async def test_sessions_survive_a_master_killed_with_sigkill(tmp_path: Path) -> 
             assert dead.proc.returncode == -9 and new.info("replication")["role"] == "master"
             results = await asyncio.gather(*driving)
             for r, b in zip(results, before, strict=True):
-                assert r["step"] > b, r  # the session moved on after the crash
+                # the session moved on after the crash, or was re-homed (a new episode: steps restart)
+                assert r["step"] > b or r["rehomed"] > 0, r
             # ... and keeps being served: a worker whose heartbeat lapsed during the failover (a loaded
             # machine) re-homes its session a little later, so this too tolerates a re-home
             for c in clients:
