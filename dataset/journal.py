@@ -383,19 +383,26 @@ def _try_lock(path: Path) -> int | None:
     return fd
 
 
-def _commit(path: Path, fd: int, writer: DemoFileWriter, metrics_fn: MetricsFn | None,
-            dedupe: bool) -> str | None:
+def commit_journal(
+    path: Path, fd: int, writer: DemoFileWriter, metrics_fn: MetricsFn | None, *, dedupe: bool = False
+) -> tuple[str | None, dict[str, float]]:
+    """Turn the journal at `path` into a demo, delete it, then close `fd` (the descriptor holding its
+    lock, even on failure); returns the demo name (None for an episode without steps) and its
+    metrics. `finish_episode` calls it in the writer's process, the worker's demo-writing process
+    (worker/demo_writer.py) with a descriptor handed over from the worker."""
     try:
         ep, _ = read_journal(path)
+        metrics: dict[str, float] = {}
         if ep.num_samples == 0:
             name = None  # nothing was recorded: nothing to keep
         else:
             extra = json.loads(str(ep.extra_attrs.pop(_EXTRA_METRICS, "{}")))
             ep = with_metrics(ep, metrics_fn)
             ep.metrics.update(extra)
+            metrics = dict(ep.metrics)
             name = writer.append_demo(ep, dedupe=dedupe)
         path.unlink()
-        return name
+        return name, metrics
     finally:
         os.close(fd)
 
@@ -417,7 +424,7 @@ def finish_episode(
     # must not take the journal in between.
     path = journal.finish(success=success, end_time=end_time, end_reason=end_reason, metrics=metrics,
                           close=False, extra_metrics=extra_metrics)
-    return _commit(path, journal._detach(), writer, metrics_fn, dedupe=False)
+    return commit_journal(path, journal._detach(), writer, metrics_fn)[0]
 
 
 def finalize_journals(
@@ -438,7 +445,7 @@ def finalize_journals(
         if fd is None:
             continue
         try:
-            name = _commit(path, fd, writer, metrics_fn, dedupe=True)
+            name, _ = commit_journal(path, fd, writer, metrics_fn, dedupe=True)
         except Exception as exc:  # e.g. the store is down: keep this journal, try the others
             failed.append((path, exc))
             continue

@@ -28,18 +28,42 @@ from protocol.registry import Registry
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
+def _children(pid: int) -> list[int]:
+    """Live child processes of pid (every thread's), e.g. a worker's demo-writing process."""
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            continue
+    return out
+
+
 def proc_cpu_s(pid: int) -> float:
-    """utime + stime of a live process, seconds (its threads included)."""
+    """utime + stime of a live process and its descendants, seconds (threads, live children and
+    reaped ones included): a service's CPU is the CPU of all its processes."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    total = sum(int(f) for f in fields[11:15]) / CLK_TCK  # utime stime cutime cstime
+    for child in _children(pid):
+        try:
+            total += proc_cpu_s(child)
+        except OSError:
+            continue  # exited meanwhile (its time moves to our cutime)
+    return total
 
 
 def proc_peak_rss(pid: int) -> int:
-    """Peak resident set (VmHWM) of a live process, bytes."""
+    """Peak resident set (VmHWM) of a live process plus its live descendants' peaks, bytes."""
+    peak = 0
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmHWM:"):
-            return int(line.split()[1]) * 1024
-    return 0
+            peak = int(line.split()[1]) * 1024
+    for child in _children(pid):
+        try:
+            peak += proc_peak_rss(child)
+        except OSError:
+            continue
+    return peak
 
 
 def scrape(url: str, timeout: float = 2.0) -> prom.Scrape | None:

@@ -16,7 +16,9 @@ from worker.recorder import Recorder
 from worker.tasks import get_task, timestep_of
 
 
-def make_recorder(data_dir: Path, env: VectorEnv, storage_url: str = "", run: str = "test") -> Recorder:
+def make_recorder(
+    data_dir: Path, env: VectorEnv, storage_url: str = "", run: str = "test", store_attempts: int = 6
+) -> Recorder:
     task = env.task
     return Recorder(
         data_dir,
@@ -29,6 +31,7 @@ def make_recorder(data_dir: Path, env: VectorEnv, storage_url: str = "", run: st
         model=env.stored_model(),
         storage_url=storage_url,
         description=task.description,
+        store_attempts=store_attempts,
     )
 
 

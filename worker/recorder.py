@@ -3,7 +3,8 @@
 Each applied step is appended to the slot's journal before the tick publishes its state, so a state
 the client has seen is never lost to a worker crash (the journal write is in the page cache; the
 once-a-second fsync that bounds a power loss runs on a `dataset.journal.Syncer` thread). Ending
-an episode (metrics, then the sink) runs on a background thread, off the 20 Hz tick. The sink is the
+an episode writes the end frame on a background thread, off the 20 Hz tick, which hands the journal
+to a demo-writing child process (metrics, then the sink: worker/demo_writer.py says why). The sink is the
 local robomimic file `<data_dir>/<task>-<run>.hdf5` (`cobalt up`), or, with a storage URL, one object
 per episode in durable storage (`dataset.storage`); either way the journal is deleted only once the
 sink confirmed the episode, and a failed upload leaves it for the next sweep.
@@ -24,12 +25,13 @@ import numpy as np
 
 from dataset.episode import compute_metrics
 from dataset.journal import SUFFIX as JOURNAL_SUFFIX
-from dataset.journal import Journal, Syncer, finalize_journals, finish_episode, save_model
+from dataset.journal import Journal, Syncer, commit_journal, finalize_journals, save_model
 from dataset.keep import keep_episode, step_moves
 from dataset.model import StoredModel
 from dataset.robomimic import DemoFileWriter, make_env_args
 from dataset.storage import EpisodeStore
 from protocol.backoff import Backoff
+from worker.demo_writer import DemoWriterProcess, Sink, scored_metrics
 
 log = logging.getLogger("cobalt.worker.recorder")
 # robot0_eef_quat is xyzw (robosuite); jitter on simulation time (docs/metrics.md).
@@ -69,13 +71,6 @@ EpisodeDone = Callable[[str, int, dict[str, Any]], None]
 ScoreFn = Callable[[Any, np.ndarray], dict[str, float]]  # worker.tasks.ScoreFn: (obs by key, times s)
 
 
-def _step_times(ep: Any) -> np.ndarray:
-    """Seconds of each recorded step (the worker's apply times; the tick index x 50 ms without them)."""
-    if ep.worker_applied is not None and np.all(np.isfinite(ep.worker_applied)):
-        return np.asarray(ep.worker_applied, dtype=float)
-    return np.arange(ep.num_samples, dtype=float) * 0.05
-
-
 class Recorder:
     def __init__(
         self,
@@ -93,20 +88,28 @@ class Recorder:
         description: str = "",
         drain_s: float | None = None,
         score_fn: ScoreFn | None = None,
+        store_attempts: int = 6,
+        writer_process: bool = True,
     ) -> None:
         """`drain_s`: how long `close` keeps retrying unconfirmed uploads before the process may exit
-        (default 120 s with a storage URL, whose journals may sit on a pod-local disk; 0 without)."""
+        (default 120 s with a storage URL, whose journals may sit on a pod-local disk; 0 without).
+        `store_attempts`: tries of each upload before its journal is left for the next sweep.
+        `writer_process`: demos are written by a child process (worker/demo_writer.py), which then
+        takes a curriculum `score_fn` from the task registry by the task's name (`TaskSpec.score`);
+        False writes them on the recorder's thread in this process."""
         self.dir = Path(data_dir)
         self.journal_dir = self.dir / "journal"
         self.journal_dir.mkdir(parents=True, exist_ok=True)
         env_args = make_env_args(task, env_kwargs=env_kwargs)
-        self.writer: DemoFileWriter | EpisodeStore
-        if storage_url:
-            self.path: Path | str = storage_url
-            self.writer = EpisodeStore(storage_url, env_args)
+        self.path: Path | str = storage_url or self.dir / f"{task}-{run}.hdf5"
+        self.sink = Sink(str(self.path), env_args, storage=bool(storage_url), store_attempts=store_attempts)
+        self._measure = metrics_fn if score_fn is None else scored_metrics(metrics_fn, score_fn)
+        self.writer: DemoFileWriter | EpisodeStore | None = None  # in this process (writer_process=False)
+        self._child: DemoWriterProcess | None = None
+        if writer_process:
+            self._child = DemoWriterProcess(self.sink, metrics_fn, task, scored=score_fn is not None)
         else:
-            self.path = self.dir / f"{task}-{run}.hdf5"
-            self.writer = DemoFileWriter(self.path, env_args)
+            self.writer = self.sink.open()
         # The exact model, once per worker: journals name it by hash, recovery reads it back.
         self.model_hash = save_model(self.journal_dir, model) if model is not None else ""
         self.description = description
@@ -126,7 +129,11 @@ class Recorder:
 
     def _sweep(self) -> None:
         try:
-            names = finalize_journals(self.journal_dir, self.writer, metrics_fn)
+            if self._child is not None:
+                names = self._child.sweep(self.journal_dir)
+            else:
+                assert self.writer is not None
+                names = finalize_journals(self.journal_dir, self.writer, metrics_fn)
         except Exception:
             log.exception("sweeping leftover journals failed; the next sweep retries")
             return
@@ -226,26 +233,19 @@ class Recorder:
             self.on_episode(rec.session, rec.episode, summary)
 
     def _commit(self, rec: Open, reason: str, end_time: float, extra: dict[str, float]) -> str | None:
-        metrics: dict[str, float] = {}
-
-        def measure(ep: Any) -> dict[str, float]:  # keeps what it computed for the summary
-            metrics.update(metrics_fn(ep), **extra)
-            if self.score_fn is not None:
-                metrics.update(self.score_fn(ep.obs, _step_times(ep)))
-            return metrics
-
         try:
-            name = finish_episode(
-                rec.journal,
-                self.writer,
-                success=rec.succeeded,
-                end_time=end_time,
-                end_reason=reason,
-                metrics=None,
-                metrics_fn=measure,
-                extra_metrics=extra,  # in the end frame: survives a failed upload or a crash
-            )
+            # The end frame carries `extra`: it survives a failed upload or a crash. The journal's
+            # lock stays held (fd) from the end frame through the commit: no sweep takes it between.
+            path = rec.journal.finish(success=rec.succeeded, end_time=end_time, end_reason=reason,
+                                      close=False, extra_metrics=extra)
+            fd = rec.journal._detach()
+            if self._child is not None:
+                name, metrics = self._child.commit(path, fd)
+            else:
+                assert self.writer is not None
+                name, metrics = commit_journal(path, fd, self.writer, self._measure)
         except Exception:
+            rec.journal.close()  # if the end frame failed: release the lock, the sweep recovers it
             log.exception(
                 "could not write the demo of session %s; its journal stays for recovery", rec.session
             )
@@ -281,6 +281,8 @@ class Recorder:
                 len(left),
                 self.journal_dir,
             )
+        if self._child is not None:
+            self._child.close()
 
     def pending_journals(self) -> list[Path]:
         return sorted(self.journal_dir.glob(f"*{JOURNAL_SUFFIX}"))

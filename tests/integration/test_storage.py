@@ -26,7 +26,7 @@ import pytest
 
 from dataset.journal import read_journal
 from dataset.robomimic import read_demos
-from dataset.storage import EpisodeStore, list_objects, pull
+from dataset.storage import list_objects, pull
 from tests.s3_server import S3Server
 from tests.sim_recording import drive, make_recorder, record_episodes
 from worker.engine import VectorEnv
@@ -93,8 +93,7 @@ def test_episodes_outlive_the_worker_and_pull_is_idempotent(bucket: str, tmp_pat
 
 def test_server_restart_mid_run_loses_nothing(s3: S3Server, bucket: str, tmp_path: Path) -> None:
     env = VectorEnv(get_task("lift"), 1, threads=1)
-    rec = make_recorder(tmp_path, env, bucket)
-    rec.writer = EpisodeStore(bucket, rec.writer.env_args, attempts=2)  # give up fast while it is down
+    rec = make_recorder(tmp_path, env, bucket, store_attempts=2)  # give up fast while it is down
     try:
         drive(env, rec, 0, 15, seed=1, session="a")
         assert rec.finish(0, "end").result(60) is not None  # stored
@@ -219,9 +218,8 @@ def test_sigkill_mid_upload_then_a_restarted_worker_stores_the_episode(
 
 def test_shutdown_keeps_retrying_until_the_server_is_back(s3: S3Server, bucket: str, tmp_path: Path) -> None:
     env = VectorEnv(get_task("lift"), 1, threads=1)
-    rec = make_recorder(tmp_path, env, bucket)
+    rec = make_recorder(tmp_path, env, bucket, store_attempts=1)
     rec.drain_s = 60.0
-    rec.writer = EpisodeStore(bucket, rec.writer.env_args, attempts=1)
     drive(env, rec, 0, 12, seed=3, session="d")
     s3.stop()
     try:

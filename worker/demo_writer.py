@@ -1,0 +1,234 @@
+"""Demo writing in a child process, so the worker's GIL stays with its tick.
+
+Ending an episode reads its journal back, computes the metrics and writes the robomimic demo (h5py
+group, dataset and attribute creation: Python all the way). On the recorder's thread that Python
+held the GIL for half of a loaded worker's run (`loadtest run --clients 64 --record`, py-spy --gil:
+docs/benchmarks.md), and the tick thread and the stepping threads queued behind it for every GIL
+re-take. Here a child process owns the sink (the local robomimic file or the episode store) and the
+worker keeps only the cheap part: the end frame and its fsync.
+
+The hand-over keeps the journal's lock without a gap: the worker sends the still-locked descriptor
+itself (SCM_RIGHTS over the pipe's Unix socket; a flock belongs to the open file, not to a process),
+then closes its own copy, so another worker's sweep never takes a journal between its end frame and
+its commit. If the child dies, its descriptors close with it, the locks go, and the next sweep (this
+worker's or another's) turns those journals into demos; the next call starts a new child.
+
+The child ignores SIGINT (a Ctrl-C reaches the whole process group; the worker decides when it
+stops: `close`, after the last commit). It dies with the worker (Linux's parent-death signal): a
+SIGKILLed worker must not leave a child stuck in an upload holding a journal's lock, and a commit cut
+short this way is the one a worker's own SIGKILL cut short before this process existed (its journal
+stays; the next sweep commits it). A SIGTERM (multiprocessing's own at the worker's exit) also stops
+it at once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import multiprocessing
+import os
+import signal
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from multiprocessing import reduction
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from dataset.journal import commit_journal, finalize_journals
+from dataset.robomimic import DemoFileWriter
+from dataset.storage import EpisodeStore
+
+log = logging.getLogger("cobalt.worker.demo_writer")
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+NICENESS = 10
+MetricsFn = Callable[[Any], dict[str, float]]
+ScoreFn = Callable[[Any, Any], dict[str, float]]  # worker.tasks.ScoreFn: (obs by key, step times s)
+
+
+def step_times(ep: Any) -> Any:
+    """Seconds of each recorded step (the worker's apply times; the tick index x 50 ms without them)."""
+    import numpy as np
+
+    if ep.worker_applied is not None and np.all(np.isfinite(ep.worker_applied)):
+        return np.asarray(ep.worker_applied, dtype=float)
+    return np.arange(ep.num_samples, dtype=float) * 0.05
+
+
+def scored_metrics(metrics_fn: MetricsFn, score: ScoreFn) -> MetricsFn:
+    """metrics_fn plus a curriculum task's score of the attempt (its metrics join the demo's)."""
+
+    def measure(ep: Any) -> dict[str, float]:
+        return {**metrics_fn(ep), **score(ep.obs, step_times(ep))}
+
+    return measure
+
+
+class DemoWriterError(RuntimeError):
+    """The child could not write a demo, or is gone; the journal stays for the next sweep."""
+
+
+@dataclass(frozen=True)
+class Sink:
+    """Where demos go, as plain values a child process can rebuild the writer from."""
+
+    target: str  # a robomimic file's path, or a storage URL (dataset.storage)
+    env_args: dict[str, Any]
+    storage: bool
+    store_attempts: int = 6
+
+    def open(self) -> DemoFileWriter | EpisodeStore:
+        if self.storage:
+            return EpisodeStore(self.target, self.env_args, attempts=self.store_attempts)
+        return DemoFileWriter(self.target, self.env_args)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """SIGKILL this process when the thread that started it ends (prctl PR_SET_PDEATHSIG; Linux)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        log.warning("no parent-death signal here: a killed worker may leave this process behind")
+    if os.getppid() != parent_pid:  # the parent died before the prctl
+        os._exit(1)
+
+
+def _serve(
+    conn: Connection, sink: Sink, metrics_fn: MetricsFn, task: str, scored: bool, parent_pid: int
+) -> None:
+    """The child: answer commit and sweep requests until told to stop or the worker is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent_pid)
+    # Behind the tick for CPU too: a demo may be stored a little later, a tick may not overrun.
+    os.nice(NICENESS)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    writer = sink.open()
+    measure = metrics_fn
+    if scored:  # a curriculum task's scoring joins the metrics (its closure is rebuilt here by name)
+        from worker.tasks import get_task
+
+        score = get_task(task).score
+        assert score is not None
+        measure = scored_metrics(metrics_fn, score)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return  # the worker is gone
+        kind = msg[0]
+        try:
+            if kind == "commit":
+                fd = reduction.recv_handle(conn)
+                name, metrics = commit_journal(Path(msg[1]), fd, writer, measure)
+                conn.send(("ok", name, metrics))
+            elif kind == "sweep":
+                conn.send(("ok", finalize_journals(msg[1], writer, metrics_fn)))
+            else:  # "close"
+                conn.send(("ok",))
+                return
+        except Exception as exc:
+            log.exception("%s failed", kind)
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+
+
+class DemoWriterProcess:
+    """The worker's side: hands finished journals to the child and waits for its answer.
+
+    Calls come from one thread at a time (the recorder's); the lock only guards against a stray one.
+    """
+
+    def __init__(self, sink: Sink, metrics_fn: MetricsFn, task: str, scored: bool) -> None:
+        self._args = (sink, metrics_fn, task, scored)
+        self._ctx = multiprocessing.get_context("spawn")  # never fork a process with threads and GL
+        self._lock = threading.Lock()
+        self._proc: multiprocessing.process.BaseProcess | None = None
+        self._conn: Connection | None = None
+        self._start()
+
+    def _start(self) -> None:
+        parent, child = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(
+            target=_serve,
+            args=(child, *self._args, os.getpid()),
+            name="cobalt-demo-writer",
+            daemon=True,
+        )
+        proc.start()
+        child.close()
+        self._proc, self._conn = proc, parent
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    def _ready(self) -> Connection:
+        if self._conn is None or self._proc is None or not self._proc.is_alive():
+            if self._proc is not None:
+                log.error("the demo-writing process exited (%s); starting another", self._proc.exitcode)
+                self._drop()
+            self._start()
+        assert self._conn is not None
+        return self._conn
+
+    def _drop(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+        if self._proc is not None:
+            self._proc.join(1)
+        self._conn = self._proc = None
+
+    def _answer(self, conn: Connection) -> tuple[Any, ...]:
+        try:
+            reply: tuple[Any, ...] = conn.recv()
+        except (EOFError, OSError) as exc:
+            self._drop()
+            raise DemoWriterError("the demo-writing process died") from exc
+        if reply[0] != "ok":
+            raise DemoWriterError(reply[1])
+        return reply
+
+    def commit(self, path: Path, fd: int) -> tuple[str | None, dict[str, float]]:
+        """Commit the journal at `path` whose lock `fd` holds; `fd` is closed here either way."""
+        with self._lock:
+            try:
+                conn = self._ready()
+                assert self._proc is not None and self._proc.pid is not None
+                conn.send(("commit", str(path)))
+                reduction.send_handle(conn, fd, self._proc.pid)
+            except OSError as exc:
+                self._drop()
+                raise DemoWriterError(f"could not hand the journal over: {exc}") from exc
+            finally:
+                os.close(fd)  # the child has its own copy (and so the lock), or the sweep gets it
+            _, name, metrics = self._answer(conn)
+            return name, metrics
+
+    def sweep(self, journal_dir: Path) -> list[str]:
+        """Finalize leftover journals in the child (see dataset.journal.finalize_journals)."""
+        with self._lock:
+            conn = self._ready()
+            try:
+                conn.send(("sweep", str(journal_dir)))
+            except OSError as exc:
+                self._drop()
+                raise DemoWriterError(f"could not ask for a sweep: {exc}") from exc
+            return list(self._answer(conn)[1])
+
+    def close(self, timeout: float = 30.0) -> None:
+        with self._lock:
+            proc, conn = self._proc, self._conn
+            if proc is None or conn is None:
+                return
+            try:
+                conn.send(("close",))
+                conn.poll(timeout) and conn.recv()
+            except (EOFError, OSError):
+                pass
+            proc.join(timeout)
+            if proc.is_alive():
+                proc.terminate()
+            self._drop()
