@@ -24,6 +24,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--procs", type=int, default=0, help="client processes (0: auto by clients and cores)")
     p.add_argument("--out", help="results folder (default loadtest-results/<timestamp>)")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
+    p.add_argument("--source", default="",
+                   help="run the gateway and workers from this checkout (e.g. `git worktree add DIR REV`): "
+                        "a before/after on one machine, with this tree's clients and report")
     p.add_argument("--physics-timestep", type=float, default=0.0,
                    help="worker physics step in s (substeps follow; 0: the task's own, 2 ms for lift)")
 
@@ -122,6 +125,7 @@ def cmd_run(args: argparse.Namespace, out: Path) -> int:
         record=args.record,
         progress=not args.quiet,
         profile=str(out) if args.profile else "",
+        source=args.source,
     )
     if args.url and args.profile:
         raise SystemExit("--profile needs the local platform (py-spy attaches to the processes it started)")

@@ -119,6 +119,7 @@ class LocalPlatform:
     # A folder holding other `gateway` and `protocol` packages (e.g. `git archive main`): the gateway
     # runs from there (its cwd comes first on sys.path), to compare two versions on one machine.
     gateway_source: str = ""
+    worker_source: str = ""  # likewise for the workers (`loadtest --source`): a before/after of the services
     services: list[Service] = field(default_factory=list)
     tmpdir: str = ""
     redis_url: str = ""
@@ -197,7 +198,8 @@ class LocalPlatform:
         argv = worker_argv(
             self.task, self.region, self.slots, self.threads, video, mport, self.extra_worker_args
         )
-        return self._spawn(f"worker-{i}", argv, self._env, f"http://127.0.0.1:{mport}/metrics").proc
+        url = f"http://127.0.0.1:{mport}/metrics"
+        return self._spawn(f"worker-{i}", argv, self._env, url, cwd=self.worker_source or None).proc
 
     def _wait(self, check: object, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout

@@ -120,7 +120,8 @@ def run_markdown(doc: dict[str, Any]) -> str:
     lines = [
         f"# loadtest run: {c['clients']} clients, {c['duration']:.0f} s",
         "",
-        f"- platform: {'local' if c['local_platform'] else c['url']}; "
+        f"- platform: {'local' if c['local_platform'] else c['url']}"
+        f"{' (services from ' + c['source'] + ')' if c.get('source') else ''}; "
         f"{c['workers']} worker(s) × {c['slots']} "
         f"slots, {c['threads']} thread(s) each; video "
         f"{'on (' + c['video_size'] + ')' if c['video'] else 'off'}; "

@@ -67,6 +67,7 @@ class RunOptions:
     progress: bool = True
     per_session_workers: bool = False  # the non-vectorized baseline: one 1-slot worker per client
     gateway_source: str = ""  # a folder with other gateway/ and protocol/ packages (benchmarks' baseline)
+    source: str = ""  # a checkout the gateway and workers run from (gateway_source wins for the gateway)
     profile: str = ""  # a folder: py-spy samples the gateway and workers over the window (loadtest.profile)
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -167,7 +168,8 @@ def run_load(
             region=o.region,
             video=o.video_size if o.video else "off",
             record=o.record,
-            gateway_source=o.gateway_source,
+            gateway_source=o.gateway_source or o.source,
+            worker_source=o.source,
         ).start()
     try:
         return _drive(o, platform, disturb)

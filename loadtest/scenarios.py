@@ -56,6 +56,7 @@ def _opts(args: argparse.Namespace, **kw: Any) -> RunOptions:
         "threads": args.threads,
         "procs": args.procs,
         "progress": not args.quiet,
+        "source": args.source,
     }
     return RunOptions(**{**base, **kw})
 
