@@ -17,18 +17,20 @@ The child ignores SIGINT (a Ctrl-C reaches the whole process group; the worker d
 stops: `close`, after the last commit). It dies with the worker (Linux's parent-death signal): a
 SIGKILLed worker must not leave a child stuck in an upload holding a journal's lock, and a commit cut
 short this way is the one a worker's own SIGKILL cut short before this process existed (its journal
-stays; the next sweep commits it). A SIGTERM (multiprocessing's own at the worker's exit) also stops
-it at once.
+stays; the next sweep commits it). A SIGTERM also stops it at once.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import logging
-import multiprocessing
 import os
 import signal
+import socket
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -97,6 +99,13 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
+def main(argv: list[str]) -> None:
+    """`python -m worker.demo_writer FD PARENT_PID`: FD is this end of the worker's socketpair."""
+    conn = Connection(int(argv[0]))
+    sink, metrics_fn, task, scored = conn.recv()
+    _serve(conn, sink, metrics_fn, task, scored, int(argv[1]))
+
+
 def _serve(
     conn: Connection, sink: Sink, metrics_fn: MetricsFn, task: str, scored: bool, parent_pid: int
 ) -> None:
@@ -138,37 +147,38 @@ def _serve(
 class DemoWriterProcess:
     """The worker's side: hands finished journals to the child and waits for its answer.
 
-    Calls come from one thread at a time (the recorder's); the lock only guards against a stray one.
+    The child is `python -m worker.demo_writer` on one end of a socketpair (not a multiprocessing
+    spawn, which would re-import the worker's `__main__` and every module it pulled in: the child
+    imports only the dataset code). Calls come from one thread at a time (the recorder's); the lock
+    only guards against a stray one.
     """
 
     def __init__(self, sink: Sink, metrics_fn: MetricsFn, task: str, scored: bool) -> None:
         self._args = (sink, metrics_fn, task, scored)
-        self._ctx = multiprocessing.get_context("spawn")  # never fork a process with threads and GL
         self._lock = threading.Lock()
-        self._proc: multiprocessing.process.BaseProcess | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
         self._conn: Connection | None = None
         self._start()
 
     def _start(self) -> None:
-        parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(
-            target=_serve,
-            args=(child, *self._args, os.getpid()),
-            name="cobalt-demo-writer",
-            daemon=True,
-        )
-        proc.start()
-        child.close()
-        self._proc, self._conn = proc, parent
+        mine, theirs = socket.socketpair()
+        with mine, theirs:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "worker.demo_writer", str(theirs.fileno()), str(os.getpid())],
+                pass_fds=(theirs.fileno(),),
+            )
+            conn = Connection(mine.detach())
+        conn.send(self._args)
+        self._proc, self._conn = proc, conn
 
     @property
     def pid(self) -> int | None:
         return self._proc.pid if self._proc is not None else None
 
     def _ready(self) -> Connection:
-        if self._conn is None or self._proc is None or not self._proc.is_alive():
+        if self._conn is None or self._proc is None or self._proc.poll() is not None:
             if self._proc is not None:
-                log.error("the demo-writing process exited (%s); starting another", self._proc.exitcode)
+                log.error("the demo-writing process exited (%s); starting another", self._proc.returncode)
                 self._drop()
             self._start()
         assert self._conn is not None
@@ -178,7 +188,8 @@ class DemoWriterProcess:
         if self._conn is not None:
             self._conn.close()
         if self._proc is not None:
-            self._proc.join(1)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self._proc.wait(1)
         self._conn = self._proc = None
 
     def _answer(self, conn: Connection) -> tuple[Any, ...]:
@@ -196,7 +207,7 @@ class DemoWriterProcess:
         with self._lock:
             try:
                 conn = self._ready()
-                assert self._proc is not None and self._proc.pid is not None
+                assert self._proc is not None
                 conn.send(("commit", str(path)))
                 reduction.send_handle(conn, fd, self._proc.pid)
             except OSError as exc:
@@ -228,7 +239,12 @@ class DemoWriterProcess:
                 conn.poll(timeout) and conn.recv()
             except (EOFError, OSError):
                 pass
-            proc.join(timeout)
-            if proc.is_alive():
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
                 proc.terminate()
             self._drop()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
