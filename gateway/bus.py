@@ -9,7 +9,9 @@ Commands are coalesced: every message only updates a per-pool dict of latest com
 per pool writes them, at most every `FLUSH_INTERVAL_S` (an awaited Redis call per message saturates a
 core at ~380 clients; one MSET per loop turn still made the Redis socket's write(2) and read(2) the
 gateway's largest cost under load, see docs/benchmarks.md). A command that finds the last flush
-older than the interval goes out at once, so a light load waits for nothing. State comes back
+older than the interval goes out at once, so a light load waits for nothing. The flush and each
+state relay use a connection of their own, called directly (`gateway.lane`: no per-call Task,
+timeout or pool checkout; a Redis Cluster keeps the cluster client). State comes back
 through one blocking XREAD per pool over all of its local sessions and is forwarded as the worker
 encoded it (UTF-8 JSON bytes, sent as text frames): no decode, no re-encode.
 """
@@ -21,7 +23,8 @@ import logging
 import secrets
 import time
 from collections import defaultdict
-from typing import TYPE_CHECKING
+from itertools import chain
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import redis
@@ -31,6 +34,7 @@ from gateway.arms import arm_key, arms_of
 from gateway.auth import Revocations
 from gateway.conn import Conn, pool_keys
 from gateway.effects import ClaimSlot, ConsumePairCode, IssuePairCode, JoinArm
+from gateway.lane import lane_for
 from gateway.session import Phase, served_regions
 from protocol.backoff import Backoff
 from protocol.bus import connect_async
@@ -62,6 +66,7 @@ class RedisSessions:
         self.pending: dict[PoolKeys, dict[str, bytes]] = defaultdict(dict)
         self.flush_wanted = asyncio.Event()
         self.flush_lock = asyncio.Lock()  # a command key deleted (ClearCommands) is never re-set by a flush
+        self.lane = lane_for(gw.redis)  # the command flush's own connection (None on a cluster)
         self.relays: dict[PoolKeys, asyncio.Task[None]] = {}
         self.unreleased: set[tuple[PoolKeys, str, str]] = set()  # releases to retry once Redis is back
         self.queue_pools: set[PoolKeys] = set()  # pools whose queue gauge this gateway keeps fresh
@@ -82,25 +87,50 @@ class RedisSessions:
 
     async def flusher(self) -> None:
         """One MSET per pool carries every command that arrived since the last one (at most one flush
-        per `FLUSH_INTERVAL_S`; the first command after a quiet spell goes at once)."""
+        per `FLUSH_INTERVAL_S`; the first command after a quiet spell goes at once). On a single server
+        the MSETs go over a `Lane` of their own (no per-call Task or timeout: gateway/lane.py); on a
+        cluster through the cluster client (one pool's keys share a hash tag: one node per MSET).
+        While Redis fails, flushes back off (commands keep coalescing, latest wins) and the outage
+        is logged once, and its end."""
         loop = asyncio.get_running_loop()
         last = -FLUSH_INTERVAL_S
-        while not self.gw.closed:
-            await self.flush_wanted.wait()
-            wait = last + FLUSH_INTERVAL_S - loop.time()
-            if wait > 0:
-                await asyncio.sleep(wait)
-            last = loop.time()
-            self.flush_wanted.clear()
-            async with self.flush_lock:
-                batches, self.pending = self.pending, defaultdict(dict)
-                for batch in batches.values():
-                    if batch:
-                        try:
-                            await self.redis.mset(batch)
-                        except Exception as exc:
-                            reraise_if_cancelled(exc)
-                            log.warning("command flush failed: %s", exc)
+        backoff = Backoff()
+        lane = self.lane
+        watch = asyncio.create_task(lane.watch(), name="flush lane watch") if lane is not None else None
+        try:
+            while not self.gw.closed:
+                await self.flush_wanted.wait()
+                wait = last + FLUSH_INTERVAL_S - loop.time()
+                if wait > 0:
+                    await asyncio.sleep(wait)
+                last = loop.time()
+                self.flush_wanted.clear()
+                failed: Exception | None = None
+                async with self.flush_lock:
+                    batches, self.pending = self.pending, defaultdict(dict)
+                    for batch in batches.values():
+                        if batch:
+                            try:
+                                if lane is not None:
+                                    await lane.call("MSET", *chain.from_iterable(batch.items()))
+                                else:
+                                    await self.redis.mset(batch)
+                            except Exception as exc:
+                                reraise_if_cancelled(exc)
+                                failed = exc
+                if failed is None:
+                    if backoff.failures:
+                        log.info("command flush works again")
+                        backoff.reset()
+                    continue
+                if not backoff.failures:
+                    log.warning("command flush failed (retrying with backoff): %s", failed)
+                await asyncio.sleep(backoff.next())
+        finally:
+            if watch is not None:
+                watch.cancel()
+            if lane is not None:
+                await lane.close()
 
     # ------------------------------------------------------------ claims and releases
     async def claim(self, conn: Conn, effect: ClaimSlot) -> None:
@@ -239,9 +269,13 @@ class RedisSessions:
             self.relays[pool] = asyncio.create_task(self._relay(pool), name=f"relay {pool.name}")
 
     async def _relay(self, pool: PoolKeys) -> None:
-        """Forward each session's state stream to its client, without re-encoding."""
+        """Forward each session's state stream to its client, without re-encoding. On a single server
+        the XREADs go over a `Lane` of their own (no per-call Task or timeout: gateway/lane.py, whose
+        watch drops a read unanswered past its timeout); on a cluster through the cluster client."""
         last: dict[str, bytes | str] = {}
         client = connect_async(self.settings.redis_url)
+        lane = lane_for(client)
+        watch = asyncio.create_task(lane.watch(), name=f"relay lane watch {pool.name}") if lane else None
         backoff = Backoff()
         conns = self.gw.conns
         try:
@@ -251,9 +285,15 @@ class RedisSessions:
                     await asyncio.sleep(0.05)
                     continue
                 sids = {pool.state(c.session.id).encode(): c.session.id for c in local}
-                streams = {key: last.get(sid, "0-0") for key, sid in sids.items()}
                 try:
-                    reply = await client.xread(streams, block=100, count=32)
+                    if lane is not None:
+                        ids = [last.get(sid, "0-0") for sid in sids.values()]
+                        raw = await lane.call("XREAD", "COUNT", 32, "BLOCK", 100, "STREAMS", *sids, *ids)
+                        reply = _xread_reply(raw)
+                    else:
+                        streams = {key: last.get(sid, "0-0") for key, sid in sids.items()}
+                        got = await client.xread(streams, block=100, count=32)
+                        reply = [(key, [(i, f[b"m"]) for i, f in entries]) for key, entries in got]
                     backoff.reset()
                 except Exception as exc:
                     reraise_if_cancelled(exc)
@@ -269,12 +309,16 @@ class RedisSessions:
                     for conn in by_session.get(sid, ()):
                         if conn.session.phase is not Phase.ASSIGNED or conn.session.id != sid:
                             continue
-                        for _, fields in entries:
-                            conn.push(fields[b"m"], droppable=True)  # the worker's bytes, as they are
+                        for _, message in entries:
+                            conn.push(message, droppable=True)  # the worker's bytes, as they are
                 active = {c.session.id for c in local}
                 for sid in [s for s in last if s not in active]:
                     del last[sid]
         finally:
+            if watch is not None:
+                watch.cancel()
+            if lane is not None:
+                await lane.close()
             await client.aclose()
 
     # ------------------------------------------------------------ housekeeping
@@ -401,6 +445,21 @@ class RedisSessions:
                         metrics.SESSIONS.labels(pool.task, pool.region).dec()
                         metrics.REHOMED.labels(pool.task, pool.region).inc()
                     await self.gw.apply_all(conn, conn.session.lost("worker_lost"))
+
+
+def _xread_reply(raw: Any) -> list[tuple[bytes, list[tuple[bytes, bytes]]]]:
+    """A raw XREAD reply (RESP2 list or RESP3 map, None on timeout) as (stream key, [(entry id, the
+    "m" field)]): the state streams carry that one field (protocol/registry.py)."""
+    if not raw:
+        return []
+    streams = raw.items() if isinstance(raw, dict) else raw
+    return [(key, [(eid, _field_m(fields)) for eid, fields in entries]) for key, entries in streams]
+
+
+def _field_m(fields: list[bytes]) -> bytes:
+    if fields[0] == b"m":
+        return fields[1]
+    return dict(zip(fields[::2], fields[1::2], strict=True))[b"m"]
 
 
 def reraise_if_cancelled(exc: BaseException) -> None:
