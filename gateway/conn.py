@@ -11,6 +11,13 @@ that finds no state to evict is itself dropped.
 
 Messages are queued as the UTF-8 JSON bytes they already are (the worker's encoded state, the
 session's encoded structs) and go out as text frames as they are: no decode to `str` and re-encode.
+
+A client that keeps up (nothing queued, the writer idle, nothing left in the transport's buffer:
+the kernel took every byte so far) gets a message written at once, with websockets' synchronous
+`broadcast` to that one connection, instead of waking the writer task for a `send` (~19 against
+~11 µs per message here, most of it the write(2) both pay). Everything else goes through the
+outbox and the writer as before, so the bound and the drop order above are unchanged: the direct
+write only ever adds one frame to a transport buffer that was empty.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ import functools
 from collections import deque
 from dataclasses import dataclass, field
 
-from websockets.asyncio.server import ServerConnection
+from websockets.asyncio.server import ServerConnection, broadcast
 from websockets.exceptions import ConnectionClosed
 
 from gateway import metrics
@@ -50,6 +57,15 @@ class Conn:
     def push(self, data: bytes, droppable: bool = False, vital: bool = False) -> None:
         """Queue a message (UTF-8 JSON, sent as a text frame); when full, state is dropped oldest-first
         rather than buffered forever."""
+        waiter = self._waiter
+        if waiter is not None and not self.outbox and not self.ws.transport.get_write_buffer_size():
+            # A closing connection is skipped, a failed write raised: its writer and reader see the
+            # close. (try/except, not contextlib.suppress: this runs once per message.)
+            try:  # noqa: SIM105
+                broadcast((self.ws,), data, text=True, raise_exceptions=True)
+            except ExceptionGroup:
+                pass
+            return
         priority = STATE if droppable else VITAL if vital else ORDINARY
         if len(self.outbox) >= HARD_LIMIT:
             self.dropped += 1

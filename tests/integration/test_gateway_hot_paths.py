@@ -1,12 +1,14 @@
-"""The gateway's Redis hot paths (command flush, state relay) against a real Redis: what a user notices
-is that the newest command arrives, a cleared command stays cleared, states reach the client, and a
-Redis outage neither kills the gateway nor stops commands once Redis is back."""
+"""The gateway's hot paths (command flush, state relay, client writes) against a real Redis and real
+sockets: what a user notices is that the newest command arrives, a cleared command stays cleared,
+states reach the client in order, a Redis outage neither kills the gateway nor stops commands once
+Redis is back, and a client that stops reading costs a bounded buffer."""
 
 from __future__ import annotations
 
 import asyncio
 import logging
 import signal
+import socket
 import time
 from collections.abc import Iterator
 
@@ -14,8 +16,12 @@ import msgspec
 import pytest
 import redis
 import redis.asyncio as aioredis
+import websockets
+from websockets.asyncio.server import ServerConnection, serve
 
 from gateway.bus import FLUSH_INTERVAL_S
+from gateway.conn import OUTBOX_SIZE
+from gateway.connections import SEND_BUFFER_BYTES
 from gateway.lane import Lane
 from gateway.server import Conn, Gateway
 from gateway.session import Phase, Session
@@ -174,3 +180,52 @@ async def test_a_lane_whose_server_stops_answering_reconnects(own_redis: RedisSe
         watch.cancel()
         await lane.close()
         await client.aclose()
+
+
+async def test_a_client_gets_every_message_in_order_and_a_stalled_one_stays_bounded() -> None:
+    """Direct writes (a client that keeps up) and the outbox (one that does not) keep one order,
+    and a client that stops reading still only costs the outbox bound plus the write limit."""
+    conns: list[Conn] = []
+    ready = asyncio.Event()
+
+    async def handler(ws: ServerConnection) -> None:
+        conn = Conn(ws, Session("sid", lambda *_: None, dict))  # type: ignore[arg-type]
+        conns.append(conn)
+        ws.transport.get_extra_info("socket").setsockopt(
+            socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES
+        )
+        writer = asyncio.create_task(conn.writer())
+        ready.set()
+        try:
+            await ws.wait_closed()
+        finally:
+            writer.cancel()
+
+    async with serve(handler, "127.0.0.1", 0, compression=None, write_limit=SEND_BUFFER_BYTES) as server:
+        port = server.sockets[0].getsockname()[1]
+        async with websockets.connect(f"ws://127.0.0.1:{port}", compression=None) as fast:
+            await ready.wait()
+            sent = [b'{"type":"state","n":%d}' % i for i in range(500)]
+            for i, m in enumerate(sent):
+                conns[0].push(m, droppable=i % 3 != 0)
+                if i % 50 == 0:
+                    await asyncio.sleep(0)
+            got = [await asyncio.wait_for(fast.recv(decode=False), 5) for _ in sent]
+            assert got == sent and conns[0].dropped == 0
+        ready.clear()
+        slow = await websockets.connect(f"ws://127.0.0.1:{port}", compression=None, max_queue=1)
+        try:
+            slow.transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            slow.transport.pause_reading()
+            await ready.wait()
+            conn = conns[1]
+            frame = b'{"type":"state","pad":"' + b"x" * 500 + b'"}'
+            for _ in range(3000):
+                conn.push(frame, droppable=True)
+                await asyncio.sleep(0)
+            assert conn.dropped > 0 and len(conn.outbox) <= OUTBOX_SIZE
+            assert conn.ws.transport.get_write_buffer_size() <= SEND_BUFFER_BYTES + 2 * len(frame)
+            conn.push(b'{"type":"assigned"}', vital=True)  # still queued, never dropped
+            assert conn.messages()[-1] == b'{"type":"assigned"}'
+        finally:
+            slow.transport.abort()  # it reads nothing: no closing handshake to wait for
