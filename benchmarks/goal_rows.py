@@ -1,0 +1,246 @@
+"""Issue 18's goal rows, a baseline beside this tree, on one machine: the whole table in one command.
+
+    python -m benchmarks.goal_rows --base d9cd7db --out goal-results --plot docs/bench_goal_rows.png
+
+`--base` is a git ref, exported with `git archive` to a temp dir; its gateway and workers run from
+there (`loadtest --source`), while the clients, the harness and the report are this tree's, so both
+sides are measured alike. Rows that repeat run interleaved (base, this, base, this), so both see the
+same load. The rows:
+
+1. 64 sessions on one worker, recording, Lift's 2 ms x 25 physics: tick overruns (goal <= 5 %).
+2. Platform CPU beyond physics per session, all services (goal <= 30 % of physics). The physics
+   share is the worker's own metric (`cobalt_worker_step_cpu_seconds_total`); a baseline without it
+   gets this tree's physics CPU per slot-tick times its own ticks (the same motion and physics).
+3. Gateway CPU per client at 20 Hz (`benchmarks.bench_gateway`, 24 / 64 / 256 clients; goal <= 2.5).
+4. 256 clients, recording, 10 ms x 5 physics: median tick <= 50 ms, overruns <= 5 %, e2e p95 <= 150 ms.
+5. Video sessions at 128² one worker sustains with the clients and gateway on the same cores (>= 12).
+6. Sessions sustained vectorized vs one worker process per session (`loadtest cost`; goal >= 6x).
+
+Takes ~30 min on 2 cores; progress goes to stdout, results to `--out` (JSON, Markdown, the runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from loadtest.runner import RunOptions, run_load
+
+ROW64 = {"clients": 64, "workers": 1, "slots": 64, "record": True, "duration": 30.0}
+ROW256 = {"clients": 256, "workers": 2, "slots": 128, "record": True, "duration": 40.0}
+
+
+def export(ref: str, into: Path) -> str:
+    """The whole tree of a git ref in a folder (its services run from there)."""
+    tar = subprocess.run(["git", "archive", ref], capture_output=True, check=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(tar)) as tf:
+        tf.extractall(into, filter="data")
+    probe = [sys.executable, "-c", "import worker.service, gateway.bus; print(worker.service.__file__)"]
+    where = subprocess.run(probe, cwd=into, capture_output=True, text=True, check=True).stdout.strip()
+    if not where.startswith(str(into)):  # the baseline must really be the one that runs
+        raise SystemExit(f"the baseline worker resolves to {where}, not under {into}")
+    return str(into)
+
+
+def say(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def run_row(label: str, source: str, physics_timestep: float = 0.0, **kw: Any) -> dict[str, Any]:
+    env_before = os.environ.get("COBALT_PHYSICS_TIMESTEP")
+    if physics_timestep:
+        os.environ["COBALT_PHYSICS_TIMESTEP"] = str(physics_timestep)
+    try:
+        doc = run_load(RunOptions(progress=False, source=source, **kw))
+    finally:
+        if env_before is None:
+            os.environ.pop("COBALT_PHYSICS_TIMESTEP", None)
+        else:
+            os.environ["COBALT_PHYSICS_TIMESTEP"] = env_before
+    w, cps = doc["worker"], doc.get("cpu_per_session") or {}
+    return {
+        "label": label,
+        "ticks": w.get("ticks"),
+        "overruns": w.get("overrun_fraction"),
+        "tick_p50_ms": w.get("tick_p50_ms"),
+        "e2e_p50_ms": doc["latency_ms"]["e2e_ms"].get("p50"),
+        "e2e_p95_ms": doc["latency_ms"]["e2e_ms"].get("p95"),
+        "served": doc["clients"]["served"],
+        "cpu": cps,
+    }
+
+
+def fill_physics(rows: list[dict[str, Any]]) -> None:
+    """A baseline run without the physics metric: this tree's physics CPU per tick, times its ticks."""
+    ref = [r for r in rows if r["cpu"].get("physics_mcores") and r["ticks"]]
+    if not ref:
+        return
+    per_tick = sum(r["cpu"]["physics_mcores"] / r["ticks"] for r in ref) / len(ref)
+    for r in rows:
+        c = r["cpu"]
+        if not c.get("physics_mcores") and r["ticks"] and c.get("platform_mcores"):
+            c["physics_mcores"] = per_tick * r["ticks"]
+            c["physics_estimated"] = True
+            c["overhead"] = (c["platform_mcores"] - c["physics_mcores"]) / c["physics_mcores"]
+
+
+def loadtest_cost(label: str, source: str, out: Path, *extra: str) -> dict[str, Any]:
+    exe = Path(sys.executable).with_name("loadtest")
+    folder = out / f"cost-{label}{'-video' if '--video' in extra else ''}"
+    argv = [str(exe), "cost", "--gpu-price", "0.92", "--demos-per-user-hour", "120", "--duration", "10",
+            "--quiet", "--out", str(folder), *extra]
+    if source:
+        argv += ["--source", source]
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL)
+    doc: dict[str, Any] = json.loads((folder / "cost.json").read_text())
+    return doc
+
+
+def gateway_rows(base: str, out: Path) -> list[dict[str, Any]]:
+    path = out / "gateway.json"
+    subprocess.run(
+        [sys.executable, "-m", "benchmarks.bench_gateway", "--base", base, "--clients", "24,64,256",
+         "--duration", "15", "--json", str(path)],
+        check=True, stdout=subprocess.DEVNULL,
+    )
+    rows: list[dict[str, Any]] = json.loads(path.read_text())
+    return rows
+
+
+def pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.0f} %"
+
+
+def num(x: float | None, spec: str = ".1f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
+def _overhead(r: dict[str, Any]) -> str:
+    return pct(r["cpu"].get("overhead")) + ("*" if r["cpu"].get("physics_estimated") else "")
+
+
+def _row256(r: dict[str, Any]) -> str:
+    return f"{num(r['tick_p50_ms'])} ms / {pct(r['overruns'])} / {num(r['e2e_p95_ms'], '.0f')} ms"
+
+
+def _ratio(d: dict[str, Any]) -> str:
+    return f"{num(d.get('ratio'))}x ({d['vectorized']['sustained']} vs {d['per-session']['sustained']})"
+
+
+def table(res: dict[str, Any], base: str) -> str:
+    def line(name: str, goal: str, rows: list[dict[str, Any]], f: Any) -> str:
+        cells = [" / ".join(f(r) for r in rows if r["label"] == lab) for lab in ("base", "new")]
+        return f"| {name} | {goal} | {cells[0]} | {cells[1]} |"
+
+    lines = [f"| goal row | goal | base `{base}` | this tree |", "|---|---|---|---|"]
+    r64 = res["row64"]
+    lines.append(line("64 sessions, one worker, recording, 2 ms x 25: overruns (tick p50)", "<= 5 %", r64,
+                      lambda r: f"{pct(r['overruns'])} ({num(r['tick_p50_ms'])} ms)"))
+    lines.append(line("platform CPU beyond physics, all services, same runs", "<= 30 %", r64, _overhead))
+    for n in (24, 64, 256):
+        gw = [r for r in res["gateway"] if r["clients"] == n]
+        lines.append(line(f"gateway mcores per client at 20 Hz, {n} clients", "<= 2.5", gw,
+                          lambda r: num(r["gateway_mcores_per_client_at_rate"], ".2f")))
+    lines.append(line("256 clients, recording, 10 ms x 5: tick p50 / overruns / e2e p95",
+                      "50 ms / 5 % / 150 ms", res["row256"], _row256))
+    video, cost = res["video"], res["cost"]
+    lines.append(f"| video sessions at 128², clients and gateway on the same cores | >= 12 | "
+                 f"{video['base']['vectorized']['sustained']} | {video['new']['vectorized']['sustained']} |")
+    lines.append(f"| cost vs one process per session | >= 6x | {_ratio(cost['base'])} | "
+                 f"{_ratio(cost['new'])} |")
+    lines += ["", "(* physics estimated: this tree's physics CPU per tick; the base has no physics metric)"]
+    return "\n".join(lines)
+
+
+def plot(res: dict[str, Any], path: Path, base: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    def mean(rows: list[dict[str, Any]], label: str, f: Any) -> float:
+        vals = [f(r) for r in rows if r["label"] == label and f(r) is not None]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    panels = [
+        ("64 sessions: overruns %", lambda lab: 100 * mean(res["row64"], lab, lambda r: r["overruns"]), 5),
+        ("overhead beyond physics %",
+         lambda lab: 100 * mean(res["row64"], lab, lambda r: r["cpu"].get("overhead")), 30),
+        ("gateway mcores/client, 64", lambda lab: mean(
+            [r for r in res["gateway"] if r["clients"] == 64], lab,
+            lambda r: r["gateway_mcores_per_client_at_rate"]), 2.5),
+        ("256 clients: tick p50 ms", lambda lab: mean(res["row256"], lab, lambda r: r["tick_p50_ms"]), 50),
+        ("video sessions at 128²", lambda lab: res["video"][lab]["vectorized"]["sustained"], 12),
+        ("cost ratio vs per-session", lambda lab: res["cost"][lab].get("ratio") or float("nan"), 6),
+    ]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3 * len(panels), 3.2))
+    for ax, (title, f, goal) in zip(axes, panels, strict=True):
+        vals = [f("base"), f("new")]
+        ax.bar([f"base\n{base}", "this tree"], vals, color=["tab:gray", "tab:blue"])
+        ax.axhline(goal, color="tab:red", ls="--", lw=1, label="goal")
+        ax.set_title(title, fontsize=9)
+        ax.tick_params(labelsize=8)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("issue 18 goal rows (benchmarks/goal_rows.py, 2 cores, no GPU)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", required=True, help="git ref of the baseline")
+    ap.add_argument("--out", default="goal-results")
+    ap.add_argument("--plot", help="write a PNG of the rows here")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved repeats of the 64-session row")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res: dict[str, Any] = {"base": args.base, "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    with tempfile.TemporaryDirectory(prefix="cobalt-base-") as tmp:
+        src = export(args.base, Path(tmp))
+        sides = [("base", src), ("new", "")]
+        res["row64"] = []
+        for i in range(args.rounds):
+            for label, source in sides if i % 2 == 0 else sides[::-1]:
+                say(f"row 1-2: 64 recording sessions, {label}, round {i + 1}/{args.rounds}")
+                res["row64"].append(run_row(label, source, **ROW64))
+        fill_physics(res["row64"])
+        res["row256"] = []
+        for label, source in sides:
+            say(f"row 4: 256 recording sessions at 10 ms x 5, {label}")
+            res["row256"].append(run_row(label, source, physics_timestep=0.01, **ROW256))
+        say("row 3: gateway CPU per client (bench_gateway, ~4 min)")
+        res["gateway"] = gateway_rows(args.base, out)
+        res["video"], res["cost"] = {}, {}
+        for label, source in sides:
+            say(f"row 5: video sessions at 128², {label} (a step search, ~3 min)")
+            res["video"][label] = loadtest_cost(label, source, out, "--video", "--baseline", "none",
+                                                "--max-sessions", "32")
+        for label, source in sides:
+            say(f"row 6: vectorized vs per-session, {label} (two step searches, ~5 min)")
+            res["cost"][label] = loadtest_cost(label, source, out, "--baseline", "per-session",
+                                               "--max-sessions", "128")
+    res["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    (out / "goal_rows.json").write_text(json.dumps(res, indent=1))
+    md = table(res, args.base)
+    (out / "goal_rows.md").write_text(md + "\n")
+    print(f"`python -m benchmarks.goal_rows --base {args.base}` ({res['started']} to {res['finished']})\n")
+    print(md)
+    if args.plot:
+        plot(res, Path(args.plot), args.base)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
