@@ -410,8 +410,27 @@ class WorkerService:
         return set(fenced)
 
     # ------------------------------------------------------------ the loop
+    def _register_when_reachable(self) -> bool:
+        """Register, retrying with backoff while Redis is unreachable (a worker that starts before
+        Redis, or during an outage, waits unready but live instead of exiting into a crash loop);
+        False if told to stop first."""
+        backoff = Backoff(base=0.2, cap=5.0)
+        while not self.stop_event.is_set():
+            self.health.loop_at = time.monotonic()  # alive while it waits
+            try:
+                self.register()
+                return True
+            except redis.RedisError as exc:
+                delay = backoff.next()
+                log.warning("cannot register (%s); retrying in %.1f s", exc, delay)
+                self.stop_event.wait(delay)
+        return False
+
     def run(self) -> None:
-        self.register()
+        if not self._register_when_reachable():
+            self.health.stopped = True
+            self.shutdown()
+            return
         if self.video is not None:
             self.video.open()  # the GL context belongs to this (the tick) thread; fail now if none
         period = self.dt

@@ -83,6 +83,28 @@ def test_a_worker_process_is_unready_but_live_through_a_redis_outage(own_redis: 
         plat.stop()
 
 
+def test_a_worker_started_before_redis_waits_live_and_registers_once_it_is_up(own_redis: RedisServer) -> None:
+    """A worker pod may start before Redis (or during an outage): it waits, live and unready, and
+    registers as soon as Redis answers, rather than exiting into a crash loop."""
+    plat = make_platform(own_redis)
+    own_redis.stop()
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    try:
+        argv = worker_argv("lift", "local", 2, threads=1, metrics_port=port)
+        proc = plat.processes.spawn("worker early", argv, plat.env, cwd=ROOT)
+        wait_for(lambda: _code(base + "/livez") == 200, 60, "the worker live without Redis")
+        for _ in range(10):  # several backoff rounds: still there, live, not ready
+            assert proc.poll() is None
+            assert _code(base + "/readyz") == 503 and _code(base + "/livez") == 200
+            time.sleep(0.3)
+        own_redis.start()
+        wait_for(lambda: _code(base + "/readyz") == 200, 60, "the worker ready once Redis is up")
+        assert redis.Redis.from_url(plat.redis_url).hlen(PoolKeys("lift", "local").capacity) == 1
+    finally:
+        plat.stop()
+
+
 def test_a_draining_worker_stays_ready_until_it_exits(redis_server: RedisServer) -> None:
     """SIGTERM: the worker drains (serving its session) and says so while ready, then exits."""
     plat = make_platform(redis_server)
