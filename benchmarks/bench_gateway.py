@@ -30,17 +30,18 @@ from typing import Any
 from loadtest.runner import RunOptions, run_load
 
 
-def extract(ref: str, into: Path) -> Path:
-    """`gateway/` and `protocol/` of a git ref, in a folder of their own."""
-    tar = subprocess.run(
-        ["git", "archive", ref, "gateway", "protocol"], capture_output=True, check=True
-    ).stdout
+def extract(ref: str, into: Path, paths: tuple[str, ...] = ("gateway", "protocol"),
+            probe: str = "gateway.bus") -> Path:
+    """`paths` of a git ref (all of it when empty) in a folder of their own; `probe`, a module of
+    the baseline, must import from there (the baseline must really be the one that runs)."""
+    tar = subprocess.run(["git", "archive", ref, *paths], capture_output=True, check=True).stdout
     with tarfile.open(fileobj=io.BytesIO(tar)) as tf:
         tf.extractall(into, filter="data")
-    probe = [sys.executable, "-c", "import gateway.bus, protocol; print(gateway.bus.__file__)"]
-    where = subprocess.run(probe, cwd=into, capture_output=True, text=True, check=True).stdout.strip()
-    if not where.startswith(str(into)):  # the baseline must really be the one that runs
-        raise SystemExit(f"the baseline gateway resolves to {where}, not under {into}")
+    code = f"import {probe}; print({probe}.__file__)"
+    where = subprocess.run([sys.executable, "-c", code], cwd=into, capture_output=True, text=True,
+                           check=True).stdout.strip()
+    if not where.startswith(str(into)):
+        raise SystemExit(f"the baseline {probe} resolves to {where}, not under {into}")
     return into
 
 

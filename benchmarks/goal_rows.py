@@ -22,17 +22,16 @@ Takes ~30 min on 2 cores; progress goes to stdout, results to `--out` (JSON, Mar
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.bench_gateway import extract
 from loadtest.runner import RunOptions, run_load
 
 ROW64 = {"clients": 64, "workers": 1, "slots": 64, "record": True, "duration": 30.0}
@@ -41,14 +40,7 @@ ROW256 = {"clients": 256, "workers": 2, "slots": 128, "record": True, "duration"
 
 def export(ref: str, into: Path) -> str:
     """The whole tree of a git ref in a folder (its services run from there)."""
-    tar = subprocess.run(["git", "archive", ref], capture_output=True, check=True).stdout
-    with tarfile.open(fileobj=io.BytesIO(tar)) as tf:
-        tf.extractall(into, filter="data")
-    probe = [sys.executable, "-c", "import worker.service, gateway.bus; print(worker.service.__file__)"]
-    where = subprocess.run(probe, cwd=into, capture_output=True, text=True, check=True).stdout.strip()
-    if not where.startswith(str(into)):  # the baseline must really be the one that runs
-        raise SystemExit(f"the baseline worker resolves to {where}, not under {into}")
-    return str(into)
+    return str(extract(ref, into, paths=(), probe="worker.service"))
 
 
 def say(msg: str) -> None:
