@@ -87,15 +87,27 @@ def save_model(directory: str | os.PathLike, model: StoredModel) -> str:
     return key
 
 
+_LOADED: dict[tuple[str, str], StoredModel] = {}  # (folder, hash) -> model; the files never change
+
+
 def load_model(directory: str | os.PathLike, key: str) -> StoredModel | None:
-    """The model `key` saved by `save_model` in `directory`, or None."""
+    """The model `key` saved by `save_model` in `directory`, or None. Kept once read (a few per
+    process): every journal of a worker names the same model, and a file named by its hash never
+    changes, so committing an episode need not read and hash 3 MB again."""
     folder = Path(directory) / MODELS_DIR
+    cached = _LOADED.get((str(folder), key))
+    if cached is not None:
+        return cached
     try:
         mjb = (folder / f"{key}.mjb").read_bytes()
         meta = (folder / f"{key}.json").read_text()
     except (FileNotFoundError, OSError):
         return None
-    return StoredModel.from_parts(mjb, meta)
+    model = StoredModel.from_parts(mjb, meta)
+    if len(_LOADED) >= 8:
+        _LOADED.clear()
+    _LOADED[str(folder), key] = model
+    return model
 
 
 def journal_path(directory: str | os.PathLike, session: str, episode_id: str) -> Path:

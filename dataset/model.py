@@ -17,6 +17,7 @@ and each demo refers to it by its `model_hash` attribute.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import re
@@ -43,8 +44,9 @@ class StoredModel:
     assets: dict[str, str] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
 
-    @property
+    @functools.cached_property
     def sha256(self) -> str:
+        """Once per instance: every demo written names its model by it (a 3 MB hash each time)."""
         return hashlib.sha256(self.mjb).hexdigest()
 
     def meta_json(self) -> str:
