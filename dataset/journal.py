@@ -67,6 +67,16 @@ def _unpack_array(v: list) -> np.ndarray:
     return np.frombuffer(buf, dtype=np.dtype(dt)).reshape(shape)
 
 
+def _stack_packed(vals: list[list]) -> np.ndarray:
+    """np.stack of the unpacked arrays, in one buffer join when they share dtype and shape (every
+    step of one key does: one copy instead of an array per step; a demo commit reads ~1400)."""
+    dt, shape = vals[0][0], vals[0][1]
+    if all(v[0] == dt and v[1] == shape for v in vals):
+        buf = bytearray().join(v[2] for v in vals)  # writable, like np.stack's result
+        return np.frombuffer(buf, dtype=np.dtype(dt)).reshape(len(vals), *shape)
+    return np.stack([_unpack_array(v) for v in vals])
+
+
 def save_model(directory: str | os.PathLike, model: StoredModel) -> str:
     """Write `model` once to `<dir>/models/<sha256>.mjb` (+ `.json` meta), atomically (write a
     temporary file, fsync, rename): a journal names its model by hash, and recovery in another
@@ -333,22 +343,21 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
     obs_keys = list(steps[0]["o"]) if steps else []
     target_keys = list(steps[0].get("tg", {})) if steps else []
 
-    def stack(get: Any, empty_width: int = 1) -> np.ndarray:
-        return np.stack([get(s) for s in steps]) if steps else np.zeros((0, empty_width))
+    def stack(key: str) -> np.ndarray:
+        return _stack_packed([s[key] for s in steps]) if steps else np.zeros((0, 1))
 
     ts = np.array([s["t"] for s in steps], dtype=np.float64).reshape(n, 3)
     ep = Episode(
-        actions=stack(lambda s: _unpack_array(s["a"])),
-        states=stack(lambda s: _unpack_array(s["s"])),
-        obs={k: np.stack([_unpack_array(s["o"][k]) for s in steps]) for k in obs_keys},
+        actions=stack("a"),
+        states=stack("s"),
+        obs={k: _stack_packed([s["o"][k] for s in steps]) for k in obs_keys},
         rewards=np.array([s["r"] for s in steps], dtype=np.float64),
         successes=np.array([s["ok"] for s in steps], dtype=bool),
         client_sent=ts[:, 0],
         gateway_received=ts[:, 1],
         worker_applied=ts[:, 2],
-        raw_actions=np.stack([_unpack_array(s["raw"]) for s in steps]) if steps and "raw" in steps[0]
-        else None,
-        targets={k: np.stack([_unpack_array(s["tg"][k]) for s in steps]) for k in target_keys},
+        raw_actions=stack("raw") if steps and "raw" in steps[0] else None,
+        targets={k: _stack_packed([s["tg"][k] for s in steps]) for k in target_keys},
         model=load_model(Path(path).parent, header["model_hash"]) if header.get("model_hash") else None,
         **header,
     )
