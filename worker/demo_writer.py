@@ -39,6 +39,8 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dataset.journal import commit_journal, finalize_journals
 from dataset.robomimic import DemoFileWriter
 from dataset.storage import EpisodeStore
@@ -47,14 +49,13 @@ log = logging.getLogger("cobalt.worker.demo_writer")
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 NICENESS = 10
+START_TIMEOUT_S = 60.0
 MetricsFn = Callable[[Any], dict[str, float]]
 ScoreFn = Callable[[Any, Any], dict[str, float]]  # worker.tasks.ScoreFn: (obs by key, step times s)
 
 
-def step_times(ep: Any) -> Any:
+def step_times(ep: Any) -> np.ndarray:
     """Seconds of each recorded step (the worker's apply times; the tick index x 50 ms without them)."""
-    import numpy as np
-
     if ep.worker_applied is not None and np.all(np.isfinite(ep.worker_applied)):
         return np.asarray(ep.worker_applied, dtype=float)
     return np.arange(ep.num_samples, dtype=float) * 0.05
@@ -115,14 +116,20 @@ def _serve(
     # Behind the tick for CPU too: a demo may be stored a little later, a tick may not overrun.
     os.nice(NICENESS)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    writer = sink.open()
-    measure = metrics_fn
-    if scored:  # a curriculum task's scoring joins the metrics (its closure is rebuilt here by name)
-        from worker.tasks import get_task
+    try:
+        writer = sink.open()
+        measure = metrics_fn
+        if scored:  # a curriculum task's scoring joins the metrics (its closure is rebuilt here by name)
+            from worker.tasks import get_task
 
-        score = get_task(task).score
-        assert score is not None
-        measure = scored_metrics(metrics_fn, score)
+            score = get_task(task).score
+            if score is None:
+                raise LookupError(f"task {task!r} has no score function here")
+            measure = scored_metrics(metrics_fn, score)
+    except Exception as exc:  # the worker says why at its start, not at its first demo
+        conn.send(("error", f"cannot open the demo sink {sink.target}: {type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ok",))
     while True:
         try:
             msg = conn.recv()
@@ -149,8 +156,10 @@ class DemoWriterProcess:
 
     The child is `python -m worker.demo_writer` on one end of a socketpair (not a multiprocessing
     spawn, which would re-import the worker's `__main__` and every module it pulled in: the child
-    imports only the dataset code). Calls come from one thread at a time (the recorder's); the lock
-    only guards against a stray one.
+    imports only the dataset code). Starting waits until the child has opened the sink and raises
+    DemoWriterError saying why it could not (a worker with a bad storage URL fails at its start, not
+    silently at its first demo). Calls come from one thread at a time (the recorder's); the lock only
+    guards against a stray one.
     """
 
     def __init__(self, sink: Sink, metrics_fn: MetricsFn, task: str, scored: bool) -> None:
@@ -168,8 +177,16 @@ class DemoWriterProcess:
                 pass_fds=(theirs.fileno(),),
             )
             conn = Connection(mine.detach())
-        conn.send(self._args)
         self._proc, self._conn = proc, conn
+        conn.send(self._args)
+        if not conn.poll(START_TIMEOUT_S):
+            self._drop()
+            raise DemoWriterError(f"the demo-writing process did not start within {START_TIMEOUT_S:.0f} s")
+        try:
+            self._answer(conn)  # its sink opened, or DemoWriterError saying why not
+        except DemoWriterError:
+            self._drop()  # the child has exited
+            raise
 
     @property
     def pid(self) -> int | None:

@@ -12,6 +12,7 @@ import pytest
 
 from dataset.robomimic import read_demos
 from tests.sim_recording import drive, make_recorder
+from worker.demo_writer import DemoWriterError
 from worker.engine import VectorEnv
 from worker.recorder import Recorder
 from worker.tasks import get_task
@@ -103,3 +104,8 @@ def test_a_journal_handed_to_a_writer_dying_mid_commit_is_recovered(tmp_path: Pa
     (got,) = [ep for _, ep in read_demos(tmp_path / "lift-a.hdf5")]
     assert not got.interrupted and got.end_reason == "end"
     assert not _demos(tmp_path / "lift-b.hdf5")
+
+
+def test_a_sink_that_cannot_open_fails_the_recorder_at_its_start(tmp_path: Path, env: VectorEnv) -> None:
+    with pytest.raises(DemoWriterError, match="cannot open the demo sink nosuchstore://bucket"):
+        make_recorder(tmp_path, env, "nosuchstore://bucket/run")
