@@ -25,13 +25,12 @@ import numpy as np
 
 from dataset.episode import compute_metrics
 from dataset.journal import SUFFIX as JOURNAL_SUFFIX
-from dataset.journal import Journal, Syncer, commit_journal, finalize_journals, save_model
+from dataset.journal import Journal, Syncer, save_model
 from dataset.keep import keep_episode, step_moves
 from dataset.model import StoredModel
-from dataset.robomimic import DemoFileWriter, make_env_args
-from dataset.storage import EpisodeStore
+from dataset.robomimic import make_env_args
 from protocol.backoff import Backoff
-from worker.demo_writer import DemoWriterProcess, Sink, scored_metrics
+from worker.demo_writer import DemoWriterProcess, Sink
 
 log = logging.getLogger("cobalt.worker.recorder")
 # robot0_eef_quat is xyzw (robosuite); jitter on simulation time (docs/metrics.md).
@@ -89,27 +88,19 @@ class Recorder:
         drain_s: float | None = None,
         score_fn: ScoreFn | None = None,
         store_attempts: int = 6,
-        writer_process: bool = True,
     ) -> None:
         """`drain_s`: how long `close` keeps retrying unconfirmed uploads before the process may exit
         (default 120 s with a storage URL, whose journals may sit on a pod-local disk; 0 without).
         `store_attempts`: tries of each upload before its journal is left for the next sweep.
-        `writer_process`: demos are written by a child process (worker/demo_writer.py), which then
-        takes a curriculum `score_fn` from the task registry by the task's name (`TaskSpec.score`);
-        False writes them on the recorder's thread in this process."""
+        Demos are written by a child process (worker/demo_writer.py); a curriculum `score_fn` is the
+        task's own (`TaskSpec.score`), which the child takes from the task registry by name."""
         self.dir = Path(data_dir)
         self.journal_dir = self.dir / "journal"
         self.journal_dir.mkdir(parents=True, exist_ok=True)
         env_args = make_env_args(task, env_kwargs=env_kwargs)
         self.path: Path | str = storage_url or self.dir / f"{task}-{run}.hdf5"
-        self.sink = Sink(str(self.path), env_args, storage=bool(storage_url), store_attempts=store_attempts)
-        self._measure = metrics_fn if score_fn is None else scored_metrics(metrics_fn, score_fn)
-        self.writer: DemoFileWriter | EpisodeStore | None = None  # in this process (writer_process=False)
-        self._child: DemoWriterProcess | None = None
-        if writer_process:
-            self._child = DemoWriterProcess(self.sink, metrics_fn, task, scored=score_fn is not None)
-        else:
-            self.writer = self.sink.open()
+        sink = Sink(str(self.path), env_args, storage=bool(storage_url), store_attempts=store_attempts)
+        self._child = DemoWriterProcess(sink, metrics_fn, task, scored=score_fn is not None)
         # The exact model, once per worker: journals name it by hash, recovery reads it back.
         self.model_hash = save_model(self.journal_dir, model) if model is not None else ""
         self.description = description
@@ -117,7 +108,6 @@ class Recorder:
         self.task, self.region, self.model_xml = task, region, model_xml
         self.open: list[Open | None] = [None] * n_slots
         self.on_episode = on_episode
-        self.score_fn = score_fn  # a curriculum task's scoring: its metrics join the demo's
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="recorder")
         # The journals' periodic fsyncs run on the syncer's thread, never in the tick's record().
         self._syncer = Syncer()
@@ -129,11 +119,7 @@ class Recorder:
 
     def _sweep(self) -> None:
         try:
-            if self._child is not None:
-                names = self._child.sweep(self.journal_dir)
-            else:
-                assert self.writer is not None
-                names = finalize_journals(self.journal_dir, self.writer, metrics_fn)
+            names = self._child.sweep(self.journal_dir)
         except Exception:
             log.exception("sweeping leftover journals failed; the next sweep retries")
             return
@@ -238,12 +224,7 @@ class Recorder:
             # lock stays held (fd) from the end frame through the commit: no sweep takes it between.
             path = rec.journal.finish(success=rec.succeeded, end_time=end_time, end_reason=reason,
                                       close=False, extra_metrics=extra)
-            fd = rec.journal._detach()
-            if self._child is not None:
-                name, metrics = self._child.commit(path, fd)
-            else:
-                assert self.writer is not None
-                name, metrics = commit_journal(path, fd, self.writer, self._measure)
+            name, metrics = self._child.commit(path, rec.journal._detach())
         except Exception:
             rec.journal.close()  # if the end frame failed: release the lock, the sweep recovers it
             log.exception(
@@ -281,8 +262,7 @@ class Recorder:
                 len(left),
                 self.journal_dir,
             )
-        if self._child is not None:
-            self._child.close()
+        self._child.close()
 
     def pending_journals(self) -> list[Path]:
         return sorted(self.journal_dir.glob(f"*{JOURNAL_SUFFIX}"))
