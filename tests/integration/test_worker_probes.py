@@ -51,15 +51,17 @@ def _code(url: str) -> int:
     return _get(url)[0]
 
 
+def _probed_worker(plat: Any, name: str, **env: str) -> tuple[Any, str]:
+    """A real 2-slot lift worker process of `plat` with its metrics (probe) port: (process, base URL)."""
+    port = free_port()
+    argv = worker_argv("lift", "local", 2, threads=1, metrics_port=port)
+    return plat.processes.spawn(name, argv, {**plat.env, **env}, cwd=ROOT), f"http://127.0.0.1:{port}"
+
+
 def test_a_worker_process_is_unready_but_live_through_a_redis_outage(own_redis: RedisServer) -> None:
     plat = make_platform(own_redis)
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
     try:
-        argv = worker_argv("lift", "local", 2, threads=1, metrics_port=port)
-        proc = plat.processes.spawn(
-            "worker probed", argv, {**plat.env, "COBALT_READY_STALE_S": "2"}, cwd=ROOT
-        )
+        proc, base = _probed_worker(plat, "worker probed", COBALT_READY_STALE_S="2")
         wait_for(lambda: _code(base + "/readyz") == 200, 60, "the worker ready")
         status, body = _get(base + "/readyz")
         assert "registered and ticking" in body
@@ -88,11 +90,8 @@ def test_a_worker_started_before_redis_waits_live_and_registers_once_it_is_up(ow
     registers as soon as Redis answers, rather than exiting into a crash loop."""
     plat = make_platform(own_redis)
     own_redis.stop()
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
     try:
-        argv = worker_argv("lift", "local", 2, threads=1, metrics_port=port)
-        proc = plat.processes.spawn("worker early", argv, plat.env, cwd=ROOT)
+        proc, base = _probed_worker(plat, "worker early")
         wait_for(lambda: _code(base + "/livez") == 200, 60, "the worker live without Redis")
         for _ in range(10):  # several backoff rounds: still there, live, not ready
             assert proc.poll() is None
@@ -108,11 +107,8 @@ def test_a_worker_started_before_redis_waits_live_and_registers_once_it_is_up(ow
 def test_a_draining_worker_stays_ready_until_it_exits(redis_server: RedisServer) -> None:
     """SIGTERM: the worker drains (serving its session) and says so while ready, then exits."""
     plat = make_platform(redis_server)
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
     try:
-        argv = worker_argv("lift", "local", 2, threads=1, metrics_port=port)
-        proc = plat.processes.spawn("worker drained", argv, plat.env, cwd=ROOT)
+        proc, base = _probed_worker(plat, "worker drained")
         wait_for(lambda: _code(base + "/readyz") == 200, 60, "the worker ready")
         pool = PoolKeys("lift", "local")
         registry = Registry(redis.Redis.from_url(plat.redis_url))
