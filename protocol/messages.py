@@ -267,19 +267,20 @@ def parse_client_message(raw: str | bytes) -> ClientMessage:
     in C, no dict in between: the gateway parses every command; docs/benchmarks.md has the gain). Anything it
     refuses (bad JSON, an unknown or repeated `type`, a bad field) takes the two-step path below,
     which says what is wrong; so both paths accept and refuse the same messages."""
-    if len(raw) <= MAX_MESSAGE_BYTES:
+    size = len(raw) if isinstance(raw, bytes) or raw.isascii() else len(raw.encode())  # bytes, not chars
+    if size <= MAX_MESSAGE_BYTES:
         try:
             fast = _client_decoder.decode(raw)
         except (msgspec.DecodeError, RecursionError):  # ValidationError is a DecodeError
             pass
         else:
             return _checked(fast)
-    if len(raw) > MAX_MESSAGE_BYTES:
+    if size > MAX_MESSAGE_BYTES:
         # Only an offer may be larger, and it must say so first: no big message is parsed to find out.
         data = raw.encode() if isinstance(raw, str) else raw
         limit = MAX_OFFER_MESSAGE_BYTES if _OFFER_PREFIX.match(data) else MAX_MESSAGE_BYTES
-        if len(data) > limit:
-            raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {len(data)} bytes exceeds {limit}")
+        if size > limit:
+            raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {size} bytes exceeds {limit}")
     try:
         obj: Any = msgspec.json.decode(raw)
     except msgspec.DecodeError as exc:
@@ -289,8 +290,8 @@ def parse_client_message(raw: str | bytes) -> ClientMessage:
     if not isinstance(obj, dict):
         raise ProtocolError(ErrorCode.INVALID, "a message must be a JSON object with a 'type' field")
     kind = obj.get("type")
-    if len(raw) > MAX_MESSAGE_BYTES and kind != "rtc_offer":  # e.g. a second "type" key
-        raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    if size > MAX_MESSAGE_BYTES and kind != "rtc_offer":  # e.g. a second "type" key
+        raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {size} bytes exceeds {MAX_MESSAGE_BYTES}")
     cls = CLIENT_TYPES.get(kind) if isinstance(kind, str) else None
     if cls is None:
         known = ", ".join(sorted(CLIENT_TYPES))

@@ -75,6 +75,16 @@ def test_bad_messages_get_typed_errors(raw: str, code: str) -> None:
     assert code_of(raw) == code
 
 
+def test_the_size_limit_counts_bytes_not_characters() -> None:
+    """A text frame of multi-byte characters under the limit in characters is over it in bytes."""
+    pad = "\u20ac" * (MAX_MESSAGE_BYTES // 3 + 10)  # the euro sign: 3 bytes in UTF-8
+    raw = json.dumps({"type": "ping", "t": 1.0, "pad": pad}, ensure_ascii=False)
+    assert len(raw) <= MAX_MESSAGE_BYTES < len(raw.encode())
+    assert code_of(raw) == code_of(raw.encode()) == ErrorCode.TOO_LARGE
+    fits = json.dumps({"type": "ping", "t": 1.0, "pad": pad[: MAX_MESSAGE_BYTES // 4]}, ensure_ascii=False)
+    assert isinstance(parse_client_message(fits), Ping)
+
+
 @pytest.mark.parametrize("literal", ["NaN", "Infinity", "-Infinity", "1e400"])
 def test_nan_and_inf_poses_are_refused(literal: str) -> None:
     raw = cmd().replace("0.1, 0.2", f"{literal}, 0.2")
