@@ -37,7 +37,7 @@ const JOIN_REFUSALS = new Set([
 
 const app = {
   ws: null, session: null, assigned: null, device: null, seq: 0, gripperClosed: false,
-  lastState: null, episodeStart: null, queue: null, errors: [], fatal: null, connects: 0, welcome: null,
+  lastState: null, episodeStart: null, queue: null, errors: [], fatal: null, connects: 0, welcome: null, rehello: false,
   meter: new LatencyMeter(), rate: new RateMeter(), video: null, timers: [],
   progress: null, study: null, surveysSaved: new Set(), surveyStep: null,
   studyCounts: {}, studyRun: null, // the plan's repetitions done (task|device), the step being driven
@@ -85,6 +85,11 @@ function connect() {
   };
   ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
   ws.onclose = () => {
+    if (app.rehello) { // watchUntilJoinable: say hello again at once, quietly
+      app.rehello = false;
+      connect();
+      return;
+    }
     stopDriving();
     $("drive").hidden = true;
     if (app.fatal) { // the same token would be refused again: stop, say why, ask for another
@@ -94,6 +99,21 @@ function connect() {
     setStatus("disconnected — reconnecting…");
     setTimeout(connect, 1500);
   };
+}
+
+// A page opened before its first worker registered (the first seconds of `make up`) is told there is
+// nothing to join yet. Until there is, it says hello again every few seconds: a fresh welcome lists the
+// tasks and regions the gateway knows by then, so the page fills in without a reload.
+const REHELLO_MS = 3000;
+function watchUntilJoinable() {
+  clearTimeout(app.joinableWatch);
+  const joinable = () => Boolean($("task").value) && !$("join-btn").disabled;
+  if (joinable() || app.pairTried) return;
+  app.joinableWatch = setTimeout(() => {
+    if (joinable() || app.assigned || app.queue || app.ws?.readyState !== WebSocket.OPEN) return;
+    app.rehello = true;
+    app.ws.close();
+  }, REHELLO_MS);
 }
 
 function connectWithToken() {
@@ -117,7 +137,9 @@ function onMessage(m) {
       showBanner("");
       $("auth").hidden = true;
       setStatus(`connected as ${m.user}`);
+      const picked = $("task").value; // a fresh welcome (watchUntilJoinable) keeps the visitor's pick
       $("task").replaceChildren(...m.tasks.map((t) => new Option(t, t)));
+      if (m.tasks.includes(picked)) $("task").value = picked;
       loadCatalog();
       fillRegions();
       $("device").replaceChildren(...supportedDevices(m.devices).map((d) => new Option(d, d)));
@@ -134,6 +156,7 @@ function onMessage(m) {
       } else if (params.get("task") || app.rejoin) join(params.get("task") || app.rejoin);
       app.rejoin = null;
       requestProgress();
+      watchUntilJoinable();
       break;
     }
     case "progress":
