@@ -10,6 +10,7 @@ motion tests flicker between holds; the silence and gateway-death tests hold sec
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
@@ -17,7 +18,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Awaitable, Callable, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ import pytest
 import redis
 
 from protocol.keys import PoolKeys
+from protocol.registry import Registry
 from tests.conftest import RedisServer
 from tests.integration.conftest import ROOT, Client, Platform, make_platform, wait_for
 from worker.robot.simulator import start_simulator
@@ -45,6 +47,7 @@ COUNTS: dict[int, int] = {}  # commands sent per client (drive's i)
 class Station:
     def __init__(self, plat: Platform, sim: subprocess.Popen[bytes], host: str) -> None:
         self.plat, self.sim, self.host = plat, sim, host
+        self.clients: list[Client] = []  # this test's, closed after it (`_each_test_leaves`)
 
     def start_worker(self) -> None:
         argv = [
@@ -63,9 +66,20 @@ class Station:
             "64x64",
         ]
         env = {**self.plat.env, "COBALT_ROBOT_LIMITS": json.dumps(LIMITS)}
-        # Through the platform's launcher, so `plat.stop()` stops it (SIGINT, then kill) with the rest.
-        self.plat.procs["robot"] = self.plat.processes.spawn("worker robot", argv, env, cwd=ROOT)
+        # Through the platform's launcher, so `plat.stop()` stops it (SIGINT, then kill) with the rest;
+        # its log goes to a file whose tail a failed join quotes (`why_not_assigned`).
+        self.log = Path(self.plat.env["COBALT_DATA_DIR"]) / "robot-worker.log"
+        self.plat.procs["robot"] = self.plat.processes.spawn("worker robot", argv, env, self.log, cwd=ROOT)
         self.plat.wait_workers(1, task=STATION, timeout=90)
+
+    def why_not_assigned(self) -> str:
+        """What a join that stays queued needs said: the worker process, the pool, the worker's log."""
+        proc = self.plat.procs["robot"]
+        status = Registry(redis.Redis.from_url(self.plat.redis_url)).status(PoolKeys(STATION, "local"))
+        tail = self.log.read_text(errors="replace").splitlines()[-40:]
+        return "\n".join(
+            [f"robot worker exit code: {proc.poll()}; pool: {status}", "robot worker log (tail):", *tail]
+        )
 
     def reflex(self) -> None:
         os.kill(self.sim.pid, signal.SIGUSR1)
@@ -106,12 +120,32 @@ def station(redis_server: RedisServer) -> Iterator[Station]:
         sim.wait(20)
 
 
+@pytest.fixture(autouse=True)
+async def _each_test_leaves(station: Station) -> AsyncIterator[None]:
+    """After each test, passed or failed: its clients leave and the gateway (the last test kills
+    it) runs. A failed test used to keep its session (the station's one slot), so every later test
+    and every rerun queued for it and failed too."""
+    yield
+    for client in station.clients:
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(leave(client), 5)
+        with contextlib.suppress(Exception):
+            await client.close()
+    station.clients.clear()
+    if station.plat.procs["gateway"].poll() is not None:
+        station.plat.start_gateway()
+
+
 async def join(station: Station) -> Client:
     client = await Client.connect(station.plat.ws_url)
+    station.clients.append(client)
     await client.hello()
     msg = await client.join(task=STATION, device="phone")
     if msg["type"] == "queued":  # the previous test's session is still being released
-        msg = await client.expect("assigned", timeout=30)
+        try:
+            msg = await client.expect("assigned", timeout=30)
+        except TimeoutError:
+            raise AssertionError(f"queued for 30 s, never assigned\n{station.why_not_assigned()}") from None
     assert msg["type"] == "assigned", msg
     assert msg["task_info"]["robot"] == "franka"
     return client
