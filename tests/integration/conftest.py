@@ -141,10 +141,16 @@ def demo_of(data_dir: Path, task: str, session: str, read: Callable[[Any], T], t
     return found[0]
 
 
-def make_platform(redis_server: RedisServer, **env_extra: str) -> Platform:
-    """A platform on its own Redis database, so workers of other platforms never join its pools."""
+def own_database(redis_server: RedisServer) -> str:
+    """The URL of an emptied Redis database that no other test of the session is given."""
     url = f"redis://127.0.0.1:{redis_server.port}/{next(_databases)}"
     redis.Redis.from_url(url).flushdb()
+    return url
+
+
+def make_platform(redis_server: RedisServer, **env_extra: str) -> Platform:
+    """A platform on its own Redis database, so workers of other platforms never join its pools."""
+    url = own_database(redis_server)
     env = {
         **os.environ,
         "COBALT_REDIS_URL": url,

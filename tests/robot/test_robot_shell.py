@@ -18,7 +18,7 @@ from protocol.keys import PoolKeys
 from protocol.messages import Pose, SessionCommand
 from protocol.settings import Settings
 from tests.conftest import RedisServer
-from tests.integration.conftest import wait_for
+from tests.integration.conftest import own_database, wait_for
 from worker.robot.camera import SyntheticCamera
 from worker.robot.franka import FrankaDriver
 from worker.robot.limits import RobotLimits
@@ -34,9 +34,8 @@ class Harness:
     def __init__(self, server: RedisServer, tmp: str) -> None:
         self.server = server
         self.sim, host = start_simulator()
-        url = f"redis://127.0.0.1:{server.port}/14"
+        url = own_database(server)
         self.r = redis.Redis.from_url(url)
-        self.r.flushdb()
         settings = Settings(redis_url=url, data_dir=tmp, heartbeat_ttl_ms=1500, heartbeat_interval_s=0.3)
         self.camera = SyntheticCamera(32, 32)
         limits = RobotLimits(stale_command_ms=250.0, stale_video_ms=800.0)

@@ -25,7 +25,7 @@ from protocol.keys import PoolKeys
 from protocol.messages import Pose, SessionCommand
 from protocol.settings import Settings
 from tests.conftest import RedisServer
-from tests.integration.conftest import wait_for
+from tests.integration.conftest import own_database, wait_for
 from tests.s3_server import S3Server
 from worker.robot.franka import FrankaDriver
 from worker.robot.limits import RobotLimits
@@ -42,9 +42,8 @@ class Station:
 
     def __init__(self, server: RedisServer, data_dir: Path, storage_url: str) -> None:
         self.sim, host = start_simulator()
-        url = f"redis://127.0.0.1:{server.port}/13"
+        url = own_database(server)
         self.r = redis.Redis.from_url(url)
-        self.r.flushdb()
         self.data_dir, self.url = data_dir, storage_url
         settings = Settings(
             redis_url=url,
