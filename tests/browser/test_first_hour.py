@@ -124,6 +124,10 @@ def _first_hour(request: pytest.FixtureRequest, tmp_path: Path) -> None:
                 page.keyboard.down("KeyA")
                 time.sleep(0.6)
                 page.keyboard.up("KeyA")
+                # The release reaches the arm before the click: a still-moving command applied in the
+                # next episode would count as its motion (docs/metrics.md, "What counts as a demo").
+                released = page.evaluate("window.cobalt.seq") + 1
+                page.wait_for_function(f"window.cobalt.lastState.seq >= {released}", timeout=5_000)
                 page.click("#discard-btn")
                 page.wait_for_function(
                     "window.cobalt.lastEpisode && window.cobalt.lastEpisode.reason === 'discard'",
@@ -170,6 +174,7 @@ def _first_hour(request: pytest.FixtureRequest, tmp_path: Path) -> None:
         plat.stop()
     with h5py.File(tmp_path / "lift-hour.hdf5", "r") as f:
         demos = list(f["data"])
-        assert demos == [ended["demo"]], demos  # the discarded and the idle gamepad episodes are not there
+        reasons = {d: f["data"][d].attrs["end_reason"] for d in demos}
+        assert demos == [ended["demo"]], reasons  # not the discarded, left or idle gamepad episodes
         attrs = f["data"][ended["demo"]].attrs
         assert (attrs["operator"], attrs["device"], attrs["end_reason"]) == ("ada", "keyboard", "end")
