@@ -124,8 +124,13 @@ def station(redis_server: RedisServer) -> Iterator[Station]:
 async def _each_test_leaves(station: Station) -> AsyncIterator[None]:
     """After each test, passed or failed: its clients leave and the gateway (the last test kills
     it) runs. A failed test used to keep its session (the station's one slot), so every later test
-    and every rerun queued for it and failed too."""
+    and every rerun queued for it and failed too. The worker's log lines of the test are printed:
+    pytest shows them with a failure."""
+    start = station.log.stat().st_size
     yield
+    with station.log.open("rb") as fh:
+        fh.seek(start)
+        print("robot worker log during the test:\n" + fh.read().decode(errors="replace"))
     for client in station.clients:
         with contextlib.suppress(Exception):
             await asyncio.wait_for(leave(client), 5)
