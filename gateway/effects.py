@@ -136,8 +136,9 @@ class LeaveMember:
 
 @dataclass(frozen=True)
 class ClearCommands:
-    """Delete the latest commands of these arms (`PoolKeys.cmd(session, arm)` arm parts): a device
-    that left no longer drives them, so they hold still until another device commands them."""
+    """Delete the latest commands of these arms (`PoolKeys.cmd(session, arm)` arm parts), unflushed
+    ones included: a device that left no longer drives them, and a reset, discard or end starts an
+    episode no earlier command may drive; the arms hold still until a device commands them."""
 
     session: str
     arms: tuple[str, ...]

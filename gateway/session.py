@@ -256,9 +256,9 @@ class Session:
         if isinstance(msg, PairRequest):
             return self._pair_request(msg)
         if isinstance(msg, Reset):
-            return [Control("reset")]
+            return self._next_episode(Control("reset"))
         if isinstance(msg, Discard):
-            return [Control("discard")]
+            return self._next_episode(Control("discard"))
         if isinstance(msg, RtcOffer):
             return self._rtc_offer(msg)
         if isinstance(msg, RtcClose):
@@ -267,10 +267,18 @@ class Session:
             return [ReportLatency(self.task, self.region, msg.rtt_ms, msg.frame_ms)]
         if isinstance(msg, End):
             verdict = "" if msg.success is None else str(int(msg.success))
-            return [Control("end", (("operator_success", verdict),))]
+            return self._next_episode(Control("end", (("operator_success", verdict),)))
         if isinstance(msg, View):
             return self._view(msg)
         raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unhandled message {type(msg).__name__}")
+
+    def _next_episode(self, control: Control) -> list[Effect]:
+        """Reset, discard and end start the next episode: every arm's latest command is deleted first,
+        so none sent before the click drives the new one (a held key's last twist moved the fresh arm
+        for up to the dead-man time, and that motion made an idle episode count as a demo:
+        docs/metrics.md, "What counts as a demo"). A later gripper change starts from a still arm."""
+        self.router.last.clear()
+        return [ClearCommands(self.id, tuple(self.router.key_of(a) for a in self.router.arms)), control]
 
     def _view(self, msg: View) -> list[Effect]:
         """Switch or tile the video's cameras: only the task's own (its catalog entry lists them)."""

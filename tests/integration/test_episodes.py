@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from pathlib import Path
 
 import h5py
@@ -67,6 +68,42 @@ async def test_discard_and_idle_episodes_save_nothing_and_the_rest_keep_their_re
     assert "successes" in everything  # the simulator's check, beside the operator's claim
     text = cobalt("data", "stats", str(path)).stdout
     assert "## per end_reason" in text and "operator_successes" in text
+
+
+async def test_a_command_sent_just_before_discard_does_not_drive_the_next_episode(
+    redis_server: RedisServer, tmp_path: Path
+) -> None:
+    """A key still held when Discard is pressed: its last velocity moved the fresh arm for up to the
+    dead-man time, so the new episode had motion and the Leave after it saved a junk demo."""
+    plat = make_platform(redis_server, COBALT_DATA_DIR=str(tmp_path), COBALT_RUN="held")
+    try:
+        plat.start_basic(1)
+        c = await Client.joined(plat.ws_url, device="keyboard")
+        for _ in range(10):
+            c.seq += 1
+            twist = {"v": [0.1, 0.0, 0.0], "w": [0.0, 0.0, 0.0]}
+            now_ms = time.time() * 1000
+            await c.send({"type": "cmd", "seq": c.seq, "t": now_ms, "mode": "twist", "twist": twist})
+            await asyncio.sleep(0.05)
+        await c.state_after(c.seq)
+        await c.send({"type": "discard"})  # no zero velocity first: the key is still down
+        discarded = await c.expect("episode_end", timeout=15)
+        await asyncio.sleep(0.6)  # past the dead-man time (250 ms) of the last velocity
+        await c.send({"type": "leave"})
+        await c.expect("left", timeout=15)
+        await c.close()
+    finally:
+        plat.stop()
+    assert (discarded["reason"], discarded["kept"]) == ("discard", False)
+    fresh = [s for s in c.states if s["episode"] == discarded["episode"] + 1]
+    assert len(fresh) >= 5, c.states  # the new episode was watched for a while
+    assert {s["seq"] for s in fresh} == {-1}, "a command of the discarded episode drove the new one"
+    xs = [s["ee"]["p"][0] for s in fresh]
+    assert max(xs) - min(xs) < 0.002, xs  # the arm held still (settling only)
+    demos = tmp_path / "lift-held.hdf5"
+    if demos.exists():  # the Leave of a still episode keeps nothing
+        with h5py.File(demos, "r") as f:
+            assert list(f["data"]) == []
 
 
 async def test_a_session_the_queue_promotes_records_its_operator_and_device(

@@ -186,6 +186,15 @@ def test_paired_seqs_go_above_the_arms_last_command() -> None:
     assert paired("left").receive(cmd(1), T0)[0].command.seq == 1  # no command on the arm yet: as sent
 
 
+def test_a_reset_from_either_device_clears_every_arm_of_the_session() -> None:
+    """The whole slot starts over, so no arm's last command (the other device's included) may drive
+    the new episode."""
+    a, b = first(), paired("left")
+    a.members_changed({"primary": "1", "arm:left": "conn2"})
+    assert a.receive(msg(type="reset"), T0) == [ClearCommands("sid1", ("", "left")), Control("reset")]
+    assert b.receive(msg(type="discard"), T0) == [ClearCommands("sid1", ("", "left")), Control("discard")]
+
+
 def test_paired_device_leaving_releases_its_arm_not_the_slot() -> None:
     a, b = first(), paired("left")
     a.receive(msg(type="pair_request", arm="left"), T0)

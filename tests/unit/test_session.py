@@ -7,6 +7,7 @@ import json
 from gateway.auth import TokenVerifier, create_token
 from gateway.session import (
     ClaimSlot,
+    ClearCommands,
     Close,
     Control,
     Phase,
@@ -60,12 +61,34 @@ def test_happy_path_hello_join_assigned_cmd_leave() -> None:
     assert s.phase is Phase.ASSIGNED
     (store,) = s.receive(cmd(1), T0 + 50)
     assert isinstance(store, StoreCommand) and store.command.t_recv == T0 + 50 and store.command.seq == 1
-    assert s.receive(msg(type="reset"), T0) == [Control("reset")]
-    assert s.receive(msg(type="discard"), T0) == [Control("discard")]
-    assert s.receive(msg(type="end", success=True), T0) == [Control("end", (("operator_success", "1"),))]
+    clear = ClearCommands("sid", ("",))  # the last command never drives the next episode
+    assert s.receive(msg(type="reset"), T0) == [clear, Control("reset")]
+    assert s.receive(msg(type="discard"), T0) == [clear, Control("discard")]
+    ended = Control("end", (("operator_success", "1"),))
+    assert s.receive(msg(type="end", success=True), T0) == [clear, ended]
     out = s.receive(msg(type="leave"), T0)
     assert isinstance(out[0], Release) and sent(out)[0]["type"] == "left"
     assert s.phase is Phase.READY
+
+
+def twist(seq: int, v: list[float]) -> str:
+    return msg(type="cmd", seq=seq, t=T0, mode="twist", twist={"v": v, "w": [0, 0, 0]})
+
+
+def test_a_gripper_change_after_discard_does_not_resend_the_last_episodes_motion() -> None:
+    """A key held through Discard: the gripper press that follows keeps the arm still, not moving
+    at the old episode's last velocity (the worker applies any seq in a fresh episode)."""
+    s = assigned(make())
+    (moving,) = s.receive(twist(5, [0.1, 0.0, 0.0]), T0)
+    assert isinstance(moving, StoreCommand) and moving.command.twist is not None
+    clear, _ = s.receive(msg(type="discard"), T0 + 10)
+    assert clear == ClearCommands("sid", ("",))
+    (grip,) = s.receive(msg(type="gripper", closed=True), T0 + 20)
+    assert isinstance(grip, StoreCommand) and grip.command.gripper_closed
+    assert grip.command.twist is None and grip.command.t_recv == T0 + 20
+    assert grip.command.seq == 5  # no new seq: the worker starts the new episode from -1
+    (newer,) = s.receive(twist(6, [0.0, 0.1, 0.0]), T0 + 30)
+    assert isinstance(newer, StoreCommand) and newer.command.gripper_closed  # the pressed gripper stays
 
 
 def test_queued_then_assigned_and_commands_refused_while_queued() -> None:
