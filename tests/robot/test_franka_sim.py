@@ -72,6 +72,23 @@ class Station:
         self.plat.procs["robot"] = self.plat.processes.spawn("worker robot", argv, env, self.log, cwd=ROOT)
         self.plat.wait_workers(1, task=STATION, timeout=90)
 
+    def restart_worker(self) -> None:
+        """A new robot worker, so a new franky connection to the same arm (franky-sim keeps running).
+
+        Rarely (a few runs in a hundred here) franky's control thread stops taking motions: its state
+        keeps the robot clock of that moment, every later motion is ignored, and every later test and
+        rerun against that connection failed too. A fresh connection drives the arm again."""
+        proc = self.plat.procs.pop("robot")
+        for child in self.plat.processes.named("worker robot"):
+            self.plat.processes.remove(child)
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        self.start_worker()
+
     def why_not_assigned(self) -> str:
         """What a join that stays queued needs said: the worker process, the pool, the worker's log."""
         proc = self.plat.procs["robot"]
@@ -121,22 +138,29 @@ def station(redis_server: RedisServer) -> Iterator[Station]:
 
 
 @pytest.fixture(autouse=True)
-async def _each_test_leaves(station: Station) -> AsyncIterator[None]:
+async def _each_test_leaves(station: Station, request: pytest.FixtureRequest) -> AsyncIterator[None]:
     """After each test, passed or failed: its clients leave and the gateway (the last test kills
     it) runs. A failed test used to keep its session (the station's one slot), so every later test
     and every rerun queued for it and failed too. The worker's log lines of the test are printed:
-    pytest shows them with a failure."""
+    pytest shows them with a failure. After a failure the next test (or rerun) gets a new robot
+    worker: the failure may have been franky's connection (`Station.restart_worker`)."""
     start = station.log.stat().st_size
     yield
     with station.log.open("rb") as fh:
         fh.seek(start)
         print("robot worker log during the test:\n" + fh.read().decode(errors="replace"))
+    last = station.clients[0].states[-40:] if station.clients else []
+    clocks = [s["robot"]["time"] for s in last if s.get("robot")]
+    if len(clocks) > 1 and min(clocks) == max(clocks):
+        print(f"the arm's clock stood at {clocks[0]} s in the test's last {len(clocks)} states")
     for client in station.clients:
         with contextlib.suppress(Exception):
             await asyncio.wait_for(leave(client), 5)
         with contextlib.suppress(Exception):
             await client.close()
     station.clients.clear()
+    if getattr(request.node, "failed", False):
+        station.restart_worker()
     if station.plat.procs["gateway"].poll() is not None:
         station.plat.start_gateway()
 
