@@ -63,6 +63,10 @@ class ArmRouter:
         """The command key's arm part (`arm_key`)."""
         return arm_key(self.arms, arm)
 
+    def keys_of(self, arms: Iterable[str]) -> tuple[str, ...]:
+        """The command keys' arm parts of these arms (what `ClearCommands` takes)."""
+        return tuple(self.key_of(a) for a in arms)
+
     def route(self, arm: str | None) -> str:
         """The arm a message names (or the default), if this connection drives it; else a typed error."""
         target = self.default if arm is None else arm

@@ -278,7 +278,7 @@ class Session:
         for up to the dead-man time, and that motion made an idle episode count as a demo:
         docs/metrics.md, "What counts as a demo"). A later gripper change starts from a still arm."""
         self.router.last.clear()
-        return [ClearCommands(self.id, tuple(self.router.key_of(a) for a in self.router.arms)), control]
+        return [ClearCommands(self.id, self.router.keys_of(self.router.arms)), control]
 
     def _view(self, msg: View) -> list[Effect]:
         """Switch or tile the video's cameras: only the task's own (its catalog entry lists them)."""
@@ -701,7 +701,7 @@ class Session:
         unpairs: list[Effect] = [Control("unpair", (("arm", a),), target) for a in self.router.mine]
         holder = self.conn_id if self.member != PRIMARY else PRIMARY_HOLDER
         if self.router.mine:  # its last commands go first: no stale seq of this device outlives it
-            unpairs.insert(0, ClearCommands(session, tuple(self.router.key_of(a) for a in self.router.mine)))
+            unpairs.insert(0, ClearCommands(session, self.router.keys_of(self.router.mine)))
         effects = [
             *self._stop_video(),
             *unpairs,

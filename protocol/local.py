@@ -140,6 +140,14 @@ class Processes:
         self._stop(list(reversed(self.children)), signal.SIGTERM, timeout)
         self.children.clear()
 
+    def stop_named(self, prefix: str, sig: signal.Signals = signal.SIGINT, timeout: float = 10.0) -> None:
+        """Stop the children whose names start with `prefix` (killed if not gone after `timeout` s) and
+        forget them, the rest running on (a test restarting one worker)."""
+        children = self.named(prefix)
+        self._stop(children, sig, timeout)
+        for c in children:
+            self.children.remove(c)
+
     def remove(self, child: Child) -> None:
         self.children.remove(child)
 

@@ -75,18 +75,11 @@ class Station:
     def restart_worker(self) -> None:
         """A new robot worker, so a new franky connection to the same arm (franky-sim keeps running).
 
-        Rarely (a few runs in a hundred here) franky's control thread stops taking motions: its state
-        keeps the robot clock of that moment, every later motion is ignored, and every later test and
-        rerun against that connection failed too. A fresh connection drives the arm again."""
-        proc = self.plat.procs.pop("robot")
-        for child in self.plat.processes.named("worker robot"):
-            self.plat.processes.remove(child)
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        Rarely franky's control thread stops taking motions: its state keeps the robot clock of that
+        moment, every later motion is ignored, and every later test and rerun against that connection
+        failed too. A fresh connection drives the arm again."""
+        del self.plat.procs["robot"]
+        self.plat.processes.stop_named("worker robot", signal.SIGINT, 15)
         self.start_worker()
 
     def why_not_assigned(self) -> str:
