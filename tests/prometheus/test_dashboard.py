@@ -12,7 +12,12 @@ Tolerances: sessions, slots, workers and queue are exact (gauges, read as the pa
 the run). Quantiles (the panels' expressions with their 5 min range narrowed to the loadtest's
 measurement window, which 5 min of idle ticks before the run would otherwise dominate) must lie within
 one histogram bucket of the loadtest's own value: both are interpolated inside the same buckets, and
-the gateway's histogram holds the clients' 2 s medians rather than every round trip.
+the gateway's histogram holds the clients' 2 s medians rather than every round trip. The tick median
+gets one more allowance: the 8 sessions fill one worker while the other ticks idle, so half the ticks
+take under 1 ms and half a few ms, and the median sits on the edge between the two. Prometheus' window
+(its samples, a scrape each second, extrapolated to the range) and the loadtest's (its own two
+/metrics reads) differ by up to a scrape at each end, which moves that edge; so the panel's median
+must lie within one bucket of the loadtest's quantiles 0.5 ± TICK_RANK_SLACK.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from typing import Any
 import pytest
 
 from cobalt.promstack import PromStack
+from loadtest.stats import histogram_quantile
 
 ROOT = Path(__file__).resolve().parents[2]
 DASHBOARD = ROOT / "charts" / "cobalt" / "files" / "dashboard.json"
@@ -39,6 +45,7 @@ WORKERS, SLOTS = 2, 32
 SMALL, LARGE = 8, 64  # sessions: the cardinality check compares the series after each
 TICK_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.015, 0.02, 0.03, 0.04, 0.05, 0.075, 0.1, 0.2, 0.5)
 LATENCY_BUCKETS_S = (0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0)
+TICK_RANK_SLACK = 0.1  # two 1 s scrapes of a 10 s window (see the module docstring)
 RATE_INTERVAL = "10s"  # Grafana's $__rate_interval for a 1 s scrape
 pytestmark = pytest.mark.timeout(300)  # the module's stack (about a minute) counts against its first test
 
@@ -139,9 +146,11 @@ def test_quantiles_match_the_loadtest_within_one_bucket(stack: PromStack) -> Non
     doc = stack.runs[SMALL]
     tick = stack.p50_at_end["p50 {{task}}/{{region}}"]  # type: ignore[attr-defined]
     assert len(tick) == 1
-    prom_ms, load_ms = tick[0]["value"] * 1e3, doc["worker"]["tick_p50_ms"]
-    gap = bucket_index(prom_ms / 1e3, TICK_BUCKETS_S) - bucket_index(load_ms / 1e3, TICK_BUCKETS_S)
-    assert abs(gap) <= 1, (prom_ms, load_ms)
+    prom_s, buckets = tick[0]["value"], doc["worker"]["tick_buckets"]
+    low, high = (histogram_quantile(buckets, 0.5 + d) for d in (-TICK_RANK_SLACK, TICK_RANK_SLACK))
+    index = bucket_index(prom_s, TICK_BUCKETS_S)
+    lowest, highest = bucket_index(low, TICK_BUCKETS_S) - 1, bucket_index(high, TICK_BUCKETS_S) + 1
+    assert lowest <= index <= highest, (prom_s * 1e3, low * 1e3, high * 1e3, buckets)
     # Clients report their median round trip each 2 s; the loadtest has every round trip.
     rtt = stack.p50_at_end["p50"]  # type: ignore[attr-defined]
     prom_rtt, load_rtt = rtt[0]["value"], doc["latency_ms"]["e2e_ms"]["p50"] / 1e3
