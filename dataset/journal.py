@@ -6,8 +6,15 @@ The worker opens a `Journal` when an episode starts, calls `append_step` once pe
 
 File format: a sequence of frames `<u32 little-endian payload length><u32 crc32(payload)><payload>`,
 payload = msgpack (msgspec). Frame 0 is the header (episode metadata), then one frame per step, then
-an optional end frame. Arrays are `[dtype.str, shape, raw bytes]`. A reader stops at the first short
-or corrupt frame, so a torn last write costs only that step.
+an optional end frame. A step is a fixed-layout row: a `layout` frame (written before the first step
+and again whenever a step's keys, dtypes or shapes change) names each field as `[key, dtype.str,
+shape]` (`a` action, `s` state, `raw`, `o/<obs key>`, `tg/<target key>`), and each `row` frame holds
+the step's raw bytes: the fields in that order, then reward (f8), success (bool), the three times
+(f8), packed. So a step costs one bytes join instead of a packed array per key (a 64-slot tick
+writes 64 steps), and reading a demo back is one `np.frombuffer` per layout. Journals of older
+workers (one `step` frame per step, arrays as `[dtype.str, shape, raw bytes]`) are still read, so
+a crash journal left across an upgrade still becomes a demo. A reader stops at the first short or
+corrupt frame, so a torn last write costs only that step.
 
 Durability bound: each `append_step` hands its frame to the kernel with one `os.write` before it
 returns, so a SIGKILL of the worker loses nothing that `append_step` returned (the page cache
@@ -55,11 +62,8 @@ MODELS_DIR = "models"  # <journal dir>/models/<sha256>.mjb (+ .json): the models
 
 _enc = msgspec.msgpack.Encoder()
 _dec = msgspec.msgpack.Decoder()
-
-
-def _pack_array(a: ArrayLike) -> list:
-    a = np.ascontiguousarray(a)
-    return [a.dtype.str, list(a.shape), a.tobytes()]
+_ROW_TAIL = struct.Struct("<d?ddd")  # reward, success, client sent, gateway received, worker applied
+_TAIL_FIELDS = [("r", "<f8", ()), ("ok", "|b1", ()), ("t", "<f8", (3,))]  # the same, as row fields
 
 
 def _unpack_array(v: list) -> np.ndarray:
@@ -75,6 +79,72 @@ def _stack_packed(vals: list[list]) -> np.ndarray:
         buf = bytearray().join(v[2] for v in vals)  # writable, like np.stack's result
         return np.frombuffer(buf, dtype=np.dtype(dt)).reshape(len(vals), *shape)
     return np.stack([_unpack_array(v) for v in vals])
+
+
+def _row_dtype(layout: list[list]) -> np.dtype:
+    """The packed structured dtype of a `layout` frame's fields and the fixed tail."""
+    return np.dtype([(key, dt, tuple(shape)) for key, dt, shape in [*layout, *_TAIL_FIELDS]])
+
+
+def _columns_of_rows(layout: list[list], rows: list[bytes]) -> dict[str, np.ndarray]:
+    """Key -> (n, ...) array of rows written with one layout (one buffer, one frombuffer)."""
+    table = np.frombuffer(bytearray().join(rows), dtype=_row_dtype(layout))
+    return {name: np.ascontiguousarray(table[name]) for name in table.dtype.names or ()}
+
+
+def _columns_of_steps(steps: list[dict]) -> dict[str, np.ndarray]:
+    """The same for an older worker's `step` frames (arrays packed per key)."""
+    cols = {"a": _stack_packed([s["a"] for s in steps]), "s": _stack_packed([s["s"] for s in steps])}
+    if "raw" in steps[0]:
+        cols["raw"] = _stack_packed([s["raw"] for s in steps])
+    for prefix, field in (("o/", "o"), ("tg/", "tg")):
+        for key in steps[0].get(field, {}):
+            cols[prefix + key] = _stack_packed([s[field][key] for s in steps])
+    cols["r"] = np.array([s["r"] for s in steps], dtype=np.float64)
+    cols["ok"] = np.array([s["ok"] for s in steps], dtype=bool)
+    cols["t"] = np.array([s["t"] for s in steps], dtype=np.float64).reshape(len(steps), 3)
+    return cols
+
+
+def _step_columns(frames: list[dict]) -> dict[str, np.ndarray] | None:
+    """Every step of a journal's frames as key -> (n, ...) arrays, in order; None without steps.
+    Runs of rows of one layout (or of old `step` frames) are read at once, then joined."""
+    runs: list[dict[str, np.ndarray]] = []
+    layout: list[list] | None = None
+    rows: list[bytes] = []
+    old: list[dict] = []
+
+    def close_runs() -> None:
+        if rows:
+            assert layout is not None  # a row is only taken after its layout (see the loop)
+            runs.append(_columns_of_rows(layout, rows))
+            rows.clear()
+        if old:
+            runs.append(_columns_of_steps(old))
+            old.clear()
+
+    for f in frames:
+        kind = f.get("kind")
+        if kind == "layout":
+            close_runs()
+            layout = f["fields"]
+        elif kind == "row" and layout is not None:
+            if old:
+                close_runs()
+            rows.append(f["b"])
+        elif kind == "step":
+            if rows:
+                close_runs()
+            old.append(f)
+    close_runs()
+    if not runs:
+        return None
+    if len(runs) == 1:
+        return runs[0]
+    keys = list(runs[0])
+    if any(list(r) != keys for r in runs):
+        raise ValueError(f"journal steps with different keys: {sorted({tuple(r) for r in runs})}")
+    return {k: np.concatenate([r[k] for r in runs]) for k in keys}
 
 
 def save_model(directory: str | os.PathLike, model: StoredModel) -> str:
@@ -204,6 +274,7 @@ class Journal:
         self._syncer = syncer if fsync_interval_s is not None else None
         self._fd_lock = threading.Lock()  # close/_detach vs the syncer's fsync
         self.steps = 0
+        self._layout: tuple | None = None  # keys, dtypes and shapes of the last layout frame's step
         self._write({"kind": "header", **header}, force_sync=self._syncer is None)
         if self._syncer is not None:
             self._syncer.mark(self, now=True)
@@ -247,20 +318,29 @@ class Journal:
     ) -> None:
         """Record one applied step; on disk (page cache) when this returns. `target`: the commanded
         target `action` set (Episode.targets, one row)."""
-        rec: dict[str, Any] = {
-            "kind": "step",
-            "a": _pack_array(np.asarray(action, dtype=np.float64)),
-            "s": _pack_array(np.asarray(state, dtype=np.float64)),
-            "o": {k: _pack_array(v) for k, v in (obs or {}).items()},
-            "r": float(reward),
-            "ok": bool(success),
-            "t": [float(client_sent), float(gateway_received), float(worker_applied)],
-        }
+        f8 = np.float64
+        arrays = [np.asarray(action, dtype=f8), np.asarray(state, dtype=f8)]
         if raw_action is not None:
-            rec["raw"] = _pack_array(raw_action)
+            arrays.append(np.asarray(raw_action))
+        obs_keys, target_keys = list(obs or ()), list(target or ())
+        if obs:
+            arrays += [np.asarray(v) for v in obs.values()]
         if target:
-            rec["tg"] = {k: _pack_array(np.asarray(v, dtype=np.float64)) for k, v in target.items()}
-        self._write(rec)
+            arrays += [np.asarray(v, dtype=f8) for v in target.values()]
+        layout = (raw_action is not None, obs_keys, target_keys, [a.dtype for a in arrays],
+                  [a.shape for a in arrays])
+        if layout != self._layout:  # the first step, or a step unlike the last: say how its row is laid out
+            self._layout = layout
+            keys = ["a", "s", *(["raw"] if raw_action is not None else []),
+                    *("o/" + k for k in obs_keys), *("tg/" + k for k in target_keys)]
+            # A scalar (the worker's subgoal stage) is a (1,) field: its demo dataset is (n, 1), as
+            # robomimic's observation keys are (and as this journal always gave it).
+            fields = [[k, a.dtype.str, list(a.shape) or [1]] for k, a in zip(keys, arrays, strict=True)]
+            self._write({"kind": "layout", "fields": fields})
+        tail = _ROW_TAIL.pack(
+            float(reward), bool(success), float(client_sent), float(gateway_received), float(worker_applied)
+        )
+        self._write({"kind": "row", "b": b"".join([a.tobytes() for a in arrays]) + tail})
         self.steps += 1
 
     def append_event(self, **fields: str | int | float) -> None:
@@ -336,28 +416,25 @@ def read_journal(path: str | os.PathLike) -> tuple[Episode, bool]:
     if not frames or frames[0].get("kind") != "header":
         raise ValueError(f"{path}: no journal header")
     header = {k: v for k, v in frames[0].items() if k in _META_FIELDS}
-    steps = [f for f in frames[1:] if f.get("kind") == "step"]
     end = next((f for f in frames[1:] if f.get("kind") == "end"), None)
     events = [{k: v for k, v in f.items() if k != "kind"} for f in frames[1:] if f.get("kind") == "event"]
-    n = len(steps)
-    obs_keys = list(steps[0]["o"]) if steps else []
-    target_keys = list(steps[0].get("tg", {})) if steps else []
-
-    def stack(key: str) -> np.ndarray:
-        return _stack_packed([s[key] for s in steps]) if steps else np.zeros((0, 1))
-
-    ts = np.array([s["t"] for s in steps], dtype=np.float64).reshape(n, 3)
+    cols = _step_columns(frames[1:]) or {
+        "a": np.zeros((0, 1)), "s": np.zeros((0, 1)), "r": np.zeros(0), "ok": np.zeros(0, dtype=bool),
+        "t": np.zeros((0, 3)),
+    }
+    n = len(cols["r"])
+    ts = cols["t"]
     ep = Episode(
-        actions=stack("a"),
-        states=stack("s"),
-        obs={k: _stack_packed([s["o"][k] for s in steps]) for k in obs_keys},
-        rewards=np.array([s["r"] for s in steps], dtype=np.float64),
-        successes=np.array([s["ok"] for s in steps], dtype=bool),
-        client_sent=ts[:, 0],
-        gateway_received=ts[:, 1],
-        worker_applied=ts[:, 2],
-        raw_actions=stack("raw") if steps and "raw" in steps[0] else None,
-        targets={k: _stack_packed([s["tg"][k] for s in steps]) for k in target_keys},
+        actions=cols["a"],
+        states=cols["s"],
+        obs={k[2:]: v for k, v in cols.items() if k.startswith("o/")},
+        rewards=cols["r"],
+        successes=cols["ok"],
+        client_sent=np.ascontiguousarray(ts[:, 0]),
+        gateway_received=np.ascontiguousarray(ts[:, 1]),
+        worker_applied=np.ascontiguousarray(ts[:, 2]),
+        raw_actions=cols.get("raw"),
+        targets={k[3:]: v for k, v in cols.items() if k.startswith("tg/")},
         model=load_model(Path(path).parent, header["model_hash"]) if header.get("model_hash") else None,
         **header,
     )
