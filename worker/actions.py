@@ -12,6 +12,8 @@ same numpy kernels: bit-identical targets whatever SIMD path numpy picks for sca
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from protocol import quat
@@ -91,16 +93,21 @@ def decode_batch(
 RAW_ACTION_DIM = 16
 
 
+_NAN3, _NAN4 = (math.nan,) * 3, (math.nan,) * 4
+
+
 def raw_command(cmd: SessionCommand | None) -> np.ndarray:
-    """The command as received, flattened (NaN where the mode has no such field)."""
-    out = np.full(RAW_ACTION_DIM, np.nan)
+    """The command as received, flattened (NaN where the mode has no such field). One list to one
+    array: a recording worker makes a row per slot per tick."""
     if cmd is None:
-        return out
-    if cmd.pose is not None:
-        out[0:3], out[3:7] = cmd.pose.p, cmd.pose.q
-    out[7] = float(cmd.engaged)
-    if cmd.twist is not None:
-        out[8:11], out[11:14] = cmd.twist.v, cmd.twist.w
-    out[14] = float(cmd.gripper_closed)
-    out[15] = 0.0 if cmd.mode == "pose" else 1.0
+        return np.full(RAW_ACTION_DIM, np.nan)
+    pose, twist = cmd.pose, cmd.twist
+    out = np.array([
+        *(pose.p if pose is not None else _NAN3), *(pose.q if pose is not None else _NAN4),
+        float(cmd.engaged),
+        *(twist.v if twist is not None else _NAN3), *(twist.w if twist is not None else _NAN3),
+        float(cmd.gripper_closed), 0.0 if cmd.mode == "pose" else 1.0,
+    ], dtype=np.float64)
+    if out.shape != (RAW_ACTION_DIM,):  # a Pose or Twist built in code is not length-checked
+        raise ValueError(f"raw command of {out.shape[0]} values, not {RAW_ACTION_DIM}: {cmd}")
     return out

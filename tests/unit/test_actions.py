@@ -1,9 +1,12 @@
 """Recorded actions: normalized, bounded, and decodable back to the applied target."""
 
 import numpy as np
+import pytest
 
 from protocol import quat
+from protocol.messages import Pose, SessionCommand, Twist
 from worker import actions
+from worker.actions import RAW_ACTION_DIM, raw_command
 
 
 def test_round_trip_reproduces_the_target() -> None:
@@ -58,3 +61,27 @@ def test_decode_batch_is_bit_identical_to_decode() -> None:
         ref_q = quat.normalize(quat.mul(quat.from_rotvec(a[i, 3:6] * 0.1), prev_q[i]))
         assert np.allclose(qq[i], ref_q, rtol=0, atol=1e-12)
         assert np.allclose(pos[i], prev_p[i] + a[i, :3] * 0.025, rtol=0, atol=0)
+
+
+def test_raw_command_row_follows_the_documented_layout() -> None:
+    """pose p(3) q(4) engaged(1), twist v(3) w(3), gripper_closed(1), mode(1); NaN where absent."""
+    pose = SessionCommand(
+        seq=1,
+        t_sent=0.0,
+        t_recv=0.0,
+        mode="pose",
+        engaged=True,
+        gripper_closed=True,
+        pose=Pose(p=[0.1, 0.2, 0.3], q=[1.0, 0.0, 0.0, 0.0]),
+    )
+    np.testing.assert_array_equal(raw_command(pose), [0.1, 0.2, 0.3, 1, 0, 0, 0, 1, *[np.nan] * 6, 1, 0])
+    twist = SessionCommand(
+        seq=2, t_sent=0.0, t_recv=0.0, mode="twist", twist=Twist(v=[0.01, 0, 0], w=[0, 0, 0.5])
+    )
+    np.testing.assert_array_equal(raw_command(twist), [*[np.nan] * 7, 0, 0.01, 0, 0, 0, 0, 0.5, 0, 1])
+    assert np.isnan(raw_command(None)).all() and raw_command(None).shape == (RAW_ACTION_DIM,)
+    bad = SessionCommand(
+        seq=3, t_sent=0.0, t_recv=0.0, mode="pose", pose=Pose(p=[0.1, 0.2], q=[1.0, 0, 0, 0])
+    )
+    with pytest.raises(ValueError, match="raw command of 15 values"):
+        raw_command(bad)
