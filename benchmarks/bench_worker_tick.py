@@ -10,7 +10,10 @@ stepped the arm at rest while the worker moved it, so the worker could come out 
 (one pipeline), controllers, recorded-action encoding, IK, stepping, N state XADDs (one pipeline).
 "worker+rec" adds demonstration recording (journal per slot). Scripted engaged pose commands move
 every slot on its own circle; they are written between ticks, outside the timing. The three run one
-tick each in turn, so all of them see the same load of this shared machine.
+tick each in turn, so all of them see the same load of this shared machine. "tick CPU" is the tick
+thread's own CPU time per tick (`time.thread_time`: its Python and syscalls, not the stepping
+threads' physics nor the waits), the serial part of the worker's overhead; other processes on the
+machine slow it far less than they do wall time.
 
     python -m benchmarks.bench_worker_tick --ticks 200 --plot docs/bench_worker_tick.png
 """
@@ -141,7 +144,7 @@ def interleaved(url: str, n: int, ticks: int, threads: int, warmup: int = 10) ->
         rec = BenchWorker(url, n, threads, True, data_dir, "rec")
         env = plain.service.env
         raw = MirroredRaw(env.model, n, plain.service.task.substeps, threads)
-        times: dict[str, list[float]] = {"raw": [], "worker": [], "rec": []}
+        times: dict[str, list[float]] = {"raw": [], "worker": [], "rec": [], "worker_cpu": [], "rec_cpu": []}
         for k in range(warmup + ticks):
             if k == warmup:  # the attach ticks reset slots after the copy: count from here
                 raw.mismatches = 0
@@ -150,9 +153,14 @@ def interleaved(url: str, n: int, ticks: int, threads: int, warmup: int = 10) ->
                     raise RuntimeError(f"{n} slots but the workers serve {served} sessions")
             plain.write_commands(k)
             raw.copy_from(env.data)
+            cpu0 = time.thread_time()
             sample = {"worker": plain.service.step_once()}
+            sample["worker_cpu"] = time.thread_time() - cpu0
             sample["raw"] = raw.tick(env.data)
-            sample["rec"] = rec.tick(k)
+            rec.write_commands(k)
+            cpu0 = time.thread_time()
+            sample["rec"] = rec.service.step_once()
+            sample["rec_cpu"] = time.thread_time() - cpu0
             if k >= warmup:
                 for key, value in sample.items():
                     times[key].append(value)
@@ -186,7 +194,8 @@ def main(argv: list[str] | None = None) -> None:
         )
         header = (
             f"{'N':>3} | {'raw p50':>8} {'raw p99':>8} | {'worker p50':>10} {'p99':>7} {'overhead':>8} | "
-            f"{'worker+rec p50':>14} {'p99':>7} {'overhead':>8} | {'fits 50 ms':>10}"
+            f"{'worker+rec p50':>14} {'p99':>7} {'overhead':>8} | {'fits 50 ms':>10} | "
+            f"{'tick CPU':>8} {'+rec':>6}"
         )
         print(header)
         print("-" * len(header))
@@ -201,10 +210,11 @@ def main(argv: list[str] | None = None) -> None:
             print(
                 f"{n:>3} | {ms(raw, 50):>8.2f} {ms(raw, 99):>8.2f} | "
                 f"{ms(plain, 50):>10.2f} {ms(plain, 99):>7.2f} "
-                f"{over:>8.0%} | {ms(rec, 50):>14.2f} {ms(rec, 99):>7.2f} {over_rec:>8.0%} | {fits:>10}",
+                f"{over:>8.0%} | {ms(rec, 50):>14.2f} {ms(rec, 99):>7.2f} {over_rec:>8.0%} | {fits:>10} | "
+                f"{ms(t['worker_cpu'], 50):>8.2f} {ms(t['rec_cpu'], 50):>6.2f}",
                 flush=True,
             )
-        print("(times in ms per tick; overhead = worker p50 / raw p50 - 1)")
+        print("(ms per tick; overhead = worker p50 / raw p50 - 1; tick CPU: the tick thread's own, p50)")
     finally:
         platform.stop()
     if args.plot:

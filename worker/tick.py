@@ -301,15 +301,16 @@ class TickCore:
         A = self.n_arms
         records: list[Record] = []
         if self.recording:
+            # Every recorded slot's target rows at once (fresh arrays: each slot's target is a view)
+            k = len(plan.slots)
+            rows = (plan.idx[:, None] * A + np.arange(A)[None]).reshape(-1)
+            t_pos = plan.pos[rows].reshape(k, 3 * A)
+            t_quat = plan.quat[rows][:, _XYZW].reshape(k, 4 * A)
+            t_grip = plan.gripper[rows].reshape(k, A)
             for j, slot in enumerate(plan.slots):
                 row = slot * A  # the first arm's command times (the state's seq is its seq too)
                 t_sent, t_recv = self.cmd_times[row] if self.seqs[row] >= 0 else (nan, nan)
-                rs = slice(row, row + A)
-                target = {
-                    "pos": plan.pos[rs].reshape(-1).copy(),
-                    "quat": plan.quat[rs][:, _XYZW].reshape(-1),
-                    "gripper": plan.gripper[rs].copy(),
-                }
+                target = {"pos": t_pos[j], "quat": t_quat[j], "gripper": t_grip[j]}
                 records.append(
                     Record(
                         slot,
