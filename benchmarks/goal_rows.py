@@ -17,6 +17,8 @@ same load. The rows:
 6. Sessions sustained vectorized vs one worker process per session (`loadtest cost`; goal >= 6x).
 
 Takes ~30 min on 2 cores; progress goes to stdout, results to `--out` (JSON, Markdown, the runs).
+`--rows 64,256` runs only those parts (64: rows 1-2, gateway: 3, 256: 4, video: 5, cost: 6), for a
+change that can only move them (the recording path: rows 1, 2 and 4, ~6 min).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from typing import Any
 from benchmarks.bench_gateway import extract
 from loadtest.runner import RunOptions, run_load
 
+PARTS = ("64", "gateway", "256", "video", "cost")  # rows 1-2, 3, 4, 5, 6
 ROW64 = {"clients": 64, "workers": 1, "slots": 64, "record": True, "duration": 30.0}
 ROW256 = {"clients": 256, "workers": 2, "slots": 128, "record": True, "duration": 40.0}
 
@@ -134,21 +137,26 @@ def table(res: dict[str, Any], base: str) -> str:
         return f"| {name} | {goal} | {cells[0]} | {cells[1]} |"
 
     lines = [f"| goal row | goal | base `{base}` | this tree |", "|---|---|---|---|"]
-    r64 = res["row64"]
-    lines.append(line("64 sessions, one worker, recording, 2 ms x 25: overruns (tick p50)", "<= 5 %", r64,
-                      lambda r: f"{pct(r['overruns'])} ({num(r['tick_p50_ms'])} ms)"))
-    lines.append(line("platform CPU beyond physics, all services, same runs", "<= 30 %", r64, _overhead))
-    for n in (24, 64, 256):
+    if "row64" in res:
+        r64 = res["row64"]
+        lines.append(line("64 sessions, one worker, recording, 2 ms x 25: overruns (tick p50)", "<= 5 %", r64,
+                          lambda r: f"{pct(r['overruns'])} ({num(r['tick_p50_ms'])} ms)"))
+        lines.append(line("platform CPU beyond physics, all services, same runs", "<= 30 %", r64, _overhead))
+    for n in (24, 64, 256) if "gateway" in res else ():
         gw = [r for r in res["gateway"] if r["clients"] == n]
         lines.append(line(f"gateway mcores per client at 20 Hz, {n} clients", "<= 2.5", gw,
                           lambda r: num(r["gateway_mcores_per_client_at_rate"], ".2f")))
-    lines.append(line("256 clients, recording, 10 ms x 5: tick p50 / overruns / e2e p95",
-                      "50 ms / 5 % / 150 ms", res["row256"], _row256))
-    video, cost = res["video"], res["cost"]
-    lines.append(f"| video sessions at 128², clients and gateway on the same cores | >= 12 | "
-                 f"{video['base']['vectorized']['sustained']} | {video['new']['vectorized']['sustained']} |")
-    lines.append(f"| cost vs one process per session | >= 6x | {_ratio(cost['base'])} | "
-                 f"{_ratio(cost['new'])} |")
+    if "row256" in res:
+        lines.append(line("256 clients, recording, 10 ms x 5: tick p50 / overruns / e2e p95",
+                          "50 ms / 5 % / 150 ms", res["row256"], _row256))
+    if "video" in res:
+        base_v, new_v = (res["video"][side]["vectorized"]["sustained"] for side in ("base", "new"))
+        lines.append(f"| video sessions at 128², clients and gateway on the same cores | >= 12 | "
+                     f"{base_v} | {new_v} |")
+    if "cost" in res:
+        cost = res["cost"]
+        lines.append(f"| cost vs one process per session | >= 6x | {_ratio(cost['base'])} | "
+                     f"{_ratio(cost['new'])} |")
     lines += ["", "(* physics estimated: this tree's physics CPU per tick; the base has no physics metric)"]
     return "\n".join(lines)
 
@@ -164,18 +172,22 @@ def plot(res: dict[str, Any], path: Path, base: str) -> None:
         vals = [f(r) for r in rows if r["label"] == label and f(r) is not None]
         return float(np.mean(vals)) if vals else float("nan")
 
-    panels = [
-        ("64 sessions: overruns %", lambda lab: 100 * mean(res["row64"], lab, lambda r: r["overruns"]), 5),
-        ("overhead beyond physics %",
+    panels = [  # (the part it needs, title, value of a side, goal)
+        ("row64", "64 sessions: overruns %",
+         lambda lab: 100 * mean(res["row64"], lab, lambda r: r["overruns"]), 5),
+        ("row64", "overhead beyond physics %",
          lambda lab: 100 * mean(res["row64"], lab, lambda r: r["cpu"].get("overhead")), 30),
-        ("gateway mcores/client, 64", lambda lab: mean(
+        ("gateway", "gateway mcores/client, 64", lambda lab: mean(
             [r for r in res["gateway"] if r["clients"] == 64], lab,
             lambda r: r["gateway_mcores_per_client_at_rate"]), 2.5),
-        ("256 clients: tick p50 ms", lambda lab: mean(res["row256"], lab, lambda r: r["tick_p50_ms"]), 50),
-        ("video sessions at 128²", lambda lab: res["video"][lab]["vectorized"]["sustained"], 12),
-        ("cost ratio vs per-session", lambda lab: res["cost"][lab].get("ratio") or float("nan"), 6),
+        ("row256", "256 clients: tick p50 ms",
+         lambda lab: mean(res["row256"], lab, lambda r: r["tick_p50_ms"]), 50),
+        ("video", "video sessions at 128²", lambda lab: res["video"][lab]["vectorized"]["sustained"], 12),
+        ("cost", "cost ratio vs per-session", lambda lab: res["cost"][lab].get("ratio") or float("nan"), 6),
     ]
-    fig, axes = plt.subplots(1, len(panels), figsize=(3 * len(panels), 3.2))
+    panels = [p[1:] for p in panels if p[0] in res]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3 * len(panels), 3.2), squeeze=False)
+    axes = axes[0]
     for ax, (title, f, goal) in zip(axes, panels, strict=True):
         vals = [f("base"), f("new")]
         ax.bar([f"base\n{base}", "this tree"], vals, color=["tab:gray", "tab:blue"])
@@ -194,34 +206,44 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="goal-results")
     ap.add_argument("--plot", help="write a PNG of the rows here")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved repeats of the 64-session row")
+    ap.add_argument("--rows", default=",".join(PARTS), help=f"which parts, of {','.join(PARTS)}")
     args = ap.parse_args(argv)
+    parts = set(args.rows.split(","))
+    if not parts <= set(PARTS):
+        ap.error(f"--rows: unknown {sorted(parts - set(PARTS))}; choose from {','.join(PARTS)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res: dict[str, Any] = {"base": args.base, "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
     with tempfile.TemporaryDirectory(prefix="cobalt-base-") as tmp:
         src = export(args.base, Path(tmp))
         sides = [("base", src), ("new", "")]
-        res["row64"] = []
-        for i in range(args.rounds):
-            for label, source in sides if i % 2 == 0 else sides[::-1]:
-                say(f"row 1-2: 64 recording sessions, {label}, round {i + 1}/{args.rounds}")
-                res["row64"].append(run_row(label, source, **ROW64))
-        fill_physics(res["row64"])
-        res["row256"] = []
-        for label, source in sides:
-            say(f"row 4: 256 recording sessions at 10 ms x 5, {label}")
-            res["row256"].append(run_row(label, source, physics_timestep=0.01, **ROW256))
-        say("row 3: gateway CPU per client (bench_gateway, ~4 min)")
-        res["gateway"] = gateway_rows(args.base, out)
-        res["video"], res["cost"] = {}, {}
-        for label, source in sides:
-            say(f"row 5: video sessions at 128², {label} (a step search, ~3 min)")
-            res["video"][label] = loadtest_cost(label, source, out, "--video", "--baseline", "none",
-                                                "--max-sessions", "32")
-        for label, source in sides:
-            say(f"row 6: vectorized vs per-session, {label} (two step searches, ~5 min)")
-            res["cost"][label] = loadtest_cost(label, source, out, "--baseline", "per-session",
-                                               "--max-sessions", "128")
+        if "64" in parts:
+            res["row64"] = []
+            for i in range(args.rounds):
+                for label, source in sides if i % 2 == 0 else sides[::-1]:
+                    say(f"row 1-2: 64 recording sessions, {label}, round {i + 1}/{args.rounds}")
+                    res["row64"].append(run_row(label, source, **ROW64))
+            fill_physics(res["row64"])
+        if "256" in parts:
+            res["row256"] = []
+            for label, source in sides:
+                say(f"row 4: 256 recording sessions at 10 ms x 5, {label}")
+                res["row256"].append(run_row(label, source, physics_timestep=0.01, **ROW256))
+        if "gateway" in parts:
+            say("row 3: gateway CPU per client (bench_gateway, ~4 min)")
+            res["gateway"] = gateway_rows(args.base, out)
+        if "video" in parts:
+            res["video"] = {}
+            for label, source in sides:
+                say(f"row 5: video sessions at 128², {label} (a step search, ~3 min)")
+                res["video"][label] = loadtest_cost(label, source, out, "--video", "--baseline", "none",
+                                                    "--max-sessions", "32")
+        if "cost" in parts:
+            res["cost"] = {}
+            for label, source in sides:
+                say(f"row 6: vectorized vs per-session, {label} (two step searches, ~5 min)")
+                res["cost"][label] = loadtest_cost(label, source, out, "--baseline", "per-session",
+                                                   "--max-sessions", "128")
     res["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     (out / "goal_rows.json").write_text(json.dumps(res, indent=1))
     md = table(res, args.base)
