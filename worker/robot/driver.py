@@ -45,7 +45,9 @@ class Driver(Protocol):
         """Connect to the arm; raises if it cannot be reached."""
 
     def read(self) -> RobotReading:
-        """The arm's current state; a lost connection is a reading with mode `disconnected`."""
+        """The arm's current state; a lost connection is a reading with mode `disconnected`. Its
+        `robot_time_s` is the arm's clock as received: a clock that stands still tells the core that
+        the state froze, so a driver never makes it up."""
 
     def move_to(self, pos: np.ndarray, quat: np.ndarray) -> None:
         """Move the TCP towards this pose (absolute, base frame, quat wxyz); replaces any motion."""
@@ -56,8 +58,10 @@ class Driver(Protocol):
     def set_gripper(self, closed: bool) -> None:
         """Close (grasp) or open the gripper; returns at once."""
 
-    def recover(self) -> bool:
-        """Run the arm's error recovery; True once it can move again."""
+    def recover(self, reconnect: bool = False) -> bool:
+        """Run the arm's error recovery; True once it can move again. With `reconnect` (the connection
+        was lost), first replace the connection to the arm with a new one to the same host: the old
+        one's state no longer updates."""
 
     def close(self) -> None:
         """Stop and disconnect."""

@@ -7,6 +7,12 @@ relative dynamics factor) on top of the core's own limits. The robot's reflexes 
 both reported as plain values: the state's robot mode and error flags, and the `ControlException`
 that aborts a motion (caught here, kept as the reading's `message` until a recovery succeeds).
 
+A lost connection is not resumed by libfranka: once a call timed out (`NetworkException`, e.g. "UDP
+receive: Timeout" while franky-sim was frozen with SIGSTOP), every later call on that Robot or Gripper
+raised again ("Net Exception"), each after a 1 s timeout. So the driver reports the connection lost
+(mode `disconnected`) without calling franky again, and `recover` opens new connections to the same host
+before the error recovery (or when asked to: `reconnect`).
+
 franky is an optional dependency (`pip install cobalt-teleop[robot]`), imported on `connect`.
 """
 
@@ -29,6 +35,7 @@ _CAMEL = re.compile(r"(?<!^)(?=[A-Z])")
 RERAISE_WINDOW_S = 3.0  # after a recovery, the same exception raised again is the old one
 _PLANNER_FAILED = "Motion planner failed"
 PLANNER_FAULTS, PLANNER_WINDOW_S = 3, 2.0  # this many planner failures within the window: a fault
+_NET_LOST = "Net Exception"  # what franky raises (a RuntimeError) on a connection that timed out before
 
 
 def _mode_name(mode: Any) -> str:
@@ -72,16 +79,24 @@ class FrankaDriver:
         self._width = 0.0
         self._gripper_future: Any = None
         self._planner_failures: list[float] = []
+        self._lost = False  # a franky call timed out: the connections are dead until reconnected
+        self._retired: list[Any] = []  # old Grippers (and their futures) with an operation pending
 
     def connect(self) -> None:
         import franky  # the optional extra: only a robot worker needs it
 
         self._franky = franky
+        self._error_names = [n for n in dir(franky.Errors) if not n.startswith("_")]
+        self._open()
+        log.info("connected to the Franka at %s (dynamics factor %.2f)", self.host, self.dynamics)
+
+    def _open(self) -> None:
+        """franky's connections to the arm and its hand (raises if they cannot be made)."""
+        franky = self._franky
         config = franky.RealtimeConfig.Enforce if self.realtime else franky.RealtimeConfig.Ignore
         self._robot = franky.Robot(self.host, realtime_config=config)
         factor = franky.RelativeDynamicsFactor(self.dynamics, self.dynamics, self.dynamics)
         self._robot.relative_dynamics_factor = factor
-        self._error_names = [n for n in dir(franky.Errors) if not n.startswith("_")]
         if self._robot.has_errors:
             log.warning("the arm reports errors at connect; running its automatic recovery")
             self._robot.recover_from_errors()
@@ -89,14 +104,49 @@ class FrankaDriver:
             self._gripper = franky.Gripper(self.host)
             self.max_gripper_width = float(self._gripper.max_width) or self.max_gripper_width
             self._width = float(self._gripper.width)
-        log.info("connected to the Franka at %s (dynamics factor %.2f)", self.host, self.dynamics)
+        self._lost = False
+
+    def _reconnect(self) -> bool:
+        """Replace the connections with new ones to the same host: the old ones' state stopped updating
+        or they were lost, and neither comes back by itself."""
+        log.warning("reconnecting to the Franka at %s", self.host)
+        robot, gripper, future = self._robot, self._gripper, self._gripper_future
+        self._robot = self._gripper = self._gripper_future = None
+        if robot is not None:
+            try:  # a frozen connection may still take a stop
+                robot.stop()
+            except Exception as exc:
+                log.debug("stop before reconnecting: %s", exc)
+        if gripper is not None and future is not None:
+            try:
+                done = bool(future.wait(1.0))
+            except Exception as exc:
+                log.debug("gripper operation before reconnecting: %s", exc)
+                done = True
+            if not done:  # kept alive: destroying a Gripper with an operation pending crashes the process
+                self._retired += [gripper, future]
+        del robot, gripper, future  # franky closes the old connections as they are destroyed
+        try:
+            self._open()
+        except Exception as exc:
+            self._lost = True
+            self._message = f"reconnecting failed: {type(exc).__name__}: {exc}"
+            log.warning("reconnecting to the Franka at %s failed: %s", self.host, exc)
+            return False
+        self._planner_failures = []
+        log.info("reconnected to the Franka at %s", self.host)
+        return True
 
     # ------------------------------------------------------------ reading
     def read(self) -> RobotReading:
+        if self._lost or self._robot is None:
+            return self._disconnected()  # no call on a dead connection: each would block for 1 s
         try:
             self._robot.poll_motion()  # raises what aborted the last motion (e.g. a reflex)
         except Exception as exc:
             self._aborted(exc)
+        if self._lost:
+            return self._disconnected()
         try:
             s = self._robot.state
         except Exception as exc:  # e.g. NetworkException: the arm's network is gone
@@ -105,11 +155,13 @@ class FrankaDriver:
         ee = s.O_T_EE
         x, y, z, w = np.asarray(ee.quaternion, dtype=float)
         errors = tuple(n for n in self._error_names if getattr(s.current_errors, n, False))
-        if self._gripper is not None:
+        if self._gripper is not None and not self._lost:
             try:
                 self._width = float(self._gripper.width)
             except Exception as exc:
                 self._aborted(exc)
+            if self._lost:  # the hand's connection timed out (the arm's goes with it)
+                return self._disconnected()
         reading = RobotReading(
             q=tuple(float(v) for v in s.q),
             dq=tuple(float(v) for v in s.dq),
@@ -152,6 +204,10 @@ class FrankaDriver:
 
     def _aborted(self, exc: BaseException) -> None:
         text = f"{type(exc).__name__}: {exc}"
+        if isinstance(exc, self._franky.NetworkException) or _NET_LOST in text:
+            if not self._lost:
+                log.warning("the connection to the arm is lost: %s", text)
+            self._lost = True
         if _PLANNER_FAILED in text:
             # Ruckig (franky's trajectory generator, on this side of the network) found no trajectory
             # for one target, typically a tiny move right after a stop motion: that motion ended with
@@ -173,7 +229,7 @@ class FrankaDriver:
     # ------------------------------------------------------------ commands
     def move_to(self, pos: np.ndarray, quat: np.ndarray) -> None:
         franky = self._franky
-        if self._message:
+        if self._message or self._lost:
             return  # a faulted arm takes no motion until it is recovered
         w, x, y, z = (float(v) for v in quat)
         target = franky.Affine(np.asarray(pos, dtype=float), np.array([x, y, z, w]))
@@ -184,6 +240,8 @@ class FrankaDriver:
 
     def stop(self) -> None:
         franky = self._franky
+        if self._lost or self._robot is None:
+            return  # nothing reaches the arm: its own watchdog stops it when the connection drops
         try:
             self._robot.move(franky.CartesianStopMotion(), asynchronous=True)
         except Exception as exc:
@@ -194,7 +252,7 @@ class FrankaDriver:
                 self._aborted(exc2)
 
     def set_gripper(self, closed: bool) -> None:
-        if self._gripper is None:
+        if self._gripper is None or self._lost:
             return
         try:
             if closed:  # grasp whatever is between the fingers: wide tolerances, a bounded force
@@ -207,7 +265,10 @@ class FrankaDriver:
         except Exception as exc:
             log.warning("gripper command failed: %s", exc)
 
-    def recover(self) -> bool:
+    def recover(self, reconnect: bool = False) -> bool:
+        # A lost connection is never recovered in place: reconnect whether or not the core asked.
+        if (reconnect or self._lost or self._robot is None) and not self._reconnect():
+            return False
         try:  # collect what the aborted motion raises, so it is not reported again after recovery
             self._robot.join_motion(0.5)
         except Exception as exc:
