@@ -17,6 +17,8 @@ from hypothesis.strategies import tuples as st_tuples
 from protocol.messages import Pose, SessionCommand, Twist
 from worker.robot.core import (
     RECOVER_GRACE_MS,
+    STALE_STATE_MS,
+    Faulted,
     FinishEpisode,
     Keyframe,
     MoveTo,
@@ -41,7 +43,9 @@ HOME = np.array([0.5, 0.0, 0.4])
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # gripper pointing down (w, x, y, z)
 
 
-def reading(pos: np.ndarray = HOME, mode: str = "move", errors: tuple[str, ...] = ()) -> RobotReading:
+def reading(
+    pos: np.ndarray = HOME, mode: str = "move", errors: tuple[str, ...] = (), t: float = 12.5
+) -> RobotReading:
     return RobotReading(
         q=(0.0,) * 7,
         dq=(0.0,) * 7,
@@ -49,7 +53,7 @@ def reading(pos: np.ndarray = HOME, mode: str = "move", errors: tuple[str, ...] 
         ee_quat=DOWN,
         gripper_width=0.08,
         mode=mode,
-        robot_time_s=12.5,
+        robot_time_s=t,
         errors=errors,
     )
 
@@ -79,26 +83,31 @@ def state(effects: list) -> dict:
 
 
 class Station:
-    """A core with an attached session, driven tick by tick with a simple arm that reaches its target."""
+    """A core with an attached session, driven tick by tick with a simple arm that reaches its target.
+
+    Every reading carries the arm's clock, `clock` (s), which runs with the worker's unless `frozen`."""
 
     def __init__(self, limits: RobotLimits = LIM) -> None:
         self.core = RobotCore(limits, "robot-1")
         self.now = T0
         self.arm = HOME.copy()
         self.seq = 0
+        self.clock, self.frozen = 12.5, False
         out = self.tick(
             control=[{"op": "attach", "slot": "0", "session": "s1", "user": "u", "device": "phone"}]
         )
         assert of(out, StartEpisode) == [StartEpisode("s1", "u", "phone", 0)]
 
     def tick(self, command: SessionCommand | None = None, **kw: object) -> list:
-        inp = TickInput(
-            now_ms=self.now, reading=kw.pop("reading", None) or reading(self.arm), command=command
-        )
+        given = kw.pop("reading", None)
+        r = given if isinstance(given, RobotReading) else reading(self.arm)
+        inp = TickInput(now_ms=self.now, reading=replace(r, robot_time_s=self.clock), command=command)
         out = self.core.step(replace(inp, **kw))  # type: ignore[arg-type]
         for move in of(out, MoveTo):
             self.arm = move.pos.copy()
         self.now += DT_MS
+        if not self.frozen:
+            self.clock += DT_MS / 1000.0
         return out
 
     def pose(self, p: list[float], **kw: object) -> list:
@@ -120,7 +129,8 @@ def test_pose_commands_move_the_arm_by_the_device_motion() -> None:
         assert of(out, MoveTo), f"tick {i} moved nothing: {state(out)['hold']}"
     assert np.allclose(st.arm, HOME + np.array([0.1, 0.0, 0.0]), atol=1e-3)
     assert state(out)["hold"] is None and state(out)["seq"] == st.seq
-    assert state(out)["robot"]["time"] == 12.5  # the arm's own clock goes to the operator
+    # the arm's own clock goes to the operator
+    assert state(out)["robot"]["time"] == pytest.approx(st.clock - DT_MS / 1000.0)
 
 
 def test_speed_and_acceleration_stay_within_the_limits() -> None:
@@ -352,7 +362,7 @@ def test_a_reflex_is_reported_with_its_recovery_and_recovered_by_reset() -> None
     assert s["fault"]["recover"] == "send reset" and s["robot"]["mode"] == "reflex"
     assert not of(out, MoveTo)
     out = st.tick(reading=reflex, control=[{"op": "reset", "slot": "0", "session": "s1"}])
-    assert of(out, Recover)
+    assert of(out, Recover) == [Recover(reconnect=False)]  # the connection is fine: recover in place
     out = st.pose([0.0, 0.0, 0.0], reading=reflex)  # the arm's state may lag the recovery a little
     assert "recovery_failed" not in state(out)["fault"] and not of(out, MoveTo)
     st.now += RECOVER_GRACE_MS
@@ -371,6 +381,10 @@ def test_a_lost_driver_connection_is_a_fault() -> None:
     st.pose([0.0, 0.0, 0.0])
     out = st.pose([0.0, 0.0, 0.0], reading=reading(st.arm, mode="disconnected"))
     assert state(out)["hold"] == "fault"
+    out = st.tick(
+        reading=reading(st.arm, mode="disconnected"), control=[{"op": "reset", "slot": "0", "session": "s1"}]
+    )
+    assert of(out, Recover) == [Recover(reconnect=True)]  # a lost connection is recovered on a new one
 
 
 def test_redis_lost_holds_records_and_publishes_nothing() -> None:
@@ -385,9 +399,10 @@ def test_redis_lost_holds_records_and_publishes_nothing() -> None:
 
 def test_every_attached_cycle_is_recorded_with_the_robots_time() -> None:
     st = Station()
+    clock = st.clock
     out = st.pose([0.0, 0.0, 0.0])
     (rec,) = of(out, RecordStep)
-    assert rec.obs["robot_time"][0] == 12.5
+    assert rec.obs["robot_time"][0] == clock
     assert rec.action.shape == (8,) and rec.state.shape == (7 + 7 + 3 + 4 + 1,)
     assert rec.times[1] == pytest.approx((st.now - DT_MS) / 1000.0)
 
@@ -536,3 +551,114 @@ def test_leftover_journals_are_swept_every_sweep_period_attached_or_not() -> Non
     st.tick(control=[{"op": "detach", "slot": "0", "session": "s1"}])
     idle = [st.core.tick for _ in range(SWEEP_TICKS) if of(st.tick(), SweepJournals)]
     assert idle == [3 * SWEEP_TICKS]
+
+
+# ---------------------------------------------------------------- a frozen state (its clock stands still)
+
+
+def _freeze(st: Station) -> tuple[float, list]:
+    """Drive the arm, then freeze its clock; returns the clock it stands at and the cycles, while the
+    operator keeps commanding, up to and including the one that latched the fault."""
+    for i in range(10):
+        assert of(st.pose([0.002 * i, 0.0, 0.0]), MoveTo)
+    st.frozen = True
+    frozen_at, since = st.clock, st.now  # this cycle's reading is the last one whose clock moved
+    outs = []
+    while not outs or not state(outs[-1])["fault"]:
+        assert st.now - since <= STALE_STATE_MS, "no fault after the stale window"
+        outs.append(st.pose([0.02, 0.0, 0.0]))
+    assert st.now - DT_MS - since == pytest.approx(STALE_STATE_MS)
+    return frozen_at, outs
+
+
+def test_a_frozen_clock_faults_after_the_stale_window_and_not_before() -> None:
+    st = Station()
+    frozen_at, outs = _freeze(st)
+    for out in outs[:-1]:  # under the window: control as usual
+        assert state(out)["hold"] is None and of(out, MoveTo) and not of(out, Faulted)
+    out = outs[-1]
+    assert isinstance(out[0], Stop) and out[0].reason == "stale_state"  # no reflex stopped this arm
+    assert not of(out, MoveTo) and len(of(out, Faulted)) == 1
+    s = state(out)
+    fault = s["fault"]
+    assert s["hold"] == "fault" and s["recover"] == "send reset"
+    assert fault["mode"] == "stale_state" and fault["errors"] == ["stale_state"]
+    assert fault["recover"] == "send reset" and "recovery_failed" not in fault
+    assert f"{frozen_at:.3f} s" in fault["message"] and "0.5 s" in fault["message"]
+    for _ in range(20):  # latched: one stop, one Faulted, no motion while the operator pushes on
+        out = st.pose([0.03, 0.0, 0.0])
+        assert state(out)["hold"] == "fault" and not of(out, MoveTo)
+        assert not of(out, Stop) and not of(out, Faulted)
+
+
+def test_reset_reconnects_and_the_fault_clears_once_the_clock_moves_again() -> None:
+    st = Station()
+    _freeze(st)
+    out = st.tick(control=[{"op": "reset", "slot": "0", "session": "s1"}])
+    assert of(out, Recover) == [Recover(reconnect=True)]
+    out = st.pose([0.0, 0.0, 0.0])  # the clock has not moved yet: still held, not failed yet
+    assert state(out)["fault"]["mode"] == "stale_state" and not of(out, MoveTo)
+    assert "recovery_failed" not in state(out)["fault"]
+    st.frozen = False
+    st.tick()  # the recovered connection's first reading: the clock moved
+    out = st.pose([0.0, 0.0, 0.0])
+    assert state(out)["fault"] is None and state(out)["hold"] is None and state(out)["recover"] is None
+    for i in range(20):  # control resumes from where the arm is
+        out = st.pose([0.002 * i, 0.0, 0.0])
+        assert of(out, MoveTo) and state(out)["hold"] is None
+    assert st.arm[0] > HOME[0] + 0.01
+
+
+def test_a_recovery_that_leaves_the_clock_frozen_is_reported_as_failed() -> None:
+    st = Station()
+    frozen_at, _ = _freeze(st)
+    st.tick(control=[{"op": "reset", "slot": "0", "session": "s1"}])
+    st.now += RECOVER_GRACE_MS
+    out = st.pose([0.0, 0.0, 0.0])
+    fault = state(out)["fault"]
+    assert fault["mode"] == "stale_state" and fault["recovery_failed"] is True
+    assert f"{frozen_at:.3f} s" in fault["message"] and not of(out, MoveTo)
+    st.frozen = False
+    out = st.pose([0.0, 0.0, 0.0])  # the clock moves again, but no reset since the failure
+    assert state(out)["hold"] == "fault" and not of(out, MoveTo)
+    out = st.tick(control=[{"op": "reset", "slot": "0", "session": "s1"}])
+    assert of(out, Recover) == [Recover(reconnect=True)]  # the operator's second try
+    out = st.pose([0.0, 0.0, 0.0])
+    assert state(out)["fault"] is None and of(out, MoveTo)
+
+
+def test_the_first_reading_a_slow_clock_or_a_late_cycle_never_fault() -> None:
+    core = RobotCore(LIM)
+    core.step(
+        TickInput(
+            now_ms=T0,
+            control=[{"op": "attach", "slot": "0", "session": "s", "user": "u"}],
+            reading=reading(t=0.0),
+        )
+    )
+    now, clock = T0, 0.0
+    for i in range(400):  # 20 s at 1 % of real time (franky-sim ran at 10-25 % on a loaded machine)
+        now, clock = now + DT_MS, clock + 0.0005
+        out = core.step(TickInput(now_ms=now, reading=reading(t=clock), command=pose(i, [0, 0, 0], now)))
+        assert state(out)["fault"] is None, f"cycle {i}"
+    now, clock = now + 5 * STALE_STATE_MS, clock + 0.001  # the worker's loop stalled, not the arm
+    out = core.step(TickInput(now_ms=now, reading=reading(t=clock), command=pose(400, [0, 0, 0], now)))
+    assert state(out)["fault"] is None
+    out = core.step(
+        TickInput(now_ms=now + DT_MS, reading=reading(t=0.002), command=pose(401, [0, 0, 0], now))
+    )
+    assert state(out)["fault"] is None  # a clock that jumps back (a new connection) moved too
+    fresh = RobotCore(LIM)  # a worker's very first reading starts the count, whatever the clock says
+    assert not of(fresh.step(TickInput(now_ms=T0, reading=reading(t=0.0))), Faulted)
+    assert not of(fresh.step(TickInput(now_ms=T0 + STALE_STATE_MS - 1, reading=reading(t=0.0))), Faulted)
+    assert of(fresh.step(TickInput(now_ms=T0 + STALE_STATE_MS, reading=reading(t=0.0))), Faulted)
+
+
+def test_a_clock_frozen_with_no_operator_attached_is_shown_to_the_next_one() -> None:
+    core = RobotCore(LIM)
+    out = core.step(TickInput(now_ms=T0, reading=reading(t=3.0)))
+    out = core.step(TickInput(now_ms=T0 + STALE_STATE_MS, reading=reading(t=3.0)))
+    assert of(out, Stop) == [Stop("stale_state")] and len(of(out, Faulted)) == 1
+    attach = [{"op": "attach", "slot": "0", "session": "s", "user": "u"}]
+    out = core.step(TickInput(now_ms=T0 + 2 * STALE_STATE_MS, reading=reading(t=3.0), control=attach))
+    assert state(out)["fault"]["mode"] == "stale_state" and state(out)["hold"] == "fault"

@@ -9,9 +9,13 @@ Safety, stricter than in simulation, in this order of precedence each cycle:
 
 1. `estop` (a control op) is applied before anything else in the cycle, whatever else arrived with
    it: the arm is stopped in this very cycle and stays stopped until the operator sends `reset`.
-2. A driver fault (a reflex, a user stop, a lost connection: the reading's mode or errors) is shown
-   to the operator with the recovery action; `reset` runs the arm's error recovery, and control
-   resumes only once a reading is clean again.
+2. A driver fault (a reflex, a user stop, a lost connection: the reading's mode or errors; or a
+   frozen state: the arm's own clock, `robot_time_s`, has not moved for `STALE_STATE_MS` of worker
+   time, so the readings no longer describe the arm and it ignores its targets) is shown to the
+   operator with the recovery action, and a frozen state is also sent a stop; `reset` runs the arm's
+   error recovery (a new connection first for a frozen state or a lost connection:
+   `Recover(reconnect=True)`), and control resumes only once a reading is clean again, which for a
+   frozen state means that the clock has moved again.
 3. Redis lost (`link_ok` false): hold.
 4. Stale video: no camera frame within `stale_video_ms`, or, when the client reports the newest
    frame it displayed (the command's `frame`, a worker tick), that frame was published more than
@@ -52,6 +56,16 @@ from worker.tick import SWEEP_TICKS  # the simulation workers' sweep period: the
 RECOVER_ACTION = "send reset"
 _ONE = np.ones(1, dtype=bool)  # the controller's one slot is always active
 RECOVER_GRACE_MS = 1000.0  # after a recovery, how long the arm's state may still show the fault
+# How long (worker clock, ms) the arm's clock (`RobotReading.robot_time_s`) may stand still before the
+# state counts as frozen, a fault. libfranka streams the arm's state at 1 kHz, so a live clock moves
+# between any two control cycles (50 ms), even franky-sim's at 10-25 % of real time on a loaded
+# machine; franky's connection has been seen to stop taking motions while its `state` kept the clock
+# of that moment (mode idle, no errors): a frozen arm that ignores every command, with no hold shown.
+# Ten cycles: long enough that a slow but live clock, or one late reading, never trips it; short
+# enough that the operator is told well before they would give up on the arm.
+STALE_STATE_MS = 500.0
+STALE_STATE = "stale_state"  # the frozen state's fault: its mode and its one error
+RECONNECT_MODES = frozenset({STALE_STATE, "disconnected"})  # faults that `reset` recovers on a new connection
 
 
 class Hold(StrEnum):
@@ -85,7 +99,10 @@ class Stop:
 
 @dataclass(frozen=True)
 class Recover:
-    pass
+    """Run the arm's error recovery; with `reconnect`, on a new connection to the arm first (its state
+    froze, or the connection was lost: the old connection cannot be recovered in place)."""
+
+    reconnect: bool = False
 
 
 @dataclass(frozen=True)
@@ -180,6 +197,18 @@ def _fault_of(reading: RobotReading) -> dict[str, Any]:
     }
 
 
+def _stale_fault(reading: RobotReading, still_ms: float) -> dict[str, Any]:
+    return {
+        "mode": STALE_STATE,
+        "errors": [STALE_STATE],
+        "message": (
+            f"the arm's state stopped updating: its clock has stood at {reading.robot_time_s:.3f} s"
+            f" for {still_ms / 1000.0:.1f} s (robot mode {reading.mode}); it ignores commands"
+        ),
+        "recover": RECOVER_ACTION,
+    }
+
+
 class RobotCore:
     """One arm's control cycle: control ops, safety gates, controller, tracker, record, publish."""
 
@@ -195,6 +224,8 @@ class RobotCore:
         self.fault: dict[str, Any] | None = None
         self.recovering = False
         self._recover_by_ms = 0.0
+        # The arm's clock in the last reading, and the worker time it first showed that value.
+        self._clock, self._clock_since_ms = nan, nan
         self.hold: Hold | None = None
         self._seen: tuple[int, float, bool] | None = None  # (seq, t_recv, gripper) of the last new command
         self._seen_ms = nan  # worker time it was first seen
@@ -232,15 +263,23 @@ class RobotCore:
         for i, fields in enumerate(inp.control):
             # A reset clears the estop only if the operator sent it after the estop.
             effects += self._on_control(fields, reading, inp.now_ms, clears_estop=i > last_stop)
-        # 2. driver faults: latched until the operator's reset recovers the arm.
-        if reading.faulted:
+        # 2. driver faults, a frozen state among them: latched until the operator's reset recovers the arm.
+        fault = self._fault_now(reading, inp.now_ms)
+        if fault is not None:
             if self.fault is None:
-                self.fault = _fault_of(reading)
-                effects.append(Faulted(f"{reading.mode}: {', '.join(reading.errors) or reading.message}"))
+                self.fault = fault
+                what = ", ".join(fault["errors"]) or fault["message"]
+                if fault["mode"] == STALE_STATE:
+                    # No reflex stopped this arm: stop it (if the connection still takes a stop).
+                    self.tracker.halt()
+                    effects.append(Stop(STALE_STATE))
+                    self._moving = False
+                    what = fault["message"]
+                effects.append(Faulted(f"{fault['mode']}: {what}"))
             elif self.recovering and inp.now_ms > self._recover_by_ms:
                 # The recovery did not take (the arm's state lags it by a few cycles at most): say
                 # so, and wait for another reset.
-                self.fault = {**_fault_of(reading), "recovery_failed": True}
+                self.fault = {**fault, "recovery_failed": True}
                 self.recovering = False
         elif self.fault is not None and self.recovering:
             self.fault, self.recovering = None, False
@@ -289,6 +328,18 @@ class RobotCore:
         self._frame_ms[self.tick] = inp.now_ms  # the shell stamps this cycle's frame with the new tick
         self._frame_ms.pop(self.tick - self._frames_kept, None)
         return effects
+
+    def _fault_now(self, reading: RobotReading, now_ms: float) -> dict[str, Any] | None:
+        """The fault this reading shows: the driver's own, else a frozen state (the arm's clock has
+        stood still for STALE_STATE_MS); None when it is clean. A clock that moves at all, however
+        slowly, or jumps back (a new connection, a restarted arm), is live; the first reading starts
+        the count."""
+        if reading.robot_time_s != self._clock:
+            self._clock, self._clock_since_ms = reading.robot_time_s, now_ms
+        if reading.faulted:
+            return _fault_of(reading)
+        still_ms = now_ms - self._clock_since_ms
+        return _stale_fault(reading, still_ms) if still_ms >= STALE_STATE_MS else None
 
     def _stop_in_place(self, reading: RobotReading) -> list[Effect]:
         """A hold stops the arm where it is: the arm lags its target (by ~2 cm at speed on franky-sim),
@@ -349,7 +400,7 @@ class RobotCore:
             if self.fault is not None:
                 self.recovering = True
                 self._recover_by_ms = now_ms + RECOVER_GRACE_MS
-                effects.append(Recover())
+                effects.append(Recover(reconnect=self.fault["mode"] in RECONNECT_MODES))
         self._rebase(reading)
         self._seen, self._seen_ms, self._seq, self._times = None, nan, -1, (nan, nan)
         state = self.table.slots[0]

@@ -59,9 +59,9 @@ class Driver(Protocol):
         """Close (grasp) or open the gripper; returns at once."""
 
     def recover(self, reconnect: bool = False) -> bool:
-        """Run the arm's error recovery; True once it can move again. With `reconnect` (the connection
-        was lost), first replace the connection to the arm with a new one to the same host: the old
-        one's state no longer updates."""
+        """Run the arm's error recovery; True once it can move again. With `reconnect` (the core saw
+        the arm's clock stand still, or the connection was lost), first replace the connection to the
+        arm with a new one to the same host: the old one's state no longer updates."""
 
     def close(self) -> None:
         """Stop and disconnect."""

@@ -10,8 +10,9 @@ that aborts a motion (caught here, kept as the reading's `message` until a recov
 A lost connection is not resumed by libfranka: once a call timed out (`NetworkException`, e.g. "UDP
 receive: Timeout" while franky-sim was frozen with SIGSTOP), every later call on that Robot or Gripper
 raised again ("Net Exception"), each after a 1 s timeout. So the driver reports the connection lost
-(mode `disconnected`) without calling franky again, and `recover` opens new connections to the same host
-before the error recovery (or when asked to: `reconnect`).
+(mode `disconnected`) without calling franky again, and `recover` opens new connections to the same
+host before the error recovery when it is lost or when the core asks (`reconnect`: the arm's clock
+stood still, its state froze, or the connection was lost).
 
 franky is an optional dependency (`pip install cobalt-teleop[robot]`), imported on `connect`.
 """

@@ -222,8 +222,9 @@ class RobotWorker:
                 else:
                     log.info("hold (%s): the arm stops where it is", effect.reason)
             elif isinstance(effect, Recover):
-                ok = self.driver.recover()
-                log.info("operator reset: error recovery %s", "succeeded" if ok else "failed")
+                ok = self.driver.recover(reconnect=effect.reconnect)
+                how = "on a new connection " if effect.reconnect else ""
+                log.info("operator reset: error recovery %s%s", how, "succeeded" if ok else "failed")
             elif isinstance(effect, MoveTo):
                 self.driver.move_to(effect.pos, effect.quat)
                 t_recv = self.core.t_recv
