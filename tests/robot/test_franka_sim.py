@@ -94,6 +94,18 @@ class Station:
     def reflex(self) -> None:
         os.kill(self.sim.pid, signal.SIGUSR1)
 
+    @contextlib.contextmanager
+    def frozen(self) -> Iterator[float]:
+        """franky-sim stopped (SIGSTOP) until the block ends, however it ends (SIGCONT); yields when."""
+        os.kill(self.sim.pid, signal.SIGSTOP)
+        try:
+            yield time.time()
+        finally:
+            self.thaw()
+
+    def thaw(self) -> None:
+        os.kill(self.sim.pid, signal.SIGCONT)  # a no-op unless it is stopped
+
     def latest_state(self) -> dict[str, Any]:
         """The newest state the worker wrote for any session (read from Redis, no gateway needed)."""
         r = redis.Redis.from_url(self.plat.redis_url)
@@ -139,6 +151,7 @@ async def _each_test_leaves(station: Station, request: pytest.FixtureRequest) ->
     worker: the failure may have been franky's connection (`Station.restart_worker`)."""
     start = station.log.stat().st_size
     yield
+    station.thaw()  # franky-sim runs again, whatever a freezing test left (its own `finally` thaws it)
     with station.log.open("rb") as fh:
         fh.seek(start)
         print("robot worker log during the test:\n" + fh.read().decode(errors="replace"))
@@ -449,6 +462,53 @@ async def test_a_driver_reflex_is_reported_and_recovered(station: Station) -> No
     k0 = COUNTS.get(id(client), 0)
     moved = await settle(client, lambda i: client.pose([min(0.02, 0.001 * (i - k0)), 0.0, 0.0]))
     assert ee(moved)[0] > base[0] + 0.01, "control did not resume after recovery"
+    await leave(client)
+
+
+async def test_a_frozen_arm_is_shown_as_a_fault_and_reset_recovers_it(station: Station) -> None:
+    """franky-sim stopped (SIGSTOP) while the operator drives: the operator sees a fault with the
+    recovery action within a couple of seconds, not a frozen arm with no word; after SIGCONT, `reset`
+    recovers it on a new connection and the arm follows commands again.
+
+    Under SIGSTOP franky's state keeps the clock of that moment while a motion runs (the core's
+    `stale_state` after 500 ms), and its next read of the arm or the hand times out after 1 s
+    (libfranka's NetworkException: `disconnected`); either one may be what the operator sees first
+    (with the hand, as here, its first read under SIGSTOP blocks for that 1 s: `disconnected`;
+    test_robot_shell.py freezes a station without it to see `stale_state`). That connection never
+    comes back by itself, even after SIGCONT: only a new one drives the arm."""
+    client = await join(station)
+    await settle(client)
+
+    async def wiggle(i: int) -> None:
+        await client.pose([0.0, 0.0, 0.01 * np.sin(i / 5.0)])
+
+    await drive(client, 0.6, wiggle)
+    with station.frozen() as stopped_at:
+        faulted = await wait_state(
+            client, lambda s: s["fault"] is not None, "the frozen arm reported", timeout=10, command=wiggle
+        )
+        shown_after = faulted["t_applied"] / 1000.0 - stopped_at  # on the worker's clock (this host's)
+        print(f"fault shown {shown_after:.2f} s after SIGSTOP: {faulted['fault']}")  # pytest -s
+        assert faulted["fault"]["mode"] in ("stale_state", "disconnected"), faulted["fault"]
+        assert faulted["hold"] == "fault" and faulted["recover"] == "send reset"
+        assert faulted["fault"]["recover"] == "send reset"
+        assert shown_after < 3.0, f"the frozen arm was reported only after {shown_after:.1f} s"
+        held = await drive(client, 1.0, wiggle)  # still frozen: held, whatever the operator sends
+        assert held and all(s["hold"] == "fault" for s in held)
+    await drive(client, 0.5, wiggle)  # running again, but franky's connection stays dead until reset
+    assert client.states[-1]["hold"] == "fault"
+    await client.send({"type": "reset"})
+    recovered = await wait_state(
+        client, lambda s: s["fault"] is None and s["hold"] != "fault", "recovery", command=wiggle
+    )
+    assert recovered["robot"]["mode"] not in ("disconnected", "stale_state")
+    later = await drive(client, 1.0, wiggle)
+    clocks = [s["robot"]["time"] for s in later]
+    assert len(set(clocks)) > 1, "the arm's clock stands still after the recovery"
+    base = ee(await settle(client))
+    k0 = COUNTS.get(id(client), 0)
+    moved = await settle(client, lambda i: client.pose([min(0.02, 0.001 * (i - k0)), 0.0, 0.0]))
+    assert ee(moved)[0] > base[0] + 0.01, "control did not resume after the recovery"
     await leave(client)
 
 

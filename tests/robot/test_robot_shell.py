@@ -5,6 +5,8 @@ and stop Redis underneath a live session. Positions and states only; generous de
 from __future__ import annotations
 
 import json
+import os
+import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -31,7 +33,7 @@ SESSION = "shell-session"
 
 
 class Harness:
-    def __init__(self, server: RedisServer, tmp: str) -> None:
+    def __init__(self, server: RedisServer, tmp: str, gripper: bool = True) -> None:
         self.server = server
         self.sim, host = start_simulator()
         url = own_database(server)
@@ -43,7 +45,7 @@ class Harness:
             settings,
             POOL.task,
             POOL.region,
-            FrankaDriver(host, dynamics=0.3),
+            FrankaDriver(host, dynamics=0.3, gripper=gripper),
             limits,
             self.camera,
             worker_id="arm-1",
@@ -141,3 +143,59 @@ def test_losing_redis_holds_the_arm_and_the_station_comes_back(harness: Harness)
     assert np.linalg.norm(h.worker.reading.ee_pos - first) < 0.003, "the arm moved without Redis"
     h.server.start()  # an empty Redis: the worker re-registers, its slot free again
     wait_for(lambda: h.r.hexists(POOL.capacity, "arm-1"), 30, "the robot worker registered again")
+
+
+def test_a_frozen_arm_state_is_a_stale_state_fault_and_reset_reconnects(
+    redis_server: RedisServer, tmp_path: object
+) -> None:
+    """franky-sim frozen (SIGSTOP) mid-motion: franky's state keeps the clock of that moment for 1 s
+    (libfranka's UDP timeout) before the connection is lost, so the core's clock check is what tells
+    the operator first (`stale_state`, 500 ms). The station runs without its hand here: with it, the
+    hand's first read under SIGSTOP blocks for 1 s and reports the connection lost before the clock
+    check can trip (`disconnected`: tests/robot/test_franka_sim.py covers that case)."""
+    h = Harness(redis_server, str(tmp_path), gripper=False)
+    stopped = False
+    try:
+        h.attach()
+        until(h, lambda s: s["hold"] is None, "control", p=[0.0, 0.0, 0.0])
+
+        def ramp(k: int) -> list[float]:  # a steady 5 cm/s: franky's motion never finishes meanwhile
+            return [0.0, -0.0025 * k, 0.0]
+
+        k = 0
+        while k < 20 or h.worker.reading is None or h.worker.reading.mode != "move":
+            assert k < 120, "franky's motion never ran"
+            h.drive(0.05, ramp(k))
+            k += 1
+        os.kill(h.sim.pid, signal.SIGSTOP)
+        stopped, stopped_at = True, time.time()
+        for i in range(k, k + 40):
+            h.drive(0.05, ramp(i))
+            if h.worker.core.fault is not None:
+                break
+        fault = h.worker.core.fault
+        assert fault is not None, "no fault within 2 s of the freeze"
+        assert fault["mode"] == "stale_state", fault
+        faulted = until(h, lambda s: s["fault"] is not None, "the fault published")
+        print(f"stale_state shown {faulted['t_applied'] / 1000.0 - stopped_at:.2f} s after SIGSTOP")
+        assert faulted["fault"]["mode"] == "stale_state" and faulted["hold"] == "fault"
+        os.kill(h.sim.pid, signal.SIGCONT)
+        stopped = False
+        h.r.xadd(POOL.control("arm-1"), {"op": "reset", "slot": 0, "session": SESSION})
+        # (the reset ends the episode: its episode_end goes to the same stream)
+        cleared = until(
+            h, lambda s: s.get("fault", 1) is None, "the fault cleared by reset", p=[0.0, 0.0, 0.0]
+        )
+        assert cleared["robot"]["mode"] != "disconnected"
+        start = until(h, lambda s: s.get("hold", 1) is None, "control again", p=[0.0, 0.0, 0.0])
+        moved = until(
+            h,
+            lambda s: s.get("type") == "state" and s["ee"]["p"][2] > start["ee"]["p"][2] + 0.01,
+            "the arm moving on commands again",
+            p=[0.0, 0.0, 0.02],
+        )
+        assert moved["robot"]["time"] != faulted["robot"]["time"]
+    finally:
+        if stopped:
+            os.kill(h.sim.pid, signal.SIGCONT)
+        h.close()
