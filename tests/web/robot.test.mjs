@@ -31,7 +31,12 @@ test("estop and faults say how to recover, ahead of everything", () => {
   const lost = { mode: "disconnected", errors: [], message: "NetworkException: UDP receive: Timeout", recovery_failed: true };
   assert.equal(
     robotControl(robot({ hold: "fault", fault: lost }), OK).text,
-    "fault: NetworkException: UDP receive: Timeout — press Reset (the recovery did not take: press it again)",
+    "fault: the station lost its connection to the arm — press Reset (the recovery did not take: press it again)",
+  );
+  const frozen = { mode: "stale_state", errors: ["stale_state"], message: "the arm's state stopped updating" };
+  assert.equal(
+    robotControl(robot({ hold: "fault", fault: frozen }), OK).text,
+    "fault: the arm stopped answering (its state froze) — press Reset",
   );
 });
 

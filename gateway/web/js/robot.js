@@ -11,6 +11,12 @@ const HELD = {
   link_lost: "the station lost its bus (Redis)",
 };
 
+// Faults an operator cannot read from the driver's own words (the state's `fault.message` keeps them).
+const FAULTS = {
+  stale_state: "the arm stopped answering (its state froze)",
+  disconnected: "the station lost its connection to the arm",
+};
+
 // The control line for `state`; `device` is the simulation's line (session.js controlStatus), kept
 // for a missing device, the cut-off and normal control. States without `hold` are not a robot's.
 export function robotControl(state, device) {
@@ -18,7 +24,7 @@ export function robotControl(state, device) {
   if (state.estop) return { text: "STOPPED: press Reset to resume", alert: true };
   const f = state.fault;
   if (f) {
-    const what = f.errors?.length ? f.errors.join(", ") : f.message || f.mode;
+    const what = FAULTS[f.mode] || (f.errors?.length ? f.errors.join(", ") : f.message || f.mode);
     const again = f.recovery_failed ? " (the recovery did not take: press it again)" : "";
     return { text: `${f.mode === "reflex" ? "reflex" : "fault"}: ${what} — press Reset${again}`, alert: true };
   }
