@@ -200,36 +200,54 @@ class Syncer:
 
     A journal given a syncer marks itself dirty on each write instead of calling fsync; `close()`
     (or `_detach`) under the journal's lock makes sure no fsync ever reaches a closed (or reused)
-    descriptor. `stop()` runs a last round and ends the thread."""
+    descriptor. A journal marked `now` (a new one: its header) is synced at once, alone: the other
+    dirty journals wait for the next round, which comes every `interval_s` whatever the urgent ones
+    do (a 64-slot worker starts an episode every few hundred ms under load, and syncing all 64
+    journals for each cost the fsync thread ~45 mcores, 13 rounds a second instead of one).
+    `stop()` runs a last round and ends the thread."""
 
     def __init__(self, interval_s: float = 1.0) -> None:
         self.interval_s = interval_s
         self._lock = threading.Lock()
         self._dirty: dict[int, Journal] = {}
+        self._urgent: dict[int, Journal] = {}  # marked `now`: synced before the next round
         self._wake = threading.Event()
         self._stopped = False
         self._thread = threading.Thread(target=self._loop, name="journal-fsync", daemon=True)
         self._thread.start()
 
     def mark(self, journal: Journal, now: bool = False) -> None:
-        """The journal has unsynced writes; `now`: sync it in this round rather than the next."""
+        """The journal has unsynced writes; `now`: sync it at once rather than in the next round."""
         with self._lock:
             self._dirty[id(journal)] = journal
+            if now:
+                self._urgent[id(journal)] = journal
         if now:
             self._wake.set()
 
-    def flush(self) -> None:
-        """fsync every dirty journal once (the syncer's round; callable from any thread)."""
+    def flush(self, urgent_only: bool = False) -> None:
+        """fsync every dirty journal once (the syncer's round; callable from any thread), or with
+        `urgent_only` just those marked `now` (a later write marks a journal dirty again)."""
         with self._lock:
-            dirty, self._dirty = self._dirty, {}
-        for journal in dirty.values():
+            if urgent_only:
+                due, self._urgent = self._urgent, {}
+                for key in due:
+                    self._dirty.pop(key, None)
+            else:
+                due, self._dirty, self._urgent = self._dirty, {}, {}
+        for journal in due.values():
             journal._sync()
 
     def _loop(self) -> None:
+        next_round = time.monotonic() + self.interval_s
         while not self._stopped:
-            self._wake.wait(self.interval_s)
+            self._wake.wait(max(0.0, next_round - time.monotonic()))
             self._wake.clear()
-            self.flush()
+            if self._stopped or time.monotonic() >= next_round:
+                self.flush()
+                next_round = time.monotonic() + self.interval_s
+            else:
+                self.flush(urgent_only=True)
 
     def stop(self) -> None:
         self._stopped = True

@@ -83,3 +83,44 @@ def test_closing_journals_while_the_syncer_runs_is_safe(tmp_path: Path) -> None:
     assert syncer._thread.is_alive()  # no EBADF killed the loop
     syncer.stop()
     assert not syncer._thread.is_alive()
+
+
+@pytest.fixture
+def synced_files(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The inode of the file each fsync synced, in order; the real fsync still runs."""
+    inodes: list[int] = []
+    real = os.fsync
+
+    def recording(fd: int) -> None:
+        inodes.append(os.fstat(fd).st_ino)
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", recording)
+    return inodes
+
+
+def test_a_new_journal_is_synced_alone_and_the_others_wait_for_their_round(
+    tmp_path: Path, synced_files: list[int]
+) -> None:
+    """A new journal's header is synced at once without syncing every other dirty journal: on a
+    busy worker episodes start several times a second, each of which synced all 64 journals."""
+    syncer = Syncer(interval_s=0.6)
+    busy = [Journal(tmp_path, session=f"busy{i}", episode_id="e", syncer=syncer) for i in range(4)]
+    assert _wait_for(lambda: len(set(synced_files)) == 4)  # their headers
+    synced_files.clear()
+    started = time.monotonic()
+    for j in busy:
+        j.append_step(action=[1], state=[1])  # dirty, not urgent
+    new = Journal(tmp_path, session="new", episode_id="e", syncer=syncer)
+    assert _wait_for(lambda: new.path.stat().st_ino in synced_files)
+    busy_inodes = {j.path.stat().st_ino for j in busy}
+    if time.monotonic() - started < 0.5:  # before the round: only the new one was synced
+        assert not busy_inodes & set(synced_files), synced_files
+    # New journals keep coming faster than the round: the dirty ones are still synced in it.
+    for i in range(12):
+        Journal(tmp_path, session=f"more{i}", episode_id="e", syncer=syncer).close()
+        time.sleep(0.1)
+    assert busy_inodes <= set(synced_files), "the round was starved by urgent syncs"
+    for j in [*busy, new]:
+        j.close()
+    syncer.stop()
