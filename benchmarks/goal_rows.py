@@ -149,16 +149,30 @@ def table(res: dict[str, Any], base: str) -> str:
     if "row256" in res:
         lines.append(line("256 clients, recording, 10 ms x 5: tick p50 / overruns / e2e p95",
                           "50 ms / 5 % / 150 ms", res["row256"], _row256))
+    failed = res.get("failed", {})
     if "video" in res:
-        base_v, new_v = (res["video"][side]["vectorized"]["sustained"] for side in ("base", "new"))
+        base_v, new_v = (
+            res["video"][side]["vectorized"]["sustained"] if side in res["video"] else "failed"
+            for side in ("base", "new")
+        )
         lines.append(f"| video sessions at 128², clients and gateway on the same cores | >= 12 | "
                      f"{base_v} | {new_v} |")
     if "cost" in res:
-        cost = res["cost"]
-        lines.append(f"| cost vs one process per session | >= 6x | {_ratio(cost['base'])} | "
-                     f"{_ratio(cost['new'])} |")
+        base_c, new_c = (_ratio(res["cost"][side]) if side in res["cost"] else "failed"
+                         for side in ("base", "new"))
+        lines.append(f"| cost vs one process per session | >= 6x | {base_c} | {new_c} |")
+    lines += [f"| ({part}: failed) | | {why[:200]} | |" for part, why in failed.items()]
     lines += ["", "(* physics estimated: this tree's physics CPU per tick; the base has no physics metric)"]
     return "\n".join(lines)
+
+
+def _side(res: dict[str, Any], part: str, label: str, what: str) -> float:
+    """A cost search's number for one side (NaN where that side failed)."""
+    doc = res[part].get(label)
+    if doc is None:
+        return float("nan")
+    value = doc["vectorized"]["sustained"] if what == "sustained" else doc.get("ratio")
+    return float(value) if value is not None else float("nan")
 
 
 def plot(res: dict[str, Any], path: Path, base: str) -> None:
@@ -182,8 +196,8 @@ def plot(res: dict[str, Any], path: Path, base: str) -> None:
             lambda r: r["gateway_mcores_per_client_at_rate"]), 2.5),
         ("row256", "256 clients: tick p50 ms",
          lambda lab: mean(res["row256"], lab, lambda r: r["tick_p50_ms"]), 50),
-        ("video", "video sessions at 128²", lambda lab: res["video"][lab]["vectorized"]["sustained"], 12),
-        ("cost", "cost ratio vs per-session", lambda lab: res["cost"][lab].get("ratio") or float("nan"), 6),
+        ("video", "video sessions at 128²", lambda lab: _side(res, "video", lab, "sustained"), 12),
+        ("cost", "cost ratio vs per-session", lambda lab: _side(res, "cost", lab, "ratio"), 6),
     ]
     panels = [p[1:] for p in panels if p[0] in res]
     fig, axes = plt.subplots(1, len(panels), figsize=(3 * len(panels), 3.2), squeeze=False)
@@ -217,33 +231,57 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="cobalt-base-") as tmp:
         src = export(args.base, Path(tmp))
         sides = [("base", src), ("new", "")]
-        if "64" in parts:
+
+        def attempt(part: str, run: Any) -> None:
+            """Run one part; a failure is kept in the results (and the table) instead of ending the
+            whole half hour, and what ran so far is saved after every part."""
+            try:
+                run()
+            except Exception as exc:
+                res.setdefault("failed", {})[part] = f"{type(exc).__name__}: {exc}"
+                say(f"{part} failed: {type(exc).__name__}: {exc}")
+            (out / "goal_rows.json").write_text(json.dumps(res, indent=1))
+
+        def rows64() -> None:
             res["row64"] = []
             for i in range(args.rounds):
                 for label, source in sides if i % 2 == 0 else sides[::-1]:
                     say(f"row 1-2: 64 recording sessions, {label}, round {i + 1}/{args.rounds}")
                     res["row64"].append(run_row(label, source, **ROW64))
             fill_physics(res["row64"])
-        if "256" in parts:
+
+        def rows256() -> None:
             res["row256"] = []
             for label, source in sides:
                 say(f"row 4: 256 recording sessions at 10 ms x 5, {label}")
                 res["row256"].append(run_row(label, source, physics_timestep=0.01, **ROW256))
-        if "gateway" in parts:
+
+        def gateway() -> None:
             say("row 3: gateway CPU per client (bench_gateway, ~4 min)")
             res["gateway"] = gateway_rows(args.base, out)
-        if "video" in parts:
-            res["video"] = {}
-            for label, source in sides:
-                say(f"row 5: video sessions at 128², {label} (a step search, ~3 min)")
-                res["video"][label] = loadtest_cost(label, source, out, "--video", "--baseline", "none",
-                                                    "--max-sessions", "32")
-        if "cost" in parts:
-            res["cost"] = {}
-            for label, source in sides:
-                say(f"row 6: vectorized vs per-session, {label} (two step searches, ~5 min)")
-                res["cost"][label] = loadtest_cost(label, source, out, "--baseline", "per-session",
-                                                   "--max-sessions", "128")
+
+        def video(label: str, source: str) -> None:
+            say(f"row 5: video sessions at 128², {label} (a step search, ~3 min)")
+            res.setdefault("video", {})[label] = loadtest_cost(
+                label, source, out, "--video", "--baseline", "none", "--max-sessions", "32"
+            )
+
+        def cost(label: str, source: str) -> None:
+            say(f"row 6: vectorized vs per-session, {label} (two step searches, ~5 min)")
+            res.setdefault("cost", {})[label] = loadtest_cost(
+                label, source, out, "--baseline", "per-session", "--max-sessions", "128"
+            )
+
+        if "64" in parts:
+            attempt("64", rows64)
+        if "256" in parts:
+            attempt("256", rows256)
+        if "gateway" in parts:
+            attempt("gateway", gateway)
+        for label, source in sides if "video" in parts else ():
+            attempt(f"video {label}", lambda: video(label, source))  # noqa: B023 (called at once)
+        for label, source in sides if "cost" in parts else ():
+            attempt(f"cost {label}", lambda: cost(label, source))  # noqa: B023 (called at once)
     res["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     (out / "goal_rows.json").write_text(json.dumps(res, indent=1))
     md = table(res, args.base)
