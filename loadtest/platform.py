@@ -206,15 +206,19 @@ class LocalPlatform:
         while time.monotonic() < deadline:
             dead = self.dead()
             if dead:
+                # The logs go with the temp dir (stop): say what the dead ones wrote last.
+                tails = [f"--- {s.name}: {_tail(s.log)}" for s in self.services if s.proc.poll() is not None]
                 self.stop()
-                raise SystemExit(f"{what}: {', '.join(dead)} exited (logs in {self.tmpdir})")
+                raise PlatformStartError(f"{what}: {', '.join(dead)} exited\n" + "\n".join(tails))
             try:
                 if check():  # type: ignore[operator]
                     return
             except (redis.RedisError, OSError):
                 pass
             time.sleep(0.1)
-        raise SystemExit(f"{what} within {timeout:.0f} s (logs in {self.tmpdir})")
+        tails = [f"--- {s.name}: {_tail(s.log, 2)}" for s in self.services]
+        self.stop()
+        raise PlatformStartError(f"{what} within {timeout:.0f} s\n" + "\n".join(tails))
 
     def by_prefix(self, prefix: str) -> list[Service]:
         return [s for s in self.services if s.name.startswith(prefix)]
@@ -287,6 +291,20 @@ class LocalPlatform:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+class PlatformStartError(SystemExit):
+    """The local platform could not start (a process exited, or it was not ready in time). A
+    SystemExit, so the CLI ends with its message; a step search catches it as a failed step (e.g.
+    the per-session baseline running out of memory at its next count)."""
+
+
+def _tail(log: Path | None, lines: int = 6) -> str:
+    try:
+        text = log.read_text(errors="replace") if log is not None else ""
+    except OSError:
+        return "(no log)"
+    return " | ".join(text.strip().splitlines()[-lines:]) or "(empty log)"
 
 
 def _pings(r: redis.Redis) -> bool:

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from loadtest import model, report
+from loadtest.platform import PlatformStartError
 from loadtest.report import Criterion, meets
 from loadtest.runner import RunOptions, run_load
 
@@ -97,7 +98,15 @@ def search(
     steps = []
     while (n := s.next()) is not None:
         print(f"cost/{name}: {n} sessions", flush=True)
-        doc = run_load(make(n))
+        try:
+            doc = run_load(make(n))
+        except PlatformStartError as exc:  # e.g. n worker processes do not fit in memory: not sustained
+            why = f"the platform did not start: {str(exc).splitlines()[0]}"
+            print(f"cost/{name}: {n} sessions: {exc}", flush=True)
+            s.record(n, False)
+            steps.append({"sessions": n, "ok": False, "why": why, "error": str(exc), "tick_p50_ms": None,
+                          "overrun_fraction": None, "e2e_p95_ms": None, "warnings": []})
+            continue
         report.write(out / f"cost-{name}", f"run-{n}", doc, report.run_markdown(doc))
         ok, why = meets(doc, c)
         s.record(n, ok)

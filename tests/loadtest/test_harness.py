@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import os
 import signal
+from pathlib import Path
 
 import pytest
 
 from loadtest import report
-from loadtest.platform import LocalPlatform
+from loadtest.platform import LocalPlatform, PlatformStartError
+from loadtest.report import Criterion
 from loadtest.runner import RunOptions, run_load
+from loadtest.scenarios import StepSearch, search
 
 CLIENTS = int(os.environ.get("LOADTEST_TEST_CLIENTS", "16"))
 pytestmark = pytest.mark.timeout(180)
@@ -55,3 +58,25 @@ def test_slowed_worker_shows_as_overruns() -> None:
     assert w["overrun_fraction"] > 0.05
     md = report.run_markdown(doc)
     assert f"/ {w['overruns']:.0f} (" in md
+
+
+def test_a_step_whose_platform_cannot_start_is_a_failed_step_not_the_end_of_a_search(tmp_path: Path) -> None:
+    """`loadtest cost` steps up until a count fails; a count at which the platform does not even start
+    (e.g. a per-session baseline's worker exiting at start-up at its next count of processes; here a worker
+    that exits at start-up: a task no worker serves) is that failure, with the dead worker's last log
+    lines, and the search still reports the best count that ran."""
+    def make(n: int) -> RunOptions:
+        task = "lift" if n == 2 else "no_such_task"
+        return RunOptions(clients=n, task=task, duration=3.0, slots=n, progress=False, seed=7)
+
+    with pytest.raises(PlatformStartError) as err:  # what the CLI shows for such a run on its own
+        run_load(make(3))
+    assert "worker-0 (exit" in str(err.value) and "no_such_task" in str(err.value), err.value
+    res = search(make, StepSearch(start=2, maximum=4), Criterion(), tmp_path, "t")
+    ran = [s for s in res["steps"] if s["sessions"] == 2]
+    assert ran and ran[0]["tick_p50_ms"] is not None, res  # it ran; its verdict is the machine's
+    others = [s for s in res["steps"] if s["sessions"] != 2]  # 4 after a pass, 1 after a fail
+    assert others and res["sustained"] in (0, 2), res
+    for step in others:
+        assert not step["ok"] and step["why"].startswith("the platform did not start: "), step
+        assert "no_such_task" in step["error"], step
