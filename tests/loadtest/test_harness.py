@@ -62,9 +62,9 @@ def test_slowed_worker_shows_as_overruns() -> None:
 
 def test_a_step_whose_platform_cannot_start_is_a_failed_step_not_the_end_of_a_search(tmp_path: Path) -> None:
     """`loadtest cost` steps up until a count fails; a count at which the platform does not even start
-    (e.g. a per-session baseline's worker exiting at start-up at its next count of processes; here a worker
-    that exits at start-up: a task no worker serves) is that failure, with the dead worker's last log
-    lines, and the search still reports the best count that ran."""
+    (a per-session baseline lost a worker at start-up at 30-36 processes; here the worker exits at
+    once: a task no worker serves) is that failure, with the dead worker's last log lines, and the
+    search goes on and reports the best count that ran."""
     def make(n: int) -> RunOptions:
         task = "lift" if n == 2 else "no_such_task"
         return RunOptions(clients=n, task=task, duration=3.0, slots=n, progress=False, seed=7)
