@@ -232,11 +232,11 @@ def main(argv: list[str] | None = None) -> int:
         src = export(args.base, Path(tmp))
         sides = [("base", src), ("new", "")]
 
-        def attempt(part: str, run: Any) -> None:
+        def attempt(part: str, run: Any, *args: str) -> None:
             """Run one part; a failure is kept in the results (and the table) instead of ending the
             whole half hour, and what ran so far is saved after every part."""
             try:
-                run()
+                run(*args)
             except Exception as exc:
                 res.setdefault("failed", {})[part] = f"{type(exc).__name__}: {exc}"
                 say(f"{part} failed: {type(exc).__name__}: {exc}")
@@ -279,9 +279,9 @@ def main(argv: list[str] | None = None) -> int:
         if "gateway" in parts:
             attempt("gateway", gateway)
         for label, source in sides if "video" in parts else ():
-            attempt(f"video {label}", lambda: video(label, source))  # noqa: B023 (called at once)
+            attempt(f"video {label}", video, label, source)
         for label, source in sides if "cost" in parts else ():
-            attempt(f"cost {label}", lambda: cost(label, source))  # noqa: B023 (called at once)
+            attempt(f"cost {label}", cost, label, source)
     res["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     (out / "goal_rows.json").write_text(json.dumps(res, indent=1))
     md = table(res, args.base)

@@ -17,6 +17,7 @@ import time
 import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NoReturn
 
 import redis
 
@@ -206,19 +207,22 @@ class LocalPlatform:
         while time.monotonic() < deadline:
             dead = self.dead()
             if dead:
-                # The logs go with the temp dir (stop): say what the dead ones wrote last.
-                tails = [f"--- {s.name}: {_tail(s.log)}" for s in self.services if s.proc.poll() is not None]
-                self.stop()
-                raise PlatformStartError(f"{what}: {', '.join(dead)} exited\n" + "\n".join(tails))
+                self._start_failed(f"{what}: {', '.join(dead)} exited", dead_only=True)
             try:
                 if check():  # type: ignore[operator]
                     return
             except (redis.RedisError, OSError):
                 pass
             time.sleep(0.1)
-        tails = [f"--- {s.name}: {_tail(s.log, 2)}" for s in self.services]
+        self._start_failed(f"{what} within {timeout:.0f} s", dead_only=False)
+
+    def _start_failed(self, why: str, dead_only: bool) -> NoReturn:
+        """Stop what started and raise, with what the (dead) processes last logged: their logs go
+        with the temp dir."""
+        shown = [s for s in self.services if not dead_only or s.proc.poll() is not None]
+        tails = [f"--- {s.name}: {_tail(s.log, 6 if dead_only else 2)}" for s in shown]
         self.stop()
-        raise PlatformStartError(f"{what} within {timeout:.0f} s\n" + "\n".join(tails))
+        raise PlatformStartError(why + "\n" + "\n".join(tails))
 
     def by_prefix(self, prefix: str) -> list[Service]:
         return [s for s in self.services if s.name.startswith(prefix)]
