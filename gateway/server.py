@@ -54,6 +54,7 @@ from gateway.effects import (
     UndoClaim,
 )
 from gateway.gating import load_policy
+from gateway.inline import InlineConnection
 from gateway.routes import Health, Routes
 from protocol import survey
 from protocol.bus import connect_async
@@ -153,8 +154,16 @@ class Gateway:
         for effect in effects:
             await self.apply(conn, effect)
 
-    async def apply(self, conn: Conn, effect: Effect) -> None:
-        session = conn.session
+    def apply_now(self, conn: Conn, effects: list[Effect]) -> list[Effect]:
+        """Carry out the leading effects that need nothing awaited; returns the rest, from the first
+        that does (for the connection's task: gateway.connections)."""
+        for i, effect in enumerate(effects):
+            if not self._apply_sync(conn, effect):
+                return effects[i:]
+        return []
+
+    def _apply_sync(self, conn: Conn, effect: Effect) -> bool:
+        """Carry out `effect` if it needs nothing awaited (True), else leave it (False)."""
         if isinstance(effect, Send):
             code = effect.error_code
             if code is not None:
@@ -162,10 +171,24 @@ class Gateway:
             conn.push(_encode(effect.msg), vital=effect.vital)
         elif isinstance(effect, StoreCommand):
             self.bus.store(conn, effect.command, effect.arm)
-        elif isinstance(effect, ClaimSlot):
-            await self.bus.claim(conn, effect)
         elif isinstance(effect, Assignment):
             self.bus.assigned(conn, effect.task, effect.region)
+        elif isinstance(effect, FollowState):
+            self.bus.follow(conn)
+        elif isinstance(effect, ReportLatency):
+            for kind, value in (("command_rtt", effect.rtt_ms), ("frame", effect.frame_ms)):
+                if value is not None:
+                    metrics.LATENCY.labels(effect.task, effect.region, kind).observe(value / 1000.0)
+        else:
+            return False
+        return True
+
+    async def apply(self, conn: Conn, effect: Effect) -> None:
+        if self._apply_sync(conn, effect):
+            return
+        session = conn.session
+        if isinstance(effect, ClaimSlot):
+            await self.bus.claim(conn, effect)
         elif isinstance(effect, UndoClaim):
             await self.bus.undo_claim(conn)
         elif isinstance(effect, Control):
@@ -189,8 +212,6 @@ class Gateway:
             await self.bus.members_changed(conn.pool, effect.session)
         elif isinstance(effect, ClearCommands):
             await self.bus.clear_commands(conn.pool, effect.session, effect.arms)
-        elif isinstance(effect, FollowState):
-            self.bus.follow(conn)
         elif isinstance(effect, RefreshCatalog):
             await self.bus.refresh_for(conn)
         elif isinstance(effect, StartVideo):
@@ -198,10 +219,6 @@ class Gateway:
         elif isinstance(effect, StopVideo):
             if self.media is not None:
                 await self.media.stop(effect.session)
-        elif isinstance(effect, ReportLatency):
-            for kind, value in (("command_rtt", effect.rtt_ms), ("frame", effect.frame_ms)):
-                if value is not None:
-                    metrics.LATENCY.labels(effect.task, effect.region, kind).observe(value / 1000.0)
         elif isinstance(effect, LoadProfile):
             raw = await self.redis.hgetall(user_profile(effect.user))
             await self.apply_all(conn, session.profile_loaded(decode_profile(raw)))
@@ -261,6 +278,7 @@ async def run(
         port,
         process_request=gateway.routes.process_request,
         compression=None,
+        create_connection=InlineConnection,
         max_size=MAX_FRAME_BYTES,
         write_limit=SEND_BUFFER_BYTES,
         ping_interval=20,
