@@ -2,11 +2,11 @@
 
 websockets' stock path queues every data frame in an `Assembler` and wakes the handler task, whose
 `recv()` takes it off again and decodes text frames to `str`: per command that is a task wake, a
-loop turn and a decode before the gateway even looks at it (~15 µs of ~60 on this machine, paced
-like real clients: docs/benchmarks.md). Here the frame goes, in the same protocol callback that
-parsed it, to `on_message(data: bytes)`: text and binary alike as the bytes that came (the session
-core decodes them with msgspec, which checks UTF-8 and answers a bad one with a typed error instead
-of websockets' 1007 close), fragments joined first (websockets' protocol already bounds a fragmented
+loop turn and a decode before the gateway even looks at it (benchmarks/bench_ws_receive.py measures
+the two paths; docs/benchmarks.md). Here the frame goes, in the same protocol callback that parsed
+it, to `on_message(data: bytes)`: text and binary alike as the bytes that came (the session core
+decodes them with msgspec, which checks UTF-8 and answers a bad one with a typed error instead of
+websockets' 1007 close), fragments joined first (websockets' protocol already bounds a fragmented
 message by `max_size`).
 
 Messages parsed before the handler has installed its callback wait, in order, in a small list of
