@@ -1,10 +1,12 @@
 """The gateway's I/O shell: it wires the session cores to their parts and carries out their effects.
 
-The parts, one concern each: `gateway.routes` (HTTP), `gateway.connections` (the WebSocket loop),
-`gateway.bus` (the Redis side of sessions: claims, releases, command flush, state relay,
-housekeeping), `gateway.conn` (a connection's bounded outbox), `gateway.media` (WebRTC). Every
-client message is built by the session core (`gateway.session`) as a typed struct of
-protocol/messages.py; `apply` only encodes and queues it, and counts every error in one place.
+The parts, one concern each: `gateway.routes` (HTTP), `gateway.connections` (the WebSocket loop;
+`gateway.inline` hands it each message as websockets parses it), `gateway.bus` (the Redis side of
+sessions: claims, releases, command flush, state relay, housekeeping), `gateway.conn` (a
+connection's bounded outbox), `gateway.media` (WebRTC). Every client message is built by the
+session core (`gateway.session`) as a typed struct of protocol/messages.py; `apply` only encodes and
+queues it, and counts every error in one place; `apply_now` carries out, at once, the effects that
+need nothing awaited.
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ from websockets.http11 import Response
 from websockets.uri import parse_uri
 
 from gateway.connections import BACKLOG_HIGH
+from gateway.inline import EARLY_LIMIT
 from gateway.server import run
 from protocol.local import free_port
 from protocol.settings import Settings
@@ -131,4 +132,18 @@ async def test_fragmented_binary_and_bad_utf8_messages(gateway_port: int) -> Non
     client.send(frame({"type": "ping", "t": 9}))
     assert [m.get("t") for m in await client.receive(1)] == [9]
     assert client.closed is None
+    await client.close()
+
+
+async def test_more_messages_in_the_handshake_packet_than_are_held_before_the_handler(
+    gateway_port: int,
+) -> None:
+    n = EARLY_LIMIT + 8  # reading pauses at the limit and must resume once the handler is there
+    client = RawClient(gateway_port)
+    await client.open(frame({"type": "hello"}), *(frame({"type": "ping", "t": i}) for i in range(n)))
+    got = await client.receive(1 + n)
+    assert kinds(got) == ["welcome", *["pong"] * n]
+    assert [m["t"] for m in got[1:]] == list(range(n))
+    client.send(frame({"type": "ping", "t": 99}))
+    assert [m["t"] for m in await client.receive(1)] == [99]
     await client.close()
