@@ -93,10 +93,8 @@ class _Reader:
                 conn.ws.transport.pause_reading()
             self._signal()
             return
-        metrics.MESSAGES.inc()
         try:
-            effects = conn.session.receive(data, time.time() * 1000.0)
-            rest = self.gw.apply_now(conn, effects) if effects else effects
+            rest = self.gw.apply_now(conn, self._receive(data))
         except Exception as exc:  # surfaces in the task, which ends the connection as before
             self.failure = exc
             rest = []
@@ -104,6 +102,10 @@ class _Reader:
             self.backlog.append(rest)
         if rest or self.failure is not None or conn.session.phase is Phase.CLOSED:
             self._signal()
+
+    def _receive(self, data: bytes) -> list[Effect]:
+        metrics.MESSAGES.inc()
+        return self.conn.session.receive(data, time.time() * 1000.0)
 
     def on_lost(self) -> None:
         self.lost = True
@@ -125,10 +127,7 @@ class _Reader:
             if self.backlog:
                 self.busy = True
                 item = self.backlog.popleft()
-                if isinstance(item, bytes):
-                    metrics.MESSAGES.inc()
-                    item = session.receive(item, time.time() * 1000.0)
-                await self._apply(item)
+                await self._apply(self._receive(item) if isinstance(item, bytes) else item)
                 if self.paused and len(self.backlog) <= BACKLOG_LOW:
                     self.paused = False
                     ws.transport.resume_reading()
