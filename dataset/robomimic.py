@@ -2,7 +2,8 @@
 
 Layout (robomimic docs/datasets/overview.md, plus Cobalt's extras, which robomimic ignores):
 
-    data                      attrs: total (Σ num_samples), env_args (JSON {env_name, type, env_kwargs})
+    data                      attrs: total (Σ num_samples), env_args (JSON {env_name, type, env_kwargs}),
+                              next_demo (the N the next appended demo gets)
     data/demo_N               N = 0, 1, 2 … in finish order
         attrs: num_samples, model_file (MJCF XML), model_hash, operator, device, task, region,
                session, episode_id, start_time, end_time, success, interrupted, end_reason,
@@ -74,6 +75,18 @@ def _demo_index(name: str) -> int:
 def sorted_demo_names(data: h5py.Group) -> list[str]:
     """demo_0, demo_1, … in numeric (finish) order, not lexicographic."""
     return sorted((k for k in data if k.startswith("demo_")), key=_demo_index)
+
+
+def next_demo_index(data: h5py.Group) -> int:
+    """The N of the next `demo_N`: `data.attrs['next_demo']`, one name lookup, where it is there and
+    free; otherwise one past the highest demo (a scan of every name: a file written before the
+    attribute, or by another tool that did not keep it). Listing the names on every append made a
+    demo's commit grow with the file (12 -> 26 ms at 4,000 demos: docs/benchmarks.md)."""
+    kept = data.attrs.get("next_demo")
+    if kept is not None and f"demo_{int(kept)}" not in data:
+        return int(kept)
+    names = sorted_demo_names(data)
+    return _demo_index(names[-1]) + 1 if names else 0
 
 
 def _attr_value(v: Any) -> Any:
@@ -152,20 +165,26 @@ class DemoFileWriter:
             data.attrs["env_args"] = json.dumps(self.env_args)
         return f
 
+    def _append(self, data: h5py.Group, episode: Episode) -> str:
+        """Write `episode` as the next demo, keep `total` and `next_demo`; returns its name."""
+        index = next_demo_index(data)
+        name = f"demo_{index}"
+        _write_demo(data, name, episode, self.compression)
+        data.attrs["total"] = int(data.attrs.get("total", 0)) + episode.num_samples
+        data.attrs["next_demo"] = index + 1
+        return name
+
     def append_demo(self, episode: Episode, *, dedupe: bool = False) -> str:
         """Write `episode` as the next `demo_N` and return its name. With `dedupe`, an existing demo
         with the same `episode_id` is kept and its name returned (journal recovery after a crash
         between writing the demo and deleting the journal)."""
         with file_lock(self.path, exclusive=True), self._open() as f:
             data = f["data"]
-            names = sorted_demo_names(data)
-            if dedupe:
-                for nm in names:
+            if dedupe:  # recovery only (a sweep's journals): reads every demo's id
+                for nm in sorted_demo_names(data):
                     if _attr_value(data[nm].attrs.get("episode_id", "")) == episode.episode_id:
                         return nm
-            name = f"demo_{_demo_index(names[-1]) + 1 if names else 0}"
-            _write_demo(data, name, episode, self.compression)
-            data.attrs["total"] = int(data.attrs.get("total", 0)) + episode.num_samples
+            name = self._append(data, episode)
             f.flush()
             return name
 
@@ -178,16 +197,11 @@ class DemoFileWriter:
             data = f["data"]
             names = sorted_demo_names(data)
             seen = {_attr_value(data[nm].attrs.get("episode_id", "")) for nm in names}
-            nxt = _demo_index(names[-1]) + 1 if names else 0
             for ep in episodes:
                 if ep.episode_id in seen:
                     continue
-                name = f"demo_{nxt}"
-                _write_demo(data, name, ep, self.compression)
-                data.attrs["total"] = int(data.attrs.get("total", 0)) + ep.num_samples
+                out.append(self._append(data, ep))
                 seen.add(ep.episode_id)
-                nxt += 1
-                out.append(name)
                 f.flush()
         return out
 

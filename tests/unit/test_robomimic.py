@@ -116,6 +116,45 @@ def test_dedupe_by_episode_id(tmp_path: Path) -> None:
     assert len(read_demo_infos(path)) == 1
 
 
+def test_demo_names_continue_from_a_file_written_without_next_demo(tmp_path: Path) -> None:
+    """Files from before `next_demo` (or from a tool that does not keep it) get the next name after
+    their highest demo, and keep it from then on."""
+    path = tmp_path / "demos.hdf5"
+    w = DemoFileWriter(path, ENV)
+    for i in range(3):
+        w.append_demo(synthetic_episode(3, i, image=False))
+    with h5py.File(path, "a") as f:
+        del f["data"].attrs["next_demo"]
+        del f["data"]["demo_1"]  # a gap: numbering follows the highest name, not the count
+    assert w.append_demo(synthetic_episode(3, 5, image=False)) == "demo_3"
+    with h5py.File(path, "r") as f:
+        assert f["data"].attrs["next_demo"] == 4
+
+
+def test_a_demo_added_by_another_tool_is_never_overwritten(tmp_path: Path) -> None:
+    path = tmp_path / "demos.hdf5"
+    w = DemoFileWriter(path, ENV)
+    w.append_demo(synthetic_episode(3, 0, image=False, operator="first"))
+    with h5py.File(path, "a") as f:  # e.g. a merge script that copies a demo in and leaves next_demo
+        f.copy(f["data/demo_0"], f["data"], name="demo_1")
+        f.copy(f["data/demo_0"], f["data"], name="demo_2")
+    assert w.append_demo(synthetic_episode(3, 1, image=False, operator="mine")) == "demo_3"
+    assert [d.attrs["operator"] for d in read_demo_infos(path)] == ["first"] * 3 + ["mine"]
+
+
+def test_a_deleted_demos_name_is_not_given_to_the_next_demo(tmp_path: Path) -> None:
+    """A mask written before the deletion still names demo_1: it must not come to mean another demo."""
+    path = tmp_path / "demos.hdf5"
+    w = DemoFileWriter(path, ENV)
+    w.append_demo(synthetic_episode(3, 0, image=False))
+    w.append_demo(synthetic_episode(3, 1, image=False))
+    write_mask(path, "kept", ["demo_1"])
+    with h5py.File(path, "a") as f:
+        del f["data"]["demo_1"]
+    assert w.append_demo(synthetic_episode(3, 2, image=False)) == "demo_2"
+    assert w.append_new([synthetic_episode(3, 3, image=False, episode_id="pulled")]) == ["demo_3"]
+
+
 def _append_many(path: str, worker: int, count: int) -> None:
     w = DemoFileWriter(path, ENV)
     for i in range(count):
