@@ -500,7 +500,13 @@ def _try_lock(path: Path) -> int | None:
 
 
 def commit_journal(
-    path: Path, fd: int, writer: DemoFileWriter, metrics_fn: MetricsFn | None, *, dedupe: bool = False
+    path: Path,
+    fd: int,
+    writer: DemoFileWriter,
+    metrics_fn: MetricsFn | None,
+    *,
+    dedupe: bool = False,
+    known: Mapping[str, str] | None = None,
 ) -> tuple[str | None, dict[str, float]]:
     """Turn the journal at `path` into a demo, delete it, then close `fd` (the descriptor holding its
     lock, even on failure); returns the demo name (None for an episode without steps) and its
@@ -516,7 +522,7 @@ def commit_journal(
             ep = with_metrics(ep, metrics_fn)
             ep.metrics.update(extra)
             metrics = dict(ep.metrics)
-            name = writer.append_demo(ep, dedupe=dedupe)
+            name = writer.append_demo(ep, dedupe=dedupe, known=known)
         path.unlink()
         return name, metrics
     finally:
@@ -543,6 +549,9 @@ def finish_episode(
     return commit_journal(path, journal._detach(), writer, metrics_fn)[0]
 
 
+SWEEP_BATCH = 256  # journals a sweep holds locked at once (each is an open descriptor)
+
+
 def finalize_journals(
     directory: str | os.PathLike,
     writer: DemoFileWriter,
@@ -552,21 +561,31 @@ def finalize_journals(
 
     Journals without an end frame become demos with `interrupted=True`; journals with one (the
     process died after `finish`) become normal demos. Journals still locked by a live writer are
-    skipped. Deduplication by `episode_id` makes a rerun after a crash mid-finalize safe. A journal
-    whose sink fails stays, the others are still tried, and JournalCommitError reports the failures."""
-    names = []
+    skipped. Deduplication by `episode_id` makes a rerun after a crash mid-finalize safe: the ids
+    already in the sink are read once for a batch of up to `SWEEP_BATCH` journals, after the batch
+    is locked (no commit of them can land after the read), not once per journal (a second per
+    journal in a file of 8,000 demos, with the file's lock held). A journal whose sink fails stays,
+    the others are still tried, and JournalCommitError reports the failures."""
+    names: list[str] = []
     failed: list[tuple[Path, Exception]] = []
-    for path in sorted(Path(directory).glob(f"*{SUFFIX}")):
-        fd = _try_lock(path)
-        if fd is None:
-            continue
+    paths = sorted(Path(directory).glob(f"*{SUFFIX}"))
+    for start in range(0, len(paths), SWEEP_BATCH):
+        locked = [(p, fd) for p in paths[start : start + SWEEP_BATCH] if (fd := _try_lock(p)) is not None]
         try:
-            name, _ = commit_journal(path, fd, writer, metrics_fn, dedupe=True)
-        except Exception as exc:  # e.g. the store is down: keep this journal, try the others
-            failed.append((path, exc))
+            known = writer.episode_names() if locked else None
+        except Exception as exc:  # e.g. an unreadable file: keep the batch's journals
+            for path, fd in locked:
+                os.close(fd)
+                failed.append((path, exc))
             continue
-        if name is not None:
-            names.append(name)
+        for path, fd in locked:
+            try:
+                name, _ = commit_journal(path, fd, writer, metrics_fn, dedupe=True, known=known)
+            except Exception as exc:  # e.g. the store is down: keep this journal, try the others
+                failed.append((path, exc))
+                continue
+            if name is not None:
+                names.append(name)
     if failed:
         path, exc = failed[0]
         raise JournalCommitError(

@@ -89,6 +89,23 @@ def next_demo_index(data: h5py.Group) -> int:
     return _demo_index(names[-1]) + 1 if names else 0
 
 
+def _demo_of(data: h5py.Group, episode_id: str, known: Mapping[str, str] | None) -> str | None:
+    """The demo holding `episode_id`: the one `known` names, checked (a demo deleted since is not
+    there), or, without `known`, the first of every demo whose id matches."""
+    if known is None:
+        candidates = sorted_demo_names(data)
+    else:
+        candidates = [known[episode_id]] if episode_id in known else []
+    for name in candidates:
+        if name in data and _attr_value(data[name].attrs.get("episode_id", "")) == episode_id:
+            return name
+    return None
+
+
+def _episode_names(data: h5py.Group) -> dict[str, str]:
+    return {str(_attr_value(data[nm].attrs.get("episode_id", ""))): nm for nm in sorted_demo_names(data)}
+
+
 def _attr_value(v: Any) -> Any:
     if isinstance(v, bytes):
         return v.decode("utf-8")
@@ -174,19 +191,28 @@ class DemoFileWriter:
         data.attrs["next_demo"] = index + 1
         return name
 
-    def append_demo(self, episode: Episode, *, dedupe: bool = False) -> str:
+    def append_demo(
+        self, episode: Episode, *, dedupe: bool = False, known: Mapping[str, str] | None = None
+    ) -> str:
         """Write `episode` as the next `demo_N` and return its name. With `dedupe`, an existing demo
         with the same `episode_id` is kept and its name returned (journal recovery after a crash
-        between writing the demo and deleting the journal)."""
+        between writing the demo and deleting the journal): looked up in `known` (`episode_names()`,
+        read by a sweep once for all its journals) where given, else by reading every demo's id."""
         with file_lock(self.path, exclusive=True), self._open() as f:
             data = f["data"]
-            if dedupe:  # recovery only (a sweep's journals): reads every demo's id
-                for nm in sorted_demo_names(data):
-                    if _attr_value(data[nm].attrs.get("episode_id", "")) == episode.episode_id:
-                        return nm
+            existing = _demo_of(data, episode.episode_id, known) if dedupe else None
+            if existing is not None:
+                return existing
             name = self._append(data, episode)
             f.flush()
             return name
+
+    def episode_names(self) -> dict[str, str]:
+        """Demo names by episode id (reads every demo's attributes: ~0.1 ms a demo)."""
+        if not self.path.exists():
+            return {}
+        with open_dataset(self.path) as f:
+            return _episode_names(f["data"]) if "data" in f else {}
 
     def append_new(self, episodes: Iterable[Episode]) -> list[str]:
         """Append, in order, the episodes whose `episode_id` the file does not hold yet, in one open
@@ -195,8 +221,7 @@ class DemoFileWriter:
         out: list[str] = []
         with file_lock(self.path, exclusive=True), self._open() as f:
             data = f["data"]
-            names = sorted_demo_names(data)
-            seen = {_attr_value(data[nm].attrs.get("episode_id", "")) for nm in names}
+            seen = set(_episode_names(data))
             for ep in episodes:
                 if ep.episode_id in seen:
                     continue

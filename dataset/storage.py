@@ -200,9 +200,15 @@ class EpisodeStore:
         self._put(self._path(key), episode_bytes(ep, self.env_args))
         return key
 
-    def append_demo(self, episode: Episode, *, dedupe: bool = False) -> str:
+    def append_demo(
+        self, episode: Episode, *, dedupe: bool = False, known: Mapping[str, str] | None = None
+    ) -> str:
         """`DemoFileWriter`'s interface: storing is idempotent, so `dedupe` needs no work here."""
         return self.put(episode)
+
+    def episode_names(self) -> None:
+        """`DemoFileWriter`'s interface: nothing to read ahead (an episode's key names it)."""
+        return None
 
 
 # ---------------------------------------------------------------- reading and pulling

@@ -10,10 +10,11 @@ import textwrap
 import time
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 
-from dataset.journal import Journal, finalize_journals, finish_episode, read_journal
+from dataset.journal import Journal, JournalCommitError, finalize_journals, finish_episode, read_journal
 from dataset.robomimic import DemoFileWriter, make_env_args, read_demo_infos, read_demos
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -126,3 +127,49 @@ def test_crash_between_demo_write_and_unlink_is_not_duplicated(tmp_path: Path) -
     writer.append_demo(ep)  # ...and the process dies before deleting the journal
     assert finalize_journals(tmp_path, writer) == ["demo_0"]
     assert len(read_demo_infos(writer.path)) == 1 and not path.exists()
+
+
+def _leftover(directory: Path, episode_id: str) -> Path:
+    j = Journal(directory, session="s", episode_id=episode_id)
+    j.append_step(action=[1], state=[1])
+    return j.finish(success=True, end_time=1.0)  # the writer died before committing it
+
+
+def test_a_sweep_in_batches_commits_each_journal_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Journals whose demo already landed (a crash before the unlink) are not written again, whether
+    they are in the first batch of a sweep or a later one; the others all become demos."""
+    monkeypatch.setattr("dataset.journal.SWEEP_BATCH", 2)
+    writer = DemoFileWriter(tmp_path / "demos.hdf5", ENV)
+    jdir = tmp_path / "j"
+    paths = [_leftover(jdir, f"ep{i}") for i in range(5)]
+    for i in (1, 4):  # in batch 1 and batch 3 (sorted by name)
+        writer.append_demo(read_journal(paths[i])[0])
+    assert sorted(finalize_journals(jdir, writer)) == ["demo_0", "demo_1", "demo_2", "demo_3", "demo_4"]
+    ids = [d.attrs["episode_id"] for d in read_demo_infos(writer.path)]
+    assert sorted(ids) == [f"ep{i}" for i in range(5)] and not list(jdir.glob("*.journal"))
+
+
+def test_a_deleted_demo_is_written_again_from_its_journal(tmp_path: Path) -> None:
+    """The ids a sweep reads first are checked against the file: a demo deleted from the file while
+    its journal was still around comes back from the journal, not lost."""
+    writer = DemoFileWriter(tmp_path / "demos.hdf5", ENV)
+    path = _leftover(tmp_path / "j", "gone")
+    name = writer.append_demo(read_journal(path)[0])
+    known = writer.episode_names()
+    with h5py.File(writer.path, "a") as f:
+        del f["data"][name]
+    assert writer.append_demo(read_journal(path)[0], dedupe=True, known=known) == "demo_1"
+
+
+def test_an_unreadable_demo_file_keeps_every_journal(tmp_path: Path) -> None:
+    writer = DemoFileWriter(tmp_path / "demos.hdf5", ENV)
+    writer.path.write_bytes(b"not an HDF5 file")
+    jdir = tmp_path / "j"
+    paths = [_leftover(jdir, f"ep{i}") for i in range(3)]
+    with pytest.raises(JournalCommitError, match="3 journal"):
+        finalize_journals(jdir, writer)
+    assert all(p.exists() for p in paths)
+    writer.path.unlink()  # the file is fixed: the next sweep takes them (their locks were let go)
+    assert len(finalize_journals(jdir, writer)) == 3
