@@ -114,27 +114,70 @@ def _attr_value(v: Any) -> Any:
     return v
 
 
+# A demo is ~22 small datasets and ~30 attributes: h5py's high-level calls spent as long in Python
+# (dtype guessing, property lists built per call, an exists-check per attribute) as HDF5 spent
+# writing them. The same objects through h5py's low-level API, with the property list and types made
+# once, take half the time (docs/benchmarks.md); what lands in the file is the same (types, shapes,
+# values, no timestamps), except that small arrays use HDF5's compact layout (data inside the
+# dataset's header, read the same way by every reader).
+_COMPACT_MAX_BYTES = 32 * 1024  # HDF5 allows 64 KiB in a header; room for the rest of it
+_SCALAR = h5py.h5s.create(h5py.h5s.SCALAR)
+_STR = h5py.h5t.py_create(h5py.string_dtype(), logical=True)  # what h5py stores a str attribute as
+
+
+def _dcpl(compact: bool) -> h5py.h5p.PropDCID:
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_obj_track_times(False)  # as h5py's create_dataset: a file's bytes depend on its content only
+    if compact:
+        dcpl.set_layout(h5py.h5d.COMPACT)
+    return dcpl
+
+
+_DCPL = {compact: _dcpl(compact) for compact in (False, True)}
+
+
+def _dataset(parent: h5py.Group, key: str, arr: np.ndarray) -> None:
+    """`parent.create_dataset(key, data=arr)` for a numeric array, in h5py's low-level calls."""
+    arr = np.ascontiguousarray(arr)
+    if arr.dtype.kind not in "biuf":
+        parent.create_dataset(key, data=arr)
+        return
+    dcpl = _DCPL[arr.nbytes <= _COMPACT_MAX_BYTES]
+    tid = h5py.h5t.py_create(arr.dtype, logical=True)
+    dset = h5py.h5d.create(parent.id, key.encode(), tid, h5py.h5s.create_simple(arr.shape), dcpl=dcpl)
+    dset.write(h5py.h5s.ALL, h5py.h5s.ALL, arr)
+
+
+def _set_attrs(group: h5py.Group, attrs: Mapping[str, Any]) -> None:
+    """`group.attrs[k] = v` on a new group: str, int and float in low-level calls (stored as h5py
+    stores them: UTF-8 variable-length string, int64, float64), anything else through h5py."""
+    for key, value in attrs.items():
+        if isinstance(value, str):
+            h5py.h5a.create(group.id, key.encode(), _STR, _SCALAR).write(np.array(value, dtype=_STR.dtype))
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            arr = np.array(value)
+            h5py.h5a.create(group.id, key.encode(), h5py.h5t.py_create(arr.dtype), _SCALAR).write(arr)
+        else:
+            group.attrs[key] = value
+
+
 def _write_demo(data: h5py.Group, name: str, ep: Episode, compression: str | None) -> None:
     if ep.model is not None:
         write_model(data.file, ep.model)
     g = data.create_group(name)
     n = ep.num_samples
-    g.attrs["num_samples"] = n
-    g.attrs["model_file"] = ep.model_file
-    for a in _META_ATTRS:
-        g.attrs[a] = getattr(ep, a)
-    g.attrs["start_time"] = float(ep.start_time)
-    g.attrs["end_time"] = float(ep.end_time)
-    g.attrs["success"] = bool(ep.success)
-    g.attrs["interrupted"] = bool(ep.interrupted)
-    for k, v in ep.metrics.items():
-        g.attrs[METRIC_PREFIX + k] = float(v)
-    for k, v in ep.extra_attrs.items():
-        g.attrs[k] = v
+    _set_attrs(g, {
+        "num_samples": n, "model_file": ep.model_file, **{a: getattr(ep, a) for a in _META_ATTRS},
+        "start_time": float(ep.start_time), "end_time": float(ep.end_time), "success": bool(ep.success),
+        "interrupted": bool(ep.interrupted), **{METRIC_PREFIX + k: float(v) for k, v in ep.metrics.items()},
+        **ep.extra_attrs,
+    })  # fmt: skip
 
     def ds(parent: h5py.Group, key: str, arr: np.ndarray) -> None:
-        big = compression is not None and arr.ndim >= 3
-        parent.create_dataset(key, data=arr, compression=compression if big else None)
+        if compression is not None and arr.ndim >= 3:
+            parent.create_dataset(key, data=arr, compression=compression)
+        else:
+            _dataset(parent, key, arr)
 
     ds(g, "actions", ep.actions)
     ds(g, "states", ep.states)

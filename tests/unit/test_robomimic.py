@@ -93,6 +93,41 @@ def test_round_trip(tmp_path: Path) -> None:
     assert info.num_samples == 6 and info.get("path_length_m") == pytest.approx(ep.metrics["path_length_m"])
 
 
+def test_a_demo_stores_the_types_h5py_would_store(tmp_path: Path) -> None:
+    """The writer makes its attributes and small datasets in h5py's low-level calls: each must hold
+    what `attrs[k] = value` / `create_dataset(k, data=arr)` store for the same Python value, so
+    robomimic (h5py) and every other reader see the file as before."""
+    path = tmp_path / "demos.hdf5"
+    ep = synthetic_episode(6, 3)
+    ep.extra_attrs.update(seed=7, note="ünïcode", flag=True, weights=np.arange(3.0), big=2**40)
+    long = synthetic_episode(700, 4, image=False)  # its states (700 x 6 float64) exceed the compact limit
+    w = DemoFileWriter(path, ENV, compression="gzip")
+    w.append_demo(ep)
+    w.append_demo(long)
+    with h5py.File(path, "r") as f, h5py.File(tmp_path / "reference.hdf5", "w") as ref:
+        g = f["data/demo_0"]
+        assert len(g.attrs) == 14 + len(ep.metrics) + 5  # the fixed ones, the metrics, the extras
+        for key, value in g.attrs.items():
+            assert not isinstance(value, bytes), key  # str is stored as UTF-8 variable-length text
+            ref.attrs[key] = value.item() if isinstance(value, np.generic) else value
+            assert g.attrs.get_id(key).dtype == ref.attrs.get_id(key).dtype, key
+            assert g.attrs.get_id(key).shape == ref.attrs.get_id(key).shape, key
+        assert g.attrs["note"] == "ünïcode" and g.attrs["big"] == 2**40 and g.attrs["flag"] is np.True_
+        np.testing.assert_array_equal(g.attrs["weights"], np.arange(3.0))
+
+        def same_as_source(name: str, obj: object) -> None:
+            if isinstance(obj, h5py.Dataset):
+                ref.create_dataset(name, data=obj[()])
+                assert obj.dtype == ref[name].dtype and obj.shape == ref[name].shape, name
+
+        g.visititems(same_as_source)
+        np.testing.assert_array_equal(g["actions"][()], ep.actions)
+        assert g["states"].id.get_create_plist().get_layout() == h5py.h5d.COMPACT
+        assert g["obs/agentview_image"].compression == "gzip"  # images keep their compression
+        assert f["data/demo_1/states"].id.get_create_plist().get_layout() == h5py.h5d.CONTIGUOUS
+        np.testing.assert_array_equal(f["data/demo_1/states"][()], long.states)
+
+
 def test_mask_is_byte_strings(tmp_path: Path) -> None:
     path = tmp_path / "demos.hdf5"
     w = DemoFileWriter(path, ENV)
