@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import fcntl
 import json
+import logging
 import os
 import re
 import struct
@@ -49,6 +50,8 @@ from numpy.typing import ArrayLike
 from dataset.episode import Episode, MetricsFn, compute_metrics, with_metrics
 from dataset.model import StoredModel
 from dataset.robomimic import DemoFileWriter
+
+log = logging.getLogger("cobalt.dataset.journal")
 
 SUFFIX = ".journal"
 _HDR = struct.Struct("<II")
@@ -236,7 +239,10 @@ class Syncer:
             else:
                 due, self._dirty, self._urgent = self._dirty, {}, {}
         for journal in due.values():
-            journal._sync()
+            try:
+                journal._sync()
+            except OSError as exc:  # a failing disk: say so, keep syncing the others (and later rounds)
+                log.error("fsync of journal %s failed: %s", journal.path.name, exc)
 
     def _loop(self) -> None:
         next_round = time.monotonic() + self.interval_s
@@ -293,7 +299,12 @@ class Journal:
         self._fd_lock = threading.Lock()  # close/_detach vs the syncer's fsync
         self.steps = 0
         self._layout: tuple | None = None  # keys, dtypes and shapes of the last layout frame's step
-        self._write({"kind": "header", **header}, force_sync=self._syncer is None)
+        try:
+            self._write({"kind": "header", **header}, force_sync=self._syncer is None)
+        except OSError:  # e.g. a full disk: no journal (nothing is in it yet), no descriptor kept
+            self.path.unlink(missing_ok=True)
+            self.close()
+            raise
         if self._syncer is not None:
             self._syncer.mark(self, now=True)
 

@@ -66,6 +66,15 @@ groups:
             Episode journals that no live writer holds have stayed for 15 min: finished demos are not
             reaching durable storage (storage unreachable or full). They are safe in the journals; fix
             storage, and the workers' periodic sweep writes them out.
+      - alert: CobaltEpisodesNotRecorded
+        expr: sum by (task, region) (increase(cobalt_worker_recording_failures_total[5m])) > 0
+        labels: {severity: critical}
+        annotations:
+          summary: "{{ $labels.task }}/{{ $labels.region }}: {{ $value | humanize }} episode(s) driven but not recorded in 5 min"
+          description: >-
+            A worker's journal disk refused its writes (full or failing): operators keep driving, and
+            their episodes are not recorded from that step on. Free or grow the journal volume (the data
+            dir's journal/), and check that demos reach storage (CobaltDemosWaitingForUpload).
       - alert: CobaltOperatorReconcileErrors
         expr: sum by (task, region) (increase(cobalt_operator_reconcile_errors_total[5m])) > 0
         for: 10m

@@ -659,6 +659,7 @@ class EpisodeEnd(Struct, frozen=True, tag="episode_end", tag_field="type"):
     kept: bool = True
     operator_success: bool | None = None  # the operator's verdict, when the episode ended with one
     metrics: dict[str, float] = {}
+    error: str | None = None  # why it could not be recorded ("recording_failed: <the disk's error>")
 
 
 state_encoder = msgspec.json.Encoder()

@@ -42,6 +42,11 @@ JOURNALS_WAITING = Gauge(
     "Episode journals in the worker's journal directory that no live writer holds: demos not yet written out",
     ["task", "region"],
 )
+RECORDING_FAILURES = Counter(
+    "cobalt_worker_recording_failures_total",
+    "Episodes the journal disk refused (full or failing): driven on, not recorded from that step on",
+    ["task", "region"],
+)
 # Exposed as cobalt_worker_backend_info{task,region,render,render_device,encoder,engine} 1.
 BACKEND = Info(
     "cobalt_worker_backend",
@@ -53,7 +58,8 @@ BACKEND = Info(
 def prepare(labels: tuple[str, str], journal_dir: Path | None) -> None:
     """Create this worker's series at start (at 0), so rate() and alerts see them before the first event,
     and count waiting journals on each scrape (a directory listing, only when Prometheus asks)."""
-    for metric in (TICK_SECONDS, OVERRUNS, STEP_CPU_SECONDS, SLOTS_USED, VIDEO_BYTES, VIDEO_KEYFRAMES):
+    for metric in (TICK_SECONDS, OVERRUNS, STEP_CPU_SECONDS, SLOTS_USED, VIDEO_BYTES, VIDEO_KEYFRAMES,
+                   RECORDING_FAILURES):  # fmt: skip
         metric.labels(*labels)
     child = JOURNALS_WAITING.labels(*labels)
     if journal_dir is not None:

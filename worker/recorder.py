@@ -8,6 +8,13 @@ to a demo-writing child process (metrics, then the sink: worker/demo_writer.py s
 local robomimic file `<data_dir>/<task>-<run>.hdf5` (`cobalt up`), or, with a storage URL, one object
 per episode in durable storage (`dataset.storage`); either way the journal is deleted only once the
 sink confirmed the episode, and a failed upload leaves it for the next sweep.
+
+A journal the disk refuses (full, or failing: any OSError of its create or of a step's write) ends
+that episode's recording, not the worker: the operator keeps driving, no more steps go to the
+journal, and at the episode's end what it holds is let go for the next sweep (an interrupted demo,
+once the sink has room), or deleted if the episode would not have been kept anyway (discarded,
+idle); the episode's `episode_end` says `kept` false with `error` "recording_failed: ...", and the
+next episode tries a new journal. `cobalt_worker_recording_failures_total` counts such episodes.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from dataset.model import StoredModel
 from dataset.robomimic import make_env_args
 from protocol.backoff import Backoff
 from worker.demo_writer import DemoWriterProcess, Sink
+from worker.metrics import RECORDING_FAILURES
 
 log = logging.getLogger("cobalt.worker.recorder")
 # robot0_eef_quat is xyzw (robosuite); jitter on simulation time (docs/metrics.md).
@@ -58,12 +66,13 @@ DRAIN_S = 120.0  # within the pod's terminationGracePeriodSeconds (300 s)
 
 @dataclass
 class Open:
-    journal: Journal
+    journal: Journal | None  # None: the disk refused to create it
     session: str
     episode: int
     succeeded: bool = False
     moved: bool = False  # the operator commanded motion (dataset.keep decides what is kept)
     gripper0: float | np.ndarray | None = None  # the gripper command of the first step (per arm)
+    error: str = ""  # why the episode is not (or no longer) recorded: the journal's OSError
 
 
 EpisodeDone = Callable[[str, int, dict[str, Any]], None]
@@ -111,6 +120,7 @@ class Recorder:
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="recorder")
         # The journals' periodic fsyncs run on the syncer's thread, never in the tick's record().
         self._syncer = Syncer()
+        self._failing = False  # the last journal the disk was asked for was refused
         self._sweep()
 
     def sweep(self) -> None:
@@ -127,8 +137,8 @@ class Recorder:
             log.info("recovered %d interrupted episode(s) into %s", len(names), self.path)
 
     def start(self, slot: int, session: str, user: str, device: str, episode: int) -> None:
-        self.open[slot] = Open(
-            Journal(
+        try:
+            journal: Journal | None = Journal(
                 self.journal_dir,
                 task=self.task,
                 operator=user,
@@ -140,10 +150,23 @@ class Recorder:
                 start_time=time.time(),
                 extra_attrs={"episode_index": episode, "task_description": self.description},
                 syncer=self._syncer,
-            ),
-            session,
-            episode,
-        )
+            )
+            error = ""
+        except OSError as exc:
+            journal, error = None, self._refused(session, exc)
+        self.open[slot] = Open(journal, session, episode, error=error)
+        if journal is not None and self._failing:
+            self._failing = False
+            log.info("journals can be written again (%s)", self.journal_dir)
+
+    def _refused(self, session: str, exc: OSError) -> str:
+        """The disk refused a journal: count it, log it (once until journals work again)."""
+        RECORDING_FAILURES.labels(self.task, self.region).inc()
+        if not self._failing:
+            self._failing = True
+            log.error("cannot record session %s's episode in %s: %s; teleoperation goes on unrecorded "
+                      "until journals can be written again", session, self.journal_dir, exc)  # fmt: skip
+        return f"recording_failed: {exc.strerror or exc}"
 
     def record(
         self,
@@ -171,24 +194,32 @@ class Recorder:
             if rec.gripper0 is None:
                 rec.gripper0 = float(action[6]) if len(action) <= 7 else np.asarray(action[6::7], dtype=float)
             rec.moved = step_moves(action, rec.gripper0)
-        rec.journal.append_step(
-            action=action,
-            raw_action=raw,
-            state=state,
-            obs=obs,
-            reward=float(success),
-            success=success,
-            client_sent=times[0],
-            gateway_received=times[1],
-            worker_applied=times[2],
-            target=target,
-        )
+        if rec.error or rec.journal is None:
+            return
+        try:
+            rec.journal.append_step(
+                action=action,
+                raw_action=raw,
+                state=state,
+                obs=obs,
+                reward=float(success),
+                success=success,
+                client_sent=times[0],
+                gateway_received=times[1],
+                worker_applied=times[2],
+                target=target,
+            )
+        except OSError as exc:  # the steps so far stay in the journal (finish says what becomes of them)
+            rec.error = self._refused(rec.session, exc)
 
     def event(self, slot: int, **fields: str) -> None:
         """An episode event of the slot's open episode (pair/unpair), journaled between its steps."""
         rec = self.open[slot]
-        if rec is not None:
-            rec.journal.append_event(time=time.time(), **fields)
+        if rec is not None and rec.journal is not None and not rec.error:
+            try:
+                rec.journal.append_event(time=time.time(), **fields)
+            except OSError as exc:
+                rec.error = self._refused(rec.session, exc)
 
     def finish(self, slot: int, reason: str, operator_success: str = "") -> Future[str | None] | None:
         """Close the slot's episode; the demo is written (or the episode dropped) in the background."""
@@ -197,16 +228,30 @@ class Recorder:
             return None
         if not keep_episode(reason, rec.moved):
             return self._pool.submit(self._drop, rec, reason)
+        if rec.error:
+            return self._pool.submit(self._let_go, rec, reason)
         extra = {"operator_success": float(operator_success == "1")} if operator_success else {}
         return self._pool.submit(self._commit, rec, reason, time.time(), extra)
 
     def _drop(self, rec: Open, reason: str) -> None:
         """A discarded or idle episode: its journal goes (unlinked while still locked, so a sweep in
         another process never turns it into a demo), and the operator is told it was not kept."""
-        try:
-            rec.journal.path.unlink(missing_ok=True)
-        finally:
+        if rec.journal is not None:
+            try:
+                rec.journal.path.unlink(missing_ok=True)
+            finally:
+                rec.journal.close()
+        self._tell(rec, reason)
+
+    def _let_go(self, rec: Open, reason: str) -> None:
+        """An episode the disk stopped recording: the steps its journal holds are left to the sweep
+        (an interrupted demo once the sink has room; the end frame would not fit either)."""
+        if rec.journal is not None:
             rec.journal.close()
+        self._tell(rec, reason)
+
+    def _tell(self, rec: Open, reason: str) -> None:
+        """Tell the operator an episode is no demo (dropped, or not recorded: `error` says why)."""
         if self.on_episode is not None:
             summary = {
                 "demo": None,
@@ -215,10 +260,12 @@ class Recorder:
                 "success": rec.succeeded,
                 "operator_success": None,
                 "metrics": {},
+                **({"error": rec.error} if rec.error else {}),
             }
             self.on_episode(rec.session, rec.episode, summary)
 
     def _commit(self, rec: Open, reason: str, end_time: float, extra: dict[str, float]) -> str | None:
+        assert rec.journal is not None
         try:
             # The end frame carries `extra`: it survives a failed upload or a crash. The journal's
             # lock stays held (fd) from the end frame through the commit: no sweep takes it between.

@@ -132,6 +132,24 @@ tests:
               summary: "gateway gw-a cannot reach Redis"
               description: "Without the bus no session is assigned and no command reaches a worker. Check the Redis pod and the network policy."
 
+  - name: episodes driven but not recorded (the journal disk refused them)
+    interval: 1m
+    input_series:
+      # local: two workers' disks filled at minute 3 (3 episodes refused); eu: none refused.
+      - {series: 'cobalt_worker_recording_failures_total{task="lift", region="local", instance="w1"}', values: 0 0 0 2 2 2 2 2 2 2 2 2 2 2 2}
+      - {series: 'cobalt_worker_recording_failures_total{task="lift", region="local", instance="w2"}', values: 0 0 0 1 1 1 1 1 1 1 1 1 1 1 1}
+      - {series: 'cobalt_worker_recording_failures_total{task="lift", region="eu", instance="w3"}', values: 0x14}
+    alert_rule_test:
+      - {eval_time: 2m, alertname: CobaltEpisodesNotRecorded, exp_alerts: []}
+      - eval_time: 4m
+        alertname: CobaltEpisodesNotRecorded
+        exp_alerts:
+          - exp_labels: {severity: critical, task: lift, region: local}
+            exp_annotations:
+              summary: "lift/local: 3 episode(s) driven but not recorded in 5 min"
+              description: "A worker's journal disk refused its writes (full or failing): operators keep driving, and their episodes are not recorded from that step on. Free or grow the journal volume (the data dir's journal/), and check that demos reach storage (CobaltDemosWaitingForUpload)."
+      - {eval_time: 14m, alertname: CobaltEpisodesNotRecorded, exp_alerts: []}
+
   - name: finished demos waiting to be written out for 15 min
     interval: 1m
     input_series:

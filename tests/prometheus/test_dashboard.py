@@ -37,6 +37,7 @@ import pytest
 
 from cobalt.promstack import PromStack
 from loadtest.stats import histogram_quantile
+from tests.prometheus.test_rules import alerts
 
 ROOT = Path(__file__).resolve().parents[2]
 DASHBOARD = ROOT / "charts" / "cobalt" / "files" / "dashboard.json"
@@ -169,7 +170,7 @@ LOAD_ALERTS = {"CobaltWorkerTickOverruns", "CobaltCommandLatencyHigh"}  # depend
 
 def test_rules_evaluate_and_none_is_even_pending_after_a_healthy_run(stack: PromStack) -> None:
     rules = [r for g in stack.rules for r in g["rules"]]  # type: ignore[attr-defined]
-    assert len(rules) == 8 and all(r["health"] == "ok" for r in rules), rules
+    assert len(rules) == len(alerts()) and all(r["health"] == "ok" for r in rules), rules
     active = [a["labels"]["alertname"] for a in stack.alerts]  # type: ignore[attr-defined]
     assert not set(active) - LOAD_ALERTS, active
 

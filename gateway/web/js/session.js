@@ -38,6 +38,7 @@ export function episodeSummary(m) {
   const f = (x, d = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(d) : "–");
   const verdict = m.operator_success == null ? "" : `, you said ${m.operator_success ? "success" : "failure"}`;
   const sim = `simulator: ${m.success ? "success" : "no success"}`;
+  if (m.error) return `episode ${m.episode} NOT RECORDED (${m.error}): the platform could not save it`;
   if (!m.kept) return `episode ${m.episode} not saved (${m.reason}${m.reason === "discard" ? "" : ": no motion"})`;
   return `episode ${m.episode} saved as ${m.demo} (${m.reason}; ${sim}${verdict}): path ${f(q.path_length_m)} m, ` +
     `time ${f(q.duration_s, 1)} s, jitter ${f(q.jitter_trans_mps2, 1)} m/s², latency ${f(1000 * q.latency_mean_s, 0)} ms`;
