@@ -81,7 +81,7 @@ def next_demo_index(data: h5py.Group) -> int:
     """The N of the next `demo_N`: `data.attrs['next_demo']`, one name lookup, where it is there and
     free; otherwise one past the highest demo (a scan of every name: a file written before the
     attribute, or by another tool that did not keep it). Listing the names on every append made a
-    demo's commit grow with the file (12 -> 26 ms at 4,000 demos: docs/benchmarks.md)."""
+    demo's commit grow with the file (docs/benchmarks.md)."""
     kept = data.attrs.get("next_demo")
     if kept is not None and f"demo_{int(kept)}" not in data:
         return int(kept)
@@ -138,7 +138,7 @@ _DCPL = {compact: _dcpl(compact) for compact in (False, True)}
 
 def _dataset(parent: h5py.Group, key: str, arr: np.ndarray) -> None:
     """`parent.create_dataset(key, data=arr)` for a numeric array, in h5py's low-level calls."""
-    arr = np.ascontiguousarray(arr)
+    arr = np.asarray(arr, order="C")  # as h5py does (a 0-d array stays a scalar dataset)
     if arr.dtype.kind not in "biuf":
         parent.create_dataset(key, data=arr)
         return
@@ -251,7 +251,7 @@ class DemoFileWriter:
             return name
 
     def episode_names(self) -> dict[str, str]:
-        """Demo names by episode id (reads every demo's attributes: ~0.1 ms a demo)."""
+        """Demo names by episode id (opens every demo: a sweep reads them once, not per journal)."""
         if not self.path.exists():
             return {}
         with open_dataset(self.path) as f:
