@@ -90,16 +90,12 @@ def next_demo_index(data: h5py.Group) -> int:
 
 
 def _demo_of(data: h5py.Group, episode_id: str, known: Mapping[str, str] | None) -> str | None:
-    """The demo holding `episode_id`: the one `known` names, checked (a demo deleted since is not
-    there), or, without `known`, the first of every demo whose id matches."""
-    if known is None:
-        candidates = sorted_demo_names(data)
-    else:
-        candidates = [known[episode_id]] if episode_id in known else []
-    for name in candidates:
-        if name in data and _attr_value(data[name].attrs.get("episode_id", "")) == episode_id:
-            return name
-    return None
+    """The demo holding `episode_id`: the one `known` names (read beforehand) or, without it, the
+    file's own ids; checked against the file (a demo deleted since is not there)."""
+    name = (known if known is not None else _episode_names(data)).get(episode_id)
+    if name is None or name not in data:
+        return None
+    return name if _attr_value(data[name].attrs.get("episode_id", "")) == episode_id else None
 
 
 def _episode_names(data: h5py.Group) -> dict[str, str]:
