@@ -10,8 +10,10 @@ an optional end frame. A step is a fixed-layout row: a `layout` frame (written b
 and again whenever a step's keys, dtypes or shapes change) names each field as `[key, dtype.str,
 shape]` (`a` action, `s` state, `raw`, `o/<obs key>`, `tg/<target key>`), and each `row` frame holds
 the step's raw bytes: the fields in that order, then reward (f8), success (bool), the three times
-(f8), packed. So a step costs one bytes join instead of a packed array per key (a 64-slot tick
-writes 64 steps), and reading a demo back is one `np.frombuffer` per layout. Journals of older
+(f8), packed (one record of a packed numpy structured dtype). A worker's tick packs the rows of all
+its recorded slots at once (`StepRows`: one copy per field for every slot, then each journal writes
+its row; `append_step` is the one-step form), and reading a demo back is one `np.frombuffer` per
+layout. Journals of older
 workers (one `step` frame per step, arrays as `[dtype.str, shape, raw bytes]`) are still read, so
 a crash journal left across an upgrade still becomes a demo. A reader stops at the first short or
 corrupt frame, so a torn last write costs only that step.
@@ -30,6 +32,7 @@ tick thread of a 64-slot worker took up to 0.5 s on a busy disk), and the bound 
 from __future__ import annotations
 
 import fcntl
+import functools
 import json
 import logging
 import os
@@ -84,9 +87,57 @@ def _stack_packed(vals: list[list]) -> np.ndarray:
     return np.stack([_unpack_array(v) for v in vals])
 
 
-def _row_dtype(layout: list[list]) -> np.dtype:
+def _row_dtype(layout: list[list] | Layout) -> np.dtype:
     """The packed structured dtype of a `layout` frame's fields and the fixed tail."""
     return np.dtype([(key, dt, tuple(shape)) for key, dt, shape in [*layout, *_TAIL_FIELDS]])
+
+
+Layout = tuple[tuple[str, str, tuple[int, ...]], ...]  # a layout frame's fields: (key, dtype.str, shape)
+
+
+@functools.lru_cache(maxsize=256)
+def _interned(layout: Layout) -> tuple[Layout, np.dtype]:
+    """One object per distinct layout (so a journal sees "same as my last" by identity, not by
+    comparing every field of every step) and its row dtype, made once."""
+    return layout, _row_dtype(layout)
+
+
+class StepRows:
+    """Steps for several journals (a tick's recorded slots, one journal each) packed as journal rows
+    at once: the slots of one task share a layout, so each field is copied once for all of them
+    (a structured array's column assignment) instead of a bytes join per slot. `Journal.append_row`
+    writes one of them.
+
+    `columns`: journal key (`a`, `s`, `raw`, `o/<obs key>`, `tg/<target key>`, in that order) -> the
+    (k, ...) array of that field, row j for the j-th step; reward, success (k,); times (k, 3) s:
+    client sent, gateway received, worker applied."""
+
+    __slots__ = ("_buf", "_size", "layout")
+
+    def __init__(
+        self,
+        columns: Mapping[str, np.ndarray],
+        reward: ArrayLike,
+        success: ArrayLike,
+        times: ArrayLike,
+    ) -> None:
+        arrays = [(key, np.asarray(value)) for key, value in columns.items()]
+        # A scalar per step (the worker's subgoal stage) is a (1,) field: its demo dataset is (n, 1),
+        # as robomimic's observation keys are (and as this journal always gave it).
+        self.layout, dtype = _interned(tuple((key, a.dtype.str, a.shape[1:] or (1,)) for key, a in arrays))
+        table = np.empty(np.shape(reward)[0], dtype=dtype)
+        for key, a in arrays:
+            table[key] = a.reshape(table[key].shape)
+        table["r"], table["ok"], table["t"] = reward, success, times
+        self._size = dtype.itemsize
+        self._buf = memoryview(table.tobytes())
+
+    def __len__(self) -> int:
+        return len(self._buf) // self._size
+
+    def row(self, j: int) -> memoryview:
+        """The j-th step's row frame payload."""
+        return self._buf[j * self._size : (j + 1) * self._size]
 
 
 def _columns_of_rows(layout: list[list], rows: list[bytes]) -> dict[str, np.ndarray]:
@@ -298,7 +349,7 @@ class Journal:
         self._syncer = syncer if fsync_interval_s is not None else None
         self._fd_lock = threading.Lock()  # close/_detach vs the syncer's fsync
         self.steps = 0
-        self._layout: tuple | None = None  # keys, dtypes and shapes of the last layout frame's step
+        self._layout: Layout | None = None  # the fields of the last layout frame
         try:
             self._write({"kind": "header", **header}, force_sync=self._syncer is None)
         except OSError:  # e.g. a full disk: no journal (nothing is in it yet), no descriptor kept
@@ -346,30 +397,24 @@ class Journal:
         target: Mapping[str, ArrayLike] | None = None,
     ) -> None:
         """Record one applied step; on disk (page cache) when this returns. `target`: the commanded
-        target `action` set (Episode.targets, one row)."""
+        target `action` set (Episode.targets, one row). The one-step form of `append_row`."""
         f8 = np.float64
-        arrays = [np.asarray(action, dtype=f8), np.asarray(state, dtype=f8)]
+        columns = {"a": np.asarray(action, dtype=f8)[None], "s": np.asarray(state, dtype=f8)[None]}
         if raw_action is not None:
-            arrays.append(np.asarray(raw_action))
-        obs_keys, target_keys = list(obs or ()), list(target or ())
-        if obs:
-            arrays += [np.asarray(v) for v in obs.values()]
-        if target:
-            arrays += [np.asarray(v, dtype=f8) for v in target.values()]
-        layout = (raw_action is not None, obs_keys, target_keys, [a.dtype for a in arrays],
-                  [a.shape for a in arrays])
-        if layout != self._layout:  # the first step, or a step unlike the last: say how its row is laid out
-            self._layout = layout
-            keys = ["a", "s", *(["raw"] if raw_action is not None else []),
-                    *("o/" + k for k in obs_keys), *("tg/" + k for k in target_keys)]
-            # A scalar (the worker's subgoal stage) is a (1,) field: its demo dataset is (n, 1), as
-            # robomimic's observation keys are (and as this journal always gave it).
-            fields = [[k, a.dtype.str, list(a.shape) or [1]] for k, a in zip(keys, arrays, strict=True)]
-            self._write({"kind": "layout", "fields": fields})
-        tail = _ROW_TAIL.pack(
-            float(reward), bool(success), float(client_sent), float(gateway_received), float(worker_applied)
-        )
-        self._write({"kind": "row", "b": b"".join([a.tobytes() for a in arrays]) + tail})
+            columns["raw"] = np.asarray(raw_action)[None]
+        for key, value in (obs or {}).items():
+            columns["o/" + key] = np.asarray(value)[None]
+        for key, value in (target or {}).items():
+            columns["tg/" + key] = np.asarray(value, dtype=f8)[None]
+        times = [(client_sent, gateway_received, worker_applied)]
+        self.append_row(StepRows(columns, [reward], [success], times), 0)
+
+    def append_row(self, rows: StepRows, j: int) -> None:
+        """Record the j-th step of `rows` (one applied step); on disk (page cache) when this returns."""
+        if rows.layout is not self._layout:  # the first step, or laid out unlike the last: say how
+            self._write({"kind": "layout", "fields": rows.layout})
+            self._layout = rows.layout
+        self._write({"kind": "row", "b": rows.row(j)})
         self.steps += 1
 
     def append_event(self, **fields: str | int | float) -> None:

@@ -96,18 +96,23 @@ RAW_ACTION_DIM = 16
 _NAN3, _NAN4 = (math.nan,) * 3, (math.nan,) * 4
 
 
-def raw_command(cmd: SessionCommand | None) -> np.ndarray:
-    """The command as received, flattened (NaN where the mode has no such field). One list to one
-    array: a recording worker makes a row per slot per tick."""
+def raw_row(cmd: SessionCommand | None) -> list[float]:
+    """The command as received, flattened (NaN where the mode has no such field), as a list: a
+    recording worker makes a row per slot per tick and turns a tick's rows into one array."""
     if cmd is None:
-        return np.full(RAW_ACTION_DIM, np.nan)
+        return [math.nan] * RAW_ACTION_DIM
     pose, twist = cmd.pose, cmd.twist
-    out = np.array([
+    out = [
         *(pose.p if pose is not None else _NAN3), *(pose.q if pose is not None else _NAN4),
         float(cmd.engaged),
         *(twist.v if twist is not None else _NAN3), *(twist.w if twist is not None else _NAN3),
         float(cmd.gripper_closed), 0.0 if cmd.mode == "pose" else 1.0,
-    ], dtype=np.float64)
-    if out.shape != (RAW_ACTION_DIM,):  # a Pose or Twist built in code is not length-checked
-        raise ValueError(f"raw command of {out.shape[0]} values, not {RAW_ACTION_DIM}: {cmd}")
+    ]
+    if len(out) != RAW_ACTION_DIM:  # a Pose or Twist built in code is not length-checked
+        raise ValueError(f"raw command of {len(out)} values, not {RAW_ACTION_DIM}: {cmd}")
     return out
+
+
+def raw_command(cmd: SessionCommand | None) -> np.ndarray:
+    """`raw_row` as a (RAW_ACTION_DIM,) float64 array."""
+    return np.array(raw_row(cmd), dtype=np.float64)

@@ -515,6 +515,15 @@ class VectorEnv:
         """`observation` of each slot (equal values), gathered as (k, ·) arrays: rows are views."""
         if self.n_arms > 1:
             return self._arms_observations(slots)
+        columns = self.observation_columns(slots)
+        return [{key: col[j] for key, col in columns.items()} for j in range(len(slots))]
+
+    def observation_columns(self, slots: np.ndarray | list[int]) -> dict[str, np.ndarray]:
+        """Every slot's `observation` at once: key -> (k, ·) array, row j for slots[j] (a recording
+        tick journals them as columns)."""
+        if self.n_arms > 1:
+            rows = self._arms_observations(slots)
+            return {key: np.stack([r[key] for r in rows]) for key in rows[0]} if rows else {}
         datas = [self.data[s] for s in slots]
         pos, quat = self.ee_poses(slots)
         qpos = np.array([d.qpos for d in datas])
@@ -526,23 +535,17 @@ class VectorEnv:
             objects = np.concatenate([xpos, xquat], axis=2).reshape(len(datas), -1)
         else:
             objects = np.zeros((len(datas), 0))
-        stages = self.stages[np.asarray(slots, dtype=int)].copy()
         fq, fd, aq, ad = self.finger_qadr, self.finger_dadr, self._arm_q, self._arm_d
-        grip_q, grip_v, arm_q, arm_v = qpos[:, fq], qvel[:, fd], qpos[:, aq], qvel[:, ad]
-        quat = quat[:, XYZW]
-        return [
-            {
-                "robot0_eef_pos": pos[j],
-                "robot0_eef_quat": quat[j],
-                "robot0_gripper_qpos": grip_q[j],
-                "robot0_gripper_qvel": grip_v[j],
-                "robot0_joint_pos": arm_q[j],
-                "robot0_joint_vel": arm_v[j],
-                "object": objects[j],
-                "subgoal_stage": stages[j],
-            }
-            for j in range(len(datas))
-        ]
+        return {
+            "robot0_eef_pos": pos,
+            "robot0_eef_quat": quat[:, XYZW],
+            "robot0_gripper_qpos": qpos[:, fq],
+            "robot0_gripper_qvel": qvel[:, fd],
+            "robot0_joint_pos": qpos[:, aq],
+            "robot0_joint_vel": qvel[:, ad],
+            "object": objects,
+            "subgoal_stage": self.stages[np.asarray(slots, dtype=int)].copy(),
+        }
 
     def _arms_observations(self, slots: np.ndarray | list[int]) -> list[dict[str, np.ndarray]]:
         """Observations of a multi-arm task: `robot{i}_*` of every arm i, then `object`, `subgoal_stage`."""

@@ -22,7 +22,7 @@ from __future__ import annotations
 import functools
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +32,7 @@ import numpy as np
 
 from dataset.episode import compute_metrics
 from dataset.journal import SUFFIX as JOURNAL_SUFFIX
-from dataset.journal import Journal, Syncer, save_model
+from dataset.journal import Journal, StepRows, Syncer, save_model
 from dataset.keep import keep_episode, step_moves
 from dataset.model import StoredModel
 from dataset.robomimic import make_env_args
@@ -181,36 +181,60 @@ class Recorder:
         target: dict[str, np.ndarray] | None = None,
         moved: bool | None = None,
     ) -> None:
-        """`moved`: whether the operator has commanded motion this episode, from a caller whose actions
-        are not worker/actions.py's deltas (the robot station records absolute targets); None: judged
-        from `action` (dataset.keep.step_moves)."""
-        rec = self.open[slot]
-        if rec is None:
-            return
-        rec.succeeded |= success
-        if moved is not None:
-            rec.moved |= moved
-        elif not rec.moved:
-            if rec.gripper0 is None:
-                rec.gripper0 = float(action[6]) if len(action) <= 7 else np.asarray(action[6::7], dtype=float)
-            rec.moved = step_moves(action, rec.gripper0)
-        if rec.error or rec.journal is None:
-            return
-        try:
-            rec.journal.append_step(
-                action=action,
-                raw_action=raw,
-                state=state,
-                obs=obs,
-                reward=float(success),
-                success=success,
-                client_sent=times[0],
-                gateway_received=times[1],
-                worker_applied=times[2],
-                target=target,
-            )
-        except OSError as exc:  # the steps so far stay in the journal (finish says what becomes of them)
-            rec.error = self._refused(rec.session, exc)
+        """One slot's step: `record_tick` of that slot alone. `moved`: whether the operator has
+        commanded motion this episode, from a caller whose actions are not worker/actions.py's deltas
+        (the robot station records absolute targets); None: judged from `action` (dataset.keep.step_moves)."""
+        self.record_tick(
+            [slot],
+            actions=np.asarray(action)[None],
+            raw=np.asarray(raw)[None],
+            states=np.asarray(state)[None],
+            obs={k: np.asarray(v)[None] for k, v in obs.items()},
+            success=[success],
+            times=[times],
+            target=None if target is None else {k: np.asarray(v)[None] for k, v in target.items()},
+            moved=None if moved is None else [moved],
+        )
+
+    def record_tick(
+        self,
+        slots: Sequence[int],
+        *,
+        actions: np.ndarray,
+        raw: np.ndarray,
+        states: np.ndarray,
+        obs: Mapping[str, np.ndarray],
+        success: Sequence[bool] | np.ndarray,
+        times: Sequence[tuple[float, float, float]] | np.ndarray,
+        target: Mapping[str, np.ndarray] | None = None,
+        moved: Sequence[bool] | None = None,
+    ) -> None:
+        """One tick's steps of `slots`: row j of every (k, ...) array is slots[j]'s. The rows are
+        packed once for all of them (`dataset.journal.StepRows`), then each open journal writes its own."""
+        f8 = np.float64
+        columns = {"a": np.asarray(actions, dtype=f8), "s": np.asarray(states, dtype=f8), "raw": raw}
+        columns.update({"o/" + k: v for k, v in obs.items()})
+        columns.update({"tg/" + k: np.asarray(v, dtype=f8) for k, v in (target or {}).items()})
+        ok = np.asarray(success, dtype=bool)
+        rows = StepRows(columns, ok, ok, times)  # reward: 1 on a success step, as the demo's rewards
+        for j, (slot, succeeded) in enumerate(zip(slots, ok.tolist(), strict=True)):
+            rec = self.open[slot]
+            if rec is None:
+                continue
+            rec.succeeded |= succeeded
+            if moved is not None:
+                rec.moved |= moved[j]
+            elif not rec.moved:
+                action = actions[j]
+                if rec.gripper0 is None:  # every arm's first gripper command
+                    rec.gripper0 = float(action[6]) if len(action) <= 7 else action[6::7].astype(float)
+                rec.moved = step_moves(action, rec.gripper0)
+            if rec.error or rec.journal is None:
+                continue
+            try:
+                rec.journal.append_row(rows, j)
+            except OSError as exc:  # the steps so far stay in the journal (finish says what becomes of them)
+                rec.error = self._refused(rec.session, exc)
 
     def event(self, slot: int, **fields: str) -> None:
         """An episode event of the slot's open episode (pair/unpair), journaled between its steps."""

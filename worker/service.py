@@ -23,7 +23,6 @@ import time
 from typing import Any
 
 import msgspec
-import numpy as np
 import redis
 
 from protocol import profile
@@ -35,7 +34,6 @@ from protocol.registry import Registry
 from protocol.settings import Settings
 from protocol.streams import ControlMessage
 from worker import metrics
-from worker.actions import raw_command
 from worker.backends import render_spec
 from worker.engine import VectorEnv, make_engine
 from worker.health import HealthState
@@ -50,7 +48,6 @@ from worker.tick import (
     Keyframe,
     Plan,
     Read,
-    Record,
     ResetSlot,
     SetView,
     SlotEffect,
@@ -370,7 +367,7 @@ class WorkerService:
         """Step the engine as planned, journal, then publish every slot's state (fenced)."""
         idx, env = plan.idx, self.env
         if self.recorder is not None:
-            states, obs = env.states(idx), env.observations(idx)  # before the step
+            states, obs = env.states(idx), env.observation_columns(idx)  # before the step
         cpu0 = time.process_time()  # every thread of the process: the engine steps on a pool
         env.step(plan.pos, plan.quat, plan.gripper, plan.active)
         self._step_cpu.inc(time.process_time() - cpu0)
@@ -389,18 +386,18 @@ class WorkerService:
             stages=env.stages[idx],
             objects=env.object_poses(idx),  # the state's `obs`: what a scripted client sees
         )
-        if self.recorder is not None:  # before publishing: a state the client saw is on disk
-            for j, rec in enumerate(out.records):
-                self.recorder.record(
-                    rec.slot,
-                    action=rec.action,
-                    raw=raw_commands(rec),
-                    state=states[j],
-                    obs=obs[j],
-                    success=rec.success,
-                    times=rec.times,
-                    target=rec.target,
-                )
+        rec = out.records
+        if rec is not None and self.recorder is not None:  # before publishing: a state seen is on disk
+            self.recorder.record_tick(
+                rec.slots,
+                actions=rec.actions,
+                raw=rec.raw,
+                states=states,
+                obs=obs,
+                success=rec.success,
+                times=rec.times,
+                target=rec.target,
+            )
         fenced = self.registry.publish(self.pool, self.id, out.states, STATE_MAXLEN)
         if fenced:  # the registry gave these slots away (we were cut off): check our lease now
             log.warning(
@@ -475,13 +472,6 @@ class WorkerService:
         except redis.RedisError:
             pass
         self.env.close()
-
-
-def raw_commands(rec: Record) -> np.ndarray:
-    """The raw command row of a journal step: every arm's `raw_command`, concatenated in robot order."""
-    if not rec.commands:
-        return raw_command(rec.command)
-    return np.concatenate([raw_command(c) for c in rec.commands])
 
 
 def install_signal_handlers(service: WorkerService) -> None:

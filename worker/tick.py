@@ -123,23 +123,26 @@ class Plan:
 
 
 @dataclass(frozen=True)
-class Record:
-    """One journal row's controller side (the shell adds the physics state and observations)."""
+class Recorded:
+    """The journal rows' controller side of one tick's stepped slots, as (k, ...) columns, row j for
+    slots[j] (the shell adds the physics states and observations, and hands them to the recorder at
+    once)."""
 
-    slot: int
-    action: np.ndarray
-    command: SessionCommand | None
-    success: bool
-    times: tuple[float, float, float]  # client sent, gateway received, worker applied (s)
-    # the commanded target `action` set: pos (3,), quat (4,) xyzw (robosuite order), gripper (1,)
-    # (multi-arm: every arm's, concatenated in robot order: (3 x A,), (4 x A,), (A,))
-    target: dict[str, np.ndarray] | None = None
-    commands: tuple[SessionCommand | None, ...] = ()  # multi-arm: every arm's applied command
+    slots: list[int]
+    actions: np.ndarray  # (k, 7 x A): the recorded actions
+    raw: np.ndarray  # (k, RAW_ACTION_DIM x A): every arm's applied command as received (actions.raw_row)
+    commands: list[SessionCommand | None]  # the first arm's applied command per slot
+    success: np.ndarray  # (k,) bool
+    times: np.ndarray  # (k, 3): client sent, gateway received, worker applied (s)
+    # the commanded target `action` set: pos (k, 3 x A), quat (k, 4 x A) xyzw (robosuite order),
+    # gripper (k, A), every arm's concatenated in robot order
+    target: dict[str, np.ndarray]
+    arm_commands: list[list[SessionCommand | None]] | None = None  # multi-arm: every arm's, per slot
 
 
 @dataclass(frozen=True)
 class Outcome:
-    records: list[Record]  # empty when not recording
+    records: Recorded | None  # None when not recording
     states: list[tuple[str, int, bytes]]  # (session, slot, encoded `State`) for the fenced publish
 
 
@@ -299,29 +302,33 @@ class TickCore:
         sent as the state's `obs` so a scripted client or a policy sees the objects. Multi-arm:
         ee_pos (k x A, 3), ee_quat (k x A, 4), gripper_opening (k x A,) are arm rows (robot order)."""
         A = self.n_arms
-        records: list[Record] = []
+        records: Recorded | None = None
         if self.recording:
-            # Every recorded slot's target rows at once (fresh arrays: each slot's target is a view)
+            # Every recorded slot's rows at once (fancy indexing copies: the plan's rows move on)
             k = len(plan.slots)
             rows = (plan.idx[:, None] * A + np.arange(A)[None]).reshape(-1)
-            t_pos = plan.pos[rows].reshape(k, 3 * A)
-            t_quat = plan.quat[rows][:, _XYZW].reshape(k, 4 * A)
-            t_grip = plan.gripper[rows].reshape(k, A)
-            for j, slot in enumerate(plan.slots):
-                row = slot * A  # the first arm's command times (the state's seq is its seq too)
-                t_sent, t_recv = self.cmd_times[row] if self.seqs[row] >= 0 else (nan, nan)
-                target = {"pos": t_pos[j], "quat": t_quat[j], "gripper": t_grip[j]}
-                records.append(
-                    Record(
-                        slot,
-                        plan.actions[j],
-                        plan.commands[j],
-                        bool(success[j]),
-                        (t_sent / 1000.0, t_recv / 1000.0, t_applied_ms / 1000.0),
-                        target,
-                        () if plan.arm_commands is None else tuple(plan.arm_commands[j]),
-                    )
-                )
+            first = (plan.idx * A).tolist()  # the first arm's command times (the state's seq is its seq too)
+            times = np.empty((k, 3))
+            times[:, :2] = [self.cmd_times[r] if self.seqs[r] >= 0 else (nan, nan) for r in first]
+            times[:, :2] /= 1000.0
+            times[:, 2] = t_applied_ms / 1000.0
+            per_arm = plan.arm_commands or [[c] for c in plan.commands]
+            records = Recorded(
+                list(plan.slots),
+                plan.actions,
+                np.array(
+                    [[v for c in cmds for v in actions.raw_row(c)] for cmds in per_arm], dtype=np.float64
+                ).reshape(k, actions.RAW_ACTION_DIM * A),
+                list(plan.commands),
+                np.array(success, dtype=bool),
+                times,
+                {
+                    "pos": plan.pos[rows].reshape(k, 3 * A),
+                    "quat": plan.quat[rows][:, _XYZW].reshape(k, 4 * A),
+                    "gripper": plan.gripper[rows].reshape(k, A),
+                },
+                plan.arm_commands,
+            )
         if A > 1:
             return Outcome(
                 records,

@@ -12,7 +12,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from dataset.journal import Journal, read_journal
+from dataset.journal import Journal, StepRows, read_journal
 
 RNG = np.random.default_rng(7)
 
@@ -76,6 +76,37 @@ def test_a_step_with_another_layout_gets_its_own_and_reads_back(tmp_path: Path) 
     assert kinds.count("layout") == 3 and kinds.count("row") == 6
     _check(j.path, steps)
     assert read_journal(j.path)[0].obs["subgoal_stage"].dtype == np.int64  # the runs joined, not cast down
+
+
+def test_a_ticks_rows_packed_at_once_are_each_journals_own_steps(tmp_path: Path) -> None:
+    """A worker's tick packs every recorded slot's row at once (StepRows) and each journal writes
+    its own: the same frames, byte for byte, as one append_step per slot, and each reads back as
+    that slot's steps only."""
+    ticks = [[_step(3 * t + j) for j in range(3)] for t in range(4)]  # 4 ticks of 3 slots
+
+    def columns(tick: list[dict]) -> dict[str, np.ndarray]:
+        cols = {"a": np.stack([s["action"] for s in tick]), "s": np.stack([s["state"] for s in tick]),
+                "raw": np.stack([s["raw_action"] for s in tick])}  # fmt: skip
+        cols.update({"o/" + k: np.stack([s["obs"][k] for s in tick]) for k in tick[0]["obs"]})
+        cols.update({"tg/" + k: np.stack([s["target"][k] for s in tick]) for k in tick[0]["target"]})
+        return cols
+
+    batched = [Journal(tmp_path / "batch", session=f"s{j}", episode_id=f"e{j}", fsync_interval_s=None)
+               for j in range(3)]  # fmt: skip
+    single = [Journal(tmp_path / "one", session=f"s{j}", episode_id=f"e{j}", fsync_interval_s=None)
+              for j in range(3)]  # fmt: skip
+    for tick in ticks:
+        times = [(s["client_sent"], s["gateway_received"], s["worker_applied"]) for s in tick]
+        rows = StepRows(columns(tick), [s["reward"] for s in tick], [s["success"] for s in tick], times)
+        assert len(rows) == 3
+        for j, (journal, step) in enumerate(zip(batched, tick, strict=True)):
+            journal.append_row(rows, j)
+            single[j].append_step(**step)
+    for j, (a, b) in enumerate(zip(batched, single, strict=True)):
+        a.close(), b.close()
+        assert _frames(a.path)[1:] == _frames(b.path)[1:]  # after the header (its start time differs)
+        assert [f["kind"] for f in _frames(a.path)].count("layout") == 1  # one layout, then rows
+        _check(a.path, [tick[j] for tick in ticks])
 
 
 def test_steps_with_different_keys_are_refused(tmp_path: Path) -> None:

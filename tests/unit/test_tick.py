@@ -15,6 +15,7 @@ import pytest
 
 from protocol.messages import Pose, SessionCommand, Twist
 from protocol.streams import ControlMessage
+from worker.actions import RAW_ACTION_DIM
 from worker.control import DEADMAN_MS
 from worker.tick import (
     SWEEP_TICKS,
@@ -228,7 +229,10 @@ def test_stale_seq_is_ignored(core: TickCore) -> None:
     out, [stale] = tick(core, {1: pose([-0.04, 0, 0], seq=4, t=20.0)})
     assert stale["seq"] == 6 and stale["t_sent"] == 10.0  # still the newest command applied
     assert ee(stale) == pytest.approx(ee(state))  # the older pose did not pull the arm back
-    assert out.records[0].command is not None and out.records[0].command.seq == 6
+    assert out.records is not None
+    applied = out.records.commands[0]
+    assert applied is not None and applied.seq == 6
+    assert out.records.raw[0, 0] == pytest.approx(0.02)  # the raw row is that command's, as received
     _, [same] = tick(core, {1: pose([0.04, 0, 0], seq=6)})  # an equal seq (gripper change) applies
     assert same["seq"] == 6 and ee(same)[0] == pytest.approx(E0[0] + 0.04)
 
@@ -271,13 +275,16 @@ def test_cutoff_holds_until_the_clutch_is_released_and_reengaged(core: TickCore)
 
 def test_records_carry_the_command_times_in_seconds(core: TickCore) -> None:
     out, _ = tick(core, {})
-    assert all(math.isnan(t) for t in out.records[0].times[:2])  # no command yet
+    assert out.records is not None
+    assert all(math.isnan(t) for t in out.records.times[0, :2])  # no command yet
+    assert np.isnan(out.records.raw).all() and out.records.raw.shape == (1, RAW_ACTION_DIM)
     out, _ = tick(core, {1: pose([0, 0, 0], seq=1, t=2000.0)}, now_ms=2500.0)
-    assert out.records[0].times == (2.0, 2.0, 2.501)
-    assert out.records[0].action.shape == (7,)
+    assert out.records is not None and out.records.slots == [1]
+    assert out.records.times[0].tolist() == [2.0, 2.0, 2.501]
+    assert out.records.actions.shape == (1, 7)
     silent = TickCore(Limits(), 2, "w", recording=False)
     attach(silent, 0, "s")
-    assert tick(silent, {})[0].records == []
+    assert tick(silent, {})[0].records is None
 
 
 def test_video_skips_fenced_sessions_and_sweeps_are_periodic(core: TickCore) -> None:
@@ -302,9 +309,9 @@ def test_drain_ends_when_the_last_session_leaves_or_the_grace_runs_out() -> None
 def test_records_carry_the_commanded_target_in_xyzw(core: TickCore) -> None:
     tick(core, {1: pose([0.5, 0, 0], seq=1)})
     out, _ = tick(core, {1: pose([0.51, 0, 0], seq=2)})
-    rec = out.records[0]
-    assert rec.target is not None
-    assert rec.target["pos"] == pytest.approx(core.applied_pos[1])  # what the action commanded
+    assert out.records is not None
+    target = out.records.target
+    assert target["pos"][0] == pytest.approx(core.applied_pos[1])  # what the action commanded
     wxyz = core.applied_quat[1]
-    assert rec.target["quat"] == pytest.approx([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])  # robosuite order
-    assert rec.target["gripper"].shape == (1,)
+    assert target["quat"][0] == pytest.approx([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])  # robosuite order
+    assert target["gripper"].shape == (1, 1)

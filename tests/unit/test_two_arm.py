@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from protocol.messages import Pose, SessionCommand
+from worker.actions import RAW_ACTION_DIM
 from worker.control import BatchController
 from worker.engine import VectorEnv
 from worker.gym_env import CobaltEnv
@@ -134,8 +135,12 @@ def test_the_tick_core_keeps_seq_control_and_state_per_arm() -> None:
         stages=np.array([0]),
         objects=np.zeros((1, 7)),
     )
-    assert out.records[0].target["pos"].shape == (6,) and out.records[0].target["gripper"].shape == (2,)
-    assert [c.seq for c in out.records[0].commands] == [5, 6]  # every arm's applied command
+    assert out.records is not None and out.records.arm_commands is not None
+    assert out.records.target["pos"].shape == (1, 6) and out.records.target["gripper"].shape == (1, 2)
+    assert [c.seq for c in out.records.arm_commands[0] if c is not None] == [5, 6]  # every arm's command
+    assert out.records.raw.shape == (1, 2 * RAW_ACTION_DIM)  # every arm's raw command, robot order
+    right, left = out.records.raw[0, :3], out.records.raw[0, RAW_ACTION_DIM : RAW_ACTION_DIM + 3]
+    assert right.tolist() == [0, 0, 0] and left.tolist() == [0, 0, -0.02]
     session, slot, raw = out.states[0]
     state = msgspec.json.decode(raw, type=State)
     assert (session, slot, state.seq) == ("s", 1, 5)  # top-level seq: the first arm's command
