@@ -525,7 +525,7 @@ class VectorEnv:
             rows = self._arms_observations(slots)
             return {key: np.stack([r[key] for r in rows]) for key in rows[0]} if rows else {}
         datas = [self.data[s] for s in slots]
-        pos, quat = self.ee_poses(slots)
+        _, pos, quat, _ = self.stepped(np.asarray(slots, dtype=int))  # = ee_poses, mostly read already
         qpos = np.array([d.qpos for d in datas])
         qvel = np.array([d.qvel for d in datas])
         bodies = self.object_bodies
