@@ -659,7 +659,9 @@ class EpisodeEnd(Struct, frozen=True, tag="episode_end", tag_field="type"):
     kept: bool = True
     operator_success: bool | None = None  # the operator's verdict, when the episode ended with one
     metrics: dict[str, float] = {}
-    error: str | None = None  # why it could not be recorded ("recording_failed: <the disk's error>")
+    # why it is not a demo now: "recording_failed: <the disk's error>" (not recorded past that point)
+    # or "recording_pending: <why>" (recorded; the demo store takes it at a later sweep)
+    error: str | None = None
 
 
 state_encoder = msgspec.json.Encoder()

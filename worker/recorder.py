@@ -15,6 +15,11 @@ journal, and at the episode's end what it holds is let go for the next sweep (an
 once the sink has room), or deleted if the episode would not have been kept anyway (discarded,
 idle); the episode's `episode_end` says `kept` false with `error` "recording_failed: ...", and the
 next episode tries a new journal. `cobalt_worker_recording_failures_total` counts such episodes.
+
+A demo the sink cannot store when the episode ends (the demo-writing process died, or durable
+storage refused it past its retries) keeps its journal, end frame and the operator's verdict
+included, for a later sweep; the operator is told at once: `kept` false, `error`
+"recording_pending: ...".
 """
 
 from __future__ import annotations
@@ -274,15 +279,16 @@ class Recorder:
             rec.journal.close()
         self._tell(rec, reason)
 
-    def _tell(self, rec: Open, reason: str) -> None:
-        """Tell the operator an episode is no demo (dropped, or not recorded: `error` says why)."""
+    def _tell(self, rec: Open, reason: str, extra: dict[str, float] | None = None) -> None:
+        """Tell the operator an episode is no demo (dropped, not recorded, or not stored yet:
+        `error` says which); `extra` carries the operator's verdict where the journal kept it."""
         if self.on_episode is not None:
             summary = {
                 "demo": None,
                 "kept": False,
                 "reason": reason,
                 "success": rec.succeeded,
-                "operator_success": None,
+                "operator_success": bool(extra["operator_success"]) if extra else None,
                 "metrics": {},
                 **({"error": rec.error} if rec.error else {}),
             }
@@ -296,13 +302,18 @@ class Recorder:
             path = rec.journal.finish(success=rec.succeeded, end_time=end_time, end_reason=reason,
                                       close=False, extra_metrics=extra)
             name, metrics = self._child.commit(path, rec.journal._detach())
-        except Exception:
+        except Exception as exc:
             rec.journal.close()  # if the end frame failed: release the lock, the sweep recovers it
             log.exception(
                 "could not write the demo of session %s; its journal stays for recovery", rec.session
             )
+            rec.error = f"recording_pending: {exc}"
+            self._tell(rec, reason, extra)
             return None
-        if name is not None and self.on_episode is not None:
+        if name is None:  # the sink did not confirm it (its retries ran out): a later sweep stores it
+            rec.error = "recording_pending: the demo store did not confirm it"
+            self._tell(rec, reason, extra)
+        elif self.on_episode is not None:
             summary = {
                 "demo": name,
                 "kept": True,

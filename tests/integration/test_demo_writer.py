@@ -93,8 +93,11 @@ def test_a_journal_handed_to_a_writer_dying_mid_commit_is_recovered(tmp_path: Pa
         other.sweep()  # the other worker's periodic sweep must not take a journal that is handed over
         other._pool.submit(lambda: None).result(60)
         assert journal.exists() and not _demos(tmp_path / "lift-b.hdf5")
+        told: list[dict] = []
+        rec.on_episode = lambda _session, _episode, summary: told.append(summary)
         os.kill(child, signal.SIGKILL)  # dies before it wrote the demo: its copy of the lock goes
         assert future.result(60) is None  # not confirmed; the journal stays
+        assert [(t["kept"], t["error"].split(":")[0]) for t in told] == [(False, "recording_pending")]
         assert journal.exists()
         rec.sweep()  # the next sweep (a new child) commits it: a normal demo, its end frame is there
         rec._pool.submit(lambda: None).result(60)

@@ -94,6 +94,8 @@ def test_episodes_outlive_the_worker_and_pull_is_idempotent(bucket: str, tmp_pat
 def test_server_restart_mid_run_loses_nothing(s3: S3Server, bucket: str, tmp_path: Path) -> None:
     env = VectorEnv(get_task("lift"), 1, threads=1)
     rec = make_recorder(tmp_path, env, bucket, store_attempts=2)  # give up fast while it is down
+    told: list[tuple[str, dict]] = []
+    rec.on_episode = lambda session, _episode, summary: told.append((session, summary))
     try:
         drive(env, rec, 0, 15, seed=1, session="a")
         assert rec.finish(0, "end").result(60) is not None  # stored
@@ -102,6 +104,11 @@ def test_server_restart_mid_run_loses_nothing(s3: S3Server, bucket: str, tmp_pat
             drive(env, rec, 0, 15 + i, seed=2 + i, session=session, episode=1 + i)
             assert rec.finish(0, "end", "1").result(60) is None  # not confirmed: the journal stays
         assert len(list((tmp_path / "journal").glob("*.journal"))) == 2
+        # the operators heard at once: recorded, not stored yet, their verdict kept
+        assert [(s, t["kept"], t["operator_success"]) for s, t in told] == [
+            ("a", True, None), ("b", False, True), ("c", False, True)
+        ]
+        assert all(t["error"].startswith("recording_pending: ") for _, t in told[1:])
         s3.start()
         rec.sweep()  # the worker's periodic sweep (every ~5 s) retries them
     finally:

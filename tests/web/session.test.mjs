@@ -32,6 +32,9 @@ test("an episode summary says whether it was kept and shows both verdicts", () =
   assert.match(episodeSummary({ episode: 3, kept: false, reason: "reset" }), /not saved \(reset: no motion\)/);
   const refused = { episode: 5, kept: false, reason: "end", error: "recording_failed: No space left on device" };
   assert.match(episodeSummary(refused), /episode 5 NOT RECORDED \(recording_failed: No space left on device\)/);
+  const later = { episode: 6, kept: false, reason: "end", error: "recording_pending: the demo store did not confirm it" };
+  assert.match(episodeSummary(later), /episode 6 recorded, saved later \(recording_pending: /);
+  assert.doesNotMatch(episodeSummary(later), /NOT RECORDED/);
   const s = episodeSummary({ episode: 4, kept: true, demo: "demo_7", reason: "end", success: false,
     operator_success: true, metrics: { path_length_m: 0.5 } });
   assert.match(s, /saved as demo_7 \(end; simulator: no success, you said success\): path 0\.50 m/);

@@ -38,6 +38,9 @@ export function episodeSummary(m) {
   const f = (x, d = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(d) : "–");
   const verdict = m.operator_success == null ? "" : `, you said ${m.operator_success ? "success" : "failure"}`;
   const sim = `simulator: ${m.success ? "success" : "no success"}`;
+  if (m.error?.startsWith("recording_pending")) {
+    return `episode ${m.episode} recorded, saved later (${m.error}): the platform stores it when it can`;
+  }
   if (m.error) return `episode ${m.episode} NOT RECORDED (${m.error}): the platform could not save it`;
   if (!m.kept) return `episode ${m.episode} not saved (${m.reason}${m.reason === "discard" ? "" : ": no motion"})`;
   return `episode ${m.episode} saved as ${m.demo} (${m.reason}; ${sim}${verdict}): path ${f(q.path_length_m)} m, ` +
