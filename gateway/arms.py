@@ -69,6 +69,8 @@ class ArmRouter:
 
     def route(self, arm: str | None) -> str:
         """The arm a message names (or the default), if this connection drives it; else a typed error."""
+        if arm is None and self.bound is None and not self.paired:  # a lone device's every command
+            return self.arms[0]
         target = self.default if arm is None else arm
         if target not in self.arms:
             known = ", ".join(self.arms)

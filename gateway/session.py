@@ -206,6 +206,10 @@ class Session:
         except ProtocolError as err:
             return self._error(err.code, err.reason)
 
+    def _check_expiry(self, now_ms: float) -> None:
+        if self.identity and self.identity.expires is not None and self.identity.expires * 1000 <= now_ms:
+            raise ProtocolError(ErrorCode.AUTH_EXPIRED, "token expired during the session")
+
     def _error(self, code: str, reason: str) -> list[Effect]:
         self.errors[code] = self.errors.get(code, 0) + 1
         effects: list[Effect] = [Send(error(code, reason))]
@@ -214,6 +218,9 @@ class Session:
         return effects
 
     def _handle(self, msg: Any, now_ms: float) -> list[Effect]:
+        if type(msg) is Cmd and self.phase is Phase.ASSIGNED:  # 20 a second per operator: straight
+            self._check_expiry(now_ms)  # there, past the other types' tests (the same checks apply)
+            return self._command(msg, now_ms)
         if isinstance(msg, Hello):
             return self._hello(msg, now_ms)
         if self.phase is Phase.NEW:
@@ -222,8 +229,7 @@ class Session:
             if self.phase is not Phase.ASSIGNED:
                 raise ProtocolError(ErrorCode.NOT_ASSIGNED, "no arm to stop: this session holds no slot")
             return [Control("estop")]
-        if self.identity and self.identity.expires is not None and self.identity.expires * 1000 <= now_ms:
-            raise ProtocolError(ErrorCode.AUTH_EXPIRED, "token expired during the session")
+        self._check_expiry(now_ms)
         if isinstance(msg, Ping):
             return [Send(Pong(msg.t, now_ms))]
         if isinstance(msg, Join):

@@ -250,7 +250,8 @@ _OFFER_PREFIX = re.compile(rb'^\s*\{\s*"type"\s*:\s*"rtc_offer"')
 
 
 def _check_unit_quaternion(q: list[float]) -> None:
-    norm2 = sum(c * c for c in q)
+    w, x, y, z = q  # four: the schema says so (every pose command passes here: no generator)
+    norm2 = w * w + x * x + y * y + z * z
     if not 0.98 <= norm2 <= 1.02:
         raise ProtocolError(
             ErrorCode.INVALID, f"pose.q must be a unit quaternion (w,x,y,z): |q|^2={norm2:.3g}"
@@ -306,8 +307,6 @@ def parse_client_message(raw: str | bytes) -> ClientMessage:
 def _checked(msg: ClientMessage) -> ClientMessage:
     """The checks a schema cannot state: a command carries the field of its mode; q is a unit; a
     view names each camera once."""
-    if isinstance(msg, View) and len(set(msg.cameras)) != len(msg.cameras):
-        raise ProtocolError(ErrorCode.INVALID, f"'view' names a camera twice: {msg.cameras}")
     if isinstance(msg, Cmd):
         if msg.mode == "pose":
             if msg.pose is None:
@@ -315,6 +314,8 @@ def _checked(msg: ClientMessage) -> ClientMessage:
             _check_unit_quaternion(msg.pose.q)
         elif msg.twist is None:
             raise ProtocolError(ErrorCode.INVALID, "a 'twist' command needs a 'twist' field {v, w}")
+    elif isinstance(msg, View) and len(set(msg.cameras)) != len(msg.cameras):
+        raise ProtocolError(ErrorCode.INVALID, f"'view' names a camera twice: {msg.cameras}")
     return msg
 
 
