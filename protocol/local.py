@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import shutil
 import signal
 import socket
@@ -24,10 +25,48 @@ REDIS_MISSING = (
 )
 
 
+_PORT_RANGE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+_LOWEST = 10_000  # free_port's ports lie between this and the kernel's ephemeral range
+_handed_out: set[int] = set()
+
+
+def _ephemeral_low() -> int:
+    """The first port of the kernel's ephemeral range (Linux default 32768)."""
+    try:
+        return int(_PORT_RANGE.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A loopback port free now, for a service this process is about to start on it.
+
+    Drawn below the kernel's ephemeral range when there is room: a port from bind(0) is an ephemeral
+    one, and between its release here and the service's own bind (a worker imports for a second
+    or two first), any outgoing connection on the machine (a worker's Redis client, a load test's
+    websockets) may be given that port, and the service exits with EADDRINUSE: a start-up failure
+    that grows with the number of processes started. A port below the range is never given to an
+    outgoing connection. A port handed out once by this process is not handed out again."""
+    low = _ephemeral_low()
+    rng = random.SystemRandom()
+    for _ in range(200 if low - _LOWEST >= 1000 else 0):
+        port = rng.randrange(_LOWEST, low)
+        if port in _handed_out:
+            continue
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:  # in use (or lingering): try another
+                continue
+        _handed_out.add(port)
+        return port
+    while True:  # no room below the range (or all tried in use): the kernel's choice
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = int(s.getsockname()[1])
+        if port not in _handed_out:
+            _handed_out.add(port)
+            return port
 
 
 def redis_server_argv(port: int, directory: str, bind: str = "127.0.0.1") -> list[str]:
