@@ -147,22 +147,26 @@ async def test_local_autoscaling_adds_a_worker_for_the_queue_and_stops_it_when_i
     reg = Registry(cobalt_up.redis())
     url = f"ws://127.0.0.1:{cobalt_up.port}/ws"
     clients = [await Client.connect(url) for _ in range(3)]
-    for c in clients:
-        await c.hello()
-    first = [await c.join() for c in clients[:2]]
-    assert [r["type"] for r in first] == ["assigned", "assigned"]
-    third = await clients[2].join()
-    assert third["type"] == "queued"
-    assigned = await clients[2].expect("assigned", timeout=60)  # a second worker process started
-    assert assigned["worker"] != first[0]["worker"]
-    assert len(reg.status(POOL).workers) == 2
-    await clients[2].send({"type": "leave"})
-    await clients[2].close()
-    # The idle worker stops after the delay; the busy one keeps both sessions.
-    wait_for(lambda: [w.worker for w in reg.status(POOL).workers] == [first[0]["worker"]], 30,
-             "idle worker stopped")
-    for c in clients[:2]:
-        await c.pose([0.0, 0.0, 0.01])
-        assert (await c.state_after(c.seq))["seq"] == c.seq
-    assert reg.status(POOL).used == 2
-
+    try:
+        for c in clients:
+            await c.hello()
+        first = [await c.join() for c in clients[:2]]
+        assert [r["type"] for r in first] == ["assigned", "assigned"]
+        third = await clients[2].join()
+        assert third["type"] == "queued"
+        assigned = await clients[2].expect("assigned", timeout=60)  # a second worker process started
+        assert assigned["worker"] != first[0]["worker"]
+        assert len(reg.status(POOL).workers) == 2
+        await clients[2].send({"type": "leave"})
+        await clients[2].close()
+        # The idle worker stops after the delay; the busy one keeps both sessions.
+        wait_for(lambda: [w.worker for w in reg.status(POOL).workers] == [first[0]["worker"]], 30,
+                 "idle worker stopped")
+        for c in clients[:2]:
+            await c.pose([0.0, 0.0, 0.01])
+            assert (await c.state_after(c.seq))["seq"] == c.seq
+        assert reg.status(POOL).used == 2
+    finally:  # idle clients left open hold the gateway's shutdown (it waits for them to leave)
+        for c in clients:
+            with contextlib.suppress(Exception):
+                await c.close()
