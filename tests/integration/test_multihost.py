@@ -18,6 +18,7 @@ import pytest
 import redis
 
 from protocol.keys import PoolKeys
+from protocol.local import Child, Processes
 from protocol.registry import Registry
 from tests.integration import netns
 from tests.integration.conftest import ROOT, Client, wait_for
@@ -78,14 +79,12 @@ def hosts() -> Iterator[tuple[netns.Network, dict[str, object]]]:
         yield net, {"redis_url": redis_url, **procs}
     finally:
         try:
-            for p in reversed(procs.values()):  # gateway, workers, then Redis
-                p.terminate()
-            for p in reversed(procs.values()):
-                try:
-                    p.wait(15)
-                except subprocess.TimeoutExpired:  # never leave processes or namespaces behind
-                    p.kill()
-                    p.wait(5)
+            # In the order that loses nothing (protocol.local.Processes): the gateway first (it releases
+            # its sessions while Redis is up), then the workers with SIGINT (stop now; SIGTERM would make
+            # a worker with a session drain, and wait out its grace once Redis is gone), then Redis.
+            # What has not exited in 15 s is killed: never leave processes or namespaces behind.
+            children = [Child(f"worker {n}" if n.startswith("w") else n, p) for n, p in procs.items()]
+            Processes(children).stop(15)
         finally:
             net.down()
 
