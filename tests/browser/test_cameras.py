@@ -13,6 +13,7 @@ under `unshare`.
 
 from __future__ import annotations
 
+import base64
 import io
 import json
 import os
@@ -32,16 +33,15 @@ from tests.browser.harness import ROOT, chromium, first_page, in_netns, persiste
 SUITE = ("lift", "stack", "assembly", "mug_cleanup", "coffee", "pour", "cleanup", "kitchen")
 DOCS = ROOT / "docs" / "web-tasks"
 
-# The <video>'s current picture as [height][width][rgb] (drawn to a canvas, as the operator sees it).
+# The <video>'s current picture (drawn to a canvas, as the operator sees it): its width, height and
+# RGBA bytes in base64. Bytes rather than a [height][width][rgb] array of numbers: Playwright takes
+# seconds to serialize that for a 512 x 256 picture, and the pixels are the same.
 FRAME = """() => { const v = document.getElementById('video');
   const c = Object.assign(document.createElement('canvas'), { width: v.videoWidth, height: v.videoHeight });
   const g = c.getContext('2d'); g.drawImage(v, 0, 0);
-  const d = g.getImageData(0, 0, c.width, c.height).data; const rows = [];
-  for (let y = 0; y < c.height; y++) { const row = [];
-    for (let x = 0; x < c.width; x++) {
-      const i = 4 * (y * c.width + x); row.push([d[i], d[i + 1], d[i + 2]]); }
-    rows.push(row); }
-  return rows; }"""
+  const d = g.getImageData(0, 0, c.width, c.height).data; let s = '';
+  for (let i = 0; i < d.length; i += 0x8000) s += String.fromCharCode.apply(null, d.subarray(i, i + 0x8000));
+  return [c.width, c.height, btoa(s)]; }"""
 
 
 @contextmanager
@@ -101,7 +101,9 @@ def _show(page: object, view: str, width: int) -> np.ndarray:
     )
     print(f"view {view}: {width} px wide video {1000 * (time.monotonic() - t0):.0f} ms after the click")
     page.wait_for_timeout(600)  # type: ignore[attr-defined]  # a few frames of the new layout
-    return np.asarray(page.evaluate(FRAME), dtype=float)  # type: ignore[attr-defined]
+    width, height, rgba = page.evaluate(FRAME)  # type: ignore[attr-defined]
+    rgb = np.frombuffer(base64.b64decode(rgba), dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+    return rgb.astype(float)
 
 
 def _diff(a: np.ndarray, b: np.ndarray) -> float:
