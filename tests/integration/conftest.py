@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import subprocess
@@ -253,4 +254,19 @@ class Client:
         return await asyncio.wait_for(loop(), timeout)
 
     async def close(self) -> None:
-        await self.ws.close()
+        """The closing handshake, reading (and dropping) what still arrives meanwhile.
+
+        A client that stopped reading has a full receive queue; websockets then pauses reading the
+        socket, never sees the gateway's close frame and waits out its close_timeout (10 s)."""
+
+        async def discard() -> None:
+            with contextlib.suppress(websockets.ConnectionClosed):
+                async for _ in self.ws:
+                    pass
+
+        reader = asyncio.create_task(discard())
+        try:
+            await self.ws.close()
+        finally:
+            reader.cancel()
+            await asyncio.gather(reader, return_exceptions=True)
