@@ -169,6 +169,7 @@ async def test_a_token_without_iat_is_refused_with_a_reason(secured: tuple[Platf
     await c.send({"type": "hello", "token": token})
     err = await c.expect("error")
     assert (err["code"], err["fatal"]) == ("auth_invalid", True) and "iat" in err["reason"]
+    await c.close()  # left open, it held the gateway's shutdown for its 10 s grace at module teardown
 
 
 async def test_leave_before_any_join_answers_left(secured: tuple[Platform, int]) -> None:
