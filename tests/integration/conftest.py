@@ -270,3 +270,12 @@ class Client:
         finally:
             reader.cancel()
             await asyncio.gather(reader, return_exceptions=True)
+
+
+async def close_all(clients: list[Client]) -> None:
+    """Close the clients a test opened, before it stops its platform: one left open keeps the
+    gateway's SIGTERM drain waiting for its 10 s grace (the test's loop, blocked in the synchronous
+    stop, cannot answer), and the stop then kills it."""
+    for c in clients:
+        with contextlib.suppress(Exception):
+            await c.close()

@@ -13,7 +13,7 @@ import redis
 from protocol.keys import PoolKeys
 from protocol.registry import Registry
 from tests.conftest import RedisServer
-from tests.integration.conftest import Client, Platform, make_platform, wait_for
+from tests.integration.conftest import Client, Platform, close_all, make_platform, wait_for
 
 POOL = PoolKeys("lift", "local")
 
@@ -92,9 +92,10 @@ async def test_64_concurrent_joins_for_16_slots_never_assign_a_slot_twice(platfo
 
 async def test_full_task_queues_then_assigns_when_a_slot_frees(redis_server: RedisServer) -> None:
     plat = make_platform(redis_server)
+    opened: list[Client] = []
     try:
         plat.start_basic(2)
-        a, b, c = [await Client.connect(plat.ws_url) for _ in range(3)]
+        a, b, c = opened = [await Client.connect(plat.ws_url) for _ in range(3)]
         for x in (a, b, c):
             await x.hello()
         assert (await a.join())["type"] == "assigned"
@@ -109,6 +110,7 @@ async def test_full_task_queues_then_assigns_when_a_slot_frees(redis_server: Red
         await c.pose([0, 0, 0])
         assert (await c.state_after(1))["session"] == assigned["session"]
     finally:
+        await close_all(opened)
         plat.stop()
 
 
@@ -116,11 +118,13 @@ async def test_worker_that_stops_heartbeating_loses_its_slots_and_sessions_rehom
     redis_server: RedisServer,
 ) -> None:
     plat = make_platform(redis_server)
+    opened: list[Client] = []
     try:
         w1 = plat.start_worker("w1", 2)
         plat.wait_workers(1)
         plat.start_gateway()
         c = await Client.connect(plat.ws_url)
+        opened.append(c)
         await c.hello()
         first = await c.join()
         w2 = plat.start_worker("w2", 2)
@@ -142,6 +146,7 @@ async def test_worker_that_stops_heartbeating_loses_its_slots_and_sessions_rehom
         assert {w.worker: w.used for w in status.workers}[again["worker"]] == 1
         assert status.used == 1
     finally:
+        await close_all(opened)
         plat.stop()
 
 

@@ -20,7 +20,7 @@ from dataset.robomimic import read_demo_infos
 from protocol.keys import PoolKeys
 from protocol.registry import Registry
 from tests.conftest import RedisServer
-from tests.integration.conftest import Client, Platform, make_platform, wait_for
+from tests.integration.conftest import Client, Platform, close_all, make_platform, wait_for
 
 POOL = PoolKeys("lift", "local")
 
@@ -56,6 +56,7 @@ async def test_sigkill_a_worker_with_live_sessions_rehomes_them_within_5_s(
     redis_server: RedisServer, tmp_path: Path
 ) -> None:
     plat = make_platform(redis_server, COBALT_DATA_DIR=str(tmp_path), COBALT_RUN="faults")
+    clients: list[Client] = []
     try:
         w1 = plat.start_worker("w1", 4)
         plat.wait_workers(1)
@@ -87,6 +88,7 @@ async def test_sigkill_a_worker_with_live_sessions_rehomes_them_within_5_s(
             "the dead worker's journals swept into the dataset by the survivor",
         )
     finally:
+        await close_all(clients)
         plat.stop()
     with h5py.File(tmp_path / "lift-faults.hdf5", "r") as f:
         crashed = sorted(int(g.attrs["num_samples"]) for g in f["data"].values() if g.attrs["interrupted"])
@@ -96,9 +98,11 @@ async def test_sigkill_a_worker_with_live_sessions_rehomes_them_within_5_s(
 
 async def test_redis_restart_everything_recovers_within_10_s(own_redis: RedisServer) -> None:
     plat = make_platform(own_redis)
+    opened: list[Client] = []
     try:
         plat.start_basic(2)
         c = await Client.joined(plat.ws_url)
+        opened.append(c)
         await drive(c, 3)
         own_redis.stop()
         await asyncio.sleep(1.0)
@@ -117,6 +121,7 @@ async def test_redis_restart_everything_recovers_within_10_s(own_redis: RedisSer
         with urllib.request.urlopen(plat.http_url + "/healthz") as resp:
             assert resp.status == 200
     finally:
+        await close_all(opened)
         plat.stop()
 
 
