@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -19,6 +20,7 @@ import urllib.error
 import urllib.parse
 import urllib.request
 from collections.abc import Iterable
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -146,6 +148,20 @@ class LocalPrometheus:
             up[job] = up.get(job, 0) + (t["health"] == "up")
         return up
 
+    def wait_scraped_after(self, t: float, timeout: float = 30.0) -> None:
+        """Return once every active target has been scraped after `t` (Unix s), and every rule group
+        evaluated after those scrapes: a query up to `t` then sees all the samples there will be."""
+        deadline = time.monotonic() + timeout
+        last_scrape = 0.0
+        while time.monotonic() < deadline:
+            scrapes = [_unix(x["lastScrape"]) for x in self.api("targets")["activeTargets"]]
+            if scrapes and min(scrapes) > t:
+                last_scrape = max(last_scrape, *scrapes)
+                if all(_unix(g["lastEvaluation"]) > last_scrape for g in self.api("rules")["groups"]):
+                    return
+            time.sleep(0.1)
+        raise PrometheusError(f"not every target scraped and rule evaluated after {t:.3f} in {timeout:.0f} s")
+
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.terminate()
@@ -163,6 +179,15 @@ class LocalPrometheus:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def _unix(stamp: str) -> float:
+    """Prometheus' RFC 3339 time ("2026-01-02T03:04:05.123456789Z", nanoseconds) as Unix seconds."""
+    match = re.fullmatch(r"([^.Z+]+)(?:\.(\d+))?(Z|[+-]\d\d:\d\d)", stamp)
+    if match is None:
+        raise PrometheusError(f"not a Prometheus time: {stamp!r}")
+    whole = datetime.fromisoformat(match.group(1) + match.group(3).replace("Z", "+00:00"))
+    return whole.timestamp() + float(f"0.{match.group(2) or 0}")
 
 
 class UpMonitor:

@@ -112,7 +112,7 @@ class PromStack:
         t0 = time.time()
         self.runs[clients] = run_load(opts, platform=self.platform)
         self.windows[clients] = (t0, time.time())
-        time.sleep(3)  # the last samples are scraped
+        self.prom.wait_scraped_after(self.windows[clients][1])  # the last samples are scraped
         # Every series with a sample during the run (the series API, not an instant query: a scrape of
         # a busy worker that timed out must not make its series look gone).
         found = self.prom.api("series", **{"match[]": '{__name__=~"cobalt_.+"}', "start": f"{t0:.3f}",
