@@ -7,6 +7,7 @@ test, since the emulator runs no controllers. Timer interval: 0.4 s (conftest).
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -382,3 +383,15 @@ def test_operator_traffic_stays_within_the_rbac_rules(cluster: Cluster, operator
 @pytest.fixture(autouse=True)
 def _operator_alive(operator: Operator) -> None:
     assert operator.error is None, f"kopf died: {operator.error!r}"
+
+
+@pytest.fixture(autouse=True)
+def _pools_deleted_after_each_test(cluster: Cluster, operator: Operator) -> Iterator[None]:
+    """Delete the pools a test left behind, through the operator as a user would: the operator and
+    the emulator share this process, and every live pool's 0.4 s timer kept running for the rest of
+    the module, each later test slower than the one before (a test's own pools are unaffected)."""
+    yield
+    names = [p["metadata"]["name"] for p in cluster.items(CRS, NS)]
+    for name in names:
+        cluster.api("DELETE", f"{POOLS}/{name}")
+    eventually(lambda: not any(cluster.get(CRS, NS, n) for n in names), 30)
