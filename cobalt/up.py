@@ -57,7 +57,7 @@ class Platform:
         for hook in self.on_stop:  # first: no command may find a platform that is going away
             hook()
         self.on_stop.clear()
-        self.processes.stop_gateways(timeout)  # first: they release their sessions while Redis is up
+        self.processes.stop_gateways()  # first: they release their sessions while Redis is up
         for pool in self.pools:
             pool.stop_all()
         self.pools.clear()

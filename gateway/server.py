@@ -141,9 +141,15 @@ class Gateway:
         deadline = time.monotonic() + grace_s
         while self.conns and time.monotonic() < deadline:
             await asyncio.sleep(0.1)
-        for conn in list(self.conns.values()):
-            with contextlib.suppress(Exception):
-                await self.apply_all(conn, conn.session.terminate("shutdown", "gateway shutting down"))
+        # All at once: a client that does not answer the close holds its own close (websockets'
+        # close timeout), not every later client's, so the sessions are released within one timeout.
+        await asyncio.gather(
+            *(
+                self.apply_all(conn, conn.session.terminate("shutdown", "gateway shutting down"))
+                for conn in list(self.conns.values())
+            ),
+            return_exceptions=True,
+        )
 
     async def handler(self, ws: ServerConnection) -> None:
         await serve_connection(self, ws)

@@ -19,6 +19,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.settings import Settings
+
 REDIS_MISSING = (
     "redis-server was not found on PATH. Install it (Debian/Ubuntu: `sudo apt-get install redis-server`; "
     "`make up` and `make test` do this for you) or point Cobalt at a running server with a Redis URL."
@@ -132,6 +134,20 @@ class Child:
     name: str  # redis | gateway... | worker...
     proc: subprocess.Popen[bytes]
     log: Path | None = None
+    env: Mapping[str, str] = field(default_factory=dict)  # what it was started with
+
+
+GATEWAY_CLOSE_S = 10.0  # websockets' close timeout: how long a gateway waits for a client's close
+GATEWAY_EXIT_MARGIN_S = 5.0
+
+
+def gateway_stop_s(env: Mapping[str, str]) -> float:
+    """How long a SIGTERMed gateway started with `env` may take before it is killed: its shutdown
+    grace (clients get that long to leave), one close timeout for the clients that do not answer
+    (closed all at once), and a margin to release the sessions. Killed sooner, it would leave them
+    claimed until their leases expire, and the workers would be stopped with them still held."""
+    grace = float(env.get("COBALT_SHUTDOWN_GRACE_S", Settings.shutdown_grace_s))
+    return grace + GATEWAY_CLOSE_S + GATEWAY_EXIT_MARGIN_S
 
 
 @dataclass
@@ -140,8 +156,9 @@ class Processes:
 
     Gateways go first (SIGTERM: they tell their clients and release every session while Redis is
     still up), then workers with SIGINT (stop now: their sessions were released, their episodes are
-    finalized; SIGTERM would make them drain), then the rest (Redis). What has not exited after
-    `timeout` seconds is killed.
+    finalized; SIGTERM would make them drain), then the rest (Redis). What has not exited in time is
+    killed: a gateway after `gateway_stop_s` (its grace for clients to leave, and then some), the
+    others after `timeout` seconds.
     """
 
     children: list[Child] = field(default_factory=list)
@@ -161,7 +178,7 @@ class Processes:
                 proc = subprocess.Popen(
                     argv, env=dict(env), cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
                 )
-        self.children.append(Child(name, proc, log))
+        self.children.append(Child(name, proc, log, dict(env)))
         return proc
 
     def named(self, prefix: str) -> list[Child]:
@@ -170,11 +187,15 @@ class Processes:
     def dead(self) -> list[str]:
         return [f"{c.name} (exit {c.proc.returncode})" for c in self.children if c.proc.poll() is not None]
 
-    def stop_gateways(self, timeout: float = 10.0) -> None:
-        self._stop(self.named("gateway"), signal.SIGTERM, timeout)
+    def stop_gateways(self, timeout: float | None = None) -> None:
+        """SIGTERM every gateway; each is killed only after `timeout` s (default: `gateway_stop_s`)."""
+        gateways = self.named("gateway")
+        wait = max((gateway_stop_s(g.env) for g in gateways), default=0.0) if timeout is None else timeout
+        self._stop(gateways, signal.SIGTERM, wait)
 
     def stop(self, timeout: float = 10.0) -> None:
-        self.stop_gateways(timeout)
+        """Gateways first (each within `gateway_stop_s`), then workers and the rest within `timeout`."""
+        self.stop_gateways()
         self._stop(self.named("worker"), signal.SIGINT, timeout)
         self._stop(list(reversed(self.children)), signal.SIGTERM, timeout)
         self.children.clear()

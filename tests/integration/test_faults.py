@@ -18,6 +18,7 @@ import websockets
 
 from dataset.robomimic import read_demo_infos
 from protocol.keys import PoolKeys
+from protocol.local import GATEWAY_CLOSE_S, gateway_stop_s
 from protocol.registry import Registry
 from tests.conftest import RedisServer
 from tests.integration.conftest import Client, Platform, close_all, make_platform, wait_for
@@ -122,6 +123,31 @@ async def test_redis_restart_everything_recovers_within_10_s(own_redis: RedisSer
             assert resp.status == 200
     finally:
         await close_all(opened)
+        plat.stop()
+
+
+async def test_sigterm_gateway_releases_every_session_though_its_clients_never_answer(
+    redis_server: RedisServer,
+) -> None:
+    """Two clients that stopped reading (frozen browser tabs) never answer the gateway's close: each
+    close waits out its own timeout, both at once, so the gateway exits by itself well within what
+    `cobalt up` waits for it (gateway_stop_s) and both slots are released, not left claimed."""
+    plat = make_platform(redis_server, COBALT_SHUTDOWN_GRACE_S="1")
+    frozen: list[Client] = []
+    try:
+        plat.start_basic(2)
+        frozen = [await Client.joined(plat.ws_url) for _ in range(2)]
+        wait_for(lambda: status(plat).used == 2, 10, "both assigned")
+        for c in frozen:
+            c.ws.transport.pause_reading()
+        t0 = time.monotonic()
+        plat.procs["gateway"].send_signal(signal.SIGTERM)
+        assert plat.procs["gateway"].wait(gateway_stop_s({"COBALT_SHUTDOWN_GRACE_S": "1"})) == 0
+        assert time.monotonic() - t0 < 1 + GATEWAY_CLOSE_S + 3  # one close timeout, not one per client
+        wait_for(lambda: status(plat).used == 0, 5, "both slots released")
+    finally:
+        for c in frozen:
+            c.ws.transport.abort()
         plat.stop()
 
 
