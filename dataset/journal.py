@@ -13,10 +13,9 @@ the step's raw bytes: the fields in that order, then reward (f8), success (bool)
 (f8), packed (one record of a packed numpy structured dtype). A worker's tick packs the rows of all
 its recorded slots at once (`StepRows`: one copy per field for every slot, then each journal writes
 its row; `append_step` is the one-step form), and reading a demo back is one `np.frombuffer` per
-layout. Journals of older
-workers (one `step` frame per step, arrays as `[dtype.str, shape, raw bytes]`) are still read, so
-a crash journal left across an upgrade still becomes a demo. A reader stops at the first short or
-corrupt frame, so a torn last write costs only that step.
+layout. Journals of older workers (one `step` frame per step, arrays as `[dtype.str, shape, raw
+bytes]`) are still read, so a crash journal left across an upgrade still becomes a demo. A reader
+stops at the first short or corrupt frame, so a torn last write costs only that step.
 
 Durability bound: each `append_step` hands its frame to the kernel with one `os.write` before it
 returns, so a SIGKILL of the worker loses nothing that `append_step` returned (the page cache
@@ -68,8 +67,8 @@ MODELS_DIR = "models"  # <journal dir>/models/<sha256>.mjb (+ .json): the models
 
 _enc = msgspec.msgpack.Encoder()
 _dec = msgspec.msgpack.Decoder()
-_ROW_TAIL = struct.Struct("<d?ddd")  # reward, success, client sent, gateway received, worker applied
-_TAIL_FIELDS = [("r", "<f8", ()), ("ok", "|b1", ()), ("t", "<f8", (3,))]  # the same, as row fields
+# A row's fixed tail: reward, success, and client sent, gateway received, worker applied (s)
+_TAIL_FIELDS = [("r", "<f8", ()), ("ok", "|b1", ()), ("t", "<f8", (3,))]
 
 
 def _unpack_array(v: list) -> np.ndarray:

@@ -61,6 +61,7 @@ from gateway.routes import Health, Routes
 from protocol import survey
 from protocol.bus import connect_async
 from protocol.keys import CONTROL_MAXLEN, user_consent, user_profile, user_surveys
+from protocol.local import GATEWAY_CLOSE_S
 from protocol.messages import server_message_encoder
 from protocol.profile import decode_profile
 from protocol.registry import AsyncRegistry, Claim
@@ -291,6 +292,7 @@ async def run(
         write_limit=SEND_BUFFER_BYTES,
         ping_interval=20,
         ping_timeout=20,
+        close_timeout=GATEWAY_CLOSE_S,  # what a local platform allows a stopping gateway for it
     ):
         log.info("gateway %s listening on ws://%s:%d/ws", gateway.id, host, port)
         stop = stop or asyncio.Event()

@@ -137,7 +137,7 @@ class Child:
     env: Mapping[str, str] = field(default_factory=dict)  # what it was started with
 
 
-GATEWAY_CLOSE_S = 10.0  # websockets' close timeout: how long a gateway waits for a client's close
+GATEWAY_CLOSE_S = 10.0  # the gateway's close timeout: how long it waits for a client's close
 GATEWAY_EXIT_MARGIN_S = 5.0
 
 
