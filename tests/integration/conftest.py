@@ -161,6 +161,9 @@ def make_platform(redis_server: RedisServer, **env_extra: str) -> Platform:
         "COBALT_DISCONNECT_GRACE_S": "0.5",
         "COBALT_HEARTBEAT_TTL_MS": "1500",
         "COBALT_HEARTBEAT_INTERVAL_S": "0.3",
+        # A stopping gateway gives its clients this long to leave before it releases their sessions
+        # (10 s in production); a test's clients leave when the test ends, not when told.
+        "COBALT_SHUTDOWN_GRACE_S": "1",
         **env_extra,
     }
     return Platform(url, free_port(), env)

@@ -141,6 +141,7 @@ async def test_unpairing_mid_episode_keeps_the_other_arm_and_the_demo_consistent
     end = await a.next_of(("episode_end",), timeout=30)
     assert end["kept"] and end["episode"] == episode
     await a.close()
+    await b.close()  # it left the session, not the gateway: open, it would hold the gateway's stop
     demo = await asyncio.to_thread(demo_of, Path(platform.env["COBALT_DATA_DIR"]), TASK, sid, arrays)
     n = demo["n"]
     assert demo["actions"].shape == (n, 14)  # both arms' actions at every step, robot0 first
