@@ -279,17 +279,25 @@ class Recorder:
             rec.journal.close()
         self._tell(rec, reason)
 
-    def _tell(self, rec: Open, reason: str, extra: dict[str, float] | None = None) -> None:
-        """Tell the operator an episode is no demo (dropped, not recorded, or not stored yet:
-        `error` says which); `extra` carries the operator's verdict where the journal kept it."""
+    def _tell(
+        self,
+        rec: Open,
+        reason: str,
+        extra: dict[str, float] | None = None,
+        demo: str | None = None,
+        metrics: dict[str, float] | None = None,
+    ) -> None:
+        """Tell the operator how the episode ended: the demo it became, or no demo (dropped, not
+        recorded, or not stored yet: `error` says which); `extra` carries the operator's verdict
+        where the journal kept it."""
         if self.on_episode is not None:
             summary = {
-                "demo": None,
-                "kept": False,
+                "demo": demo,
+                "kept": demo is not None,
                 "reason": reason,
                 "success": rec.succeeded,
                 "operator_success": bool(extra["operator_success"]) if extra else None,
-                "metrics": {},
+                "metrics": metrics or {},
                 **({"error": rec.error} if rec.error else {}),
             }
             self.on_episode(rec.session, rec.episode, summary)
@@ -313,16 +321,8 @@ class Recorder:
         if name is None:  # the sink did not confirm it (its retries ran out): a later sweep stores it
             rec.error = "recording_pending: the demo store did not confirm it"
             self._tell(rec, reason, extra)
-        elif self.on_episode is not None:
-            summary = {
-                "demo": name,
-                "kept": True,
-                "reason": reason,
-                "success": rec.succeeded,
-                "operator_success": None if not extra else bool(extra["operator_success"]),
-                "metrics": metrics,
-            }
-            self.on_episode(rec.session, rec.episode, summary)
+        else:
+            self._tell(rec, reason, extra, name, metrics)
         return name
 
     def close(self, reason: str = "shutdown") -> None:
