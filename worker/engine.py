@@ -248,7 +248,7 @@ class VectorEnv:
                 ok[slot] = succeeded(m, d, int(stages[slot]))
                 ee_pos[slot] = d.site_xpos[site]
                 mujoco.mju_mat2Quat(ee_quat[slot], d.site_xmat[site])
-                grip[slot] = d.qpos[fing_q].sum() / full
+                grip[slot] = sum(d.qpos[fing_q].tolist()) / full  # numpy's sum: dearer than adding 2
                 fresh[slot] = True
 
         self._map(run, slots.size)

@@ -10,40 +10,38 @@ import mujoco
 import numpy as np
 import pytest
 
+from worker import scene
 from worker.experts.driver import InProcessDriver
 from worker.tasks import get_task
-from worker.tasks.common import finger_geoms, geom_gap, grasped
+from worker.tasks.common import grasped, grasped_all_pairs
+from worker.tasks.pour import MUG_GEOMS
+from worker.tasks.two_arm_lift import HANDLES
 
-OBJECTS = {  # task -> the geoms its predicates pass to grasped
-    "lift": ("cube_geom",),
-    "cleanup": ("banana_geom",),
+OBJECTS = {  # task -> the geoms its predicates pass to grasped, per arm (its name prefix)
+    "lift": {"": ("cube_geom",)},
+    "cleanup": {"": ("banana_geom",)},
+    "pour": {"": MUG_GEOMS},  # an object of ten geoms
+    "two_arm_lift": {scene.arm_prefix(arm): HANDLES[arm] for arm in (0, 1)},  # each arm its handle
 }
-
-
-def all_pairs(model: mujoco.MjModel, data: mujoco.MjData, names: tuple[str, ...], gap: float = 0.003) -> bool:
-    """The definition: every finger has some geom within `gap` of some object geom."""
-    gids = [model.geom(g).id for g in names]
-    return all(
-        min(geom_gap(model, data, f, g) for f in fing for g in gids) < gap for fing in finger_geoms(model)
-    )
 
 
 @pytest.mark.parametrize("task_name", sorted(OBJECTS))
 def test_grasped_equals_the_all_pairs_check_along_expert_episodes(task_name: str) -> None:
     task = get_task(task_name)
-    names = OBJECTS[task_name]
-    seen = set()
+    seen: dict[str, set[bool]] = {prefix: set() for prefix in OBJECTS[task_name]}
     with InProcessDriver(task) as driver:
         env = driver.env
 
         def check(_tick: int, _obs: object) -> None:
             m, d = env.model, env.data[0]
-            expected = all_pairs(m, d, names)
-            assert grasped(m, d, names) == expected
-            seen.add(expected)
+            for prefix, names in OBJECTS[task_name].items():
+                expected = grasped_all_pairs(m, d, names, prefix=prefix)
+                assert grasped(m, d, names, prefix=prefix) == expected
+                seen[prefix].add(expected)
 
         driver.run(task.expert(seed=0), seed=0, max_steps=400, on_step=check)
-    assert seen == {True, False}  # the episode had both: the check was exercised on grasps
+    # every arm's episode had both: the check was exercised on grasps
+    assert all(answers == {True, False} for answers in seen.values()), seen
 
 
 def test_grasped_on_hand_placed_fingers() -> None:
@@ -52,9 +50,9 @@ def test_grasped_on_hand_placed_fingers() -> None:
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
     mujoco.mj_forward(m, d)
-    assert not grasped(m, d, "cube_geom") and not all_pairs(m, d, ("cube_geom",))
+    assert not grasped(m, d, "cube_geom") and not grasped_all_pairs(m, d, ("cube_geom",))
     rng = np.random.default_rng(0)
     for _ in range(50):  # random arm and finger poses near the cube: both answers agree
         d.qpos[:9] = m.key_qpos[m.key("home").id][:9] + rng.normal(0, 0.3, 9)
         mujoco.mj_forward(m, d)
-        assert grasped(m, d, "cube_geom") == all_pairs(m, d, ("cube_geom",))
+        assert grasped(m, d, "cube_geom") == grasped_all_pairs(m, d, ("cube_geom",))

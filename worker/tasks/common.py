@@ -65,21 +65,33 @@ _GRASP_GEOMS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[str, ...], tu
 )
 
 
+def _rows(ids: list[int]) -> slice | np.ndarray:
+    """An index that reads these rows: a slice where the ids are consecutive, else an index array."""
+    if ids == list(range(ids[0], ids[0] + len(ids))):
+        return slice(ids[0], ids[0] + len(ids))
+    return np.array(ids)
+
+
 def _grasp_geoms(model: mujoco.MjModel, names: tuple[str, ...], prefix: str) -> tuple:
     per_model = _GRASP_GEOMS.setdefault(model, {})
     key = (prefix, *names)
     if key not in per_model:
-        objects = np.array([model.geom(g).id for g in names])
-        fingers = [np.array(f) for f in finger_geoms(model, prefix)]
+        objects = [model.geom(g).id for g in names]
+        fingers = finger_geoms(model, prefix)
         rb = model.geom_rbound
         bounded = bool(np.all(rb[objects] > 0) and all(np.all(rb[f] > 0) for f in fingers))
-        radii = [rb[f][:, None] + rb[objects][None, :] for f in fingers]
+        # Plain Python ints and floats: the check reads a few positions per slot per tick, where
+        # numpy's per-call cost on small arrays is most of the time.
+        radii = [[[float(rb[g] + rb[o]) for o in objects] for g in f] for f in fingers]
         # One sphere per finger body around its origin that holds all its geoms (geom_pos is in the
         # body frame: its norm does not change with the pose): a first, cheaper lower bound.
         bodies = [model.body(prefix + b).id for b in FINGER_GEOM_BODIES]
         reach = [float(np.max(np.linalg.norm(model.geom_pos[f], axis=1) + rb[f])) for f in fingers]
-        coarse = [[(int(g), r + float(rb[g])) for g in objects] for r in reach]
-        per_model[key] = (fingers, objects, radii, bounded, bodies, coarse)
+        coarse = [[r + float(rb[o]) for o in objects] for r in reach]
+        # How the positions are read (a slice where the ids run on, as a finger's geoms do: numpy
+        # slices far cheaper than it gathers), lists of ints for the distance calls.
+        reads = (_rows(objects), [_rows(f) for f in fingers])
+        per_model[key] = (fingers, objects, radii, bounded, bodies, coarse, reads)
     return per_model[key]
 
 
@@ -95,24 +107,51 @@ def grasped(
     Kinematic (poses only, no contact list), so it is the same whether the state comes from the live
     step or from a recorded state put back with mj_setState + mj_forward. Runs per slot per tick:
     the exact distance (`mj_geomDistance`) is asked only for pairs whose bounding spheres (centre
-    distance minus both radii, a lower bound of the gap) come within `gap`; the others cannot be, so
-    the answer is the one all pairs would give, for a fraction of the calls.
+    distance minus both radii, a lower bound of the gap) come within `gap`, and a finger's pairs
+    are not looked at when a sphere around the whole finger is that far from every object geom;
+    those pairs cannot be within `gap`, so the answer is the one all pairs would give, for a
+    fraction of the calls.
     """
     names = (geom,) if isinstance(geom, str) else tuple(geom)
-    fingers, objects, radii, bounded, bodies, coarse = _grasp_geoms(model, names, prefix)
+    fingers, objects, radii, bounded, bodies, coarse, (object_rows, finger_rows) = _grasp_geoms(
+        model, names, prefix
+    )
     xpos = data.geom_xpos
-    for finger, radius, body, spheres in zip(fingers, radii, bodies, coarse, strict=True):
-        if bounded:
-            origin = data.xpos[body]
-            if all(math.dist(origin, xpos[g]) - r >= gap for g, r in spheres):
-                return False  # the whole finger is farther than `gap` from every object geom
-            lower = np.linalg.norm(xpos[finger][:, None, :] - xpos[objects][None, :, :], axis=2) - radius
-            pairs = np.argwhere(lower < gap)
-        else:  # a geom without a bounding sphere (a plane): check every pair
-            pairs = np.argwhere(np.ones((len(finger), len(objects)), dtype=bool))
-        if not any(geom_gap(model, data, int(finger[i]), int(objects[j])) < gap for i, j in pairs):
+    if not bounded:  # a geom without a bounding sphere (a plane): every pair is asked
+        return grasped_all_pairs(model, data, geom, gap, prefix)
+    where = xpos[object_rows].tolist()
+    origins = data.xpos
+    dist = math.dist
+    for finger, rows, radius, body, spheres in zip(fingers, finger_rows, radii, bodies, coarse, strict=True):
+        origin = origins[body].tolist()
+        near = [j for j, r in enumerate(spheres) if dist(origin, where[j]) - r < gap]
+        if not near:
+            return False  # the whole finger is farther than `gap` from every object geom
+        at = xpos[rows].tolist()
+        if not any(
+            dist(at[i], where[j]) - radius[i][j] < gap and geom_gap(model, data, g, objects[j]) < gap
+            for i, g in enumerate(finger)
+            for j in near
+        ):
             return False
     return True
+
+
+def grasped_all_pairs(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    geom: str | tuple[str, ...],
+    gap: float = 0.003,
+    prefix: str = "",
+) -> bool:
+    """What `grasped` answers, by its definition: every finger has some geom within `gap` of some
+    object geom, every pair's exact distance asked (the reference the tests and
+    benchmarks/bench_grasp_check.py hold `grasped` to; too slow for a tick)."""
+    objects = [model.geom(g).id for g in ((geom,) if isinstance(geom, str) else geom)]
+    return all(
+        min(geom_gap(model, data, g, o) for g in finger for o in objects) < gap
+        for finger in finger_geoms(model, prefix)
+    )
 
 
 def sample_apart(
