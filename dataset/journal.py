@@ -41,7 +41,7 @@ import threading
 import time
 import uuid
 import zlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -554,6 +554,9 @@ def _try_lock(path: Path) -> int | None:
     return fd
 
 
+Committed = Callable[[str, Episode], None]  # told of each demo a journal became: (name, episode)
+
+
 def commit_journal(
     path: Path,
     fd: int,
@@ -562,11 +565,13 @@ def commit_journal(
     *,
     dedupe: bool = False,
     known: Mapping[str, str] | None = None,
+    on_commit: Committed | None = None,
 ) -> tuple[str | None, dict[str, float]]:
     """Turn the journal at `path` into a demo, delete it, then close `fd` (the descriptor holding its
     lock, even on failure); returns the demo name (None for an episode without steps) and its
     metrics. `finish_episode` calls it in the writer's process, the worker's demo-writing process
-    (worker/demo_writer.py) with a descriptor handed over from the worker."""
+    (worker/demo_writer.py) with a descriptor handed over from the worker. `on_commit` hears of the
+    demo (its name, and its episode with the metrics) once the journal is gone."""
     try:
         ep, _ = read_journal(path)
         metrics: dict[str, float] = {}
@@ -579,6 +584,8 @@ def commit_journal(
             metrics = dict(ep.metrics)
             name = writer.append_demo(ep, dedupe=dedupe, known=known)
         path.unlink()
+        if name is not None and on_commit is not None:
+            on_commit(name, ep)
         return name, metrics
     finally:
         os.close(fd)
@@ -611,8 +618,10 @@ def finalize_journals(
     directory: str | os.PathLike,
     writer: DemoFileWriter,
     metrics_fn: MetricsFn | None = compute_metrics,
+    on_commit: Committed | None = None,
 ) -> list[str]:
     """Turn every leftover journal in `directory` into a demo and delete it; returns the demo names.
+    `on_commit` hears of each demo as it is stored (those stored before a failure raises included).
 
     Journals without an end frame become demos with `interrupted=True`; journals with one (the
     process died after `finish`) become normal demos. Journals still locked by a live writer are
@@ -635,7 +644,9 @@ def finalize_journals(
             continue
         for path, fd in locked:
             try:
-                name, _ = commit_journal(path, fd, writer, metrics_fn, dedupe=True, known=known)
+                name, _ = commit_journal(
+                    path, fd, writer, metrics_fn, dedupe=True, known=known, on_commit=on_commit
+                )
             except Exception as exc:  # e.g. the store is down: keep this journal, try the others
                 failed.append((path, exc))
                 continue

@@ -5,20 +5,28 @@ target recorded with the action). Used by the dataset tests that need demos that
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from worker import actions
 from worker.actions import raw_command
+from worker.demo_writer import SweptAttempt
 from worker.engine import XYZW, VectorEnv
 from worker.recorder import Recorder
 from worker.tasks import get_task, timestep_of
 
 
 def make_recorder(
-    data_dir: Path, env: VectorEnv, storage_url: str = "", run: str = "test", store_attempts: int = 6
+    data_dir: Path,
+    env: VectorEnv,
+    storage_url: str = "",
+    run: str = "test",
+    store_attempts: int = 6,
+    on_swept_attempt: Callable[[SweptAttempt], None] | None = None,
 ) -> Recorder:
+    """The worker's recorder for `env`'s task (a scored task's attempts scored, as the worker does)."""
     task = env.task
     return Recorder(
         data_dir,
@@ -32,6 +40,8 @@ def make_recorder(
         storage_url=storage_url,
         description=task.description,
         store_attempts=store_attempts,
+        score_fn=task.score,
+        on_swept_attempt=on_swept_attempt,
     )
 
 

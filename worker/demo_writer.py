@@ -37,11 +37,11 @@ from dataclasses import dataclass
 from multiprocessing import reduction
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from dataset.journal import commit_journal, finalize_journals
+from dataset.journal import JournalCommitError, commit_journal, finalize_journals
 from dataset.robomimic import DemoFileWriter
 from dataset.storage import EpisodeStore
 
@@ -68,6 +68,26 @@ def scored_metrics(metrics_fn: MetricsFn, score: ScoreFn) -> MetricsFn:
         return {**metrics_fn(ep), **score(ep.obs, step_times(ep))}
 
     return measure
+
+
+class SweptAttempt(NamedTuple):
+    """A scored (curriculum) attempt whose demo a sweep stored: its episode ended in a live worker
+    (the journal has its end frame) whose sink could not take the demo then, so the operator heard
+    `recording_pending` and the profile has not counted it yet. Journals cut off by a dead worker
+    are no attempt of the operator's and are not reported."""
+
+    user: str
+    device: str
+    reason: str
+    metrics: dict[str, float]
+
+
+class Swept(NamedTuple):
+    """What one sweep stored; `failure` says why some journals stayed for the next one ("" if none)."""
+
+    names: list[str]
+    attempts: list[SweptAttempt]
+    failure: str
 
 
 class DemoWriterError(RuntimeError):
@@ -142,13 +162,34 @@ def _serve(
                 name, metrics = commit_journal(Path(msg[1]), fd, writer, measure)
                 conn.send(("ok", name, metrics))
             elif kind == "sweep":
-                conn.send(("ok", finalize_journals(msg[1], writer, metrics_fn)))
+                names, attempts, failure = _sweep(msg[1], writer, measure, scored)
+                # plain tuples: this module is the child's __main__, its classes do not unpickle
+                conn.send(("ok", names, [tuple(a) for a in attempts], failure))
             else:  # "close"
                 conn.send(("ok",))
                 return
         except Exception as exc:
             log.exception("%s failed", kind)
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
+
+
+def _sweep(
+    journal_dir: str, writer: DemoFileWriter | EpisodeStore, measure: MetricsFn, scored: bool
+) -> Swept:
+    """Store the leftover journals, measured as a commit measures them (a curriculum attempt's
+    score included), and say which were scored attempts, also when some journals fail."""
+    swept = Swept([], [], "")
+
+    def heard(name: str, ep: Any) -> None:
+        swept.names.append(name)
+        if scored and not ep.interrupted:
+            swept.attempts.append(SweptAttempt(ep.operator, ep.device, ep.end_reason, dict(ep.metrics)))
+
+    try:
+        finalize_journals(journal_dir, writer, measure, on_commit=heard)
+    except JournalCommitError as exc:
+        return swept._replace(failure=str(exc))
+    return swept
 
 
 class DemoWriterProcess:
@@ -235,7 +276,7 @@ class DemoWriterProcess:
             _, name, metrics = self._answer(conn)
             return name, metrics
 
-    def sweep(self, journal_dir: Path) -> list[str]:
+    def sweep(self, journal_dir: Path) -> Swept:
         """Finalize leftover journals in the child (see dataset.journal.finalize_journals)."""
         with self._lock:
             conn = self._ready()
@@ -244,7 +285,8 @@ class DemoWriterProcess:
             except OSError as exc:
                 self._drop()
                 raise DemoWriterError(f"could not ask for a sweep: {exc}") from exc
-            return list(self._answer(conn)[1])
+            _, names, attempts, failure = self._answer(conn)
+            return Swept(list(names), [SweptAttempt(*a) for a in attempts], failure)
 
     def close(self, timeout: float = 30.0) -> None:
         with self._lock:

@@ -42,7 +42,7 @@ from dataset.keep import keep_episode, step_moves
 from dataset.model import StoredModel
 from dataset.robomimic import make_env_args
 from protocol.backoff import Backoff
-from worker.demo_writer import DemoWriterProcess, Sink
+from worker.demo_writer import DemoWriterProcess, Sink, SweptAttempt
 from worker.metrics import RECORDING_FAILURES
 
 log = logging.getLogger("cobalt.worker.recorder")
@@ -102,12 +102,15 @@ class Recorder:
         drain_s: float | None = None,
         score_fn: ScoreFn | None = None,
         store_attempts: int = 6,
+        on_swept_attempt: Callable[[SweptAttempt], None] | None = None,
     ) -> None:
         """`drain_s`: how long `close` keeps retrying unconfirmed uploads before the process may exit
         (default 120 s with a storage URL, whose journals may sit on a pod-local disk; 0 without).
         `store_attempts`: tries of each upload before its journal is left for the next sweep.
         Demos are written by a child process (worker/demo_writer.py); a curriculum `score_fn` is the
-        task's own (`TaskSpec.score`), which the child takes from the task registry by name."""
+        task's own (`TaskSpec.score`), which the child takes from the task registry by name.
+        `on_swept_attempt` hears (on the recorder's thread) of each scored attempt whose demo a sweep
+        stored: one its operator was told is `recording_pending`, not yet in their profile."""
         self.dir = Path(data_dir)
         self.journal_dir = self.dir / "journal"
         self.journal_dir.mkdir(parents=True, exist_ok=True)
@@ -122,6 +125,7 @@ class Recorder:
         self.task, self.region, self.model_xml = task, region, model_xml
         self.open: list[Open | None] = [None] * n_slots
         self.on_episode = on_episode
+        self.on_swept_attempt = on_swept_attempt
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="recorder")
         # The journals' periodic fsyncs run on the syncer's thread, never in the tick's record().
         self._syncer = Syncer()
@@ -134,12 +138,17 @@ class Recorder:
 
     def _sweep(self) -> None:
         try:
-            names = self._child.sweep(self.journal_dir)
+            swept = self._child.sweep(self.journal_dir)
         except Exception:
             log.exception("sweeping leftover journals failed; the next sweep retries")
             return
-        if names:
-            log.info("recovered %d interrupted episode(s) into %s", len(names), self.path)
+        if swept.names:
+            log.info("stored %d episode(s) left in journals into %s", len(swept.names), self.path)
+        if swept.failure:
+            log.error("sweeping leftover journals failed; the next sweep retries: %s", swept.failure)
+        if self.on_swept_attempt is not None:
+            for attempt in swept.attempts:  # scored attempts whose demo is stored only now
+                self.on_swept_attempt(attempt)
 
     def start(self, slot: int, session: str, user: str, device: str, episode: int) -> None:
         try:

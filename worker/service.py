@@ -28,7 +28,7 @@ import redis
 from protocol import profile
 from protocol.backoff import Backoff
 from protocol.bus import connect
-from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys, user_attempts, user_profile
+from protocol.keys import CONTROL_MAXLEN, POOLS, STATE_MAXLEN, TASKS, PoolKeys
 from protocol.messages import EpisodeEnd, session_command_decoder, state_encoder
 from protocol.registry import Registry
 from protocol.settings import Settings
@@ -39,6 +39,7 @@ from worker.engine import VectorEnv, make_engine
 from worker.health import HealthState
 from worker.probe import choose
 from worker.recorder import Recorder
+from worker.scores import record_score, swept_recorder
 from worker.slots import SlotTable
 from worker.tasks import TaskSpec, get_task, timestep_of, with_timestep
 from worker.tick import (
@@ -166,6 +167,7 @@ class WorkerService:
                 storage_url=settings.storage_url,
                 description=spec.description,
                 score_fn=spec.score,
+                on_swept_attempt=swept_recorder(client, spec.name) if spec.score is not None else None,
             )
         return cls(
             settings, spec, pool, client, env,
@@ -305,7 +307,7 @@ class WorkerService:
                 summary["metrics"], summary["reason"], bool(summary.get("kept", True))
             )
         ):
-            self._record_score(user, device, summary)
+            record_score(self.redis, self.task.name, user, device, summary["metrics"], summary["reason"])
         try:
             self.redis.xadd(
                 self.pool.state(session),
@@ -315,36 +317,6 @@ class WorkerService:
             )
         except redis.RedisError as exc:
             log.warning("could not publish the episode summary: %s", exc)
-
-    def _record_score(self, user: str, device: str, summary: dict[str, Any]) -> None:
-        """A curriculum attempt ended: merge its score into the user's profile (gating reads it)."""
-        key, name = user_profile(user), profile.field(self.task.name, device or "unknown")
-        now = time.time()
-        history = profile.encode_attempt(
-            profile.attempt(self.task.name, device or "unknown", summary["metrics"], summary["reason"], now)
-        )
-        try:
-            with self.redis.pipeline() as pipe:
-                for _ in range(10):
-                    try:
-                        pipe.watch(key)
-                        raw = pipe.hget(key, name)
-                        entry = profile.record_attempt(
-                            profile.decode(raw) if raw else None,
-                            summary["metrics"],
-                            summary["reason"],
-                            now,
-                        )
-                        pipe.multi()
-                        pipe.hset(key, name, profile.encode(entry))
-                        pipe.execute()
-                        break
-                    except redis.WatchError:
-                        continue
-            # Its own command, not in the transaction: the two keys are on different Cluster slots.
-            self.redis.rpush(user_attempts(user), history)  # the study's pre/post history
-        except redis.RedisError as exc:  # the demo keeps the score; only the profile misses it
-            log.warning("could not record %s's %s score in the profile: %s", user, self.task.name, exc)
 
     def step_once(self) -> float:
         """Run one tick; returns its duration in seconds."""

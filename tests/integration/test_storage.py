@@ -23,13 +23,18 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import redis
 
 from dataset.journal import read_journal
 from dataset.robomimic import read_demos
 from dataset.storage import list_objects, pull
+from protocol import profile
+from protocol.keys import user_profile
 from tests.s3_server import S3Server
 from tests.sim_recording import drive, make_recorder, record_episodes
+from worker.demo_writer import SweptAttempt
 from worker.engine import VectorEnv
+from worker.scores import swept_recorder
 from worker.tasks import get_task
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -122,6 +127,55 @@ def test_server_restart_mid_run_loses_nothing(s3: S3Server, bucket: str, tmp_pat
     # the operator's verdict, given at the end, survived the failed uploads with the journal
     assert sorted(ep.metrics.get("operator_success", -1) for ep in demos) == [-1, 1.0, 1.0]
     assert all("_cobalt_extra_metrics" not in ep.extra_attrs for ep in demos)
+
+
+def test_a_scored_attempt_stored_late_is_scored_and_reaches_the_profile(
+    s3: S3Server, bucket: str, tmp_path: Path, redis_url: str
+) -> None:
+    """A curriculum attempt whose demo the store could not take at its end (the operator heard
+    `recording_pending`) counts once a sweep stores it: the demo carries its score, the operator's
+    profile the attempt. A journal cut off by a dead worker is stored too, but is no attempt."""
+    client = redis.Redis.from_url(redis_url)
+    task = get_task("calib_position")
+    env = VectorEnv(task, 1, threads=1)
+    heard: list[SweptAttempt] = []
+    to_profile = swept_recorder(client, task.name)
+
+    def on_swept(attempt: SweptAttempt) -> None:
+        heard.append(attempt)
+        to_profile(attempt)
+
+    rec = make_recorder(tmp_path, env, bucket, store_attempts=2, on_swept_attempt=on_swept)
+    told: list[dict] = []
+    rec.on_episode = lambda _session, _episode, summary: told.append(summary)
+    try:
+        s3.stop()
+        drive(env, rec, 0, 20, seed=1, session="a")
+        assert rec.finish(0, "end").result(60) is None  # not stored: the journal stays
+        assert told[0]["kept"] is False and told[0]["error"].startswith("recording_pending: ")
+        dead = make_recorder(tmp_path, env, bucket, store_attempts=2, on_swept_attempt=on_swept)
+        drive(env, dead, 0, 12, seed=2, session="b", episode=1)
+        opened = dead.open[0]
+        assert opened is not None and opened.journal is not None
+        opened.journal.close()  # what a killed worker leaves: the journal, no end frame, no lock
+        dead.open[0] = None
+        dead.drain_s = 0.0  # gone: it does not wait for the store
+        dead.close()
+        assert not heard and not client.exists(user_profile("ada"))  # nothing counted while pending
+        s3.start()
+        rec.sweep()
+    finally:
+        rec.close()  # waits for the sweep
+        env.close()
+    assert [(a.user, a.device, a.reason) for a in heard] == [("ada", "test", "end")]
+    entry = profile.decode_profile(client.hgetall(user_profile("ada")))[(task.name, "test")]
+    assert entry.attempts == 1 and entry.last == heard[0].metrics["score"]
+    out = tmp_path / "all.hdf5"
+    assert pull(bucket, out, progress=False)["added"] == 2
+    demos = {ep.session: ep for _, ep in read_demos(out)}
+    # both demos are scored, as a commit at the episode's end would have scored them
+    assert demos["a"].metrics["score"] == heard[0].metrics["score"] and "score" in demos["b"].metrics
+    assert demos["b"].interrupted and not demos["a"].interrupted
 
 
 class StallingProxy:
