@@ -277,9 +277,15 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _finalize(args: argparse.Namespace) -> int:
+    from worker.demo_writer import task_metrics
     from worker.recorder import metrics_fn
 
     writer = robomimic.DemoFileWriter(args.file, robomimic.make_env_args(args.task))
-    names = finalize_journals(args.journal_dir, writer, metrics_fn)
+    try:
+        measure = task_metrics(metrics_fn, args.task)  # a curriculum task's demos carry their score
+    except KeyError as exc:
+        print(f"note: {exc.args[0]}; the demos get the quality metrics, no task score", file=sys.stderr)
+        measure = metrics_fn
+    names = finalize_journals(args.journal_dir, writer, measure)
     print(f"{len(names)} journal(s) finalized into {args.file}")
     return 0

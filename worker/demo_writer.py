@@ -70,6 +70,16 @@ def scored_metrics(metrics_fn: MetricsFn, score: ScoreFn) -> MetricsFn:
     return measure
 
 
+def task_metrics(metrics_fn: MetricsFn, task: str) -> MetricsFn:
+    """What a demo of `task` is measured with: metrics_fn, and the task's score where it is a scored
+    (curriculum) task (its function taken from the task registry by name: a closure does not travel
+    to a child process)."""
+    from worker.tasks import get_task
+
+    score = get_task(task).score
+    return metrics_fn if score is None else scored_metrics(metrics_fn, score)
+
+
 class SweptAttempt(NamedTuple):
     """A scored (curriculum) attempt whose demo a sweep stored: its episode ended in a live worker
     (the journal has its end frame) whose sink could not take the demo then, so the operator heard
@@ -138,14 +148,9 @@ def _serve(
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         writer = sink.open()
-        measure = metrics_fn
-        if scored:  # a curriculum task's scoring joins the metrics (its closure is rebuilt here by name)
-            from worker.tasks import get_task
-
-            score = get_task(task).score
-            if score is None:
-                raise LookupError(f"task {task!r} has no score function here")
-            measure = scored_metrics(metrics_fn, score)
+        measure = task_metrics(metrics_fn, task) if scored else metrics_fn
+        if scored and measure is metrics_fn:
+            raise LookupError(f"task {task!r} has no score function here")
     except Exception as exc:  # the worker says why at its start, not at its first demo
         conn.send(("error", f"cannot open the demo sink {sink.target}: {type(exc).__name__}: {exc}"))
         return

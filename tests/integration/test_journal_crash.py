@@ -14,8 +14,12 @@ import h5py
 import numpy as np
 import pytest
 
+from cobalt.cli import main
 from dataset.journal import Journal, JournalCommitError, finalize_journals, finish_episode, read_journal
 from dataset.robomimic import DemoFileWriter, make_env_args, read_demo_infos, read_demos
+from tests.sim_recording import drive, make_recorder
+from worker.engine import VectorEnv
+from worker.tasks import get_task
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV = make_env_args("cobalt-test")
@@ -173,3 +177,27 @@ def test_an_unreadable_demo_file_keeps_every_journal(tmp_path: Path) -> None:
     assert all(p.exists() for p in paths)
     writer.path.unlink()  # the file is fixed: the next sweep takes them (their locks were let go)
     assert len(finalize_journals(jdir, writer)) == 3
+
+
+def test_cli_finalize_scores_a_curriculum_tasks_journal(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`cobalt data finalize` measures a recovered journal as the worker would have: a curriculum
+    task's demo carries its score."""
+    env = VectorEnv(get_task("calib_position"), 1, threads=1)
+    rec = make_recorder(tmp_path, env)
+    try:
+        drive(env, rec, 0, 12, seed=3, session="crashed")
+        opened = rec.open[0]
+        assert opened is not None and opened.journal is not None
+        opened.journal.close()  # the worker died: the journal stays, without its end frame
+        rec.open[0] = None
+    finally:
+        rec.close()
+        env.close()
+    out = tmp_path / "recovered.hdf5"
+    assert main(["data", "finalize", str(tmp_path / "journal"), str(out), "--task", "calib_position"]) == 0
+    assert "1 journal(s) finalized" in capsys.readouterr().out
+    [(_, ep)] = list(read_demos(out))
+    assert ep.interrupted and ep.num_samples == 12
+    assert {"score", "targets_reached", "completion"} <= set(ep.metrics)
