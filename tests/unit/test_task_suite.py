@@ -7,7 +7,9 @@ per task through the real gateway and worker is in tests/integration/test_expert
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
@@ -16,7 +18,7 @@ from worker.experts.assembly import CapFirstAssemblyExpert
 from worker.experts.base import Expert
 from worker.experts.coffee import NoLidCoffeeExpert
 from worker.experts.drawers import DropBesideCleanupExpert, LeaveOpenMugCleanupExpert
-from worker.experts.driver import InProcessDriver, Rollout
+from worker.experts.driver import InProcessDriver, Rollout, expert_rollouts
 from worker.experts.kitchen import NoBreadKitchenExpert
 from worker.experts.pour import NoTiltPourExpert
 from worker.experts.stack import WrongOrderStackExpert
@@ -66,9 +68,18 @@ def driver(task: TaskSpec) -> Iterator[InProcessDriver]:
 
 
 @pytest.fixture(scope="module")
-def rollouts(task: TaskSpec, driver: InProcessDriver) -> list[Rollout]:
-    assert task.expert is not None
-    return [driver.run(task.expert(seed=s), seed=s, max_steps=1200) for s in SEEDS]
+def pool() -> Iterator[ProcessPoolExecutor]:
+    """Two processes (spawned: no fork of a process with threads) share each task's seeds: the
+    rollouts are most of this module's time, and one process uses one core of two."""
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as executor:
+        yield executor
+
+
+@pytest.fixture(scope="module")
+def rollouts(task: TaskSpec, pool: ProcessPoolExecutor) -> list[Rollout]:
+    shares = [list(SEEDS)[k::2] for k in range(2)]
+    done = pool.map(expert_rollouts, [task.name] * 2, shares, [1200] * 2)
+    return sorted((r for share in done for r in share), key=lambda r: r.seed)
 
 
 def test_the_expert_succeeds_on_at_least_90_percent_of_20_seeded_resets(rollouts: list[Rollout]) -> None:

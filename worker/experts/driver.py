@@ -20,7 +20,7 @@ from worker import actions
 from worker.control import BatchController
 from worker.engine import VectorEnv
 from worker.experts.base import ArmObservation, Command, Expert, Observation, split_objects
-from worker.tasks import TaskSpec
+from worker.tasks import TaskSpec, get_task
 
 
 @dataclass
@@ -169,3 +169,12 @@ class InProcessDriver:
 def run_in_process(task: TaskSpec, expert: Expert, seed: int, max_steps: int = 600) -> Rollout:
     with InProcessDriver(task) as driver:
         return driver.run(expert, seed, max_steps)
+
+
+def expert_rollouts(task: str, seeds: list[int], max_steps: int = 600) -> list[Rollout]:
+    """The named task's own expert on each seed, one driver for all (its arguments are names and
+    numbers, so a process pool can run a share of the seeds: tests, benchmarks)."""
+    spec = get_task(task)
+    assert spec.expert is not None, f"task {task!r} has no expert"
+    with InProcessDriver(spec) as driver:
+        return [driver.run(spec.expert(seed=s), seed=s, max_steps=max_steps) for s in seeds]
