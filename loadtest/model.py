@@ -32,7 +32,8 @@ class Costs:
 
 
 def _cores(d: dict[str, float], prefix: str) -> float:
-    return sum(v for k, v in d.items() if k.startswith(prefix) and math.isfinite(v))
+    """Cores of the services named `prefix`...; "<service>:<part>" entries are within their service."""
+    return sum(v for k, v in d.items() if k.startswith(prefix) and ":" not in k and math.isfinite(v))
 
 
 def costs_from_run(doc: dict[str, Any], video_doc: dict[str, Any] | None = None) -> Costs:

@@ -40,6 +40,16 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+DEMO_WRITER = "worker.demo_writer"  # the module a worker's demo-writing child runs
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
 def proc_cpu_s(pid: int) -> float:
     """utime + stime of a live process and its descendants, seconds (threads, live children and
     reaped ones included): a service's CPU is the CPU of all its processes."""
@@ -231,10 +241,15 @@ class LocalPlatform:
         return [f"{s.name} (exit {s.proc.returncode})" for s in self.services if s.proc.poll() is not None]
 
     def cpu_s(self) -> dict[str, float]:
+        """CPU seconds of each service (all its processes), and, as `<service>:demo_writer`, the part
+        of it its demo-writing child spent (worker/demo_writer.py: the worker's CPU it is)."""
         out = {}
         for s in self.services:
             try:
                 out[s.name] = proc_cpu_s(s.proc.pid)
+                writers = [c for c in _children(s.proc.pid) if DEMO_WRITER in _cmdline(c)]
+                if writers:
+                    out[f"{s.name}:demo_writer"] = sum(proc_cpu_s(c) for c in writers)
             except OSError:
                 out[s.name] = float("nan")
         return out

@@ -199,7 +199,7 @@ def run_markdown(doc: dict[str, Any]) -> str:
 
 def cpu_per_session_lines(per: dict[str, Any]) -> list[str]:
     """Millicores per session by service, physics' share, and the overhead ratio in one line."""
-    keys = ("gateway", "workers", "physics", "redis", "platform", "clients")
+    keys = ("gateway", "workers", "physics", "demo_writing", "redis", "platform", "clients")
     head = "| mcores / session | " + " | ".join(keys) + " |"
     row = (
         "| "
@@ -216,7 +216,8 @@ def cpu_per_session_lines(per: dict[str, Any]) -> list[str]:
         row,
         "",
         f"**overhead: {overhead}** (platform = gateway + workers + Redis; physics = the workers' CPU "
-        "while stepping the engine; clients are the load generator, not counted)",
+        "while stepping the engine, demo_writing their demo-writing processes' (both within workers); "
+        "clients are the load generator, not counted)",
         "",
     ]
 

@@ -57,10 +57,11 @@ def test_profile_markdown_names_the_service_and_its_hottest_frame() -> None:
 
 
 def test_cpu_per_session_splits_millicores_and_gives_the_overhead_of_physics() -> None:
-    cores = {"redis": 0.04, "gateway": 0.16, "worker-0": 0.5, "worker-1": 0.3}
+    cores = {"redis": 0.04, "gateway": 0.16, "worker-0": 0.5, "worker-0:demo_writer": 0.08, "worker-1": 0.3}
     per = cpu_per_session(cores, clients_cores=0.2, physics_cores=0.6, sessions=40)
     assert per["gateway_mcores"] == pytest.approx(4.0)
-    assert per["workers_mcores"] == pytest.approx(20.0)
+    assert per["workers_mcores"] == pytest.approx(20.0)  # the demo writer's part is not counted twice
+    assert per["demo_writing_mcores"] == pytest.approx(2.0)
     assert per["redis_mcores"] == pytest.approx(1.0)
     assert per["physics_mcores"] == pytest.approx(15.0)
     assert per["clients_mcores"] == pytest.approx(5.0)  # listed, not in the platform sum
@@ -68,7 +69,7 @@ def test_cpu_per_session_splits_millicores_and_gives_the_overhead_of_physics() -
     assert per["overhead"] == pytest.approx((1.0 - 0.6) / 0.6)
     lines = "\n".join(report.cpu_per_session_lines(per))
     assert "**overhead: 67 % of physics**" in lines
-    assert "| 40 sessions | 4.00 | 20.00 | 15.00 | 1.00 | 25.00 | 5.00 |" in lines
+    assert "| 40 sessions | 4.00 | 20.00 | 15.00 | 2.00 | 1.00 | 25.00 | 5.00 |" in lines
 
 
 def test_cpu_per_session_without_a_physics_counter_says_so() -> None:
