@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import json
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -132,6 +133,13 @@ def _dcpl(compact: bool) -> h5py.h5p.PropDCID:
 _DCPL = {compact: _dcpl(compact) for compact in (False, True)}
 
 
+@functools.lru_cache(maxsize=64)
+def _type_of(dtype: np.dtype) -> h5py.h5t.TypeID:
+    """The HDF5 type h5py stores a numeric dtype as, made once per dtype (a demo asks ~50 times, and
+    making one costs more than writing a small attribute)."""
+    return h5py.h5t.py_create(dtype, logical=True)
+
+
 def _dataset(parent: h5py.Group, key: str, arr: np.ndarray) -> None:
     """`parent.create_dataset(key, data=arr)` for a numeric array, in h5py's low-level calls."""
     arr = np.asarray(arr, order="C")  # as h5py does (a 0-d array stays a scalar dataset)
@@ -139,20 +147,21 @@ def _dataset(parent: h5py.Group, key: str, arr: np.ndarray) -> None:
         parent.create_dataset(key, data=arr)
         return
     dcpl = _DCPL[arr.nbytes <= _COMPACT_MAX_BYTES]
-    tid = h5py.h5t.py_create(arr.dtype, logical=True)
-    dset = h5py.h5d.create(parent.id, key.encode(), tid, h5py.h5s.create_simple(arr.shape), dcpl=dcpl)
+    space = h5py.h5s.create_simple(arr.shape)
+    dset = h5py.h5d.create(parent.id, key.encode(), _type_of(arr.dtype), space, dcpl=dcpl)
     dset.write(h5py.h5s.ALL, h5py.h5s.ALL, arr)
 
 
 def _set_attrs(group: h5py.Group, attrs: Mapping[str, Any]) -> None:
-    """`group.attrs[k] = v` on a new group: str, int and float in low-level calls (stored as h5py
-    stores them: UTF-8 variable-length string, int64, float64), anything else through h5py."""
+    """`group.attrs[k] = v` on a new group: str, bool, int and float in low-level calls (stored as h5py
+    stores them: UTF-8 variable-length string, its bool enum, int64, float64), anything else through
+    h5py."""
     for key, value in attrs.items():
         if isinstance(value, str):
             h5py.h5a.create(group.id, key.encode(), _STR, _SCALAR).write(np.array(value, dtype=_STR.dtype))
-        elif isinstance(value, int | float) and not isinstance(value, bool):
+        elif isinstance(value, int | float):  # a bool too: h5py's enum of it, as attrs[k] = v stores it
             arr = np.array(value)
-            h5py.h5a.create(group.id, key.encode(), h5py.h5t.py_create(arr.dtype), _SCALAR).write(arr)
+            h5py.h5a.create(group.id, key.encode(), _type_of(arr.dtype), _SCALAR).write(arr)
         else:
             group.attrs[key] = value
 
