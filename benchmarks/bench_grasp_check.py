@@ -8,7 +8,7 @@ run on the same states, the definition it must agree with: every finger pair's e
 (`mj_geomDistance` on all pairs), and the two answers are compared on every state. It runs in the
 stepping threads but holds the GIL, so it adds to the serial part of a tick.
 
-    python -m benchmarks.bench_grasp_check --seeds 2
+    python -m benchmarks.bench_grasp_check --seeds 2 --plot docs/bench_grasp_check.png
 """
 
 from __future__ import annotations
@@ -66,11 +66,32 @@ def measurer(env, checks: list, rows: dict[str, list[tuple[float, float, bool]]]
     return measure
 
 
+def plot(table: list[tuple[str, str, float, float]], path: str) -> None:
+    """Bars per task and finger position: `grasped` beside the all-pairs check, µs per call."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    x = range(len(table))
+    ax.bar([i - 0.2 for i in x], [r[2] for r in table], 0.4, label="grasped (the tick's check)")
+    ax.bar([i + 0.2 for i in x], [r[3] for r in table], 0.4, label="every pair's exact distance")
+    ax.set_xticks(list(x), [f"{r[0]}\n{r[1]}" for r in table], fontsize=7)
+    ax.set_ylabel("µs per call (median over states)")
+    ax.legend(fontsize=8)
+    ax.set_title("Grasp check along scripted-expert episodes", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--plot", help="write a PNG of the table here")
     args = ap.parse_args(argv)
+    table: list[tuple[str, str, float, float]] = []
     print(f"{'task':>13} | {'where':>5} {'states':>6} | {'grasped us':>10} | {'all pairs us':>12} | same")
     for name, checks in CHECKS.items():
         task = get_task(name)
@@ -90,8 +111,12 @@ def main(argv: list[str] | None = None) -> None:
                 fast = statistics.median(r[0] for r in got)
                 full = statistics.median(r[1] for r in got)
                 same = "yes" if all(r[2] for r in got) else "NO"
+                table.append((name, kind, fast, full))
                 print(f"{name:>13} | {kind:>5} {len(got):>6} | {fast:>10.1f} | {full:>12.1f} | {same}")
     print("(median per call over the states; 'near': a finger geom within 3 cm of the object, not held)")
+    if args.plot:
+        plot(table, args.plot)
+        print(f"wrote {args.plot}")
 
 
 if __name__ == "__main__":
