@@ -141,8 +141,10 @@ class RedisSessions:
             reason = f"{user} already has {limit} session(s); leave one first"
             await self.gw.apply_all(conn, session.join_refused(ErrorCode.TOO_MANY_SESSIONS, reason))
             return
+        # The assignment histogram's wait starts here, a re-home's too: from the loss, not from the
+        # session's first join (a long session re-homed in 2 s waited 2 s, not its age).
+        conn.joined_at = time.time()
         if not effect.front:
-            conn.joined_at = time.time()
             fields = {"user": user, "device": effect.device, "gateway": self.gw.id, "created": int(now_ms())}
             await self.redis.hset(pool.session(session.id), mapping=fields)
         claim = await self.registry.claim(

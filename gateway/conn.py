@@ -49,7 +49,7 @@ class Conn:
     session: Session
     outbox: deque[tuple[bytes, int]] = field(default_factory=deque)
     dropped: int = 0
-    joined_at: float = 0.0  # seconds, for the assignment-time histogram
+    joined_at: float = 0.0  # seconds: when its current claim began (the assignment-time histogram)
     # The idle writer's wake-up: a bare future on the writer's loop, not an asyncio.Event, whose every
     # wait looks the running loop up again (a getpid(2) per message on CPython 3.11).
     _waiter: asyncio.Future[None] | None = None

@@ -17,6 +17,7 @@ import redis
 import websockets
 
 from dataset.robomimic import read_demo_infos
+from loadtest import prom
 from protocol.keys import PoolKeys
 from protocol.local import GATEWAY_CLOSE_S, gateway_stop_s
 from protocol.registry import Registry
@@ -66,16 +67,26 @@ async def test_sigkill_a_worker_with_live_sessions_rehomes_them_within_5_s(
         for c in clients:
             await c.hello()
             assert (await c.join())["type"] == "assigned"
+        joined = time.monotonic()
         plat.start_worker("w2", 4)
         plat.wait_workers(2)
         acked = [(await drive(c))["step"] for c in clients]
+        await asyncio.sleep(max(0.0, 6.0 - (time.monotonic() - joined)))  # sessions older than a re-home
         w1.send_signal(signal.SIGKILL)
         t0 = time.monotonic()
         moved = await asyncio.gather(*(c.expect("assigned", timeout=10) for c in clients))
+        rehomed = time.monotonic() - t0
         for c in clients:
             await drive(c, 2)
         elapsed = time.monotonic() - t0
         assert elapsed < 5.0, f"re-homed in {elapsed:.1f} s"
+        # The assignment histogram counts a re-home's wait from the loss, not the session's age (6 s
+        # and more): what the queue-wait alert reads must not fire after a worker loss.
+        with urllib.request.urlopen(f"http://127.0.0.1:{plat.port}/metrics", timeout=5) as resp:
+            scrape = prom.parse(resp.read().decode())
+        waits = "cobalt_gateway_assignment_seconds"
+        assert scrape.buckets[waits][-1][1] == 6  # 3 joins, 3 re-homes
+        assert scrape.sums[waits] < 3 * rehomed + 1.0, (scrape.sums[waits], rehomed)
         assert len({m["worker"] for m in moved}) == 1
         st = status(plat)
         assert (st.used, len(st.workers)) == (3, 1)  # nothing leaked, the dead worker is gone

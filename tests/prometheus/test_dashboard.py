@@ -172,7 +172,9 @@ def test_rules_evaluate_and_none_is_even_pending_after_a_healthy_run(stack: Prom
     rules = [r for g in stack.rules for r in g["rules"]]  # type: ignore[attr-defined]
     assert len(rules) == len(alerts()) and all(r["health"] == "ok" for r in rules), rules
     active = [a["labels"]["alertname"] for a in stack.alerts]  # type: ignore[attr-defined]
-    assert not set(active) - LOAD_ALERTS, active
+    # what fired and at which value, and the run's re-homes (a worker lost under load moves sessions)
+    why = [(a["labels"]["alertname"], a.get("state"), a.get("value")) for a in stack.alerts]  # type: ignore[attr-defined]
+    assert not set(active) - LOAD_ALERTS, (why, stack.runs[SMALL].get("messages", {}).get("received"))
 
 
 def test_promtool_finds_nothing_to_lint_on_any_target(stack: PromStack) -> None:
