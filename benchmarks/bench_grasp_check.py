@@ -2,8 +2,8 @@
 
 Replays the scripted expert's episodes of the tasks whose sub-goals use it (approach, grasp, carry,
 release: the states an operator's slot goes through), and times the check on every state (median of
-`--repeats` calls), grouped by where the fingers are: "far" (no finger geom within the bounding
-spheres' reach of the object), "near" (within reach, not held) and "held". Beside it, in the same
+`--repeats` calls), grouped by where the fingers are: "far" (every finger geom more than 3 cm from
+the object), "near" (one within 3 cm, not held) and "held". Beside it, in the same
 run on the same states, the definition it must agree with: every finger pair's exact distance
 (`mj_geomDistance` on all pairs), and the two answers are compared on every state. It runs in the
 stepping threads but holds the GIL, so it adds to the serial part of a tick.
