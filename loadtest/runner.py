@@ -442,9 +442,9 @@ def cpu_per_session(
     `cores`: CPU cores per service over the window (redis, gateway, worker-<i>); `physics_cores`: the
     workers' CPU while stepping the engine (`cobalt_worker_step_cpu_seconds`); `worker-<i>:demo_writer`
     the part of a worker's that its demo-writing child spent (`demo_writing`, within `workers`).
-    overhead = what the
-    platform (gateway, workers, Redis) spends beyond physics, as a fraction of physics: the one number
-    the issue's goal (<= 30 %) is about. The load generator (clients) is listed, never counted."""
+    overhead = what the platform (gateway, workers, Redis) spends beyond physics, as a fraction of
+    physics: the one number the issue's goal (<= 30 %) is about. The load generator (clients) is
+    listed, never counted."""
     n = max(sessions, 1)
     workers = sum(v for k, v in cores.items() if k.startswith("worker") and ":" not in k)
     platform = workers + cores.get("gateway", 0.0) + cores.get("redis", 0.0)

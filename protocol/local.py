@@ -146,8 +146,7 @@ def gateway_stop_s(env: Mapping[str, str]) -> float:
     grace (clients get that long to leave), one close timeout for the clients that do not answer
     (closed all at once), and a margin to release the sessions. Killed sooner, it would leave them
     claimed until their leases expire, and the workers would be stopped with them still held."""
-    grace = float(env.get("COBALT_SHUTDOWN_GRACE_S", Settings.shutdown_grace_s))
-    return grace + GATEWAY_CLOSE_S + GATEWAY_EXIT_MARGIN_S
+    return Settings.from_env(dict(env)).shutdown_grace_s + GATEWAY_CLOSE_S + GATEWAY_EXIT_MARGIN_S
 
 
 @dataclass

@@ -92,6 +92,14 @@ def drive(
         )
 
 
+def abandon(rec: Recorder, slot: int) -> None:
+    """What a killed worker leaves of the slot's open episode: its journal, without an end frame and
+    no longer locked (the recorder forgets it, so closing it does not finish the episode)."""
+    opened, rec.open[slot] = rec.open[slot], None
+    assert opened is not None and opened.journal is not None
+    opened.journal.close()
+
+
 def record_episodes(data_dir: Path, n: int = 2, steps: int = 25, storage_url: str = "") -> Recorder:
     """`n` finished episodes of lift in `data_dir` (or at `storage_url`); returns the closed Recorder."""
     env = VectorEnv(get_task("lift"), 1, threads=1)

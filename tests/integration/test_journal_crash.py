@@ -17,7 +17,7 @@ import pytest
 from cobalt.cli import main
 from dataset.journal import Journal, JournalCommitError, finalize_journals, finish_episode, read_journal
 from dataset.robomimic import DemoFileWriter, make_env_args, read_demo_infos, read_demos
-from tests.sim_recording import drive, make_recorder
+from tests.sim_recording import abandon, drive, make_recorder
 from worker.engine import VectorEnv
 from worker.tasks import get_task
 
@@ -188,10 +188,7 @@ def test_cli_finalize_scores_a_curriculum_tasks_journal(
     rec = make_recorder(tmp_path, env)
     try:
         drive(env, rec, 0, 12, seed=3, session="crashed")
-        opened = rec.open[0]
-        assert opened is not None and opened.journal is not None
-        opened.journal.close()  # the worker died: the journal stays, without its end frame
-        rec.open[0] = None
+        abandon(rec, 0)  # the worker died: the journal stays, without its end frame
     finally:
         rec.close()
         env.close()

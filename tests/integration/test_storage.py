@@ -31,7 +31,7 @@ from dataset.storage import list_objects, pull
 from protocol import profile
 from protocol.keys import user_profile
 from tests.s3_server import S3Server
-from tests.sim_recording import drive, make_recorder, record_episodes
+from tests.sim_recording import abandon, drive, make_recorder, record_episodes
 from worker.demo_writer import SweptAttempt
 from worker.engine import VectorEnv
 from worker.scores import swept_recorder
@@ -155,10 +155,7 @@ def test_a_scored_attempt_stored_late_is_scored_and_reaches_the_profile(
         assert told[0]["kept"] is False and told[0]["error"].startswith("recording_pending: ")
         dead = make_recorder(tmp_path, env, bucket, store_attempts=2, on_swept_attempt=on_swept)
         drive(env, dead, 0, 12, seed=2, session="b", episode=1)
-        opened = dead.open[0]
-        assert opened is not None and opened.journal is not None
-        opened.journal.close()  # what a killed worker leaves: the journal, no end frame, no lock
-        dead.open[0] = None
+        abandon(dead, 0)  # the worker is killed mid-episode
         dead.drain_s = 0.0  # gone: it does not wait for the store
         dead.close()
         assert not heard and not client.exists(user_profile("ada"))  # nothing counted while pending
