@@ -6,7 +6,9 @@
   (a command superseded before a tick applied it is served by the newer one: latest-value control);
 - frame: `t_enc` of the first frame with `seq ≥ s` minus `t_sent(s)` (encode done; WebRTC transport
   and decode are not in it);
-- dropped: state `step` gaps (stats.GapCounter).
+- dropped: state `step` gaps (stats.GapCounter);
+- episodes that succeeded, as the operator sees it: those with a state whose `success` is set
+  (`episode_end`, which also says so, comes only from a worker that records).
 
 Samples before `window_ms` (warm-up) are not kept; message counts are always kept.
 """
@@ -36,11 +38,13 @@ class Meter:
     queue_wait_ms: list[float] = field(default_factory=list)  # first queued → assigned (queued joins)
     errors: Counter[str] = field(default_factory=Counter)
     episodes: int = 0
-    successes: int = 0
+    successes: int = 0  # episode_end messages that say success
+    succeeded: int = 0  # episodes with a successful state
     frames: int = 0
     _pending: OrderedDict[int, float] = field(default_factory=OrderedDict)
     _frame_pending: OrderedDict[int, float] = field(default_factory=OrderedDict)
     _last_seq: int = -1
+    _succeeded_episode: int | None = None  # the episode last counted in `succeeded`
     _gaps: GapCounter = field(default_factory=GapCounter)
 
     @property
@@ -69,7 +73,11 @@ class Meter:
             self.successes += bool(msg.get("success"))
 
     def _on_state(self, msg: dict[str, Any], now_ms: float) -> None:
-        self._gaps.feed(int(msg.get("episode", 0)), int(msg.get("step", 0)))
+        episode = int(msg.get("episode", 0))
+        self._gaps.feed(episode, int(msg.get("step", 0)))
+        if msg.get("success") and episode != self._succeeded_episode:
+            self._succeeded_episode = episode
+            self.succeeded += 1
         seq = int(msg.get("seq", -1))
         keep = now_ms >= self.window_ms
         if seq > self._last_seq and seq >= 0:
@@ -105,6 +113,7 @@ class Meter:
         self._pending.clear()
         self._frame_pending.clear()
         self._last_seq = -1
+        self._succeeded_episode = None  # the next session numbers its episodes afresh
         self._gaps.episode = None  # the next session's steps start afresh; drops so far are kept
 
     def as_dict(self) -> dict[str, Any]:
@@ -122,5 +131,6 @@ class Meter:
             "errors": dict(self.errors),
             "episodes": self.episodes,
             "successes": self.successes,
+            "succeeded": self.succeeded,
             "frames": self.frames,
         }

@@ -388,6 +388,7 @@ def aggregate(
         "episodes": {
             "ended": sum(c["episodes"] for c in clients),
             "success": sum(c["successes"] for c in clients),
+            "succeeded": sum(c["succeeded"] for c in clients),  # seen in states (recording on or off)
         },
         "generator": [
             {k: r.get(k) for k in ("proc", "pid", "cpu_fraction", "cpu_peak_fraction", "wall_s")}

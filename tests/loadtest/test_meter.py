@@ -82,3 +82,14 @@ def test_as_dict_is_complete() -> None:
     assert set(d) >= {"sent", "received", "dropped", "c2g_ms", "e2e_ms", "frame_ms", "assign_ms", "errors"}
     assert d["dropped"] == 0
     assert pytest.approx(0) == d["bytes_sent"]
+
+
+def test_successful_episodes_are_counted_once_from_states() -> None:
+    m = Meter()
+    for episode, step, success in [(0, 1, False), (0, 2, True), (0, 3, True), (1, 1, False), (2, 1, True)]:
+        state = {"type": "state", "episode": episode, "step": step, "seq": -1, "success": success}
+        m.on_message(state, 10, 0.0)
+    assert m.succeeded == 2 and m.successes == 0  # no episode_end: a worker that does not record
+    m.forget_pending()  # a new session numbers its episodes from 0 again
+    m.on_message({"type": "state", "episode": 2, "step": 1, "seq": -1, "success": True}, 10, 0.0)
+    assert m.succeeded == 3
