@@ -20,6 +20,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--region", default="local")
     p.add_argument("--rate", type=float, default=20.0, help="command rate per client, Hz (jittered)")
     p.add_argument("--mode", choices=("pose", "twist", "mixed"), default="mixed")
+    p.add_argument("--reach", choices=("object", "random"), default="object",
+                   help="where synthetic operators reach: the task's first object (grasp and lift it, as an "
+                        "operator does) or a random point near the start (no contact)")
     p.add_argument("--threads", type=int, default=2, help="physics threads per worker")
     p.add_argument("--procs", type=int, default=0, help="client processes (0: auto by clients and cores)")
     p.add_argument("--out", help="results folder (default loadtest-results/<timestamp>)")
@@ -120,6 +123,7 @@ def cmd_run(args: argparse.Namespace, out: Path) -> int:
         threads=args.threads,
         churn=args.churn,
         mode=args.mode,
+        reach=args.reach,
         procs=args.procs,
         chaos=args.chaos,
         record=args.record,

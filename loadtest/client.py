@@ -49,6 +49,7 @@ class ClientConfig:
     ramp_s: float = 2.0  # joins spread uniformly over this long
     seed: int = 0
     device: str = "script"
+    reach: str = "object"  # object: each episode aims at the task's first object; random: a random point
 
 
 class SyntheticClient:
@@ -69,6 +70,9 @@ class SyntheticClient:
         self.joined_at = 0.0
         self.max_speed = 0.5
         self.ws: ClientConnection | None = None
+        self.state: dict[str, Any] = {}  # the newest state received
+        self.fresh_state = asyncio.Event()
+        self.ended_episode: int | None = None  # the episode number of the state when the last one ended
         self._reported_at = time.time()
         self._reported_n = 0
 
@@ -93,6 +97,8 @@ class SyntheticClient:
             kind = msg.get("type")
             if kind == "state":
                 self.served = True
+                self.state = msg
+                self.fresh_state.set()
             elif kind == "welcome":
                 self.session = msg["session"]
                 self.welcome.set()
@@ -103,6 +109,7 @@ class SyntheticClient:
                 info = msg.get("task_info") or {}
                 self.max_speed = float(info.get("max_linear_speed", self.max_speed))
                 self.meter.on_assigned(self.joined_at, self.queued_at, t)
+                self.state, self.ended_episode = {}, None  # a new slot numbers its own episodes
                 self.ever_assigned = True
                 self.assigned.set()
             elif kind == "released":
@@ -127,8 +134,23 @@ class SyntheticClient:
             await asyncio.wait_for(self.assigned.wait(), remaining)
         return self.assigned.is_set()
 
+    async def aim(self, wait_s: float = 1.0) -> trajectory.Aim | None:
+        """Where this episode's object is, from a state of this episode (not of the one this operator
+        just ended: the worker's reset starts the next, object moved), or None: no such state within
+        `wait_s`, or a task without objects."""
+        deadline = time.time() + wait_s
+        while not self.state or self.state.get("episode") == self.ended_episode:
+            self.fresh_state.clear()
+            remaining = deadline - time.time()
+            if remaining <= 0:
+                return None
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.fresh_state.wait(), remaining)
+        return trajectory.aim(self.state)
+
     async def episode(self) -> None:
-        ep = trajectory.reach_and_grasp(self.rng)
+        target = await self.aim() if self.cfg.reach == "object" else None
+        ep = trajectory.reach_and_grasp(self.rng, target=target)
         start = time.time()
         closed = False
         while not self.stopping and self.assigned.is_set():
@@ -153,6 +175,7 @@ class SyntheticClient:
             await self.send(Cmd(seq=self.seq, t=now_ms(), mode="pose", pose=home, engaged=False))
         if closed:
             await self.send(Gripper(closed=False))
+        self.ended_episode = self.state.get("episode")
         await self.send(Reset() if ep.finish == "reset" else End())
         await asyncio.sleep(self.rng.uniform(0.1, 0.4))  # look at the result, then go again
 

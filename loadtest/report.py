@@ -117,6 +117,7 @@ def run_markdown(doc: dict[str, Any]) -> str:
     """The tables of one run, for people."""
     c = doc["config"]
     cl, m, w = doc["clients"], doc["messages"], doc.get("worker", {})
+    ep = doc.get("episodes", {})
     lines = [
         f"# loadtest run: {c['clients']} clients, {c['duration']:.0f} s",
         "",
@@ -132,6 +133,9 @@ def run_markdown(doc: dict[str, Any]) -> str:
         f"{c['procs']} client process(es), ramp {c['ramp']:.1f} "
         f"s; measurement window {doc['window_s']:.1f} s",
         f"- assigned {cl['assigned']}/{cl['n']}, served (got state) {cl['served']}/{cl['n']}",
+        f"- episodes: reaching for {'the object' if c.get('reach') == 'object' else 'a random point'}, "
+        f"{ep.get('succeeded', 0)} succeeded (a state said so); {ep.get('ended', 0)} ended with the worker's "
+        f"summary, {ep.get('success', 0)} of them successful",
         "",
         "| latency (ms) | n | mean ± std | p50 | p95 | p99 |",
         "|---|---|---|---|---|---|",

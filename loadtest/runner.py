@@ -59,6 +59,7 @@ class RunOptions:
     threads: int = 2
     churn: float = 0.0
     mode: str = "mixed"
+    reach: str = "object"  # object: episodes aim at the task's first object; random: at a random point
     procs: int = 0  # 0: auto
     ramp: float = -1.0  # <0: auto
     chaos: str = ""  # "worker": SIGKILL worker 0 mid-run; "redis": restart Redis mid-run
@@ -214,6 +215,7 @@ def _drive(o: RunOptions, platform: LocalPlatform | None, disturb: Disturb | Non
         region=o.region,
         rate_hz=o.rate,
         mode=o.mode,
+        reach=o.reach,
         churn=o.churn,
         video=o.video,
         redis_url=redis_url if o.video else "",

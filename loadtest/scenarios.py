@@ -54,6 +54,7 @@ def _opts(args: argparse.Namespace, **kw: Any) -> RunOptions:
         "region": args.region,
         "rate": args.rate,
         "mode": args.mode,
+        "reach": args.reach,
         "threads": args.threads,
         "procs": args.procs,
         "progress": not args.quiet,

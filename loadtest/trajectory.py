@@ -1,9 +1,15 @@
 """Scripted reach-and-grasp episodes with human-like timing: what a synthetic operator sends.
 
-Pure: randomness comes in as a `random.Random`, time as an argument. A pose-mode client streams the
-device pose (relative motion since the clutch engaged, which the worker maps onto the end effector);
-a twist-mode client streams the velocity of the same path. Send intervals jitter around the control
-period like a browser's timer does, with an occasional stall (a tab or a phone hiccup).
+Pure: randomness comes in as a `random.Random`, time as an argument, the object's place as a value
+read from a state (`aim`). A pose-mode client streams the device pose (relative motion since the
+clutch engaged, which the worker maps 1:1 onto the end effector's target); a twist-mode client
+streams the velocity of the same path. Send intervals jitter around the control period like a
+browser's timer does, with an occasional stall (a tab or a phone hiccup).
+
+An operator aimed at the task's first object goes where a real one goes: over it, down to it, turned
+square to it (pose mode), closes, lifts; so the worker does the work real sessions cost (contacts,
+the grasp check near and holding the object, episodes that succeed). Without an aim (a task without
+objects, or `--reach random`) it reaches to a random point a few cm to ~15 cm away.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ class Waypoint:
     t: float
     p: Vec3
     closed: bool
+    yaw: float = 0.0  # device rotation about the vertical (rad) since the engage point
 
 
 @dataclass(frozen=True)
@@ -43,34 +50,81 @@ class Episode:
         return self.waypoints[-1].t
 
 
-def reach_and_grasp(rng: random.Random, speed: float = 0.15, reset_p: float = 0.1) -> Episode:
+@dataclass(frozen=True)
+class Aim:
+    """Where the object is from the TCP (m, world axes) and the turn about the vertical (rad) that
+    sets the fingers square across it."""
+
+    offset: Vec3
+    yaw: float
+
+
+GRASP_ABOVE_CENTRE_M = 0.015  # the TCP a little above the object's centre, as the scripted experts grip
+AIM_NOISE_M = 0.003  # a person lines the fingers up to a few mm
+
+
+def aim(state: dict) -> Aim | None:
+    """The aim at the task's first object from a decoded `state` message (`obs.object`: pos + quat
+    wxyz per body; `ee`: the TCP's pose), or None when the state carries no object."""
+    obs = state.get("obs") or {}
+    obj = obs.get("object") or []
+    ee = state.get("ee") or {}
+    if len(obj) < 7 or len(ee.get("p", ())) < 3 or len(ee.get("q", ())) < 4:
+        return None
+    p = ee["p"]
+    turn = _square(_yaw(obj[3:7]) - _yaw(ee["q"]))
+    return Aim((obj[0] - p[0], obj[1] - p[1], obj[2] - p[2]), turn)
+
+
+def _yaw(q: list[float]) -> float:
+    """Heading of a frame's x axis in the horizontal plane (q wxyz): its rotation about world z."""
+    w, x, y, z = q[:4]
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _square(yaw: float) -> float:
+    """A turn modulo 90° in [-45°, 45°): the shortest one to the same grasp of a square object."""
+    return (yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
+
+
+def reach_and_grasp(
+    rng: random.Random, speed: float = 0.15, reset_p: float = 0.1, target: Aim | None = None
+) -> Episode:
     """Approach a point above the object, descend, close, lift, hold; ~4-8 s like a quick operator.
 
-    Offsets are a few cm to ~15 cm (inside every task's workspace from the home pose); each leg
-    takes distance / speed plus a human reaction pause.
+    With a `target`, the point is the object (a few mm off, as a person aims) and the device turns
+    square to it on the way; without one, a random offset of a few cm to ~15 cm (inside every task's
+    workspace from the home pose). Each leg takes distance / speed plus a human reaction pause.
     """
-    dx, dy = rng.uniform(-0.12, 0.12), rng.uniform(-0.12, 0.12)
-    depth = rng.uniform(0.06, 0.12)
-    lift = rng.uniform(0.06, 0.12)
+    if target is None:  # the draws of the random reach as they always were: same seed, same motion
+        dx, dy = rng.uniform(-0.12, 0.12), rng.uniform(-0.12, 0.12)
+        depth, top = rng.uniform(0.06, 0.12), rng.uniform(0.06, 0.12)
+        hover, grip_z, yaw = 0.0, -depth, 0.0
+    else:
+        dx = target.offset[0] + rng.gauss(0.0, AIM_NOISE_M)
+        dy = target.offset[1] + rng.gauss(0.0, AIM_NOISE_M)
+        grip_z = target.offset[2] + GRASP_ABOVE_CENTRE_M
+        hover, top = grip_z + rng.uniform(0.06, 0.12), grip_z + rng.uniform(0.12, 0.18)
+        yaw = target.yaw
     legs: list[tuple[Vec3, bool, float]] = [
-        ((dx, dy, 0.0), False, rng.uniform(0.2, 0.6)),  # reach over the object
-        ((dx, dy, -depth), False, rng.uniform(0.1, 0.4)),  # descend
-        ((dx, dy, -depth), True, rng.uniform(0.3, 0.6)),  # close and wait for the grip
-        ((dx, dy, lift), True, rng.uniform(0.3, 0.8)),  # lift and hold
+        ((dx, dy, hover), False, rng.uniform(0.2, 0.6)),  # reach over the object (and turn square to it)
+        ((dx, dy, grip_z), False, rng.uniform(0.1, 0.4)),  # descend
+        ((dx, dy, grip_z), True, rng.uniform(0.3, 0.6)),  # close and wait for the grip
+        ((dx, dy, top), True, rng.uniform(0.3, 0.8)),  # lift and hold
     ]
     t = rng.uniform(0.2, 0.5)  # reaction time before moving
     here: Vec3 = (0.0, 0.0, 0.0)
     wps = [Waypoint(0.0, here, False), Waypoint(t, here, False)]
-    for target, closed, pause in legs:
-        dist = math.dist(here, target)
+    for goal, closed, pause in legs:
+        dist = math.dist(here, goal)
         if dist > 0:
             t += dist / speed
-            wps.append(Waypoint(t, target, wps[-1].closed))
+            wps.append(Waypoint(t, goal, wps[-1].closed, yaw))
         if closed != wps[-1].closed:
-            wps.append(Waypoint(t, target, closed))
+            wps.append(Waypoint(t, goal, closed, yaw))
         t += pause
-        wps.append(Waypoint(t, target, closed))
-        here = target
+        wps.append(Waypoint(t, goal, closed, yaw))
+        here = goal
     return Episode(tuple(wps), "reset" if rng.random() < reset_p else "end")
 
 
@@ -106,6 +160,14 @@ def pose_at(ep: Episode, t: float) -> tuple[Vec3, bool]:
     ), a.closed
 
 
+def yaw_at(ep: Episode, t: float) -> float:
+    """Device rotation about the vertical at time t (rad), eased like the position."""
+    a, b = _leg(ep, t)
+    if b.t <= a.t:
+        return a.yaw
+    return a.yaw + (b.yaw - a.yaw) * _smooth((t - a.t) / (b.t - a.t))
+
+
 def velocity_at(ep: Episode, t: float) -> Vec3:
     """Exact derivative of `pose_at` (m/s): what a twist-mode operator commands."""
     a, b = _leg(ep, t)
@@ -132,6 +194,13 @@ def _noisy_quat(rng: random.Random, sigma_rad: float) -> list[float]:
     return [math.cos(angle / 2.0), ax[0] * s, ax[1] * s, ax[2] * s]
 
 
+def _turned(q: list[float], yaw: float) -> list[float]:
+    """q (wxyz) followed by a turn of `yaw` about world z: (cos, 0, 0, sin)(yaw/2) ⊗ q."""
+    c, s = math.cos(yaw / 2.0), math.sin(yaw / 2.0)
+    w, x, y, z = q
+    return [c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w]
+
+
 def command(
     ep: Episode,
     t: float,
@@ -147,7 +216,7 @@ def command(
     if mode == "pose":
         p, _ = pose_at(ep, t)
         noisy = [round(c + rng.gauss(0.0, pos_noise_m), 5) for c in p]
-        q = [round(c, 6) for c in _noisy_quat(rng, rot_noise_rad)]
+        q = [round(c, 6) for c in _turned(_noisy_quat(rng, rot_noise_rad), yaw_at(ep, t))]
         return Cmd(seq=seq, t=t_ms, mode="pose", pose=Pose(p=noisy, q=q), engaged=True)
     v = [c + rng.gauss(0.0, pos_noise_m * 20.0) for c in velocity_at(ep, t)]
     v = [round(max(-max_speed, min(max_speed, c)), 5) for c in v]

@@ -2,7 +2,8 @@
 
 1. It counts every message: what the clients sent equals the gateway's own
    `cobalt_gateway_messages_received_total` over the run (the platform is private to the test, so
-   there is no other traffic), every client is served, and no state goes missing.
+   there is no other traffic), every client is served, and no state goes missing; and its synthetic
+   operators, aimed at the cube, lift it (the worker's own success in their states).
 2. A worker slowed from outside shows up as tick overruns in the report. Method: SIGSTOP the worker
    process for 200 ms every 500 ms during the measurement window, then SIGCONT (the kernel freezes it,
    as a noisy neighbour or a GC pause would; the worker has no test hooks). Each freeze longer than a
@@ -41,6 +42,8 @@ def test_counts_every_message() -> None:
     assert doc["worker"]["ticks"] > 0
     assert set(doc["memory"]["peak_rss_bytes"]) == {"redis", "worker-0", "gateway"}
     assert "client→gateway" in report.run_markdown(doc)
+    # the synthetic operators do the task: aimed at the cube, most lift it in their first episode
+    assert doc["episodes"]["succeeded"] >= CLIENTS // 2, doc["episodes"]
 
 
 def test_slowed_worker_shows_as_overruns() -> None:

@@ -86,3 +86,50 @@ def test_deterministic_for_a_seed() -> None:
     assert tr.reach_and_grasp(random.Random(9)) == tr.reach_and_grasp(random.Random(9))
     finishes = {tr.reach_and_grasp(random.Random(s)).finish for s in range(200)}
     assert finishes == {"end", "reset"}
+
+
+def _state(obj: list[float], ee_p: list[float], ee_q: list[float], episode: int = 0) -> dict:
+    return {"type": "state", "episode": episode, "ee": {"p": ee_p, "q": ee_q}, "obs": {"object": obj}}
+
+
+DOWN = [0.0, 1.0, 0.0, 0.0]  # a TCP pointing down (x axis along world x, yaw 0)
+
+
+def _zquat(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def test_aim_is_the_object_from_the_tcp_and_the_shortest_square_turn() -> None:
+    a = tr.aim(_state([0.55, -0.05, 0.83, *_zquat(0.3)], [0.45, 0.0, 1.0], DOWN))
+    assert a is not None
+    assert a.offset == pytest.approx((0.10, -0.05, -0.17))
+    assert a.yaw == pytest.approx(0.3)
+    # a cube turned 80 degrees is gripped by turning -10: a square's faces repeat every 90
+    turned = tr.aim(_state([0.5, 0.0, 0.8, *_zquat(math.radians(80))], [0.5, 0.0, 1.0], DOWN))
+    assert turned is not None and turned.yaw == pytest.approx(math.radians(-10))
+
+
+def test_no_aim_without_an_object_in_the_state() -> None:
+    assert tr.aim({"type": "state", "ee": {"p": [0, 0, 1], "q": DOWN}}) is None
+    assert tr.aim(_state([], [0.0, 0.0, 1.0], DOWN)) is None
+
+
+def test_an_aimed_episode_grips_at_the_object_turned_square_to_it() -> None:
+    target = tr.Aim((0.10, -0.05, -0.17), 0.3)
+    ep = tr.reach_and_grasp(random.Random(4), target=target)
+    grip = next(w for w in ep.waypoints if w.closed)  # where the fingers close
+    assert grip.p[0] == pytest.approx(0.10, abs=0.012) and grip.p[1] == pytest.approx(-0.05, abs=0.012)
+    assert grip.p[2] == pytest.approx(-0.17 + tr.GRASP_ABOVE_CENTRE_M)
+    assert ep.waypoints[-1].p[2] > grip.p[2] + 0.1  # lifted
+    assert tr.yaw_at(ep, 0.0) == 0.0 and tr.yaw_at(ep, grip.t) == pytest.approx(0.3)
+    # the pose command carries the turn: its quaternion's yaw is the target's, give or take the tremor
+    cmd = tr.command(ep, grip.t, "pose", seq=1, t_ms=0.0, rng=random.Random(5))
+    assert cmd.pose is not None
+    w, x, y, z = cmd.pose.q
+    assert math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) == pytest.approx(0.3, abs=0.05)
+
+
+def test_an_unaimed_episode_reaches_a_random_point_without_turning() -> None:
+    ep = tr.reach_and_grasp(random.Random(6))
+    assert all(w.yaw == 0.0 for w in ep.waypoints)
+    assert max(abs(w.p[0]) for w in ep.waypoints) <= 0.12
