@@ -534,6 +534,16 @@ class JournalCommitError(OSError):
     """Some journals could not become demos (their sink failed); they stay for the next sweep."""
 
 
+class DemoNotStored(Exception):
+    """The sink did not take a measured demo; its journal stays for the next sweep. `metrics` are
+    what the demo was measured with (a curriculum attempt's score included), so its operator can
+    hear them now, before a sweep stores it."""
+
+    def __init__(self, cause: Exception, metrics: Mapping[str, float]) -> None:
+        super().__init__(f"{type(cause).__name__}: {cause}")
+        self.metrics = dict(metrics)
+
+
 def _try_lock(path: Path) -> int | None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -571,7 +581,8 @@ def commit_journal(
     lock, even on failure); returns the demo name (None for an episode without steps) and its
     metrics. `finish_episode` calls it in the writer's process, the worker's demo-writing process
     (worker/demo_writer.py) with a descriptor handed over from the worker. `on_commit` hears of the
-    demo (its name, and its episode with the metrics) once the journal is gone."""
+    demo (its name, and its episode with the metrics) once the journal is gone. A sink that fails
+    raises DemoNotStored with the metrics; the journal stays."""
     try:
         ep, _ = read_journal(path)
         metrics: dict[str, float] = {}
@@ -582,7 +593,10 @@ def commit_journal(
             ep = with_metrics(ep, metrics_fn)
             ep.metrics.update(extra)
             metrics = dict(ep.metrics)
-            name = writer.append_demo(ep, dedupe=dedupe, known=known)
+            try:
+                name = writer.append_demo(ep, dedupe=dedupe, known=known)
+            except Exception as exc:
+                raise DemoNotStored(exc, metrics) from exc
         path.unlink()
         if name is not None and on_commit is not None:
             on_commit(name, ep)

@@ -41,7 +41,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from dataset.journal import JournalCommitError, commit_journal, finalize_journals
+from dataset.journal import DemoNotStored, JournalCommitError, commit_journal, finalize_journals
 from dataset.robomimic import DemoFileWriter
 from dataset.storage import EpisodeStore
 
@@ -104,6 +104,15 @@ class DemoWriterError(RuntimeError):
     """The child could not write a demo, or is gone; the journal stays for the next sweep."""
 
 
+class DemoPending(DemoWriterError):
+    """The child measured the demo but its sink did not take it: `metrics` (a curriculum attempt's
+    score included) are what the stored demo will carry once a sweep stores it."""
+
+    def __init__(self, why: str, metrics: dict[str, float]) -> None:
+        super().__init__(why)
+        self.metrics = metrics
+
+
 @dataclass(frozen=True)
 class Sink:
     """Where demos go, as plain values a child process can rebuild the writer from."""
@@ -164,8 +173,13 @@ def _serve(
         try:
             if kind == "commit":
                 fd = reduction.recv_handle(conn)
-                name, metrics = commit_journal(Path(msg[1]), fd, writer, measure)
-                conn.send(("ok", name, metrics))
+                try:
+                    name, metrics = commit_journal(Path(msg[1]), fd, writer, measure)
+                except DemoNotStored as exc:
+                    log.exception("could not store a demo; its journal stays")
+                    conn.send(("pending", str(exc), exc.metrics))
+                else:
+                    conn.send(("ok", name, metrics))
             elif kind == "sweep":
                 names, attempts, failure = _sweep(msg[1], writer, measure, scored)
                 # plain tuples: this module is the child's __main__, its classes do not unpickle
@@ -261,6 +275,8 @@ class DemoWriterProcess:
         except (EOFError, OSError) as exc:
             self._drop()
             raise DemoWriterError("the demo-writing process died") from exc
+        if reply[0] == "pending":
+            raise DemoPending(reply[1], reply[2])
         if reply[0] != "ok":
             raise DemoWriterError(reply[1])
         return reply

@@ -42,7 +42,7 @@ from dataset.keep import keep_episode, step_moves
 from dataset.model import StoredModel
 from dataset.robomimic import make_env_args
 from protocol.backoff import Backoff
-from worker.demo_writer import DemoWriterProcess, Sink, SweptAttempt
+from worker.demo_writer import DemoPending, DemoWriterProcess, Sink, SweptAttempt
 from worker.metrics import RECORDING_FAILURES
 
 log = logging.getLogger("cobalt.worker.recorder")
@@ -325,13 +325,11 @@ class Recorder:
                 "could not write the demo of session %s; its journal stays for recovery", rec.session
             )
             rec.error = f"recording_pending: {exc}"
-            self._tell(rec, reason, extra)
+            # measured but not stored: the operator hears the score the stored demo will carry
+            self._tell(rec, reason, extra, metrics=exc.metrics if isinstance(exc, DemoPending) else None)
             return None
-        if name is None:  # the sink did not confirm it (its retries ran out): a later sweep stores it
-            rec.error = "recording_pending: the demo store did not confirm it"
-            self._tell(rec, reason, extra)
-        else:
-            self._tell(rec, reason, extra, name, metrics)
+        # name None: the journal held no step (nothing to keep, and it is gone): told not kept
+        self._tell(rec, reason, extra, name, metrics)
         return name
 
     def close(self, reason: str = "shutdown") -> None:

@@ -165,6 +165,8 @@ def test_a_scored_attempt_stored_late_is_scored_and_reaches_the_profile(
         rec.close()  # waits for the sweep
         env.close()
     assert [(a.user, a.device, a.reason) for a in heard] == [("ada", "test", "end")]
+    # the operator heard at the episode's end the score the sweep stored (their page shows it)
+    assert told[0]["metrics"]["score"] == heard[0].metrics["score"]
     entry = profile.decode_profile(client.hgetall(user_profile("ada")))[(task.name, "test")]
     assert entry.attempts == 1 and entry.last == heard[0].metrics["score"]
     out = tmp_path / "all.hdf5"

@@ -32,12 +32,18 @@ test("an episode summary says whether it was kept and shows both verdicts", () =
   assert.match(episodeSummary({ episode: 3, kept: false, reason: "reset" }), /not saved \(reset: no motion\)/);
   const refused = { episode: 5, kept: false, reason: "end", error: "recording_failed: No space left on device" };
   assert.match(episodeSummary(refused), /episode 5 NOT RECORDED \(recording_failed: No space left on device\)/);
-  const later = { episode: 6, kept: false, reason: "end", error: "recording_pending: the demo store did not confirm it" };
+  const later = { episode: 6, kept: false, reason: "end", error: "recording_pending: StorageError: could not store the demo after 3 attempts" };
   assert.match(episodeSummary(later), /episode 6 recorded, saved later \(recording_pending: /);
   assert.doesNotMatch(episodeSummary(later), /NOT RECORDED/);
+  // a curriculum attempt stored later: its operator sees the score now
+  const scoredLater = { ...later, metrics: { score: 71.6 } };
+  assert.match(episodeSummary(scoredLater), /saved later \(recording_pending: [^)]*\): score 72, the platform stores it/);
+  assert.doesNotMatch(episodeSummary(later), /score/);
   const s = episodeSummary({ episode: 4, kept: true, demo: "demo_7", reason: "end", success: false,
     operator_success: true, metrics: { path_length_m: 0.5 } });
   assert.match(s, /saved as demo_7 \(end; simulator: no success, you said success\): path 0\.50 m/);
+  const attempt = episodeSummary({ episode: 8, kept: true, demo: "demo_8", reason: "end", success: true, metrics: { score: 40 } });
+  assert.match(attempt, /saved as demo_8 \(end; simulator: success\): score 40, path – m/);
 });
 
 test("the HUD's hand cell shows the worker's end-effector position and gripper opening", () => {

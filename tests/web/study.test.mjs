@@ -71,6 +71,11 @@ test("the walk takes repetitions in plan order: pre-test, training, post-test, t
   for (const ep of [{ kept: true, success: false }, { kept: false, success: true }, { kept: true, success: true, operator_success: false }]) {
     assert.equal(recordEpisode(counts, "lift", "keyboard", ep), counts);
   }
+  // a demo the store takes later counts: a sweep stores it (a scored attempt by its score, above)
+  const pending = { kept: false, success: true, error: "recording_pending: StorageError: could not store the demo after 3 attempts" };
+  assert.deepEqual(recordEpisode(counts, "lift", "keyboard", pending), { ...counts, "lift|keyboard": 1 });
+  const pendingAttempt = { ...pending, success: false, metrics: { score: 30 } };
+  assert.equal(recordEpisode(counts, "eval_pose", "keyboard", pendingAttempt)["eval_pose|keyboard"], counts["eval_pose|keyboard"] + 1);
   counts = recordEpisode(counts, "lift", "keyboard", { kept: true, success: false, operator_success: true });
   w = walkPlan(plan, counts);
   assert.equal(w.current.questionnaire, "nasa_tlx");

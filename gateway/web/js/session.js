@@ -38,12 +38,14 @@ export function episodeSummary(m) {
   const f = (x, d = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(d) : "–");
   const verdict = m.operator_success == null ? "" : `, you said ${m.operator_success ? "success" : "failure"}`;
   const sim = `simulator: ${m.success ? "success" : "no success"}`;
+  // a curriculum attempt's score, also for one stored later: it is the score the stored demo carries
+  const score = typeof q.score === "number" && isFinite(q.score) ? `score ${q.score.toFixed(0)}, ` : "";
   if (m.error?.startsWith("recording_pending")) {
-    return `episode ${m.episode} recorded, saved later (${m.error}): the platform stores it when it can`;
+    return `episode ${m.episode} recorded, saved later (${m.error}): ${score}the platform stores it when it can`;
   }
   if (m.error) return `episode ${m.episode} NOT RECORDED (${m.error}): the platform could not save it`;
   if (!m.kept) return `episode ${m.episode} not saved (${m.reason}${m.reason === "discard" ? "" : ": no motion"})`;
-  return `episode ${m.episode} saved as ${m.demo} (${m.reason}; ${sim}${verdict}): path ${f(q.path_length_m)} m, ` +
+  return `episode ${m.episode} saved as ${m.demo} (${m.reason}; ${sim}${verdict}): ${score}path ${f(q.path_length_m)} m, ` +
     `time ${f(q.duration_s, 1)} s, jitter ${f(q.jitter_trans_mps2, 1)} m/s², latency ${f(1000 * q.latency_mean_s, 0)} ms`;
 }
 

@@ -51,10 +51,12 @@ export function surveyMessage(plan, step, values) {
 // ------------------------------------------------------------------ walking the plan
 // Which finished episodes count toward a step's repetitions: a scored curriculum attempt (the
 // `score` metric: exactly the attempts the worker appends for `cobalt study report`), or a kept,
-// successful demo of a study task (the operator's verdict when given, else the simulator's).
+// successful demo of a study task (the operator's verdict when given, else the simulator's). A demo
+// the store takes later (recording_pending) counts as kept: a sweep stores it, scored, into the report.
 export function countsAsRepetition(ep) {
   if (ep?.metrics && "score" in ep.metrics) return true;
-  return Boolean(ep?.kept) && Boolean(ep.operator_success ?? ep.success);
+  const stored = Boolean(ep?.kept) || Boolean(ep?.error?.startsWith("recording_pending"));
+  return stored && Boolean(ep.operator_success ?? ep.success);
 }
 
 export function repetitionKey(task, device) {
