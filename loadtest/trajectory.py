@@ -20,6 +20,9 @@ import random
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+
+from protocol import quat
 from protocol.messages import Cmd, Pose, Twist
 
 Mode = Literal["pose", "twist"]
@@ -72,19 +75,8 @@ def aim(state: dict) -> Aim | None:
     if len(obj) < 7 or len(ee.get("p", ())) < 3 or len(ee.get("q", ())) < 4:
         return None
     p = ee["p"]
-    turn = _square(_yaw(obj[3:7]) - _yaw(ee["q"]))
+    turn = quat.square_yaw(quat.yaw(np.asarray(obj[3:7])) - quat.yaw(np.asarray(ee["q"])))
     return Aim((obj[0] - p[0], obj[1] - p[1], obj[2] - p[2]), turn)
-
-
-def _yaw(q: list[float]) -> float:
-    """Heading of a frame's x axis in the horizontal plane (q wxyz): its rotation about world z."""
-    w, x, y, z = q[:4]
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def _square(yaw: float) -> float:
-    """A turn modulo 90° in [-45°, 45°): the shortest one to the same grasp of a square object."""
-    return (yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
 
 
 def reach_and_grasp(
@@ -194,13 +186,6 @@ def _noisy_quat(rng: random.Random, sigma_rad: float) -> list[float]:
     return [math.cos(angle / 2.0), ax[0] * s, ax[1] * s, ax[2] * s]
 
 
-def _turned(q: list[float], yaw: float) -> list[float]:
-    """q (wxyz) followed by a turn of `yaw` about world z: (cos, 0, 0, sin)(yaw/2) ⊗ q."""
-    c, s = math.cos(yaw / 2.0), math.sin(yaw / 2.0)
-    w, x, y, z = q
-    return [c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w]
-
-
 def command(
     ep: Episode,
     t: float,
@@ -216,7 +201,8 @@ def command(
     if mode == "pose":
         p, _ = pose_at(ep, t)
         noisy = [round(c + rng.gauss(0.0, pos_noise_m), 5) for c in p]
-        q = [round(c, 6) for c in _turned(_noisy_quat(rng, rot_noise_rad), yaw_at(ep, t))]
+        turned = quat.turn_z(yaw_at(ep, t), np.array(_noisy_quat(rng, rot_noise_rad)))
+        q = [round(float(c), 6) for c in turned]
         return Cmd(seq=seq, t=t_ms, mode="pose", pose=Pose(p=noisy, q=q), engaged=True)
     v = [c + rng.gauss(0.0, pos_noise_m * 20.0) for c in velocity_at(ep, t)]
     v = [round(max(-max_speed, min(max_speed, c)), 5) for c in v]

@@ -74,6 +74,22 @@ def from_rotvec(r: np.ndarray) -> np.ndarray:
     return np.r_[np.cos(angle / 2), np.sin(angle / 2) * r / angle]
 
 
+def yaw(q: np.ndarray) -> float:
+    """Heading about world z of a frame (q wxyz): the angle of its x axis in the horizontal plane."""
+    w, x, y, z = q[:4]
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def square_yaw(yaw: float) -> float:
+    """A turn about z modulo 90° in [-45°, 45°): the shortest one to the same grasp of a square object."""
+    return float((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+
+
+def turn_z(yaw: float, q: np.ndarray) -> np.ndarray:
+    """q followed by a turn of `yaw` about world z."""
+    return mul(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), q)
+
+
 def angle_between(a: np.ndarray, b: np.ndarray) -> float:
     """Rotation angle (rad) from a to b."""
     return float(np.linalg.norm(to_rotvec(mul(b, conj(a)))))

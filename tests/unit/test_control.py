@@ -84,6 +84,24 @@ def test_quat_helpers_match_mujoco() -> None:
         assert np.allclose(quat.from_rotvec(quat.to_rotvec(canon)), canon)
 
 
+def test_yaw_helpers_match_mujoco() -> None:
+    """The heading the experts and the loadtest's operators aim with: the x axis's angle about world z
+    (MuJoCo's rotation matrix), a turn about z (MuJoCo's product), and the square grasp's turn."""
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        q, yaw = quat.normalize(rng.normal(size=4)), float(rng.uniform(-math.pi, math.pi))
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, q)
+        assert math.isclose(quat.yaw(q), math.atan2(mat[3], mat[0]), abs_tol=1e-12)
+        ref, axis = np.zeros(4), np.zeros(4)
+        mujoco.mju_axisAngle2Quat(axis, np.array([0.0, 0.0, 1.0]), yaw)
+        mujoco.mju_mulQuat(ref, axis, q)
+        assert np.allclose(quat.turn_z(yaw, q), ref)
+        square = quat.square_yaw(yaw)
+        assert -math.pi / 4 <= square < math.pi / 4
+        assert math.isclose(math.remainder(yaw - square, math.pi / 2), 0.0, abs_tol=1e-12)
+
+
 def test_rotvec_of_identity_and_half_turn() -> None:
     assert np.allclose(quat.to_rotvec(quat.IDENTITY), 0)
     assert np.allclose(quat.to_rotvec(-quat.IDENTITY), 0)  # the double cover: -I is no rotation

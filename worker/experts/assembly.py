@@ -11,15 +11,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from protocol import quat as quatlib
-from worker.experts.base import ExpertParams, Observation, Phase, ScriptedExpert, square_yaw
+from worker.experts.base import ExpertParams, Observation, Phase, ScriptedExpert
 from worker.experts.drawers import hold, up_to
 from worker.experts.lift import grasp_pose
 
 
 def _turn(o: Observation, part: str, target_yaw: float) -> np.ndarray:
     """The hand orientation that brings `part` (held) to `target_yaw` (mod 90°)."""
-    dyaw = square_yaw(target_yaw - o.yaw(part))
-    return quatlib.mul(np.array([np.cos(dyaw / 2), 0.0, 0.0, np.sin(dyaw / 2)]), o.ee_quat)
+    dyaw = quatlib.square_yaw(target_yaw - o.yaw(part))
+    return quatlib.turn_z(dyaw, o.ee_quat)
 
 
 def place(part: str, target, target_yaw, carry: float, rest_dz: float) -> list[Phase]:

@@ -96,8 +96,7 @@ class Observation:
 
     def yaw(self, name: str) -> float:
         """Rotation of an object about world z (from its quaternion)."""
-        w, x, y, z = self.objects[name][1]
-        return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+        return quatlib.yaw(self.objects[name][1])
 
 
 def split_objects(flat: np.ndarray, names: Sequence[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -153,12 +152,7 @@ class Phase:
 
 def yaw_quat(yaw: float, base: np.ndarray = DOWN) -> np.ndarray:
     """`base` turned by `yaw` about world z."""
-    return quatlib.mul(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), base)
-
-
-def square_yaw(yaw: float) -> float:
-    """A yaw modulo 90° in [-45°, 45°): the equivalent grasp of a square object."""
-    return float((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+    return quatlib.turn_z(yaw, base)
 
 
 @dataclass

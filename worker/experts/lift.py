@@ -6,8 +6,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from protocol import quat as quatlib
 from worker import scene
-from worker.experts.base import ExpertParams, Observation, Phase, ScriptedExpert, square_yaw, yaw_quat
+from worker.experts.base import ExpertParams, Observation, Phase, ScriptedExpert, yaw_quat
 
 FLOOR = scene.TABLE_TOP_Z + 0.03  # the workspace floor of the TCP
 
@@ -19,7 +20,7 @@ def grasp_pose(
     p = obs.pos(name).copy()
     p[2] = max(p[2] + dz, FLOOR)
     yaw = obs.yaw(name)
-    return p, yaw_quat(square_yaw(yaw) if square else yaw)
+    return p, yaw_quat(quatlib.square_yaw(yaw) if square else yaw)
 
 
 class LiftExpert(ScriptedExpert):
